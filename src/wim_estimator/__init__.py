@@ -1,0 +1,1 @@
+"""Axle-load estimation from instrumented sleepers (seed section 4)."""

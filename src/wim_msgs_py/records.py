@@ -1,0 +1,306 @@
+"""Typed records of the WIM contract, independent of ROS.
+
+Every quantity is SI: forces in N, lengths in m, speeds in m/s, times in integer
+nanoseconds (``*_ns``, ROS time: wall or simulated clock) or seconds (``*_s``).
+Positions ``x_m`` are along the track in the site frame ``wim_site``: x = 0 at
+the centre of the first instrumented sleeper, positive in the direction of
+travel, sleeper centres every 0.6 m on the benchmark site.
+
+These classes are what the cores exchange; ``wim_msgs_py.convert`` maps each of
+them to and from standard ROS 2 messages.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wim_msgs_py.errors import RecordError
+
+RAILS = ("left", "right")
+CHANNEL_KINDS = ("load_cell", "bending_strain", "shear_strain")
+SEVERITIES = ("ok", "warn", "error")
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One measuring channel of the site.
+
+    Attributes
+    ----------
+    name : channel name as it appears in every sample block, e.g. ``lc_l_03``.
+    x_m : position of the sleeper centre or gauge along the track, site frame (m).
+    rail : ``left`` or ``right``.
+    kind : ``load_cell`` (rail-seat force, N), ``bending_strain`` (rail-foot
+        longitudinal strain, 1) or ``shear_strain`` (web shear strain, 1).
+    unit : ``N`` for load cells, ``1`` (dimensionless strain) for gauges.
+    range : full-scale range of the sensor in its unit (load cells: N).
+    """
+
+    name: str
+    x_m: float
+    rail: str = "left"
+    kind: str = "load_cell"
+    unit: str = "N"
+    range: float = 100e3
+
+    def __post_init__(self) -> None:
+        if not self.name or "," in self.name or " " in self.name:
+            raise RecordError("channel.name", f"must be a non-empty word, got {self.name!r}")
+        if self.rail not in RAILS:
+            raise RecordError(f"channel {self.name}.rail", f"must be one of {RAILS}")
+        if self.kind not in CHANNEL_KINDS:
+            raise RecordError(f"channel {self.name}.kind", f"must be one of {CHANNEL_KINDS}")
+        if not math.isfinite(self.x_m):
+            raise RecordError(f"channel {self.name}.x_m", "must be finite")
+        if not (self.range > 0):
+            raise RecordError(f"channel {self.name}.range", "must be > 0")
+
+
+@dataclass(frozen=True)
+class SensorDynamics:
+    """The dynamics between the true quantity and a recorded sample.
+
+    ``bandwidth_hz`` is the natural frequency f_n = omega_n / 2 pi of the
+    second-order G(s) = omega_n^2 / (s^2 + 2 zeta omega_n s + omega_n^2) of the
+    seed's eq. 11; ``None`` means infinite bandwidth.
+    """
+
+    bandwidth_hz: float | None = 20.0
+    zeta: float = 0.7
+
+    def __post_init__(self) -> None:
+        if self.bandwidth_hz is not None and not (self.bandwidth_hz > 0):
+            raise RecordError("bandwidth_hz", "must be > 0 or None (infinite)")
+        if not (self.zeta > 0):
+            raise RecordError("zeta", "must be > 0")
+
+
+@dataclass(frozen=True)
+class SiteInfo:
+    """Static description of one measuring site (published transient-local).
+
+    ``counter_heads_x_m`` maps an axle-counter head id (e.g. ``entry``,
+    ``exit``) to its position; ``rfid_x_m`` is the RFID reader position.
+    ``track_preset`` names the nominal track model the estimator builds its
+    basis from (``wim_sim`` presets).
+    """
+
+    site_id: str
+    channels: tuple[ChannelInfo, ...]
+    sample_rate_hz: float
+    sensor: SensorDynamics = field(default_factory=SensorDynamics)
+    counter_heads_x_m: dict[str, float] = field(default_factory=dict)
+    rfid_x_m: float = 0.0
+    track_preset: str = "paper"
+
+    def __post_init__(self) -> None:
+        names = [c.name for c in self.channels]
+        if len(set(names)) != len(names):
+            raise RecordError("site.channels", f"channel names must be unique, got {names}")
+        if not (self.sample_rate_hz > 0):
+            raise RecordError("site.sample_rate_hz", "must be > 0")
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.channels)
+
+
+@dataclass(frozen=True, eq=False)
+class SampleBlock:
+    """A block of consecutive samples of all channels.
+
+    Attributes
+    ----------
+    stamp_ns : acquisition time of the first sample (ns).
+    rate_hz : sample rate (Hz); sample k was taken at stamp_ns + k / rate_hz.
+    channels : channel names, one per row of ``data``.
+    data : array, shape (n_channels, n_samples), float64, in the channels' units.
+    seq : block sequence number from the acquisition, +1 per block; a gap means
+        missing blocks.
+    """
+
+    stamp_ns: int
+    rate_hz: float
+    channels: tuple[str, ...]
+    data: np.ndarray
+    seq: int = 0
+
+    def __post_init__(self) -> None:
+        data = np.asarray(self.data, dtype=np.float64)
+        if data.ndim != 2:
+            raise RecordError("block.data", f"must be 2-D (channels, samples), got {data.ndim}-D")
+        if data.shape[0] != len(self.channels):
+            raise RecordError(
+                "block.data",
+                f"has {data.shape[0]} rows for {len(self.channels)} channel names",
+            )
+        if data.shape[1] == 0:
+            raise RecordError("block.data", "holds no samples")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise RecordError("block.rate_hz", f"must be finite and > 0, got {self.rate_hz}")
+        object.__setattr__(self, "data", data)
+        object.__setattr__(self, "channels", tuple(self.channels))
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[1])
+
+    @property
+    def end_ns(self) -> int:
+        """Time of the sample after the last one (ns): the next block's stamp."""
+        return self.stamp_ns + round(self.n_samples * 1e9 / self.rate_hz)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SampleBlock):
+            return NotImplemented
+        return (
+            self.stamp_ns == other.stamp_ns
+            and self.rate_hz == other.rate_hz
+            and self.channels == other.channels
+            and self.seq == other.seq
+            and np.array_equal(self.data, other.data)
+        )
+
+
+@dataclass(frozen=True)
+class AxleDetection:
+    """One axle passing one axle-counter head.
+
+    ``axle_index`` is the head's own 0-based count within the current train
+    (reset when the counter sees the section clear).
+    """
+
+    stamp_ns: int
+    head: str
+    axle_index: int
+
+    def __post_init__(self) -> None:
+        if self.axle_index < 0:
+            raise RecordError("detection.axle_index", "must be >= 0")
+        if not self.head:
+            raise RecordError("detection.head", "must be a non-empty id")
+
+
+@dataclass(frozen=True)
+class VehicleRead:
+    """One RFID tag read: a vehicle passing the reader, plus its measured speed.
+
+    ``axle_offsets_m`` are the nominal axle positions from the vehicle's front
+    buffer (m, increasing); ``position`` is the vehicle's 0-based place in the
+    train as read.
+    """
+
+    stamp_ns: int
+    vehicle_id: str
+    vehicle_type: str
+    position: int
+    length_m: float
+    axle_offsets_m: tuple[float, ...]
+    speed_mps: float
+
+    def __post_init__(self) -> None:
+        offs = tuple(float(o) for o in self.axle_offsets_m)
+        object.__setattr__(self, "axle_offsets_m", offs)
+        if not offs:
+            raise RecordError(f"vehicle {self.vehicle_id}.axle_offsets_m", "is empty")
+        if any(b <= a for a, b in itertools.pairwise(offs)):
+            raise RecordError(f"vehicle {self.vehicle_id}.axle_offsets_m", "must increase")
+        if not (self.length_m > 0):
+            raise RecordError(f"vehicle {self.vehicle_id}.length_m", "must be > 0")
+        if not math.isfinite(self.speed_mps):
+            raise RecordError(f"vehicle {self.vehicle_id}.speed_mps", "must be finite")
+
+
+@dataclass(frozen=True)
+class Alarm:
+    """One alarm raised on a passage, with the numbers behind it.
+
+    ``kind`` is e.g. ``axle_overload``, ``wagon_overload``,
+    ``longitudinal_imbalance``, ``axle_imbalance``, ``lateral_imbalance``,
+    ``wheel_flat``, ``low_confidence``; ``subject`` names what it is about
+    (``axle 5``, ``vehicle 31 80 ...``); ``value`` and ``limit`` are in ``unit``.
+    """
+
+    kind: str
+    severity: str
+    subject: str
+    value: float
+    limit: float
+    unit: str
+    message: str
+    passage_id: str = ""
+
+    def __post_init__(self) -> None:
+        if self.severity not in SEVERITIES:
+            raise RecordError("alarm.severity", f"must be one of {SEVERITIES}")
+
+
+@dataclass(frozen=True)
+class AxleResult:
+    """The estimate of one axle.
+
+    ``load_n`` is the static axle load (both wheels, N) and ``std_n`` its
+    standard error; ``left_n``/``right_n`` are wheel loads when both rails are
+    instrumented (else ``None``). ``stamp_ns`` is when the axle passed the
+    middle of the instrumented section. ``flags`` hold low-confidence reasons.
+    """
+
+    index: int
+    vehicle_index: int
+    bogie_index: int
+    load_n: float
+    std_n: float
+    speed_mps: float
+    stamp_ns: int
+    left_n: float | None = None
+    right_n: float | None = None
+    flags: tuple[str, ...] = ()
+
+    @property
+    def load_t(self) -> float:
+        """Axle load expressed as a mass in tonnes (g = 9.80665 m/s^2)."""
+        return self.load_n / (9.80665 * 1000.0)
+
+
+@dataclass(frozen=True)
+class GroupResult:
+    """The sum over a group of axles: a bogie, a vehicle or the train.
+
+    ``kind`` is ``bogie``, ``vehicle`` or ``train``; ``vehicle_id`` is the RFID
+    id (empty for the train); ``axles`` the axle indices summed.
+    """
+
+    kind: str
+    index: int
+    vehicle_id: str
+    axles: tuple[int, ...]
+    load_n: float
+    std_n: float
+
+    @property
+    def mass_kg(self) -> float:
+        return self.load_n / 9.80665
+
+
+@dataclass(frozen=True)
+class PassageReport:
+    """Everything the estimator produces for one train passage."""
+
+    passage_id: str
+    site_id: str
+    start_ns: int
+    end_ns: int
+    mode: str
+    speed_mps: float
+    axles: tuple[AxleResult, ...]
+    bogies: tuple[GroupResult, ...]
+    vehicles: tuple[GroupResult, ...]
+    train: GroupResult
+    fit_rms_n: float
+    fit_quality: float
+    flags: tuple[str, ...] = ()
+    alarms: tuple[Alarm, ...] = ()
