@@ -119,15 +119,15 @@ class SampleBlock:
     rate_hz : sample rate (Hz); sample k was taken at stamp_ns + k / rate_hz.
     channels : channel names, one per row of ``data``.
     data : array, shape (n_channels, n_samples), float64, in the channels' units.
-    seq : block sequence number from the acquisition, +1 per block; a gap means
-        missing blocks.
+
+    There is no sequence number (no standard message field carries one): a
+    missing block shows as a gap in time, see ``gap_samples``.
     """
 
     stamp_ns: int
     rate_hz: float
     channels: tuple[str, ...]
     data: np.ndarray
-    seq: int = 0
 
     def __post_init__(self) -> None:
         data = np.asarray(self.data, dtype=np.float64)
@@ -154,6 +154,14 @@ class SampleBlock:
         """Time of the sample after the last one (ns): the next block's stamp."""
         return self.stamp_ns + round(self.n_samples * 1e9 / self.rate_hz)
 
+    def gap_samples(self, previous: SampleBlock) -> int:
+        """Samples missing between ``previous`` and this block (0: contiguous).
+
+        Negative when the blocks overlap. Rounded to whole samples, so stamps
+        rounded to the ns still count as contiguous.
+        """
+        return round((self.stamp_ns - previous.end_ns) * self.rate_hz / 1e9)
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SampleBlock):
             return NotImplemented
@@ -161,8 +169,7 @@ class SampleBlock:
             self.stamp_ns == other.stamp_ns
             and self.rate_hz == other.rate_hz
             and self.channels == other.channels
-            and self.seq == other.seq
-            and np.array_equal(self.data, other.data)
+            and np.array_equal(self.data, other.data, equal_nan=True)
         )
 
 
@@ -304,3 +311,78 @@ class PassageReport:
     fit_quality: float
     flags: tuple[str, ...] = ()
     alarms: tuple[Alarm, ...] = ()
+
+
+HEALTH_LEVELS = ("ok", "warn", "error", "stale")
+
+
+@dataclass(frozen=True)
+class HealthStatus:
+    """The health of one node or channel, one ``DiagnosticStatus`` on ``/diagnostics``.
+
+    ``name`` is hierarchical, e.g. ``wim/site_a/conditioning/lc_l_03``;
+    ``level`` one of ``HEALTH_LEVELS``; ``values`` ordered (key, value) text
+    pairs, e.g. ``(("nan_samples", "0"), ("missing_blocks", "2"))``.
+    """
+
+    name: str
+    level: str
+    message: str
+    hardware_id: str = ""
+    values: tuple[tuple[str, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise RecordError("health.name", "must be non-empty")
+        if self.level not in HEALTH_LEVELS:
+            raise RecordError(f"health {self.name}.level", f"must be one of {HEALTH_LEVELS}")
+        object.__setattr__(self, "values", tuple((str(k), str(v)) for k, v in self.values))
+
+
+@dataclass(frozen=True)
+class AxleTruth:
+    """What the simulator knows about one axle of a train (ground truth).
+
+    ``offset_m`` is from the train's front buffer; ``load_n`` the static axle
+    load (both wheels) and ``left_n``/``right_n`` the static wheel loads (N);
+    ``stamp_ns`` is when the axle passes x = 0; ``flat_left_m``/``flat_right_m``
+    the wheel-flat lengths (m, 0 when the wheel is round).
+    """
+
+    index: int
+    vehicle_index: int
+    offset_m: float
+    load_n: float
+    left_n: float
+    right_n: float
+    stamp_ns: int
+    flat_left_m: float = 0.0
+    flat_right_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class TrainTruth:
+    """Ground truth of one simulated train passage (published on ``wim/truth``).
+
+    ``stamp_ns`` is when the front buffer passes x = 0, where the speed is
+    ``speed_mps`` and the (constant) acceleration ``accel_mps2``;
+    ``vehicle_ids`` are the RFID ids in train order.
+    """
+
+    train_id: str
+    site_id: str
+    stamp_ns: int
+    speed_mps: float
+    accel_mps2: float
+    vehicle_ids: tuple[str, ...]
+    axles: tuple[AxleTruth, ...]
+
+    def __post_init__(self) -> None:
+        for i, a in enumerate(self.axles):
+            if a.index != i:
+                raise RecordError(f"truth.axles[{i}].index", f"must be {i}, got {a.index}")
+            if not (0 <= a.vehicle_index < len(self.vehicle_ids)):
+                raise RecordError(
+                    f"truth.axles[{i}].vehicle_index",
+                    f"must index vehicle_ids (0..{len(self.vehicle_ids) - 1})",
+                )
