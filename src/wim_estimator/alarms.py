@@ -1,0 +1,211 @@
+"""Load limits and the alarms a passage raises against them.
+
+Kinds (``Alarm.kind``) and what they compare:
+
+==========================  =============================================  =========
+kind                        value                                          default
+==========================  =============================================  =========
+``axle_overload``           axle load (N)                                  22.5 t
+``wagon_overload``          vehicle gross load (N)                         90 t
+``longitudinal_imbalance``  largest / smallest bogie load of one vehicle   3 : 1
+``axle_imbalance``          largest / smallest axle load of one bogie      1.5 : 1
+``lateral_imbalance``       larger / smaller wheel load of one axle        1.25 : 1
+==========================  =============================================  =========
+
+Tonnes are converted with g = 9.80665 m/s^2. The 3 : 1 bogie and 1.25 : 1
+wheel ratios are the UIC loading guidelines; the 1.5 : 1 axle ratio within a
+bogie is our choice (the two axles of a bogie share its pivot load nearly
+equally, so 1.5 : 1 already points at a loading or suspension fault).
+
+Severity: ``error`` when the value exceeds the limit, ``warn`` when it reaches
+``warn_fraction`` of the limit (default 95%) without exceeding it. With
+``uncertainty_k = k > 0`` an exceedance is an ``error`` only when it is sure,
+``value - k*std > limit``; a value above the limit that is not sure is a
+``warn``. Lateral imbalance is evaluated only for axles with both wheel loads.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+from wim_estimator.errors import ConfigError
+from wim_msgs_py.records import SEVERITIES, Alarm
+
+__all__ = ["G_MPS2", "AlarmLimits", "evaluate", "tonnes_to_n", "worst_severity"]
+
+G_MPS2 = 9.80665
+
+
+def tonnes_to_n(mass_t: float) -> float:
+    """Weight (N) of a mass in tonnes, g = 9.80665 m/s^2."""
+    return mass_t * 1000.0 * G_MPS2
+
+
+@dataclass(frozen=True)
+class AlarmLimits:
+    """Configurable limits (see the module doc for kinds and severities).
+
+    Attributes
+    ----------
+    axle_load_n : largest permitted axle load (N).
+    wagon_gross_n : largest permitted vehicle gross load (N).
+    bogie_ratio : largest permitted bogie-to-bogie load ratio within a vehicle (>= 1).
+    axle_ratio : largest permitted axle-to-axle load ratio within a bogie (>= 1).
+    lateral_ratio : largest permitted wheel-to-wheel load ratio on an axle (>= 1).
+    warn_fraction : a value at or above this fraction of its limit warns (0..1].
+    uncertainty_k : k of the ``value - k*std > limit`` rule for errors (>= 0).
+    """
+
+    axle_load_n: float = tonnes_to_n(22.5)
+    wagon_gross_n: float = tonnes_to_n(90.0)
+    bogie_ratio: float = 3.0
+    axle_ratio: float = 1.5
+    lateral_ratio: float = 1.25
+    warn_fraction: float = 0.95
+    uncertainty_k: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("axle_load_n", "wagon_gross_n"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"alarms.{name}", f"must be finite and > 0, got {value}")
+        for name in ("bogie_ratio", "axle_ratio", "lateral_ratio"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 1):
+                raise ConfigError(f"alarms.{name}", f"must be a ratio >= 1, got {value}")
+        if not (0 < self.warn_fraction <= 1):
+            raise ConfigError(
+                "alarms.warn_fraction", f"must be in (0, 1], got {self.warn_fraction}"
+            )
+        if not (math.isfinite(self.uncertainty_k) and self.uncertainty_k >= 0):
+            raise ConfigError("alarms.uncertainty_k", f"must be >= 0, got {self.uncertainty_k}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, float]) -> AlarmLimits:
+        """Limits from a parameter mapping (e.g. ROS parameters or YAML).
+
+        Keys are the attribute names, or ``axle_load_t`` / ``wagon_gross_t`` in
+        tonnes. Unknown keys raise ``ConfigError`` naming them.
+        """
+        known = {f.name for f in fields(cls)}
+        kwargs: dict[str, float] = {}
+        for key, value in values.items():
+            if key in ("axle_load_t", "wagon_gross_t"):
+                kwargs[key[:-2] + "_n"] = tonnes_to_n(float(value))
+            elif key in known:
+                kwargs[key] = float(value)
+            else:
+                raise ConfigError(f"alarms.{key}", f"unknown limit, known {sorted(known)}")
+        return cls(**kwargs)
+
+
+class _Axle(Protocol):
+    index: int
+    load_n: float
+    std_n: float
+    left_n: float | None
+    right_n: float | None
+
+
+class _Group(Protocol):
+    index: int
+    vehicle_id: str
+    axles: tuple[int, ...]
+    load_n: float
+    std_n: float
+
+
+class ReportLike(Protocol):
+    """What `evaluate` reads: a `PassageReport` or anything shaped like it."""
+
+    passage_id: str
+    axles: Sequence[_Axle]
+    bogies: Sequence[_Group]
+    vehicles: Sequence[_Group]
+
+
+def evaluate(report: ReportLike, limits: AlarmLimits | None = None) -> tuple[Alarm, ...]:
+    """Every warn or error alarm of a passage, in the order axles, bogies, vehicles.
+
+    Parameters
+    ----------
+    report : per axle ``index, load_n, std_n, left_n, right_n``; per bogie and
+        vehicle (``GroupResult``) ``index, vehicle_id, axles, load_n, std_n``.
+        A bogie belongs to the vehicle whose axles contain its axles. The
+        wheel loads' standard errors are taken as ``std_n / sqrt(2)`` each.
+    limits : default ``AlarmLimits()``.
+    """
+    lim = AlarmLimits() if limits is None else limits
+    pid = getattr(report, "passage_id", "")
+    out: list[Alarm] = []
+    by_index = {a.index: a for a in report.axles}
+
+    for a in report.axles:
+        out += _check("axle_overload", f"axle {a.index}", a.load_n, a.std_n,
+                      lim.axle_load_n, "N", lim, pid)
+        if a.left_n is not None and a.right_n is not None:
+            w_std = a.std_n / math.sqrt(2.0)
+            ratio, std = _ratio([a.left_n, a.right_n], [w_std, w_std])
+            out += _check("lateral_imbalance", f"axle {a.index}", ratio, std,
+                          lim.lateral_ratio, "1", lim, pid)
+
+    for b in report.bogies:
+        members = [by_index[i] for i in b.axles if i in by_index]
+        if len(members) >= 2:
+            ratio, std = _ratio([m.load_n for m in members], [m.std_n for m in members])
+            out += _check("axle_imbalance", f"bogie {b.index}", ratio, std,
+                          lim.axle_ratio, "1", lim, pid)
+
+    for v in report.vehicles:
+        subject = f"vehicle {v.vehicle_id or v.index}"
+        out += _check("wagon_overload", subject, v.load_n, v.std_n,
+                      lim.wagon_gross_n, "N", lim, pid)
+        own = [b for b in report.bogies if b.axles and set(b.axles) <= set(v.axles)]
+        if len(own) >= 2:
+            ratio, std = _ratio([b.load_n for b in own], [b.std_n for b in own])
+            out += _check("longitudinal_imbalance", subject, ratio, std,
+                          lim.bogie_ratio, "1", lim, pid)
+    return tuple(out)
+
+
+def worst_severity(alarms: Sequence[Alarm]) -> str:
+    """The highest severity among ``alarms`` (``ok`` when there are none)."""
+    return max((a.severity for a in alarms), key=SEVERITIES.index, default="ok")
+
+
+def _ratio(loads: Sequence[float], stds: Sequence[float]) -> tuple[float, float]:
+    """Largest over smallest load and its standard error (first-order propagation).
+
+    A smallest load <= 0 gives an infinite ratio: no plausible load split.
+    """
+    hi = max(range(len(loads)), key=lambda i: loads[i])
+    lo = min(range(len(loads)), key=lambda i: loads[i])
+    if loads[lo] <= 0:
+        return math.inf, 0.0
+    r = loads[hi] / loads[lo]
+    rel = math.hypot(stds[hi] / loads[hi], stds[lo] / loads[lo])
+    return r, r * rel
+
+
+def _check(kind: str, subject: str, value: float, std: float, limit: float, unit: str,
+           lim: AlarmLimits, passage_id: str) -> list[Alarm]:
+    """The alarm (at most one) of ``value`` +- ``std`` against ``limit``."""
+    sure = value - lim.uncertainty_k * std > limit
+    if value > limit and sure:
+        severity, relation = "error", "exceeds"
+    elif value >= lim.warn_fraction * limit:
+        severity = "warn"
+        relation = "may exceed" if value > limit else "is near"
+    else:
+        return []
+    if unit == "N":
+        shown = (f"{value / tonnes_to_n(1.0):.2f} t ({value / 1e3:.1f} kN, "
+                 f"std {std / 1e3:.1f} kN) {relation} the limit {limit / tonnes_to_n(1.0):.2f} t")
+    else:
+        shown = f"ratio {value:.3f} : 1 (std {std:.3f}) {relation} the limit {limit:g} : 1"
+    return [Alarm(kind=kind, severity=severity, subject=subject, value=float(value),
+                  limit=float(limit), unit=unit, message=f"{subject}: {kind}: {shown}",
+                  passage_id=passage_id)]

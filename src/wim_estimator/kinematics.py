@@ -1,0 +1,386 @@
+"""Axle positions x_i(t) from axle-counter times and, when known, RFID axle offsets.
+
+The train is rigid along the track: every axle follows the same motion of a
+reference point, ``x_i(t) = x_ref(t) - d_i``, with ``d_i`` the distance of axle
+i behind that point and a uniformly accelerated reference motion
+
+    x_ref(t) = x0 + v0 t + a t^2 / 2        (t in s from ``t0_ns``).
+
+Each detection of axle i by a counter head at ``x_h`` at time ``t`` gives one
+equation ``x0 + v0 t + a t^2/2 - d_i = x_h``, linear in the unknowns, so one
+least-squares solve over all detections fits the motion:
+
+- with RFID offsets (``d_i`` known, reference = front buffer of the first
+  vehicle) the unknowns are ``x0, v0, a``; a missing detection costs one
+  equation and nothing else;
+- without them (reference = axle 0, ``d_0 = 0``) the spacings ``d_1..d_{n-1}``
+  are unknowns too; each axle seen by two heads pins the speed, many axles
+  at different times pin the acceleration.
+
+The acceleration is fitted only when the system is over-determined with it,
+otherwise the motion is taken as constant speed (flag ``constant_speed``).
+Residuals are reported as time (measured minus predicted detection time) and as
+position, for the solver's refinement and for quality flags.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from wim_estimator.errors import KinematicsError
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import AxleDetection, VehicleRead
+
+__all__ = [
+    "AxleKinematics",
+    "TrainLayout",
+    "fit_kinematics",
+    "train_layout",
+]
+
+# Axles of one vehicle closer than this belong to the same bogie (m); Y25 and
+# passenger bogies have 1.8-2.6 m wheelbases, bogie centres are >= 5 m apart.
+BOGIE_GAP_M = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class AxleKinematics:
+    """The fitted motion of every axle of one train.
+
+    Attributes
+    ----------
+    t0_ns : time origin (ns); every ``t_s`` argument is seconds from it.
+    x0_m, v0_mps, accel_mps2 : reference-point motion
+        ``x_ref(t) = x0 + v0 t + a t^2/2`` in the site frame.
+    offsets_m : array (n_axles,), distance of each axle behind the reference
+        point (m); from RFID (reference: front buffer) or inferred (reference:
+        axle 0, so ``offsets_m[0] == 0``).
+    offsets_source : ``"rfid"`` or ``"counter"``.
+    section_x_m : position at which ``section_speed_mps`` is evaluated
+        (the middle of the instrumented section).
+    det_axle : array (n_det,), axle index of each detection used.
+    det_head : head id of each detection used.
+    det_t_s : array (n_det,), detection times (s from ``t0_ns``).
+    residuals_s : array (n_det,), measured minus predicted detection time (s).
+    residuals_m : array (n_det,), predicted axle position minus head position
+        at the measured time (m).
+    param_cov : array (3, 3), covariance of (x0, v0, a) from the residual
+        scatter (zeros when the fit has no redundancy).
+    flags : e.g. ``constant_speed``, ``speed_from_hint``, ``rfid_offsets_ignored``.
+    """
+
+    t0_ns: int
+    x0_m: float
+    v0_mps: float
+    accel_mps2: float
+    offsets_m: np.ndarray
+    offsets_source: str
+    section_x_m: float
+    det_axle: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    det_head: tuple[str, ...] = ()
+    det_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    residuals_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    param_cov: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    flags: tuple[str, ...] = ()
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.offsets_m.shape[0])
+
+    def t_s(self, stamp_ns: int | np.ndarray) -> float | np.ndarray:
+        """Seconds from ``t0_ns`` of an integer ns stamp (scalar or array)."""
+        return (np.asarray(stamp_ns, dtype=np.int64) - self.t0_ns) * 1e-9
+
+    def x_ref_m(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Reference-point position (m) at ``t_s`` (s from ``t0_ns``), same shape."""
+        t = np.asarray(t_s, dtype=np.float64)
+        return self.x0_m + self.v0_mps * t + 0.5 * self.accel_mps2 * t * t
+
+    def x_m(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Positions of every axle, array (n_axles, n_t), for times ``t_s`` (n_t,) in s."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        return self.x_ref_m(t)[None, :] - self.offsets_m[:, None]
+
+    def speed_mps(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Train speed (m/s) at ``t_s`` (s from ``t0_ns``), same shape."""
+        return self.v0_mps + self.accel_mps2 * np.asarray(t_s, dtype=np.float64)
+
+    def time_at_s(self, x_m: float) -> np.ndarray:
+        """Time (s from ``t0_ns``) each axle reaches ``x_m``, array (n_axles,).
+
+        NaN for an axle a braking train never brings there.
+        """
+        delta = x_m + self.offsets_m - self.x0_m
+        disc = self.v0_mps**2 + 2.0 * self.accel_mps2 * delta
+        with np.errstate(invalid="ignore", divide="ignore"):
+            root = np.sqrt(disc)
+            # 2*delta / (v0 + root) is the forward root, stable for a -> 0.
+            t = 2.0 * delta / (self.v0_mps + root)
+        return np.where(disc >= 0.0, t, np.nan)
+
+    def axle_speeds_mps(self, x_m: float) -> np.ndarray:
+        """Speed (m/s) of the train when each axle passes ``x_m``, array (n_axles,)."""
+        return self.speed_mps(self.time_at_s(x_m))
+
+    @property
+    def section_speed_mps(self) -> float:
+        """Mean speed (m/s) over the axles' passages of ``section_x_m``."""
+        return float(np.nanmean(self.axle_speeds_mps(self.section_x_m)))
+
+    @property
+    def section_speed_std_mps(self) -> float:
+        """Standard error (m/s) of the speed when the train's middle passes the section."""
+        t_mid = float(np.nanmean(self.time_at_s(self.section_x_m)))
+        grad = np.array([0.0, 1.0, t_mid])
+        return float(math.sqrt(max(grad @ self.param_cov @ grad, 0.0)))
+
+    @property
+    def rms_residual_s(self) -> float:
+        """RMS of the detection-time residuals (s); 0 without detections."""
+        r = self.residuals_s
+        return float(np.sqrt(np.mean(r * r))) if r.size else 0.0
+
+    def adjusted(self, dt_s: float = 0.0, speed_factor: float = 1.0) -> AxleKinematics:
+        """This motion delayed by ``dt_s`` and with speeds scaled by ``speed_factor``.
+
+        The pivot is the time ``t_c`` at which the train's middle passes
+        ``section_x_m``: ``x'(t) = X(t_c) + f (X(t - dt) - X(t_c))``, so the
+        train still passes the section's middle there, ``dt_s`` later. For the
+        solver's refinement of a counter time offset or speed error.
+        """
+        t_c = float(np.nanmean(self.time_at_s(self.section_x_m)))
+        x_c = float(self.x_ref_m(t_c))
+        f = speed_factor
+        x0 = (1.0 - f) * x_c + f * (
+            self.x0_m - self.v0_mps * dt_s + 0.5 * self.accel_mps2 * dt_s**2
+        )
+        v0 = f * (self.v0_mps - self.accel_mps2 * dt_s)
+        return replace(
+            self, x0_m=x0, v0_mps=v0, accel_mps2=f * self.accel_mps2,
+            flags=(*self.flags, "adjusted"),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class TrainLayout:
+    """The train as the RFID reads describe it.
+
+    Attributes
+    ----------
+    offsets_m : array (n_axles,), each axle's distance behind the front buffer
+        of the first vehicle (m).
+    vehicle_of_axle : array (n_axles,), 0-based vehicle index of each axle.
+    bogie_of_axle : array (n_axles,), 0-based bogie index over the whole train
+        (axles of one vehicle closer than ``BOGIE_GAP_M`` share a bogie).
+    vehicle_ids, vehicle_types : one per vehicle, in train order.
+    """
+
+    offsets_m: np.ndarray
+    vehicle_of_axle: np.ndarray
+    bogie_of_axle: np.ndarray
+    vehicle_ids: tuple[str, ...]
+    vehicle_types: tuple[str, ...]
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.offsets_m.shape[0])
+
+
+def train_layout(reads: Sequence[VehicleRead]) -> TrainLayout:
+    """Axle offsets and vehicle/bogie grouping of a train from its RFID reads.
+
+    Raises
+    ------
+    RecordError
+        (``vehicle_reads.position``) when the reads' positions are not exactly
+        0..n-1 once each, i.e. a vehicle was missed or read twice.
+    """
+    ordered = sorted(reads, key=lambda r: r.position)
+    positions = [r.position for r in ordered]
+    if positions != list(range(len(ordered))) or not ordered:
+        raise RecordError(
+            "vehicle_reads.position", f"must be 0..n-1 once each, got {positions}"
+        )
+    offsets, vehicle, bogie = [], [], []
+    front_m = 0.0
+    n_bogies = 0
+    for v_index, read in enumerate(ordered):
+        offs = np.asarray(read.axle_offsets_m)
+        new_bogie = np.concatenate([[True], np.diff(offs) >= BOGIE_GAP_M])
+        bogie.append(n_bogies + np.cumsum(new_bogie) - 1)
+        n_bogies += int(new_bogie.sum())
+        offsets.append(front_m + offs)
+        vehicle.append(np.full(offs.shape, v_index))
+        front_m += read.length_m
+    return TrainLayout(
+        offsets_m=np.concatenate(offsets),
+        vehicle_of_axle=np.concatenate(vehicle),
+        bogie_of_axle=np.concatenate(bogie),
+        vehicle_ids=tuple(r.vehicle_id for r in ordered),
+        vehicle_types=tuple(r.vehicle_type for r in ordered),
+    )
+
+
+def fit_kinematics(
+    detections: Sequence[AxleDetection],
+    heads_x_m: Mapping[str, float],
+    *,
+    axle_offsets_m: Sequence[float] | np.ndarray | None = None,
+    t0_ns: int | None = None,
+    section_x_m: float = 0.0,
+    accel: bool | None = None,
+    speed_hint_mps: float | None = None,
+) -> AxleKinematics:
+    """Fit the motion of every axle to the counter detections.
+
+    Parameters
+    ----------
+    detections : the train's detections, any heads, any order; ``axle_index``
+        names the axle (0 = first).
+    heads_x_m : head id -> head position in the site frame (m),
+        e.g. ``site.counter_heads_x_m``.
+    axle_offsets_m : array (n_axles,), each axle's distance behind the train's
+        front buffer (m), e.g. ``train_layout(reads).offsets_m``. Ignored (flag
+        ``rfid_offsets_ignored``) when the detections name an axle beyond it.
+    t0_ns : time origin of the result; default the first detection.
+    section_x_m : where ``section_speed_mps`` is evaluated (m).
+    accel : fit the acceleration (True), assume constant speed (False), or
+        fit it when the system is over-determined with it (None).
+    speed_hint_mps : speed (e.g. the RFID reader's) used, at constant speed,
+        when the detections alone do not determine it (one head, no offsets).
+
+    Returns
+    -------
+    AxleKinematics
+
+    Raises
+    ------
+    RecordError
+        (``detection.head``) for a head not in ``heads_x_m``.
+    KinematicsError
+        when the detections do not determine every axle's motion.
+    """
+    dets = sorted(detections, key=lambda d: (d.stamp_ns, d.head, d.axle_index))
+    if not dets:
+        raise KinematicsError("no detections to fit the axle motion to")
+    for d in dets:
+        if d.head not in heads_x_m:
+            raise RecordError(
+                "detection.head", f"unknown head {d.head!r}, known {sorted(heads_x_m)}"
+            )
+    origin = dets[0].stamp_ns if t0_ns is None else int(t0_ns)
+    axle = np.array([d.axle_index for d in dets], dtype=int)
+    t = np.array([(d.stamp_ns - origin) * 1e-9 for d in dets])
+    xh = np.array([float(heads_x_m[d.head]) for d in dets])
+    flags: list[str] = []
+
+    offsets = None if axle_offsets_m is None else np.asarray(axle_offsets_m, dtype=np.float64)
+    if offsets is not None and axle.max() >= offsets.shape[0]:
+        flags.append("rfid_offsets_ignored")
+        offsets = None
+    if offsets is None:
+        n_axles = int(axle.max()) + 1
+        unseen = sorted(set(range(n_axles)) - set(axle.tolist()))
+        if unseen:
+            raise KinematicsError(f"axles {unseen} have no detection and no RFID offset")
+    else:
+        n_axles = int(offsets.shape[0])
+
+    params, cov, with_accel, v_fixed = _solve_motion(t, xh, axle, n_axles, offsets, accel,
+                                                     speed_hint_mps)
+    if not with_accel:
+        flags.append("constant_speed")
+    if v_fixed:
+        flags.append("speed_from_hint")
+    x0, v0, a = params[:3]
+    if offsets is None:
+        offsets = np.concatenate([[0.0], params[3:]])
+        source = "counter"
+    else:
+        source = "rfid"
+    kin = AxleKinematics(
+        t0_ns=origin, x0_m=float(x0), v0_mps=float(v0), accel_mps2=float(a),
+        offsets_m=offsets, offsets_source=source, section_x_m=float(section_x_m),
+        det_axle=axle, det_head=tuple(d.head for d in dets), det_t_s=t,
+        param_cov=cov, flags=tuple(flags),
+    )
+    pos = kin.x_ref_m(t) - offsets[axle]
+    res_m = pos - xh
+    with np.errstate(divide="ignore", invalid="ignore"):
+        res_s = res_m / kin.speed_mps(t)
+    return replace(kin, residuals_m=res_m, residuals_s=res_s)
+
+
+def _solve_motion(
+    t: np.ndarray,
+    xh: np.ndarray,
+    axle: np.ndarray,
+    n_axles: int,
+    offsets: np.ndarray | None,
+    accel: bool | None,
+    speed_hint_mps: float | None,
+) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """Least squares for (x0, v0, a[, d_1..d_{n-1}]); returns params with a (0 if
+    not fitted), the (3, 3) covariance of (x0, v0, a), whether a was fitted and
+    whether v0 was fixed to the hint."""
+    m = t.shape[0]
+    rhs = xh.copy()
+    cols = [np.ones(m), t, 0.5 * t * t]
+    if offsets is None:
+        spacing = np.zeros((m, n_axles - 1))
+        rows = np.nonzero(axle > 0)[0]
+        spacing[rows, axle[rows] - 1] = -1.0
+    else:
+        rhs = rhs + offsets[axle]
+        spacing = np.zeros((m, 0))
+    full = np.column_stack([*cols, spacing])
+
+    def attempt(keep: list[int], fixed: dict[int, float]) -> tuple[np.ndarray, np.ndarray] | None:
+        A = full[:, keep]
+        b = rhs - sum((full[:, j] * val for j, val in fixed.items()), np.zeros(m))
+        if A.shape[1] > m:
+            return None
+        scale = np.linalg.norm(A, axis=0)
+        scale[scale == 0.0] = 1.0
+        As = A / scale
+        if np.linalg.matrix_rank(As, tol=1e-9 * max(1.0, np.abs(As).max())) < A.shape[1]:
+            return None
+        sol, *_ = np.linalg.lstsq(As, b, rcond=None)
+        sol = sol / scale
+        dof = m - A.shape[1]
+        resid = b - A @ sol
+        sigma2 = float(resid @ resid) / dof if dof > 0 else 0.0
+        cov_k = sigma2 * np.linalg.inv(A.T @ A)
+        params = np.zeros(full.shape[1])
+        params[keep] = sol
+        for j, val in fixed.items():
+            params[j] = val
+        motion = [r for r, j in enumerate(keep) if j < 3]
+        cov = np.zeros((3, 3))
+        cov[np.ix_([keep[r] for r in motion], [keep[r] for r in motion])] = cov_k[
+            np.ix_(motion, motion)
+        ]
+        return params, cov
+
+    spacing_cols = list(range(3, full.shape[1]))
+    n_unknown_with_a = 3 + len(spacing_cols)
+    tries: list[tuple[list[int], dict[int, float], bool]] = []
+    if accel is True or (accel is None and m > n_unknown_with_a):
+        tries.append(([0, 1, 2, *spacing_cols], {}, True))
+    if accel is not True:
+        tries.append(([0, 1, *spacing_cols], {2: 0.0}, False))
+        if speed_hint_mps is not None:
+            tries.append(([0, *spacing_cols], {1: float(speed_hint_mps), 2: 0.0}, False))
+    for keep, fixed, with_a in tries:
+        out = attempt(keep, fixed)
+        if out is not None:
+            return out[0], out[1], with_a, 1 in fixed
+    raise KinematicsError(
+        f"{m} detections of {n_axles} axles do not determine the motion"
+        + ("" if speed_hint_mps is not None else " (no speed hint given)")
+    )

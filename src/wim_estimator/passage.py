@@ -1,0 +1,554 @@
+"""Passage buffering: sample blocks and axle detections in, one `Passage` out at a time.
+
+A passage is one train over the section. It opens on the train's first entry
+detection and its window of samples starts ``pre_roll_s`` before the first
+axle can load a channel (samples are kept in a bounded history so that window
+exists even when the entry head sits inside the influence zone). It closes
+when the last axle is beyond the last sensor plus ``influence_m``, plus
+``margin_s``, the last axle being known by either
+
+- the axle counter: the exit head has counted as many axles as the entry head
+  (the section between the heads is clear), or
+- the RFID reads: the entry head has counted every axle the reads list, so the
+  passage can close on the predicted position without waiting for the exit
+  head (lower latency when the exit head is far beyond the zone);
+
+the end time is the kinematics' prediction (`passage_kinematics`). A train
+that stops (no detection for ``timeout_s``) closes with flag ``timeout``; an
+exit count that does not match the entry count adds ``axle_count_mismatch``.
+Back-to-back trains never mix: an entry detection opens a new passage once the
+previous one is known complete (or the counter restarted its count at 0).
+Windows that overlap in time each get their own copy of the samples.
+
+Samples live on a grid of the site rate anchored at the first block; a block
+whose stamp does not continue the previous one leaves a gap (flag
+``samples_missing``, samples NaN) unless a late block fills it before the
+passage is handed over. Memory is bounded: blocks older than what any open
+passage or the pre-roll history needs are dropped, and no passage is longer
+than ``max_passage_s`` (flag ``max_duration``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wim_estimator.errors import ConfigError, KinematicsError
+from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import AxleDetection, SampleBlock, SiteInfo, VehicleRead
+
+__all__ = ["BufferStats", "Passage", "PassageBuffer", "passage_kinematics"]
+
+# Passage flags.
+TIMEOUT = "timeout"
+AXLE_COUNT_MISMATCH = "axle_count_mismatch"
+RFID_AXLE_COUNT_MISMATCH = "rfid_axle_count_mismatch"
+RFID_INCOMPLETE = "rfid_incomplete"
+SAMPLES_MISSING = "samples_missing"
+MAX_DURATION = "max_duration"
+FLUSHED = "flushed"
+NO_EXIT_HEAD = "no_exit_head"
+PARTIAL_TRAIN = "partial_train"
+
+
+@dataclass(frozen=True, eq=False)
+class Passage:
+    """One train passage: its samples and everything the counter and RFID said.
+
+    Attributes
+    ----------
+    passage_id : ``<site_id>-<stamp_ns of the first entry detection>``, the same
+        online and offline, unique across restarts.
+    start_ns, end_ns : the window the buffer decided (ns), end exclusive.
+    t0_ns : time of the first sample (ns), on the sample grid (>= ``start_ns``).
+    rate_hz : sample rate (Hz); sample k was taken at ``t0_ns + k / rate_hz``.
+    channels : channel names, one per row of ``data``, in the site's order.
+    data : array (n_channels, n_samples), float64, NaN where no block arrived.
+    covered : bool array (n_samples,), True where a block provided the sample.
+    detections : head id -> that head's detections of this train, by time.
+    vehicle_reads : RFID reads attributed to this train, by position.
+    flags : why the passage may be less trustworthy (see module doc).
+    """
+
+    passage_id: str
+    start_ns: int
+    end_ns: int
+    t0_ns: int
+    rate_hz: float
+    channels: tuple[str, ...]
+    data: np.ndarray
+    covered: np.ndarray
+    detections: dict[str, tuple[AxleDetection, ...]]
+    vehicle_reads: tuple[VehicleRead, ...]
+    flags: tuple[str, ...] = ()
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.data.shape[1])
+
+    @property
+    def n_missing_samples(self) -> int:
+        return int(self.n_samples - np.count_nonzero(self.covered))
+
+    def t_s(self, origin_ns: int | None = None) -> np.ndarray:
+        """Sample times (s), array (n_samples,), from ``origin_ns`` (default ``t0_ns``)."""
+        base = (self.t0_ns - (self.t0_ns if origin_ns is None else origin_ns)) * 1e-9
+        return base + np.arange(self.n_samples) / self.rate_hz
+
+    def all_detections(self) -> tuple[AxleDetection, ...]:
+        """Every detection of every head, by time."""
+        dets = [d for ds in self.detections.values() for d in ds]
+        return tuple(sorted(dets, key=lambda d: (d.stamp_ns, d.head)))
+
+    def n_axles_counted(self, head: str) -> int:
+        """How many distinct axles ``head`` counted."""
+        return len({d.axle_index for d in self.detections.get(head, ())})
+
+    def layout(self) -> TrainLayout | None:
+        """The train's layout from its RFID reads, or None if they are missing or inconsistent."""
+        if not self.vehicle_reads:
+            return None
+        try:
+            return train_layout(self.vehicle_reads)
+        except RecordError:
+            return None
+
+
+@dataclass(frozen=True)
+class BufferStats:
+    """Counters of what the buffer accepted, rejected and repaired (for /diagnostics)."""
+
+    blocks_accepted: int = 0
+    blocks_rejected: int = 0
+    blocks_out_of_order: int = 0
+    blocks_dropped_late: int = 0
+    gaps: int = 0
+    gap_samples: int = 0
+    detections_accepted: int = 0
+    detections_rejected: int = 0
+    detections_duplicate: int = 0
+    detections_stray: int = 0
+    reads_dropped: int = 0
+    passages_emitted: int = 0
+    last_rejection: str = ""
+
+
+def passage_kinematics(passage: Passage, site: SiteInfo, *, accel: bool | None = None
+                       ) -> AxleKinematics:
+    """Fit the axle motion of a passage (`fit_kinematics`), RFID offsets when they fit.
+
+    The RFID layout is used when it lists as many axles as the entry head
+    counted; otherwise the spacings are inferred from the counter. The time
+    origin is ``passage.t0_ns``, the speed is evaluated at the section's middle,
+    and the RFID speed is the hint for a single-head passage.
+
+    Raises
+    ------
+    KinematicsError
+        when the detections do not determine the motion.
+    """
+    layout = passage.layout()
+    dets = passage.all_detections()
+    n_counted = max((d.axle_index for d in dets), default=-1) + 1
+    offsets = layout.offsets_m if layout is not None and layout.n_axles == n_counted else None
+    hint = (float(np.median([r.speed_mps for r in passage.vehicle_reads]))
+            if passage.vehicle_reads else None)
+    xs = [c.x_m for c in site.channels]
+    return fit_kinematics(
+        dets, site.counter_heads_x_m, axle_offsets_m=offsets, t0_ns=passage.t0_ns,
+        section_x_m=0.5 * (min(xs) + max(xs)), accel=accel, speed_hint_mps=hint,
+    )
+
+
+@dataclass
+class _Open:
+    """A passage being collected (mutable, internal)."""
+
+    first_entry_ns: int
+    start_ns: int
+    dets: dict[str, dict[int, AxleDetection]]
+    reads: list[VehicleRead] = field(default_factory=list)
+    flags: set[str] = field(default_factory=set)
+    last_det_ns: int = 0
+    end_ns: int | None = None  # set once the end is decided
+    closed_by_rfid: bool = False
+
+    def count(self, head: str) -> int:
+        return len(self.dets.get(head, {}))
+
+
+class PassageBuffer:
+    """Cut a stream of sample blocks and axle detections into train passages.
+
+    Parameters
+    ----------
+    site : the site; its channel names and order, sample rate, channel
+        positions and counter heads (the head with the smallest x is the entry,
+        the largest the exit) define what is accepted.
+    influence_m : how far beyond the first/last sensor an axle still loads a
+        channel (m); 4 m is where the rail-seat influence line of the benchmark
+        track has decayed below 1% (beta ~ 1.36 1/m).
+    margin_s : extra time after the last axle leaves the zone (s), for the
+        sensor and filter tails.
+    pre_roll_s : samples kept before the first axle enters the zone (s), for
+        the solver's offset estimate.
+    timeout_s : an open passage without any new detection for this long is
+        closed with flag ``timeout`` (s).
+    max_passage_s : upper bound of a passage window (s), bounds memory.
+    min_speed_mps : slowest train considered when the entry head lies inside
+        the zone (how far back the history must reach).
+    data_wait_s : after the decided end, how long to wait for blocks still
+        missing before handing the passage over anyway (s); also how late a
+        detection may arrive after the samples of its time.
+    """
+
+    def __init__(
+        self,
+        site: SiteInfo,
+        *,
+        influence_m: float = 4.0,
+        margin_s: float = 0.25,
+        pre_roll_s: float = 0.5,
+        timeout_s: float = 10.0,
+        max_passage_s: float = 600.0,
+        min_speed_mps: float = 1.0,
+        data_wait_s: float = 2.0,
+    ) -> None:
+        for name, value in (("influence_m", influence_m), ("margin_s", margin_s),
+                            ("pre_roll_s", pre_roll_s)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"passage.{name}", f"must be finite and >= 0, got {value}")
+        for name, value in (("timeout_s", timeout_s), ("max_passage_s", max_passage_s),
+                            ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"passage.{name}", f"must be finite and > 0, got {value}")
+        if not site.counter_heads_x_m:
+            raise ConfigError("site.counter_heads_x_m", "needs at least one counter head")
+        if not site.channels:
+            raise ConfigError("site.channels", "needs at least one channel")
+        self.site = site
+        self.influence_m = float(influence_m)
+        self.margin_s = float(margin_s)
+        self.pre_roll_s = float(pre_roll_s)
+        self.timeout_s = float(timeout_s)
+        self.max_passage_s = float(max_passage_s)
+        self.data_wait_s = float(data_wait_s)
+        heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
+        self.entry_head, self.exit_head = heads[0][0], heads[-1][0]
+        xs = [c.x_m for c in site.channels]
+        self.zone_start_m = min(xs) - self.influence_m
+        self.zone_end_m = max(xs) + self.influence_m
+        entry_x = heads[0][1]
+        # How long before its entry detection an axle may already load a channel.
+        self._lookback_s = self.pre_roll_s + max(0.0, entry_x - self.zone_start_m) / min_speed_mps
+        self.rate_hz = float(site.sample_rate_hz)
+        self._names = site.channel_names
+        self._grid0_ns: int | None = None
+        self._blocks: list[tuple[int, np.ndarray]] = []  # (first grid index, data), by index
+        self._next_k: int | None = None
+        self._latest_ns: int | None = None
+        self._open: _Open | None = None
+        self._finishing: list[_Open] = []
+        self._held_reads: deque[VehicleRead] = deque(maxlen=1000)
+        self._stats: dict[str, int | str] = dict(BufferStats().__dict__)
+
+    # ----------------------------------------------------------------- inputs
+    @property
+    def stats(self) -> BufferStats:
+        """A snapshot of the counters."""
+        return BufferStats(**self._stats)
+
+    def add_block(self, block: SampleBlock) -> None:
+        """Store a block of samples.
+
+        Channels in another order than the site's are reordered.
+
+        Raises
+        ------
+        RecordError
+            (``block.channels`` or ``block.rate_hz``) when the block does not
+            fit the site; the block is counted as rejected and nothing changes.
+        """
+        try:
+            data = self._checked_data(block)
+        except RecordError as exc:
+            self._stats["blocks_rejected"] += 1
+            self._stats["last_rejection"] = str(exc)
+            raise
+        if self._grid0_ns is None:
+            self._grid0_ns = block.stamp_ns
+        k0 = self._index(block.stamp_ns)
+        n = data.shape[1]
+        if self._next_k is not None and k0 > self._next_k:
+            self._stats["gaps"] += 1
+            self._stats["gap_samples"] += k0 - self._next_k
+        elif self._next_k is not None and k0 < self._next_k:
+            self._stats["blocks_out_of_order"] += 1
+            if k0 + n <= self._horizon_k():
+                self._stats["blocks_dropped_late"] += 1
+                return
+        self._stats["blocks_accepted"] += 1
+        self._next_k = k0 + n if self._next_k is None else max(self._next_k, k0 + n)
+        self._blocks.append((k0, data))
+        if len(self._blocks) > 1 and self._blocks[-2][0] > k0:
+            self._blocks.sort(key=lambda b: b[0])
+        self._see(self._stamp(self._next_k))
+        self._trim()
+
+    def add_detection(self, det: AxleDetection) -> None:
+        """Attribute one axle detection to its passage (opening one on a train's first axle).
+
+        Raises
+        ------
+        RecordError
+            (``detection.head``) for a head the site does not have.
+        """
+        if det.head not in self.site.counter_heads_x_m:
+            self._stats["detections_rejected"] += 1
+            self._stats["last_rejection"] = f"detection.head: unknown head {det.head!r}"
+            raise RecordError("detection.head", f"unknown head {det.head!r}, site has "
+                              f"{sorted(self.site.counter_heads_x_m)}")
+        self._see(det.stamp_ns)
+        if det.head == self.entry_head:
+            target = self._entry_target(det)
+        else:
+            target = next((p for p in (*self._finishing, self._open)
+                           if p is not None and p.count(det.head) < p.count(self.entry_head)),
+                          None)
+        if target is None:
+            self._stats["detections_stray"] += 1
+            return
+        seen = target.dets.setdefault(det.head, {})
+        if det.axle_index in seen:
+            self._stats["detections_duplicate"] += 1
+            return
+        seen[det.axle_index] = det
+        target.last_det_ns = max(target.last_det_ns, det.stamp_ns)
+        self._stats["detections_accepted"] += 1
+
+    def add_vehicle_read(self, read: VehicleRead) -> None:
+        """Attribute an RFID read to the open passage, or hold it for the next one."""
+        self._see(read.stamp_ns)
+        if self._open is not None:
+            self._open.reads.append(read)
+            return
+        pending = [p for p in self._finishing if p.end_ns is not None and read.stamp_ns < p.end_ns]
+        if pending:
+            pending[-1].reads.append(read)
+            return
+        if len(self._held_reads) == self._held_reads.maxlen:
+            self._stats["reads_dropped"] += 1
+        self._held_reads.append(read)
+
+    # ---------------------------------------------------------------- outputs
+    def poll(self, now_ns: int | None = None) -> list[Passage]:
+        """Decide ends and hand over every passage that is complete, oldest first.
+
+        ``now_ns`` is the current time of the stream's clock; default the latest
+        stamp seen in any input (offline replay).
+        """
+        now = self._latest_ns if now_ns is None else int(now_ns)
+        if now is None:
+            return []
+        if self._open is not None:
+            self._decide_end(self._open, now)
+        out = []
+        data_end = self._stamp(self._next_k) if self._next_k is not None else None
+        while self._finishing:
+            p = self._finishing[0]
+            assert p.end_ns is not None
+            have_data = data_end is not None and data_end >= p.end_ns
+            if not (have_data or now >= p.end_ns + round(self.data_wait_s * 1e9)):
+                break
+            out.append(self._emit(self._finishing.pop(0)))
+        self._trim()
+        return out
+
+    def flush(self) -> list[Passage]:
+        """Close and hand over everything still open (end of the data)."""
+        if self._open is not None:
+            p, self._open = self._open, None
+            self._finish(p, None, {FLUSHED})
+        out = [self._emit(p) for p in self._finishing]
+        self._finishing.clear()
+        self._trim()
+        return out
+
+    # -------------------------------------------------------------- internals
+    def _checked_data(self, block: SampleBlock) -> np.ndarray:
+        if not math.isclose(block.rate_hz, self.rate_hz, rel_tol=1e-9):
+            raise RecordError(
+                "block.rate_hz", f"is {block.rate_hz} Hz, site rate {self.rate_hz} Hz"
+            )
+        if block.channels == self._names:
+            return block.data
+        if sorted(block.channels) != sorted(self._names):
+            raise RecordError("block.channels", f"{list(block.channels)} do not match the "
+                              f"site's {list(self._names)}")
+        order = [block.channels.index(n) for n in self._names]
+        return block.data[order]
+
+    def _index(self, stamp_ns: int) -> int:
+        assert self._grid0_ns is not None
+        return round((stamp_ns - self._grid0_ns) * self.rate_hz * 1e-9)
+
+    def _stamp(self, k: int) -> int:
+        assert self._grid0_ns is not None
+        return self._grid0_ns + round(k * 1e9 / self.rate_hz)
+
+    def _see(self, stamp_ns: int) -> None:
+        self._latest_ns = stamp_ns if self._latest_ns is None else max(self._latest_ns, stamp_ns)
+
+    def _horizon_k(self) -> int:
+        """Grid index before which no sample is needed any more."""
+        if self._grid0_ns is None or self._latest_ns is None:
+            return 0
+        # A detection may arrive up to data_wait_s after the samples of its time.
+        keep_ns = self._latest_ns - round((self._lookback_s + self.data_wait_s) * 1e9)
+        for p in (*self._finishing, self._open):
+            if p is not None:
+                keep_ns = min(keep_ns, p.start_ns)
+        return math.floor((keep_ns - self._grid0_ns) * self.rate_hz * 1e-9)
+
+    def _trim(self) -> None:
+        horizon = self._horizon_k()
+        self._blocks = [b for b in self._blocks if b[0] + b[1].shape[1] > horizon]
+
+    def _entry_target(self, det: AxleDetection) -> _Open | None:
+        p = self._open
+        if p is not None and det.axle_index == 0 and p.count(self.entry_head) > 0:
+            # The counter restarted its count: it saw the section clear.
+            self._open = None
+            self._finish(p, det.stamp_ns, set())
+            p = None
+        if p is None and det.axle_index > 0 and self._finishing:
+            last = self._finishing[-1]
+            entry = last.dets.get(self.entry_head, {})
+            if last.closed_by_rfid and entry and det.axle_index == max(entry) + 1:
+                # More axles than the RFID listed: the train was not complete.
+                self._finishing.pop()
+                last.end_ns, last.closed_by_rfid = None, False
+                self._open = p = last
+                return p
+        if p is None:
+            start = det.stamp_ns - round(self._lookback_s * 1e9)
+            p = _Open(first_entry_ns=det.stamp_ns, start_ns=start, dets={},
+                      last_det_ns=det.stamp_ns)
+            held = [r for r in self._held_reads
+                    if r.stamp_ns >= det.stamp_ns - round(self.timeout_s * 1e9)]
+            p.reads.extend(held)
+            self._held_reads.clear()
+            self._open = p
+        return p
+
+    def _decide_end(self, p: _Open, now: int) -> None:
+        n_in = p.count(self.entry_head)
+        layout = self._layout(p)
+        counter_done = self.exit_head != self.entry_head and n_in > 0 and (
+            p.count(self.exit_head) >= n_in)
+        rfid_done = layout is not None and n_in == layout.n_axles >= 2
+        if counter_done or rfid_done:
+            self._open = None
+            p.closed_by_rfid = not counter_done
+            self._finish(p, None, set())
+        elif now - p.last_det_ns >= round(self.timeout_s * 1e9):
+            self._open = None
+            self._finish(p, now, {TIMEOUT})
+        elif now - p.start_ns >= round(self.max_passage_s * 1e9):
+            self._open = None
+            self._finish(p, now, {MAX_DURATION})
+
+    def _finish(self, p: _Open, end_ns: int | None, flags: set[str]) -> None:
+        """Fix the end of ``p`` (predicted when ``end_ns`` is None) and queue it."""
+        p.flags |= flags
+        predicted = self._predicted_end_ns(p)
+        if end_ns is None:
+            end_ns = predicted
+        elif FLUSHED not in flags:
+            end_ns = min(end_ns, max(predicted, p.last_det_ns))
+        end_ns = min(end_ns, p.start_ns + round(self.max_passage_s * 1e9))
+        p.end_ns = max(end_ns, p.last_det_ns)
+        self._finishing.append(p)
+
+    def _layout(self, p: _Open) -> TrainLayout | None:
+        if not p.reads:
+            return None
+        try:
+            return train_layout(p.reads)
+        except RecordError:
+            return None
+
+    def _predicted_end_ns(self, p: _Open) -> int:
+        """When the last axle leaves the zone plus the margin; last detection plus
+        the margin when the motion cannot be fitted."""
+        layout = self._layout(p)
+        dets = [d for ds in p.dets.values() for d in ds.values()]
+        n = max((d.axle_index for d in dets), default=-1) + 1
+        offsets = layout.offsets_m if layout is not None and layout.n_axles >= n else None
+        hint = float(np.median([r.speed_mps for r in p.reads])) if p.reads else None
+        margin = round(self.margin_s * 1e9)
+        try:
+            kin = fit_kinematics(dets, self.site.counter_heads_x_m, axle_offsets_m=offsets,
+                                 t0_ns=p.first_entry_ns, speed_hint_mps=hint)
+        except KinematicsError:
+            return p.last_det_ns + margin
+        t_out = float(np.max(kin.time_at_s(self.zone_end_m)))
+        if not math.isfinite(t_out):  # a train stopping before it leaves: timeout decides
+            return p.last_det_ns + margin
+        return p.first_entry_ns + round(t_out * 1e9) + margin
+
+    def _emit(self, p: _Open) -> Passage:
+        assert p.end_ns is not None
+        flags = set(p.flags)
+        n_in = p.count(self.entry_head)
+        if 0 not in p.dets.get(self.entry_head, {}):
+            flags.add(PARTIAL_TRAIN)
+        if self.exit_head == self.entry_head:
+            flags.add(NO_EXIT_HEAD)
+        elif p.count(self.exit_head) != n_in:
+            flags.add(AXLE_COUNT_MISMATCH)
+        if p.reads:
+            layout = self._layout(p)
+            if layout is None:
+                flags.add(RFID_INCOMPLETE)
+            elif layout.n_axles != n_in:
+                flags.add(RFID_AXLE_COUNT_MISMATCH)
+        t0_ns, data, covered = self._window(p.start_ns, p.end_ns)
+        if not covered.all():
+            flags.add(SAMPLES_MISSING)
+        self._stats["passages_emitted"] += 1
+        return Passage(
+            passage_id=f"{self.site.site_id}-{p.first_entry_ns}",
+            start_ns=p.start_ns,
+            end_ns=p.end_ns,
+            t0_ns=t0_ns,
+            rate_hz=self.rate_hz,
+            channels=self._names,
+            data=data,
+            covered=covered,
+            detections={h: tuple(sorted(ds.values(), key=lambda d: d.stamp_ns))
+                        for h, ds in p.dets.items()},
+            vehicle_reads=tuple(sorted(p.reads, key=lambda r: (r.position, r.stamp_ns))),
+            flags=tuple(sorted(flags)),
+        )
+
+    def _window(self, start_ns: int, end_ns: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """Samples of [start_ns, end_ns) on the grid: (t0_ns, data, covered)."""
+        n_ch = len(self._names)
+        if self._grid0_ns is None:
+            return start_ns, np.full((n_ch, 0), np.nan), np.zeros(0, dtype=bool)
+        k_a = math.ceil((start_ns - self._grid0_ns) * self.rate_hz * 1e-9)
+        k_b = max(k_a, math.ceil((end_ns - self._grid0_ns) * self.rate_hz * 1e-9))
+        data = np.full((n_ch, k_b - k_a), np.nan)
+        covered = np.zeros(k_b - k_a, dtype=bool)
+        for k0, block in self._blocks:
+            lo, hi = max(k0, k_a), min(k0 + block.shape[1], k_b)
+            if lo < hi:
+                data[:, lo - k_a:hi - k_a] = block[:, lo - k0:hi - k0]
+                covered[lo - k_a:hi - k_a] = True
+        return self._stamp(k_a), data, covered
+
