@@ -131,3 +131,18 @@ def test_rejects_bad_shapes(basis):
         solve(y, ax, np.full(8, 20.0), basis, mode="magic")
     with pytest.raises(RecordError, match=r"solver\.axle_speed_mps"):
         solve(y, ax, np.full(7, 20.0), basis)
+
+
+def test_group_std_matches_dense_covariance(basis):
+    """Band-derived group errors equal those of the dense (F^T F)^-1 of the paper solve."""
+    from wim_estimator.solver import group_std
+
+    y, ax = passage(LOADS, OFFS, 20.0, noise=3e3, seed=4)
+    sol = solve(y, ax, np.full(8, 20.0), basis, mode="paper")
+    F = basis.design(ax, np.full(8, 20.0)).toarray()
+    r = y.reshape(-1) - F @ sol.loads_n
+    C = np.linalg.inv(F.T @ F) * (r @ r) / (r.size - 8)
+    for grp in ([0, 1], [0, 1, 2, 3], [4, 5, 6, 7]):
+        assert group_std(sol.cov_band, np.array(grp)) == pytest.approx(
+            np.sqrt(C[np.ix_(grp, grp)].sum()), rel=1e-6)
+    assert sol.train_std_n == pytest.approx(np.sqrt(C.sum()), rel=1e-6)

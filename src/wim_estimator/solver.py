@@ -33,9 +33,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from wim_estimator.basis import Basis
+from wim_estimator.errors import SolverError
 from wim_msgs_py.errors import RecordError
 
 MODES = ("paper", "best")
+COV_BAND = 8  # covariance kept within +-8 axles: any bogie or vehicle
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,9 @@ class Solution:
     loads_n : (n_axles,) load per axle on the instrumented rail (N per unit of
         the basis).
     std_n : (n_axles,) standard error of each load (N).
+    cov_band : (n_axles, 2 COV_BAND + 1) covariance band of the loads (N^2),
+        see `group_std`.
+    train_std_n : standard error of the sum of all loads (N).
     offsets : (n_ch,) fitted channel offsets (channel unit; zeros in ``paper``).
     noise : (n_ch,) noise sigma of each channel (channel unit).
     channel_used : (n_ch,) bool, False for a channel dropped as unhealthy.
@@ -81,6 +86,8 @@ class Solution:
 
     loads_n: np.ndarray
     std_n: np.ndarray
+    cov_band: np.ndarray
+    train_std_n: float
     offsets: np.ndarray
     noise: np.ndarray
     channel_used: np.ndarray
@@ -147,18 +154,42 @@ def _factor(normal: sp.spmatrix) -> spla.SuperLU:
             options={"SymmetricMode": True},
         )
     except RuntimeError as exc:
-        raise RecordError("solver.basis", f"normal matrix is singular ({exc})") from exc
+        msg = f"normal matrix singular ({exc}): does every axle pass the channels?"
+        raise SolverError(msg) from exc
 
 
-def _cov_diag(lu: spla.SuperLU, n: int, size: int) -> np.ndarray:
-    """Diagonal of the first ``n`` rows of the inverse of the factorised matrix."""
-    out = np.empty(n)
+def _cov_band(lu: spla.SuperLU, n: int, size: int) -> tuple[np.ndarray, float]:
+    """Band of the inverse's leading n x n block and the variance of the sum of those n.
+
+    Returns ``band`` (n, 2 COV_BAND + 1) with ``band[i, COV_BAND + d] = C[i, i + d]``
+    (0 outside), enough for the sum over any group of up to COV_BAND + 1
+    consecutive axles (a bogie, a vehicle), and ``1^T C 1`` for the train.
+    """
+    K = COV_BAND
+    band = np.zeros((n, 2 * K + 1))
     step = 256  # blocks of unit vectors keep the memory bounded for long trains
     for s in range(0, n, step):
-        e = np.zeros((size, min(step, n - s)))
-        e[np.arange(s, s + e.shape[1]), np.arange(e.shape[1])] = 1.0
-        out[s : s + e.shape[1]] = np.diag(lu.solve(e)[s : s + e.shape[1]])
-    return out
+        m = min(step, n - s)
+        e = np.zeros((size, m))
+        e[np.arange(s, s + m), np.arange(m)] = 1.0
+        cols = lu.solve(e)
+        for d in range(-K, K + 1):
+            i = np.arange(s, s + m)
+            ok = (i + d >= 0) & (i + d < n)
+            band[i[ok], K + d] = cols[i[ok] + d, np.nonzero(ok)[0]]
+    ones = np.zeros(size)
+    ones[:n] = 1.0
+    return band, float(ones @ lu.solve(ones))
+
+
+def group_std(cov_band: np.ndarray, axles: np.ndarray) -> float:
+    """Standard error of the sum of the loads of consecutive ``axles`` (from the band)."""
+    K = (cov_band.shape[1] - 1) // 2
+    idx = np.asarray(axles, dtype=np.int64)
+    if idx.size and idx.max() - idx.min() > K:
+        raise RecordError("solver.group", f"spans more than {K + 1} axles (covariance band)")
+    var = sum(float(cov_band[i, K + (k - i)]) for i in idx for k in idx)
+    return float(np.sqrt(max(var, 0.0)))
 
 
 def _solve_paper(y: np.ndarray, ax: np.ndarray, v: np.ndarray, basis: Basis) -> Solution:
@@ -169,12 +200,14 @@ def _solve_paper(y: np.ndarray, ax: np.ndarray, v: np.ndarray, basis: Basis) -> 
     r = y.reshape(-1) - F @ a
     dof = max(1, r.size - n)
     s2 = float(r @ r) / dof
-    std = np.sqrt(np.maximum(_cov_diag(lu, n, n) * s2, 0.0))
+    band, var_sum = _cov_band(lu, n, n)
     n_ch = y.shape[0]
     noise = r.reshape(n_ch, -1).std(axis=1)
     return Solution(
         loads_n=a,
-        std_n=std,
+        std_n=np.sqrt(np.maximum(band[:, COV_BAND] * s2, 0.0)),
+        cov_band=band * s2,
+        train_std_n=float(np.sqrt(max(var_sum * s2, 0.0))),
         offsets=np.zeros(n_ch),
         noise=noise,
         channel_used=np.ones(n_ch, dtype=bool),
@@ -251,12 +284,14 @@ def _solve_best(
     dof = max(1, n_eff - n_par)
     chi2 = float(np.sum(w * r**2))
     red = chi2 / dof
-    std = np.sqrt(np.maximum(_cov_diag(lu, n_ax, A.shape[1]) * red, 0.0))
+    band, var_sum = _cov_band(lu, n_ax, A.shape[1])
     fit_rms = float(np.sqrt(np.mean(r.reshape(n_ch, n_s)[used] ** 2)))
     quality = _quality(r.reshape(n_ch, n_s), F, used, n_s)
     return Solution(
         loads_n=a,
-        std_n=std,
+        std_n=np.sqrt(np.maximum(band[:, COV_BAND] * red, 0.0)),
+        cov_band=band * red,
+        train_std_n=float(np.sqrt(max(var_sum * red, 0.0))),
         offsets=b,
         noise=sigma,
         channel_used=used,
