@@ -23,8 +23,8 @@ HISTORIES = ("keep_last", "keep_all")
 class QosSpec:
     """Reliability, durability, history and depth of one endpoint.
 
-    Deadline, lifespan and liveliness are always the rmw defaults (infinite,
-    automatic).
+    Deadline and lifespan are infinite, liveliness automatic (the rmw
+    defaults, spelled out so that compatibility checks are definite).
     """
 
     reliability: str
@@ -58,6 +58,7 @@ class QosSpec:
         from rclpy.qos import (
             DurabilityPolicy,
             HistoryPolicy,
+            LivelinessPolicy,
             QoSProfile,
             ReliabilityPolicy,
         )
@@ -67,6 +68,7 @@ class QosSpec:
             durability=DurabilityPolicy[self.durability.upper()],
             history=HistoryPolicy[self.history.upper()],
             depth=self.depth,
+            liveliness=LivelinessPolicy.AUTOMATIC,
         )
 
 
