@@ -121,8 +121,9 @@ def test_static_mesh_convergence(preset):
 
 
 # -- strains ---------------------------------------------------------------------------
-def test_foot_bending_strain_and_shear_jump_under_a_load():
-    track = build_track(track_preset("paper"))
+@pytest.mark.parametrize("preset", ["paper", "paper-timoshenko"])
+def test_foot_bending_strain_and_shear_jump_under_a_load(preset):
+    track = build_track(track_preset(preset))
     rail = track.params.rail
     a = track.params.sleeper_spacing_m
     x_load = 2 * a + track.element_length_m  # a node between two sleepers

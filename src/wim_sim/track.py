@@ -40,6 +40,12 @@ Geometry (site frame)
     damped within a few sleeper bays, well inside this margin; the tests check that
     doubling L_m changes the moving-load response of the load cells by < 0.1 %.
 
+Accuracy
+    Euler-Bernoulli: nodal values are exact for point loads and the Hermite interpolation
+    is exact between nodes too (cubic between loads). Timoshenko: nodal values and support
+    forces are exact; the deflection interpolated under a point load INSIDE an element
+    misses the local shear kink F / (kappa G A) (up to about 1 % at 0.15 m elements).
+
 Element by element
     Every beam element (EI, mass per length, kappa G A, alpha, beta) and every support
     (Mi, Kt, Ct, and kp, cp for two layers) can be scaled one by one (`TrackScales`), and
