@@ -25,10 +25,11 @@ from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import RAILS, SensorDynamics
 from wim_sim.errors import ScenarioError
 from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
+from wim_sim.irregularity import PSDS
+from wim_sim.track import BEAM_TYPES
 
 MODELS = ("a", "b", "c", "d", "e")
 LAYOUTS = ("one-rail", "two-rail")
-BEAMS = ("euler-bernoulli", "timoshenko")
 VEHICLE_TYPES = ("shimmns", "passenger_coach")
 SHIMMNS_LOADS = ("empty", "loaded")
 TRAIN_PRESETS = ("paper-8",)
@@ -308,7 +309,7 @@ def _track(f: _Fields) -> TrackSpec:
         preset=f.text("preset", "paper"),
         perturb=perturb,
         elements_per_bay=f.number("elements_per_bay", None, ge=1, nullable=True, integer=True),
-        beam=f.choice("beam", None, BEAMS, nullable=True),
+        beam=f.choice("beam", None, BEAM_TYPES, nullable=True),
     )
     f.close()
     return spec
@@ -359,6 +360,20 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
         left_share=_shares(f.raw("left_share"), f.at("left_share")),
         flats=tuple(_flat(_Fields(item, path)) for path, item in f.items("flats")),
     )
+    axles = [fl.axle for fl in spec.flats]
+    for i, fl in enumerate(spec.flats):
+        if fl.axle > 3:
+            _fail(f"{f.at('flats')}.{i}.axle", f"must be 0..3 (4 axles), got {fl.axle}")
+        if axles.count(fl.axle) > 1:
+            _fail(f"{f.at('flats')}.{i}.axle", f"axle {fl.axle} has more than one flat "
+                                               "(the model takes one flat per axle)")
+    if loads is not None and len(loads) != 4:
+        _fail(f.at("axle_loads_t"), f"needs 4 axle loads (t), got {len(loads)}")
+    if kind != "shimmns" and loads is not None:
+        _fail(f.at("axle_loads_t"), f"applies to shimmns wagons only, not {kind}")
+    if spec.left_share is not None and len(spec.left_share) not in (1, 4):
+        _fail(f.at("left_share"), f"needs one value or 4 (one per axle), got "
+                                  f"{len(spec.left_share)}")
     f.close()
     return spec
 
