@@ -94,12 +94,19 @@ def close_in_place(path: str | Path) -> ScanResult:
     DataEnd(0).write(data_end)
     tail = data_end.end()
     tail += _summary_bytes(scan, scan.good_end + len(tail))
-    with path.open("r+b") as out:
-        out.truncate(scan.good_end)
-        out.seek(scan.good_end)
-        out.write(tail)
-        out.flush()
-        os.fsync(out.fileno())
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        os.ftruncate(fd, scan.good_end)
+        os.lseek(fd, scan.good_end, os.SEEK_SET)
+        view = memoryview(tail)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    except OSError:
+        os.ftruncate(fd, scan.good_end)  # no half summary: leave a clean cut for repair
+        raise
+    finally:
+        os.close(fd)
     return scan
 
 

@@ -28,7 +28,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from wim_msgs_py.bag import typesys
-from wim_msgs_py.bag.errors import BagFormatError, BagWriteError
+from wim_msgs_py.bag.errors import BagCorruptError, BagFormatError, BagWriteError
 from wim_msgs_py.bag.metadata import (
     BagInfo,
     FileInfo,
@@ -109,6 +109,8 @@ class BagWriter:
     split_duration_s : start a new file when a message's log time is this far
         (s) from the file's first one; None: never.
     fsync : fsync each chunk once written (power-loss safety).
+    reserve_b : disk space (bytes) held in ``<path>/.reserve`` while recording and
+        freed to close the files when the disk is full.
     custom_data : ``custom_data`` of ``metadata.yaml`` (str -> str).
 
     Use ``add_topic`` then ``write``; ``close`` (or the context manager) finalises
@@ -125,6 +127,7 @@ class BagWriter:
         split_duration_s: float | None = None,
         fsync: bool = True,
         custom_data: Mapping[str, str] | None = None,
+        reserve_b: int = 256 * 1024,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise BagFormatError("compression", f"must be one of {sorted(COMPRESSIONS)}")
@@ -152,6 +155,13 @@ class BagWriter:
         self._file: _OpenFile | None = None
         self._closed = False
         self._failed: BagWriteError | None = None
+        self._reserve = self.path / ".reserve"
+        try:
+            _hold_space(self._reserve, reserve_b)
+        except OSError as exc:
+            self._reserve.unlink(missing_ok=True)
+            raise BagWriteError(str(self._reserve), f"cannot reserve space: {exc}",
+                                kept_messages=0, kept_bytes=0) from exc
 
     # ------------------------------------------------------------ public
     @property
@@ -250,6 +260,7 @@ class BagWriter:
         if self._closed:
             return self.info()
         self._closed = True
+        self._reserve.unlink(missing_ok=True)
         if self._file is None and not self._done:
             self._open_next()  # an empty bag still gets one valid file
         if self._file is not None:
@@ -355,17 +366,27 @@ class BagWriter:
         f.sink.close()
         self._file = None
         self._closed = True
+        self._reserve.unlink(missing_ok=True)  # room for the summary and metadata.yaml
         try:
             scan = close_in_place(path)
             kept_messages = sum(d.message_count for d in self._done) + scan.message_count
             self._done.append(scan.file_info(f.rel_path))
             _write_atomic(self.path / "metadata.yaml", self.info().to_yaml())
-        except OSError:
+        except (OSError, BagCorruptError):
             pass  # no room even for a summary: `wim-record repair` recovers the chunks
         self._failed = BagWriteError(
             str(path), reason, kept_messages=kept_messages, kept_bytes=f.good_size
         )
         raise self._failed from exc
+
+
+def _hold_space(path: Path, size_b: int) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        if size_b > 0:
+            os.posix_fallocate(fd, 0, size_b)
+    finally:
+        os.close(fd)
 
 
 def _write_atomic(path: Path, text: str) -> None:
