@@ -329,15 +329,47 @@ def fine_step_s(config: BasisConfig, speed_mps: float) -> float:
     return dt / m
 
 
+def position_grid(config: BasisConfig) -> np.ndarray:
+    """(n_x,) relative positions of the table columns (m)."""
+    lo, hi = config.x_range_m
+    return np.arange(round((hi - lo) / config.dx_m) + 1) * config.dx_m + lo
+
+
+def through_chain(shapes: np.ndarray, config: BasisConfig) -> np.ndarray:
+    """What the sensor chain records of quasi-static shapes travelling at each grid speed.
+
+    Parameters
+    ----------
+    shapes : (n_m, n_x) functions of the relative position on `position_grid`
+        (channel unit per N), zero at both ends.
+
+    Returns
+    -------
+    (n_v, n_m, n_x): each shape passed through G(s) and the filter at every grid
+    speed, tabulated on the same grid (the form of ``Basis.values``).
+    """
+    grid = position_grid(config)
+    chain = sensor_chain(config)
+    out = np.empty((len(config.speeds_mps), shapes.shape[0], grid.size))
+    for iv, v in enumerate(config.speeds_mps):
+        dt = fine_step_s(config, v)
+        x_t = grid[0] + v * dt * np.arange(int((grid[-1] - grid[0]) / (v * dt)) + 1)
+        series = np.stack([np.interp(x_t, grid, f) for f in shapes])
+        rec = chain(series, dt)
+        out[iv] = np.stack([np.interp(grid, x_t, r, right=0.0) for r in rec])
+    return out
+
+
 def compute_basis(config: BasisConfig) -> Basis:
     """Simulate a unit load over the nominal track at every grid speed and tabulate."""
     from wim_sim.simulate import moving_unit_load_response
+
     from wim_sim.track import build_track, track_preset
 
     track = build_track(track_preset(config.track_preset))
     chx = np.asarray(config.channel_x_m, dtype=np.float64)
     lo, hi = config.x_range_m
-    grid = np.arange(round((hi - lo) / config.dx_m) + 1) * config.dx_m + lo
+    grid = position_grid(config)
     chain = sensor_chain(config)
     values = np.empty((len(config.speeds_mps), chx.size, grid.size))
     for iv, v in enumerate(config.speeds_mps):
