@@ -386,3 +386,46 @@ class TrainTruth:
                     f"truth.axles[{i}].vehicle_index",
                     f"must index vehicle_ids (0..{len(self.vehicle_ids) - 1})",
                 )
+
+
+@dataclass(frozen=True)
+class FilterSpec:
+    """The digital filter the conditioning applies to every channel, declared so
+    the estimator's basis applies the same one.
+
+    Causal IIR at the block's sample rate, as second-order sections, in this
+    order: every notch, then the low-pass; from rest for the basis, carried
+    across blocks in the conditioning (``wim_estimator.conditioning``).
+
+    Attributes
+    ----------
+    lowpass_hz : -3 dB cut-off of a Butterworth low-pass (Hz); None = no low-pass.
+    lowpass_order : order of that Butterworth (1..12).
+    notch_hz : centre frequencies of second-order notches (Hz), e.g. ``(50.0,)``.
+    notch_q : quality factor of every notch (centre frequency / -3 dB width).
+    """
+
+    lowpass_hz: float | None = None
+    lowpass_order: int = 4
+    notch_hz: tuple[float, ...] = ()
+    notch_q: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.lowpass_hz is not None and not (
+            math.isfinite(self.lowpass_hz) and self.lowpass_hz > 0
+        ):
+            raise RecordError("filter.lowpass_hz", f"must be > 0 or None, got {self.lowpass_hz}")
+        if int(self.lowpass_order) != self.lowpass_order or not 1 <= self.lowpass_order <= 12:
+            raise RecordError("filter.lowpass_order", f"must be 1..12, got {self.lowpass_order}")
+        notches = tuple(float(f) for f in self.notch_hz)
+        if any(not (math.isfinite(f) and f > 0) for f in notches):
+            raise RecordError("filter.notch_hz", f"must be frequencies > 0, got {notches}")
+        if not (math.isfinite(self.notch_q) and self.notch_q > 0):
+            raise RecordError("filter.notch_q", f"must be > 0, got {self.notch_q}")
+        object.__setattr__(self, "notch_hz", notches)
+        object.__setattr__(self, "lowpass_order", int(self.lowpass_order))
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the spec filters nothing."""
+        return self.lowpass_hz is None and not self.notch_hz
