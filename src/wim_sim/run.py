@@ -1,0 +1,462 @@
+"""A whole simulated passage: scenario -> track, train, physics, sensors, detectors, truth.
+
+``run_scenario(scenario)`` is the one chain every user of the simulator calls (the
+``wim-sim`` tool, the sim node, the benchmarks); ``iter_blocks(run)`` streams its
+samples as ``SampleBlock`` records.
+
+Seeds: the scenario seed feeds a ``numpy.random.SeedSequence`` whose children seed,
+in this order, the track perturbation, the irregularity (unless it has its own seed),
+the load cells, the strain gauges, the axle counter and the RFID reader, so changing
+one disturbance does not reshuffle the others.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from wim_msgs_py.records import (
+    AxleDetection,
+    AxleTruth,
+    ChannelInfo,
+    SampleBlock,
+    SiteInfo,
+    TrainTruth,
+    VehicleRead,
+)
+from wim_sim import detectors, sensors
+from wim_sim.scenario import Scenario, TrainSpec, VehicleSpec
+from wim_sim.vehicles import G_MPS2, Train, Vehicle, WheelFlat, paper8_train
+
+Progress = Callable[[float], None]  # fraction done, 0..1
+
+_GAUGE_PREFIX = {"bending_strain": "bend", "shear_strain": "shear"}
+
+
+@dataclass(frozen=True, eq=False)
+class SimRun:
+    """Everything one simulated passage produced.
+
+    Attributes
+    ----------
+    scenario_yaml : the scenario as run (overrides applied), YAML text.
+    site : channels (name, x, rail, kind, range), sample rate, nominal sensor G(s),
+        counter heads, RFID position, track preset.
+    start_ns : epoch of t = 0 (ns); sample k is at start_ns + round(sample_t_s[k] 1e9).
+    sample_t_s : (n_s,) sample times (s), 0 first.
+    samples : (n_ch, n_s) recorded values in the channel units (N, strain).
+    detections, vehicle_reads : axle-counter and RFID records, by time.
+    truth : the train's ground truth (static axle and wheel loads, vehicles, flats).
+    true_channels : (n_ch, n_s) the true (pre-sensor) channel values at the sample times.
+    axle_x_m : (n_axles, n_s) axle positions, site frame (m).
+    contact_rails : rails simulated, one per row of ``contact_force_n``.
+    contact_force_n : (n_rails, n_axles, n_s) wheel-rail contact force of each wheel (N).
+    track_x_m : (start, end) of the modelled rail (m).
+    """
+
+    scenario_yaml: str
+    site: SiteInfo
+    start_ns: int
+    sample_t_s: np.ndarray
+    samples: np.ndarray
+    detections: tuple[AxleDetection, ...]
+    vehicle_reads: tuple[VehicleRead, ...]
+    truth: TrainTruth
+    true_channels: np.ndarray
+    axle_x_m: np.ndarray
+    contact_rails: tuple[str, ...]
+    contact_force_n: np.ndarray
+    track_x_m: tuple[float, float]
+
+    @property
+    def duration_s(self) -> float:
+        """Time covered by the samples (s): n_s / rate."""
+        return self.sample_t_s.size / self.site.sample_rate_hz
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SimRun):
+            return NotImplemented
+        arrays = ("sample_t_s", "samples", "true_channels", "axle_x_m", "contact_force_n")
+        plain = (
+            "scenario_yaml",
+            "site",
+            "start_ns",
+            "detections",
+            "vehicle_reads",
+            "truth",
+            "contact_rails",
+            "track_x_m",
+        )
+        return all(getattr(self, k) == getattr(other, k) for k in plain) and all(
+            np.array_equal(getattr(self, k), getattr(other, k)) for k in arrays
+        )
+
+
+def iter_blocks(run: SimRun, block_samples: int = 100) -> Iterator[SampleBlock]:
+    """The recorded samples as consecutive blocks of ``block_samples`` (the last may be short).
+
+    Each block's ``stamp_ns`` is the time of its first sample.
+    """
+    if block_samples < 1:
+        raise ValueError(f"block_samples must be >= 1, got {block_samples}")
+    names = run.site.channel_names
+    for k in range(0, run.sample_t_s.size, block_samples):
+        yield SampleBlock(
+            stamp_ns=run.start_ns + round(float(run.sample_t_s[k]) * 1e9),
+            rate_hz=run.site.sample_rate_hz,
+            channels=names,
+            data=run.samples[:, k : k + block_samples],
+        )
+
+
+# --- the train ---------------------------------------------------------------------------
+
+
+def build_vehicle(spec: VehicleSpec) -> Vehicle:
+    """The catalogue vehicle of one scenario entry (loads t -> N, flats deg -> rad)."""
+    from wim_sim.vehicles import passenger_coach, shimmns
+
+    flats: list[WheelFlat | None] = [None] * 4
+    for f in spec.flats:
+        flats[f.axle] = WheelFlat(
+            length_m=f.length_m, angle_rad=math.radians(f.angle_deg), side=f.side
+        )
+    share = (
+        spec.left_share
+        if spec.left_share is None or len(spec.left_share) > 1
+        else (spec.left_share[0])
+    )
+    kw = {
+        "vehicle_id": spec.vehicle_id,
+        "left_share": 0.5 if share is None else share,
+        "flats": tuple(flats) if spec.flats else (),
+    }
+    if spec.type == "passenger_coach":
+        return passenger_coach(**kw)
+    load = spec.load or tuple(t * 1000.0 * G_MPS2 for t in spec.axle_loads_t)
+    return shimmns(load, **kw)
+
+
+def build_train(spec: TrainSpec) -> Train:
+    """The scenario's train: the ``paper-8`` preset or its list of vehicles."""
+    if spec.preset == "paper-8":
+        return paper8_train()
+    return Train(tuple(build_vehicle(v) for v in spec.vehicles))
+
+
+@dataclass(frozen=True)
+class TrainLayout:
+    """What the detectors and the ground truth read of a train (arrays per axle)."""
+
+    axle_offsets_m: np.ndarray
+    axle_loads_n: np.ndarray
+    left_share: np.ndarray
+    vehicle_index: np.ndarray
+    flat_m: np.ndarray  # (n_axles, 2) flat length on the left, right wheel (m)
+    tags: tuple[detectors.VehicleTag, ...]
+
+    @property
+    def has_flats(self) -> bool:
+        return bool(np.any(self.flat_m > 0))
+
+
+def train_layout(train: Train) -> TrainLayout:
+    """Per-axle arrays and RFID tags of ``train``."""
+    flat = np.zeros((train.n_axles, 2))
+    k = 0
+    for v in train.vehicles:
+        for a in range(v.n_axles):
+            f = v.flats[a] if v.flats else None
+            if f is not None:
+                flat[k, 0 if f.side == "left" else 1] = f.length_m
+            k += 1
+    loads = train.static_axle_loads_n
+    tags = tuple(
+        detectors.VehicleTag(
+            vehicle_id=v.vehicle_id,
+            vehicle_type=v.vehicle_type,
+            length_m=v.length_m,
+            axle_offsets_m=tuple(v.axle_offsets_m),
+            front_offset_m=float(front),
+        )
+        for v, front in zip(train.vehicles, train.vehicle_front_offsets_m, strict=True)
+    )
+    return TrainLayout(
+        axle_offsets_m=train.axle_offsets_m,
+        axle_loads_n=loads,
+        left_share=train.static_wheel_loads_n("left") / loads,
+        vehicle_index=train.vehicle_index,
+        flat_m=flat,
+        tags=tags,
+    )
+
+
+# --- the chain ---------------------------------------------------------------------------
+
+
+def _seeds(scenario: Scenario) -> list[np.random.SeedSequence]:
+    return np.random.SeedSequence(scenario.seed).spawn(6)
+
+
+def _int_seed(seq: np.random.SeedSequence) -> int:
+    return int(seq.generate_state(1)[0])
+
+
+def _track(scenario: Scenario, seed: np.random.SeedSequence) -> object:
+    from wim_sim.track import build_track, track_preset
+
+    spec = scenario.track
+    params = replace(track_preset(spec.preset), n_instrumented=scenario.sensors.n_sleepers)
+    if spec.elements_per_bay is not None:
+        params = replace(params, elements_per_bay=spec.elements_per_bay)
+    if spec.beam is not None:
+        params = replace(params, rail=replace(params.rail, beam=spec.beam))
+    return build_track(params, perturb=spec.perturb, seed=_int_seed(seed))
+
+
+def channels(scenario: Scenario, sleeper_x_m: np.ndarray) -> tuple[ChannelInfo, ...]:
+    """The site's channels: load cells rail by rail (``lc_l_00``...), then strain gauges.
+
+    ``sleeper_x_m`` are the instrumented sleeper positions (m).
+    """
+    s = scenario.sensors
+    out = [
+        ChannelInfo(
+            name=f"lc_{rail[0]}_{i:02d}",
+            x_m=float(x),
+            rail=rail,
+            kind="load_cell",
+            unit="N",
+            range=s.load_cell.range_n,
+        )
+        for rail in s.rails
+        for i, x in enumerate(sleeper_x_m)
+    ]
+    count: dict[tuple[str, str], int] = {}
+    for g in s.strain_gauges:
+        i = count[(g.kind, g.rail)] = count.get((g.kind, g.rail), -1) + 1
+        out.append(
+            ChannelInfo(
+                name=f"{_GAUGE_PREFIX[g.kind]}_{g.rail[0]}_{i:02d}",
+                x_m=g.x_m,
+                rail=g.rail,
+                kind=g.kind,
+                unit="1",
+                range=s.strain_gauge.range_strain,
+            )
+        )
+    return tuple(out)
+
+
+def motion_of(scenario: Scenario) -> object:
+    """The ``Motion`` of the scenario (front buffer placed by ``lead_in_m`` if not given)."""
+    from wim_sim.simulate import Motion
+
+    m = scenario.motion
+    x0 = m.x_front0_m
+    if x0 is None:
+        x0 = min(scenario.rfid.x_m, *scenario.counter.heads_x_m.values()) - m.lead_in_m
+    return Motion(speed_mps=m.speed_mps, accel_mps2=m.accel_mps2, x_front0_m=x0)
+
+
+def end_time_s(
+    scenario: Scenario, motion: object, layout: TrainLayout, section_end_m: float
+) -> float:
+    """When the last axle is ``end_margin_m`` past the section and every detector (s).
+
+    A braking train that stops first ends 1 s after it stops.
+    """
+    x_end = max(section_end_m, scenario.rfid.x_m, *scenario.counter.heads_x_m.values())
+    x_end += scenario.sim.end_margin_m
+    d = x_end - motion.x_front0_m + layout.axle_offsets_m[-1]
+    t = float(detectors.reach_time_s(motion, np.array([d]))[0])
+    if math.isnan(t):  # stops before: hold 1 s at rest
+        t = motion.speed_mps / -motion.accel_mps2 + 1.0
+    return t
+
+
+def step_s(scenario: Scenario, has_flats: bool) -> float:
+    """The simulation step: given, or ``auto`` = a divisor of the sample period.
+
+    auto: the sample period for the models without wheel DOFs (a), a quarter of it
+    for (b)-(e) (wheel-rail contact resonance ~100-200 Hz), a tenth with wheel flats
+    (impacts last a few ms).
+    """
+    if scenario.sim.dt_s is not None:
+        return scenario.sim.dt_s
+    period = 1.0 / scenario.sensors.sample_rate_hz
+    if has_flats and scenario.model != "a":
+        return period / 10
+    return period if scenario.model == "a" else period / 4
+
+
+def _profile(
+    scenario: Scenario, seed: np.random.SeedSequence, track: object, rail_index: int
+) -> object:
+    if scenario.irregularity.psd is None:
+        return None
+    from wim_sim.irregularity import random_profile
+
+    irr = scenario.irregularity
+    base = irr.seed if irr.seed is not None else _int_seed(seed)
+    return random_profile(track.x_start_m, track.x_end_m, seed=base + rail_index, psd=irr.psd)
+
+
+def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun:
+    """Simulate the scenario's passage and record it as the site would.
+
+    Parameters
+    ----------
+    scenario : a validated scenario (``load_scenario``).
+    progress : called with the fraction done (0..1) as the run advances.
+    """
+    from wim_sim.simulate import Probes, simulate
+
+    report = progress or (lambda _f: None)
+    seeds = _seeds(scenario)
+    track = _track(scenario, seeds[0])
+    train = build_train(scenario.train)
+    layout = train_layout(train)
+    motion = motion_of(scenario)
+    s = scenario.sensors
+    cells_x = np.asarray(track.instrumented_x_m, dtype=np.float64)
+    chans = channels(scenario, cells_x)
+    t_end = end_time_s(scenario, motion, layout, float(cells_x[-1]))
+    dt = step_s(scenario, layout.has_flats)
+    report(0.02)
+
+    true_rows: dict[str, np.ndarray] = {}
+    contact, wheel_x, t_sim = [], None, None
+    for r, rail in enumerate(s.rails):
+        gauges = [
+            (c.name, c.kind, c.x_m) for c in chans if c.rail == rail and c.kind != "load_cell"
+        ]
+        probes = Probes(
+            sleeper_x_m=tuple(float(x) for x in cells_x),
+            bending_x_m=tuple(x for _, k, x in gauges if k == "bending_strain"),
+            shear_x_m=tuple(x for _, k, x in gauges if k == "shear_strain"),
+        )
+        resp = simulate(
+            track,
+            train,
+            motion,
+            model=scenario.model,
+            probes=probes,
+            dt_s=dt,
+            t_end_s=t_end,
+            profile=_profile(scenario, seeds[1], track, r),
+            side=rail,
+        )
+        t_sim = np.asarray(resp.t_s)
+        for i, x in enumerate(resp.sleeper_force_n):
+            true_rows[f"lc_{rail[0]}_{i:02d}"] = x
+        for kind, values in (
+            ("bending_strain", resp.bending_strain),
+            ("shear_strain", resp.shear_strain),
+        ):
+            names = [n for n, k, _ in gauges if k == kind]
+            for name, v in zip(names, np.asarray(values).reshape(len(names), -1), strict=True):
+                true_rows[name] = v
+        contact.append(np.asarray(resp.contact_force_n))
+        wheel_x = np.asarray(resp.wheel_x_m)
+        report(0.1 + 0.8 * (r + 1) / len(s.rails))
+
+    names = [c.name for c in chans]
+    true_sim = np.array([true_rows[n] for n in names])
+    kinds = np.array([c.kind == "load_cell" for c in chans])
+    rate = s.sample_rate_hz
+    rngs = [np.random.default_rng(q) for q in seeds[2:]]
+    sample_t, _ = sensors.resample(t_sim, true_sim[:1], rate)
+    samples = np.empty((len(chans), sample_t.size))
+    for mask, spec, rng in ((kinds, s.load_cell, rngs[0]), (~kinds, s.strain_gauge, rngs[1])):
+        if mask.any():
+            samples[mask] = sensors.measure(t_sim, true_sim[mask], spec, rng)[1]
+    _, true_out = sensors.resample(t_sim, true_sim, rate)
+    _, axle_x = sensors.resample(t_sim, wheel_x, rate)
+    contact_out = np.array([sensors.resample(t_sim, c, rate)[1] for c in contact])
+
+    dets = detectors.axle_counter(
+        layout.axle_offsets_m,
+        motion,
+        scenario.counter.heads_x_m,
+        jitter_s=scenario.counter.jitter_s,
+        rng=rngs[2],
+        start_ns=scenario.start_ns,
+        t_end_s=float(sample_t[-1]),
+    )
+    reads = detectors.rfid_reads(
+        layout.tags,
+        motion,
+        scenario.rfid.x_m,
+        speed_bias_pct=scenario.rfid.speed_bias_pct,
+        speed_sigma_pct=scenario.rfid.speed_sigma_pct,
+        rng=rngs[3],
+        start_ns=scenario.start_ns,
+        t_end_s=float(sample_t[-1]),
+    )
+    site = SiteInfo(
+        site_id=f"sim-{scenario.name}",
+        channels=chans,
+        sample_rate_hz=rate,
+        sensor=s.load_cell.dynamics,
+        counter_heads_x_m=dict(scenario.counter.heads_x_m),
+        rfid_x_m=scenario.rfid.x_m,
+        track_preset=scenario.track.preset,
+    )
+    run = SimRun(
+        scenario_yaml=scenario.to_yaml(),
+        site=site,
+        start_ns=scenario.start_ns,
+        sample_t_s=sample_t,
+        samples=samples,
+        detections=tuple(dets),
+        vehicle_reads=tuple(reads),
+        truth=_truth(scenario, motion, layout, site.site_id),
+        true_channels=true_out,
+        axle_x_m=axle_x,
+        contact_rails=s.rails,
+        contact_force_n=contact_out,
+        track_x_m=(float(track.x_start_m), float(track.x_end_m)),
+    )
+    report(1.0)
+    return run
+
+
+def _stamp(scenario: Scenario, t_s: float) -> int:
+    """ns stamp of a time, -1 when the event never happens (NaN)."""
+    return -1 if math.isnan(t_s) else scenario.start_ns + round(t_s * 1e9)
+
+
+def _truth(scenario: Scenario, motion: object, layout: TrainLayout, site_id: str) -> TrainTruth:
+    offs = np.asarray(layout.axle_offsets_m)
+    t_axle = detectors.reach_time_s(motion, -motion.x_front0_m + offs)
+    t_front = float(detectors.reach_time_s(motion, np.array([-motion.x_front0_m]))[0])
+    loads = np.asarray(layout.axle_loads_n)
+    left = loads * np.asarray(layout.left_share)
+    axles = tuple(
+        AxleTruth(
+            index=i,
+            vehicle_index=int(layout.vehicle_index[i]),
+            offset_m=float(offs[i]),
+            load_n=float(loads[i]),
+            left_n=float(left[i]),
+            right_n=float(loads[i] - left[i]),
+            stamp_ns=_stamp(scenario, float(t_axle[i])),
+            flat_left_m=float(layout.flat_m[i][0]),
+            flat_right_m=float(layout.flat_m[i][1]),
+        )
+        for i in range(offs.size)
+    )
+    speed = float(detectors.speed_at_mps(motion, t_front)) if not math.isnan(t_front) else 0.0
+    return TrainTruth(
+        train_id=f"{scenario.name}-{scenario.seed}",
+        site_id=site_id,
+        stamp_ns=_stamp(scenario, t_front),
+        speed_mps=speed,
+        accel_mps2=motion.accel_mps2,
+        vehicle_ids=tuple(t.vehicle_id for t in layout.tags),
+        axles=axles,
+    )
