@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import PointField
+from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import String
 
 from wim_msgs_py import convert as cv
@@ -275,6 +275,21 @@ def test_one_sample_block_takes_its_rate_from_the_reader():
         cv.block_from_msg(msg)
 
 
+def test_missing_blocks_show_as_a_time_gap_without_sequence_numbers():
+    # A 1024 Hz stream cut into 100-sample blocks: stamps rounded to the ns.
+    rate_hz, n, start_ns = 1024.0, 100, 7_000_000_000
+
+    def block(k):
+        stamp_ns = start_ns + round(k * n * 1e9 / rate_hz)
+        return cv.block_from_msg(cdr(cv.block_to_msg(
+            SampleBlock(stamp_ns=stamp_ns, rate_hz=rate_hz, channels=("a",), data=np.ones((1, n)))
+        )))
+
+    assert [block(k + 1).gap_samples(block(k)) for k in range(7)] == [0] * 7
+    assert block(5).gap_samples(block(2)) == 2 * n  # blocks 3 and 4 lost
+    assert block(2).gap_samples(block(2)) == -n  # a repeat overlaps
+
+
 def test_channels_in_another_order_are_put_in_the_expected_order():
     block = random_block(n_samples=20, nan_payloads=False)
     site_order = CHANNELS[::-1]
@@ -473,3 +488,52 @@ def test_alarm_of_another_site_and_bad_site_ids_are_rejected():
         cv.alarms_from_msg(_alarm_msg(), site_id="km_99")
     with pytest.raises(RecordError, match="site_id: must be non-empty without '/'"):
         cv.alarms_to_msg([alarm()], site_id="a/b", stamp_ns=0)
+
+
+# ---- another library, from docs/interfaces.md alone ----------------------------------------
+
+
+def test_block_written_by_rosbags_from_the_doc_reads_back():
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    n, rate_hz = 40, 2500.0
+    data = RNG.normal(size=(3, n))
+    rows = np.column_stack([np.arange(n) * (1.0 / rate_hz), data.T]).astype("<f8")
+    names = ["t", "lc_l_00", "lc_l_01", "lc_r_00"]
+    foreign = T["sensor_msgs/msg/PointCloud2"](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=1_765_000_000, nanosec=42),
+            frame_id="wim_site",
+        ),
+        height=1, width=n,
+        fields=[T["sensor_msgs/msg/PointField"](name=nm, offset=8 * i, datatype=8, count=1)
+                for i, nm in enumerate(names)],
+        is_bigendian=False, point_step=32, row_step=32 * n,
+        data=np.frombuffer(rows.tobytes(), dtype=np.uint8), is_dense=True,
+    )
+    raw = ts.serialize_cdr(foreign, "sensor_msgs/msg/PointCloud2")
+    msg = deserialize_message(bytes(raw), PointCloud2)
+    block = cv.block_from_msg(msg, channels=names[1:])
+    assert block.stamp_ns == 1_765_000_000_000_000_042 and block.rate_hz == rate_hz
+    np.testing.assert_array_equal(block.data, data)
+
+
+def test_our_messages_decode_with_rosbags_as_the_doc_says():
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    block = random_block(n_samples=30, nan_payloads=False)
+    raw = serialize_message(cv.block_to_msg(block))
+    pc = ts.deserialize_cdr(raw, "sensor_msgs/msg/PointCloud2")
+    rows = np.frombuffer(pc.data.tobytes(), dtype="<f8").reshape(pc.width, len(pc.fields))
+    np.testing.assert_array_equal(rows[:, 1:].T, block.data)
+    assert 1.0 / rows[1, 0] == block.rate_hz
+    st = ts.deserialize_cdr(serialize_message(cv.report_to_msg(report())), "std_msgs/msg/String")
+    assert json.loads(st.data)["schema"] == "wim/passage_report/1"
+    det = ts.deserialize_cdr(
+        serialize_message(cv.detection_to_msg(AxleDetection(STAMP_NS, "exit", 4))),
+        "sensor_msgs/msg/TimeReference",
+    )
+    assert (det.header.frame_id, det.source, det.time_ref.nanosec) == ("exit", "4", 123456789)
