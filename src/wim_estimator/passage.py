@@ -262,6 +262,11 @@ class PassageBuffer:
         """A snapshot of the counters."""
         return BufferStats(**self._stats)
 
+    @property
+    def n_buffered_samples(self) -> int:
+        """Samples per channel held in the history (memory use, for diagnostics)."""
+        return sum(b[1].shape[1] for b in self._blocks)
+
     def add_block(self, block: SampleBlock) -> None:
         """Store a block of samples.
 
