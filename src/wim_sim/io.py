@@ -134,7 +134,7 @@ def _fmt(value: object) -> str:
 
 
 def _time_s(stamp_ns: int, start_ns: int) -> str:
-    return _fmt((stamp_ns - start_ns) * 1e-9)
+    return _fmt((stamp_ns - start_ns) / 1e9)
 
 
 def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:

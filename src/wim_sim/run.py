@@ -278,21 +278,6 @@ def end_time_s(
     return t
 
 
-def step_s(scenario: Scenario, has_flats: bool) -> float:
-    """The simulation step: given, or ``auto`` = a divisor of the sample period.
-
-    auto: the sample period for the models without wheel DOFs (a), a quarter of it
-    for (b)-(e) (wheel-rail contact resonance ~100-200 Hz), a tenth with wheel flats
-    (impacts last a few ms).
-    """
-    if scenario.sim.dt_s is not None:
-        return scenario.sim.dt_s
-    period = 1.0 / scenario.sensors.sample_rate_hz
-    if has_flats and scenario.model != "a":
-        return period / 10
-    return period if scenario.model == "a" else period / 4
-
-
 def _profile(
     scenario: Scenario, seed: np.random.SeedSequence, track: object, rail_index: int
 ) -> object:
@@ -325,7 +310,6 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
     cells_x = np.asarray(track.instrumented_x_m, dtype=np.float64)
     chans = channels(scenario, cells_x)
     t_end = end_time_s(scenario, motion, layout, float(cells_x[-1]))
-    dt = step_s(scenario, layout.has_flats)
     report(0.02)
 
     true_rows: dict[str, np.ndarray] = {}
@@ -345,10 +329,11 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
             motion,
             model=scenario.model,
             probes=probes,
-            dt_s=dt,
+            dt_s=scenario.sim.dt_s,
             t_end_s=t_end,
             profile=_profile(scenario, seeds[1], track, r),
             side=rail,
+            progress=lambda f, r=r: report(0.02 + 0.9 * (r + f) / len(s.rails)),
         )
         t_sim = np.asarray(resp.t_s)
         for i, x in enumerate(resp.sleeper_force_n):
@@ -358,11 +343,9 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
             ("shear_strain", resp.shear_strain),
         ):
             names = [n for n, k, _ in gauges if k == kind]
-            for name, v in zip(names, np.asarray(values).reshape(len(names), -1), strict=True):
-                true_rows[name] = v
+            true_rows.update(zip(names, np.asarray(values)[: len(names)], strict=True))
         contact.append(np.asarray(resp.contact_force_n))
         wheel_x = np.asarray(resp.wheel_x_m)
-        report(0.1 + 0.8 * (r + 1) / len(s.rails))
 
     names = [c.name for c in chans]
     true_sim = np.array([true_rows[n] for n in names])

@@ -189,7 +189,7 @@ def resample(t_s: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray
     x = np.asarray(x, dtype=np.float64)
     period = 1.0 / rate_hz
     n_s = math.floor(float(t_s[-1] - t_s[0]) / period * (1 + 1e-12)) + 1
-    sample_t = t_s[0] + np.arange(n_s) * period
+    sample_t = t_s[0] + np.arange(n_s) / rate_hz
     if len(t_s) > 1:
         dt = (t_s[-1] - t_s[0]) / (len(t_s) - 1)
         ratio = period / dt

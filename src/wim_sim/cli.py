@@ -1,0 +1,137 @@
+"""`wim-sim`: run a scenario offline, plot a run, list the shipped scenarios.
+
+    wim-sim run SCENARIO --out DIR [--seed N] [--set path=value ...] [--quiet]
+    wim-sim plot DIR --out DIR_OR_PNG [--kind sleeper|share|all] [--channel NAME]
+    wim-sim scenarios
+
+SCENARIO is a YAML path or a shipped name (``wim-sim scenarios``). ``--set`` takes
+a dotted scenario path and a YAML value, e.g. ``--set motion.speed_mps=15``.
+Bad input exits with status 2 and a message naming the field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
+
+from wim_msgs_py.errors import WimError
+
+
+class ProgressBar:
+    """A plain-text progress bar on a stream, redrawn at most every 0.2 s."""
+
+    def __init__(self, label: str, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        self.label, self.stream, self.width = label, stream, width
+        self.t0 = time.perf_counter()
+        self.last = -1.0
+
+    def __call__(self, fraction: float) -> None:
+        now = time.perf_counter()
+        if fraction < 1.0 and now - self.last < 0.2:
+            return
+        self.last = now
+        n = round(max(0.0, min(1.0, fraction)) * self.width)
+        self.stream.write(
+            f"\r{self.label} [{'#' * n}{'.' * (self.width - n)}] "
+            f"{100 * fraction:5.1f}% {now - self.t0:6.1f} s"
+        )
+        if fraction >= 1.0:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _run(args: argparse.Namespace) -> int:
+    from wim_sim.io import write_run
+    from wim_sim.run import run_scenario
+    from wim_sim.scenario import load_scenario, parse_override
+
+    overrides = dict(parse_override(s) for s in args.set)
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    scenario = load_scenario(args.scenario, overrides)
+    bar = None if args.quiet else ProgressBar(f"wim-sim {scenario.name}")
+    t0 = time.perf_counter()
+    run = run_scenario(scenario, progress=bar)
+    wall = time.perf_counter() - t0
+    files = write_run(run, args.out)
+    truth = run.truth
+    print(
+        f"scenario {scenario.name} (seed {scenario.seed}, model {scenario.model}): "
+        f"{len(truth.vehicle_ids)} vehicles, {len(truth.axles)} axles, "
+        f"{run.duration_s:.2f} s simulated in {wall:.2f} s "
+        f"(real-time factor {run.duration_s / wall:.1f})"
+    )
+    print(
+        f"{len(run.site.channels)} channels x {run.sample_t_s.size} samples at "
+        f"{run.site.sample_rate_hz:g} Hz, {len(run.detections)} axle detections, "
+        f"{len(run.vehicle_reads)} RFID reads"
+    )
+    print(f"wrote {len(files)} files to {args.out}: {', '.join(f.name for f in files)}")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from wim_sim.io import read_run
+    from wim_sim.plot import plot_run
+
+    for path in plot_run(read_run(args.dir), Path(args.out), args.kind, args.channel):
+        print(f"wrote {path}")
+    return 0
+
+
+def _scenarios(_args: argparse.Namespace) -> int:
+    from wim_sim.scenario import load_scenario, shipped_scenarios
+
+    for name in shipped_scenarios():
+        print(f"{name:20s} {load_scenario(name).description}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="wim-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="simulate a scenario and write its files")
+    r.add_argument("scenario", help="YAML path or shipped scenario name")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--seed", type=int, help="override the scenario seed")
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a scenario field (repeatable)",
+    )
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_run)
+    q = sub.add_parser("plot", help="draw the seed's figures of a run as PNG")
+    q.add_argument("dir", help="a directory written by `wim-sim run`")
+    q.add_argument("--out", required=True, help="output directory, or a .png for one kind")
+    q.add_argument(
+        "--kind",
+        choices=("sleeper", "share", "all"),
+        help="default: all into a directory, sleeper into a .png",
+    )
+    q.add_argument("--channel", help="channel of the sleeper figure (default: middle cell)")
+    q.set_defaults(func=_plot)
+    s = sub.add_parser("scenarios", help="list the shipped scenarios")
+    s.set_defaults(func=_scenarios)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (WimError, OSError) as e:
+        print(f"wim-sim {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

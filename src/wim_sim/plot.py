@@ -1,0 +1,182 @@
+"""The seed's kinds of figures from a written run, as PNG (matplotlib, Agg backend).
+
+- ``sleeper`` (seed Figure 17): the force on one instrumented sleeper over time,
+  recorded samples and the true (pre-sensor) force, axle passages marked.
+- ``share`` (seed Figure 15): the cumulative share of an axle load carried by the
+  nearest 1..n sleepers, from a static solve of the nominal track (load over a
+  sleeper and at mid-bay) and from a unit load moving over the middle cell at
+  5, 10, 20 m/s and the run's speed (model (a), the simulator's superposition path).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from wim_msgs_py.errors import RecordError
+from wim_sim.run import SimRun
+
+KINDS = ("sleeper", "share", "all")
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def default_channel(run: SimRun) -> str:
+    """The middle load cell of the first rail (the seed plots one inner sleeper)."""
+    cells = [c.name for c in run.site.channels if c.kind == "load_cell"]
+    if not cells:
+        raise RecordError("channel", "the run has no load-cell channel")
+    return cells[(len(cells) - 1) // 2]
+
+
+def plot_sleeper(run: SimRun, path: Path, channel: str | None = None) -> Path:
+    """Figure 17: force on one instrumented sleeper over time (kN)."""
+    names = run.site.channel_names
+    channel = channel or default_channel(run)
+    if channel not in names:
+        raise RecordError("--channel", f"no channel {channel!r}; channels: {', '.join(names)}")
+    i = names.index(channel)
+    info = run.site.channels[i]
+    scale, unit = (1e-3, "kN") if info.kind == "load_cell" else (1e6, "µε")
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(run.sample_t_s, run.samples[i] * scale, lw=0.6, color="0.55", label="recorded")
+    ax.plot(
+        run.sample_t_s, run.true_channels[i] * scale, lw=1.2, color="C0", label="true (pre-sensor)"
+    )
+    passes = [
+        np.interp(info.x_m, x, run.sample_t_s) for x in run.axle_x_m if x[0] < info.x_m <= x[-1]
+    ]
+    for k, t in enumerate(passes):
+        ax.axvline(t, color="C3", lw=0.5, alpha=0.6)
+        ax.annotate(
+            str(k + 1),
+            (t, 1.0),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            ha="center",
+            va="bottom",
+            color="C3",
+        )
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{info.kind.replace('_', ' ')} {channel} ({unit})")
+    ax.set_title(
+        f"{run.site.site_id}: {channel} at x = {info.x_m:g} m (axle passages numbered)",
+        fontsize=9,
+        pad=14,
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def static_share(track: object, load_x_m: float, n: int) -> np.ndarray:
+    """Cumulative share (1) of a static point load carried by the nearest 1..n sleepers.
+
+    Parameters
+    ----------
+    track : a ``wim_sim.track.TrackModel``.
+    load_x_m : position of the load (m).
+    n : how many sleepers, nearest first.
+
+    Returns
+    -------
+    share : (n,) fraction of the load carried by the k nearest sleepers, k = 1..n.
+    """
+    res = track.static_solve([(load_x_m, 1.0)])
+    order = np.argsort(np.abs(np.asarray(track.sleeper_x_m) - load_x_m), kind="stable")
+    return np.cumsum(np.asarray(res.support_force_n)[order[:n]])
+
+
+def moving_share(track: object, speed_mps: float, x_m: float, n: int) -> np.ndarray:
+    """Cumulative share (1) carried by the nearest 1..n sleepers of a unit load moving at
+    ``speed_mps`` (model (a), the simulator's ``moving_unit_load_response``), at the
+    moment the load is over the sleeper at ``x_m``; shape (n,)."""
+    from wim_sim.simulate import Probes, moving_unit_load_response
+
+    sx = np.asarray(track.sleeper_x_m)
+    near = sx[np.argsort(np.abs(sx - x_m), kind="stable")[:n]]
+    resp = moving_unit_load_response(
+        track, speed_mps, Probes(sleeper_x_m=tuple(float(x) for x in near)), 0.01 / speed_mps
+    )
+    k = int(np.argmin(np.abs(np.asarray(resp.wheel_x_m)[0] - x_m)))
+    return np.cumsum(np.asarray(resp.sleeper_force_n)[:, k])
+
+
+def plot_share(run: SimRun, path: Path, n: int = 10) -> Path:
+    """Figure 15: cumulative load share of the nearest 1..n sleepers.
+
+    Static solve of the nominal track (load over a sleeper, at mid-bay) and a unit
+    load moving at 5, 10, 20 m/s and at the run's speed, over the middle cell.
+    """
+    from wim_sim.track import build_track, track_preset
+
+    track = build_track(track_preset(run.site.track_preset))
+    a = float(np.diff(track.sleeper_x_m[:2])[0])
+    cells = [c.x_m for c in run.site.channels if c.kind == "load_cell"]
+    x_mid = float(cells[(len(cells) - 1) // 2]) if cells else 0.0
+    speed = float(yaml.safe_load(run.scenario_yaml).get("motion", {}).get("speed_mps", 20.0))
+    k = np.arange(1, n + 1)
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(k, 100 * static_share(track, x_mid, n), "o-", label="static, load over a sleeper")
+    ax.plot(k, 100 * static_share(track, x_mid + a / 2, n), "s-", label="static, load at mid-bay")
+    for v in sorted({5.0, 10.0, 20.0, speed} - {0.0}):
+        ax.plot(
+            k,
+            100 * moving_share(track, v, x_mid, n),
+            lw=0.9,
+            ls="--",
+            label=f"moving unit load, {v:g} m/s",
+        )
+    ax.axhline(100, color="k", lw=0.5)
+    ax.set_xlabel("nearest sleepers n")
+    ax.set_ylabel("cumulative share of the wheel load (%)")
+    ax.set_xticks(k)
+    ax.set_title(f"load distribution on sleepers, track '{run.site.track_preset}'", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_run(
+    run: SimRun, out: Path, kind: str | None = None, channel: str | None = None
+) -> list[Path]:
+    """Draw ``kind`` figures of ``run``; ``out`` is a directory, or a ``.png`` for one kind.
+
+    ``kind`` None: ``all`` into a directory, ``sleeper`` into a ``.png``.
+    """
+    if kind is None:
+        kind = "sleeper" if out.suffix.lower() == ".png" else "all"
+    if kind not in KINDS:
+        raise RecordError("--kind", f"must be one of {', '.join(KINDS)}, got {kind!r}")
+    kinds = ("sleeper", "share") if kind == "all" else (kind,)
+    if out.suffix.lower() == ".png":
+        if len(kinds) > 1:
+            raise RecordError("--out", "a single .png takes one --kind (sleeper or share)")
+        targets = {kinds[0]: out}
+        out.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        targets = {k: out / f"{k}.png" for k in kinds}
+    written = []
+    if "sleeper" in targets:
+        written.append(plot_sleeper(run, targets["sleeper"], channel))
+    if "share" in targets:
+        written.append(plot_share(run, targets["share"]))
+    return written
