@@ -17,6 +17,7 @@ violation raises ``RecordError`` naming the field path, e.g.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -123,14 +124,19 @@ def _decode(tp: Any, value: Any, path: str) -> Any:
         return value
     if tp is str:
         return _expect(value, str, path)
-    if tp is bool:
-        return _expect(value, bool, path)
     raise RecordError(path, f"has a type the codec does not know: {tp!r}")
 
 
-def _decode_record(cls: type, obj: dict, path: str) -> Any:
+@functools.cache
+def _field_types(cls: type) -> dict[str, Any]:
+    """Field name -> resolved annotation, in field order (resolving is slow: once per class)."""
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _decode_record(cls: type, obj: dict, path: str) -> Any:
+    hints = _field_types(cls)
+    names = list(hints)
     missing = [n for n in names if n not in obj]
     extra = sorted(set(obj) - set(names))
     if missing:
@@ -156,6 +162,6 @@ def _decode_float(value: Any, path: str) -> float:
 
 def _expect(value: Any, tp: type, path: str) -> Any:
     if not isinstance(value, tp):
-        names = {list: "an array", dict: "an object", str: "a string", bool: "a boolean"}
+        names = {list: "an array", dict: "an object", str: "a string"}
         raise RecordError(path, f"must be {names[tp]}, got {value!r}")
     return value
