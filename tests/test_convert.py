@@ -18,6 +18,7 @@ from wim_msgs_py.records import (
     AxleResult,
     AxleTruth,
     ChannelInfo,
+    FilterSpec,
     GroupResult,
     HealthStatus,
     PassageReport,
@@ -115,6 +116,10 @@ def truth():
     )
 
 
+def filter_spec():
+    return FilterSpec(lowpass_hz=45.0, lowpass_order=4, notch_hz=(50.0, 16.7), notch_q=30.0)
+
+
 # ---- round trips: record -> msg -> CDR bytes -> msg -> record ----------------------------
 
 DOCUMENTS = [
@@ -122,6 +127,7 @@ DOCUMENTS = [
     (site, cv.site_to_msg, cv.site_from_msg),
     (report, cv.report_to_msg, cv.report_from_msg),
     (truth, cv.truth_to_msg, cv.truth_from_msg),
+    (filter_spec, cv.filter_to_msg, cv.filter_from_msg),
 ]
 
 
@@ -403,6 +409,8 @@ BAD_DOCS = [
      r"site_info.counter_heads_x_m.exit: must be a number"),
     ("record rule", vehicle, lambda d: d.update(axle_offsets_m=[3.0, 1.0]),
      r"vehicle_read: vehicle .*axle_offsets_m: must increase"),
+    ("filter rule", filter_spec, lambda d: d.update(lowpass_order=13),
+     r"filter_spec: filter.lowpass_order: must be 1..12"),
     ("tuple of str", report, lambda d: d.update(flags="x"),
      r"passage_report.flags: must be an array"),
 ]

@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import PassageReport, SiteInfo, TrainTruth, VehicleRead
+from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth, VehicleRead
 
 SCHEMAS: dict[type, str] = {
     VehicleRead: "wim/vehicle_read/1",
     SiteInfo: "wim/site_info/1",
     PassageReport: "wim/passage_report/1",
     TrainTruth: "wim/train_truth/1",
+    FilterSpec: "wim/filter_spec/1",
 }
 _NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 

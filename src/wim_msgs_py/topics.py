@@ -88,6 +88,10 @@ SITE = Topic(
     "wim/site", "std_msgs/msg/String", reliable(1, transient_local=True), "SiteInfo",
     "JSON wim/site_info/1: m, Hz, N",
 )
+CONDITIONING = Topic(
+    "wim/conditioning", "std_msgs/msg/String", reliable(1, transient_local=True), "FilterSpec",
+    "JSON wim/filter_spec/1: Hz",
+)
 PASSAGES = Topic(
     "wim/passages", "std_msgs/msg/String", reliable(100), "PassageReport",
     "JSON wim/passage_report/1: N, m/s, ns",
@@ -109,8 +113,8 @@ CLOCK_TOPIC = Topic(
 )
 
 TOPICS: tuple[Topic, ...] = (
-    RAW_BLOCKS, CONDITIONED_BLOCKS, AXLE_COUNTER, TRAIN_INFO, SITE, PASSAGES, ALARMS, TRUTH,
-    DIAGNOSTICS, CLOCK_TOPIC,
+    RAW_BLOCKS, CONDITIONED_BLOCKS, AXLE_COUNTER, TRAIN_INFO, SITE, CONDITIONING, PASSAGES,
+    ALARMS, TRUTH, DIAGNOSTICS, CLOCK_TOPIC,
 )
 
 

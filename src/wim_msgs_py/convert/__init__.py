@@ -20,6 +20,8 @@ from wim_msgs_py.convert.diagnostics import (
 from wim_msgs_py.convert.documents import (
     document_from_msg,
     document_to_msg,
+    filter_from_msg,
+    filter_to_msg,
     report_from_msg,
     report_to_msg,
     site_from_msg,
@@ -46,6 +48,8 @@ __all__ = [
     "detection_to_msg",
     "document_from_msg",
     "document_to_msg",
+    "filter_from_msg",
+    "filter_to_msg",
     "health_from_msg",
     "health_to_msg",
     "rate_from_period",

@@ -7,11 +7,11 @@ from typing import Any
 from std_msgs.msg import String
 
 from wim_msgs_py.jsoncodec import from_json, to_json
-from wim_msgs_py.records import PassageReport, SiteInfo, TrainTruth, VehicleRead
+from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth, VehicleRead
 
 
 def document_to_msg(record: Any) -> String:
-    """A ``VehicleRead``, ``SiteInfo``, ``PassageReport`` or ``TrainTruth`` as JSON."""
+    """A record of ``jsoncodec.SCHEMAS`` (``VehicleRead``, ``SiteInfo``, ...) as JSON."""
     return String(data=to_json(record))
 
 
@@ -50,3 +50,11 @@ def truth_to_msg(truth: TrainTruth) -> String:
 
 def truth_from_msg(msg: String) -> TrainTruth:
     return document_from_msg(msg, TrainTruth)
+
+
+def filter_to_msg(spec: FilterSpec) -> String:
+    return document_to_msg(spec)
+
+
+def filter_from_msg(msg: String) -> FilterSpec:
+    return document_from_msg(msg, FilterSpec)
