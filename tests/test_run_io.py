@@ -131,3 +131,62 @@ def test_blocks_cover_every_sample_contiguously():
     for prev, b in itertools.pairwise(blocks):
         assert b.gap_samples(prev) == 0 and b.stamp_ns == prev.end_ns
     assert blocks[0].channels == run.site.channel_names
+
+
+# --- the real chain (model a: fast) -------------------------------------------------------
+
+from wim_sim.run import run_scenario  # noqa: E402
+from wim_sim.scenario import load_scenario  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def paper8_a():
+    return run_scenario(load_scenario("paper-8", {"model": "a"}))
+
+
+def test_same_seed_same_run_other_seed_other_noise_and_line(paper8_a):
+    again = run_scenario(load_scenario("paper-8", {"model": "a"}))
+    assert again == paper8_a
+    other = run_scenario(load_scenario("paper-8", {"model": "a", "seed": 2}))
+    assert not np.array_equal(other.samples, paper8_a.samples)
+    # the perturbed line differs too: the true forces change by a few percent
+    rel = np.abs(other.true_channels - paper8_a.true_channels).max() / 45e3
+    assert 0.005 < rel < 0.3
+
+
+def test_real_run_round_trip(paper8_a, tmp_path):
+    write_run(paper8_a, tmp_path)
+    assert read_run(tmp_path) == paper8_a
+
+
+def test_ideal_twin_records_the_truth_exactly():
+    run = run_scenario(load_scenario("paper-8-ideal", {"model": "a"}))
+    np.testing.assert_array_equal(run.samples, run.true_channels)
+    assert run.site.sensor.bandwidth_hz is None
+    t = run.truth
+    loads_t = [a.load_n / 9.80665e3 for a in t.axles]
+    np.testing.assert_allclose(loads_t, [22, 22, 21, 21, 9.5, 13, 16.5, 17])
+    for a in t.axles:
+        assert a.left_n + a.right_n == pytest.approx(a.load_n)
+    # contact forces of model (a) are the static wheel loads
+    left = np.array([a.left_n for a in t.axles])
+    np.testing.assert_allclose(
+        run.contact_force_n[0], np.broadcast_to(left[:, None], run.axle_x_m.shape)
+    )
+
+
+def test_two_rail_layout_has_a_line_per_rail():
+    over = {
+        "model": "a",
+        "sensors.layout": "two-rail",
+        "sensors.strain_gauges": [{"x_m": 0.3, "kind": "bending_strain", "rail": "right"}],
+    }
+    run = run_scenario(load_scenario("paper-8", over))
+    names = run.site.channel_names
+    assert names[:10] == tuple(f"lc_l_{i:02d}" for i in range(10))
+    assert names[10:20] == tuple(f"lc_r_{i:02d}" for i in range(10)) and names[20] == "bend_r_00"
+    left, right = run.true_channels[:10], run.true_channels[10:20]
+    assert not np.allclose(left, right)  # each rail has its own perturbation draw
+    ideal = run_scenario(load_scenario("paper-8-ideal", over))
+    np.testing.assert_allclose(ideal.true_channels[:10], ideal.true_channels[10:20])
+    assert ideal.true_channels[20].max() > 1e-5  # rail-foot strain under a ~10 t wheel

@@ -5,7 +5,8 @@
 samples as ``SampleBlock`` records.
 
 Seeds: the scenario seed feeds a ``numpy.random.SeedSequence`` whose children seed,
-in this order, the track perturbation, the irregularity (unless it has its own seed),
+in this order, the track perturbation (one child per rail, left then right), the
+irregularity (unless it has its own seed; the right rail's profile uses seed + 1),
 the load cells, the strain gauges, the axle counter and the RFID reader, so changing
 one disturbance does not reshuffle the others.
 """
@@ -19,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from wim_msgs_py.records import (
+    RAILS,
     AxleDetection,
     AxleTruth,
     ChannelInfo,
@@ -205,7 +207,8 @@ def _int_seed(seq: np.random.SeedSequence) -> int:
     return int(seq.generate_state(1)[0])
 
 
-def _track(scenario: Scenario, seed: np.random.SeedSequence) -> object:
+def _track(scenario: Scenario, seed: np.random.SeedSequence, rail: str) -> object:
+    """The "true" line under one rail: each rail has its own perturbation draw."""
     from wim_sim.track import build_track, track_preset
 
     spec = scenario.track
@@ -214,7 +217,8 @@ def _track(scenario: Scenario, seed: np.random.SeedSequence) -> object:
         params = replace(params, elements_per_bay=spec.elements_per_bay)
     if spec.beam is not None:
         params = replace(params, rail=replace(params.rail, beam=spec.beam))
-    return build_track(params, perturb=spec.perturb, seed=_int_seed(seed))
+    rail_seed = seed.spawn(len(RAILS))[RAILS.index(rail)]
+    return build_track(params, perturb=spec.perturb, seed=_int_seed(rail_seed))
 
 
 def channels(scenario: Scenario, sleeper_x_m: np.ndarray) -> tuple[ChannelInfo, ...]:
@@ -278,16 +282,16 @@ def end_time_s(
     return t
 
 
-def _profile(
-    scenario: Scenario, seed: np.random.SeedSequence, track: object, rail_index: int
-) -> object:
+def _profile(scenario: Scenario, seed: np.random.SeedSequence, track: object, rail: str) -> object:
     if scenario.irregularity.psd is None:
         return None
     from wim_sim.irregularity import random_profile
 
     irr = scenario.irregularity
     base = irr.seed if irr.seed is not None else _int_seed(seed)
-    return random_profile(track.x_start_m, track.x_end_m, seed=base + rail_index, psd=irr.psd)
+    return random_profile(
+        track.x_start_m, track.x_end_m, seed=base + RAILS.index(rail), psd=irr.psd
+    )
 
 
 def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun:
@@ -302,7 +306,8 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
 
     report = progress or (lambda _f: None)
     seeds = _seeds(scenario)
-    track = _track(scenario, seeds[0])
+    tracks = {rail: _track(scenario, seeds[0], rail) for rail in scenario.sensors.rails}
+    track = tracks[scenario.sensors.rails[0]]
     train = build_train(scenario.train)
     layout = train_layout(train)
     motion = motion_of(scenario)
@@ -324,14 +329,14 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
             shear_x_m=tuple(x for _, k, x in gauges if k == "shear_strain"),
         )
         resp = simulate(
-            track,
+            tracks[rail],
             train,
             motion,
             model=scenario.model,
             probes=probes,
             dt_s=scenario.sim.dt_s,
             t_end_s=t_end,
-            profile=_profile(scenario, seeds[1], track, r),
+            profile=_profile(scenario, seeds[1], track, rail),
             side=rail,
             progress=lambda f, r=r: report(0.02 + 0.9 * (r + f) / len(s.rails)),
         )
