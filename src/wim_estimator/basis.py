@@ -36,6 +36,9 @@ import scipy.sparse as sp
 
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import SensorDynamics
+from wim_sim.dynamics import Scheme, integrate_moving_forces
+from wim_sim.sensors import apply_bandwidth
+from wim_sim.track import TrackModel, build_track, track_preset
 
 BASIS_VERSION = "1"
 DEFAULT_SPEEDS_MPS = tuple(2.5 * k for k in range(1, 21))  # 2.5 ... 50 m/s
@@ -215,8 +218,6 @@ class BasisConfig:
             raise RecordError("basis.speeds_mps", "must be a non-empty list of speeds > 0")
 
     def key(self) -> str:
-        from wim_sim.track import track_preset
-
         params = track_preset(self.track_preset)
         doc = {
             "version": BASIS_VERSION,
@@ -303,8 +304,6 @@ def sensor_chain(
     filtered response at every fine time (each sampling phase filtered at the
     site rate), so the position resolution of the table is kept.
     """
-    from wim_sim.sensors import apply_bandwidth
-
     def chain(series: np.ndarray, dt_fine_s: float) -> np.ndarray:
         out = apply_bandwidth(np.asarray(series, dtype=np.float64), dt_fine_s, config.sensor)
         if config.filter_spec is None:
@@ -362,9 +361,8 @@ def through_chain(shapes: np.ndarray, config: BasisConfig) -> np.ndarray:
 
 def compute_basis(config: BasisConfig) -> Basis:
     """Simulate a unit load over the nominal track at every grid speed and tabulate."""
-    from wim_sim.simulate import moving_unit_load_response
 
-    from wim_sim.track import build_track, track_preset
+    from wim_sim.track import track_preset
 
     track = build_track(track_preset(config.track_preset))
     chx = np.asarray(config.channel_x_m, dtype=np.float64)
@@ -374,7 +372,7 @@ def compute_basis(config: BasisConfig) -> Basis:
     values = np.empty((len(config.speeds_mps), chx.size, grid.size))
     for iv, v in enumerate(config.speeds_mps):
         dt = fine_step_s(config, v)
-        x_load, resp = unit_response(track, v, chx, dt, moving_unit_load_response)
+        x_load, resp = unit_response(track, v, chx, dt)
         out = chain(resp, dt)
         for j, xj in enumerate(chx):
             values[iv, j] = np.interp(grid, x_load - xj, out[j], left=0.0, right=0.0)
@@ -386,14 +384,19 @@ def compute_basis(config: BasisConfig) -> Basis:
 
 
 def unit_response(
-    track: object,
-    speed_mps: float,
-    channel_x_m: np.ndarray,
-    dt_s: float,
-    solver: Callable[..., object],
+    track: TrackModel, speed_mps: float, channel_x_m: np.ndarray, dt_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(x_load (n_t,), force (n_ch, n_t)): the simulator's moving unit load, one run."""
-    from wim_sim.simulate import Probes
+    """One unit force crossing the whole modelled rail at constant speed (model (a)).
 
-    resp = solver(track, speed_mps, Probes(sleeper_x_m=tuple(float(x) for x in channel_x_m)), dt_s)
-    return np.asarray(resp.wheel_x_m)[0], np.asarray(resp.sleeper_force_n)
+    Returns ``x_load`` (n_t,) the force's position (m) and ``force`` (n_ch, n_t)
+    the load-cell force of every channel per N of load. The track starts in
+    static equilibrium under the force at the rail's start, far enough from the
+    channels (the track model's end margin) for the entry not to matter.
+    """
+    x0, x1 = track.x_start_m + 1e-6, track.x_end_m - 1e-6
+    x_load = x0 + speed_mps * dt_s * np.arange(int((x1 - x0) / (speed_mps * dt_s)) + 1)
+    su, sv = track.load_cell_operator(channel_x_m)
+    out = integrate_moving_forces(
+        track, Scheme(dt_s), x_load[:, None], np.ones(1), sp.hstack([su, sv]).tocsr()
+    )
+    return x_load, out

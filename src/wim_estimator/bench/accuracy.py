@@ -1,0 +1,422 @@
+"""`wim-bench accuracy`: the seed's Table 3 and Figure 18, for the paper, best and calibrated modes.
+
+    wim-bench accuracy [--runs N] [--map-runs K] [--json] [--out DIR] [--no-map] [--no-speed]
+
+Conditions (Table 3, wim-domain.md): train paper-8 at 20 m/s, 10 load cells on
+the left rail, 20 Hz second-order G(s) (zeta 0.7), 1 kHz, 100 kN range, noise
+uniform in +-5 % of range, bias 0.2 % of range with random sign per channel,
+every beam and support element of the "true" track perturbed by 1 +- u,
+u ~ U[5 %, 10 %], random sign; a different site (perturbation seed) and noise
+for every run. The estimator uses the NOMINAL track (its basis) and the axle
+positions fitted by `fit_kinematics` to simulated axle-counter detections
+(heads at -10 m and 15.4 m, 0.1 ms jitter).
+
+Vehicle model: (a), travelling forces, by exact superposition: the track is
+linear and time-invariant, so the response to the train is the sum of the
+response to ONE unit force crossing the perturbed track, delayed per axle and
+scaled by its static wheel load (seed eqs. 3-6); G(s) is applied to that unit
+response on the simulation step, then sampled. The seed found (e) close to the
+sum of delayed (a) forces; the dynamic vehicle (e) is exercised by
+``wim-sim run`` / ``wim-estimate``, not here (each run would take ~100 x longer).
+
+Calibrated mode: per site, 5 reference passages of a DIFFERENT train (two
+loaded Shimmns and one empty, 12 axles) at 10, 15, 20, 25, 30 m/s with their own
+noise seeds, then `best` with the corrected basis.
+
+Errors are relative to the static axle load, in percent (axle = 2 x the left
+wheel: balanced loads). The ideal twin: nominal track, infinite bandwidth, no
+noise, bias or counter jitter. Figure 18: the largest axle error over
+``--map-runs`` sites per cell, speeds 5-40 m/s x bandwidths 20-100 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+import tracemalloc
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from wim_estimator.basis import Basis, BasisConfig, get_basis, unit_response
+from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
+from wim_estimator.kinematics import fit_kinematics
+from wim_estimator.solver import solve
+from wim_msgs_py.records import AxleDetection, SensorDynamics
+from wim_sim.detectors import axle_counter
+from wim_sim.sensors import LoadCellSpec, apply_bandwidth, disturb
+from wim_sim.track import build_track, track_preset
+from wim_sim.vehicles import Train, paper8_train, shimmns
+
+CHANNEL_X_M = tuple(0.6 * k for k in range(10))
+HEADS_X_M = {"entry": -10.0, "exit": 15.4}
+RATE_HZ = 1000.0
+MAP_SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
+MAP_BANDWIDTHS_HZ = (20.0, 40.0, 60.0, 80.0, 100.0)
+CAL_SPEEDS_MPS = (10.0, 15.0, 20.0, 25.0, 30.0)
+INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
+MODES = ("paper", "best", "calibrated")
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """One benchmark condition (defaults: seed Table 3)."""
+
+    speed_mps: float = 20.0
+    bandwidth_hz: float | None = 20.0
+    zeta: float = 0.7
+    noise_pct: float = 5.0
+    bias_pct: float = 0.2
+    perturb: tuple[float, float] | None = (0.05, 0.10)
+    jitter_s: float = 1e-4
+
+    @property
+    def dynamics(self) -> SensorDynamics:
+        return SensorDynamics(self.bandwidth_hz, self.zeta)
+
+
+IDEAL = Conditions(bandwidth_hz=None, noise_pct=0.0, bias_pct=0.0, perturb=None, jitter_s=0.0)
+
+
+@dataclass(frozen=True)
+class TrainDef:
+    """What the benchmark needs of a train: axle offsets, wheel loads, vehicle of each axle."""
+
+    offsets_m: np.ndarray
+    wheel_n: np.ndarray
+    axle_n: np.ndarray
+    vehicle: np.ndarray
+
+    @classmethod
+    def of(cls, train: Train) -> TrainDef:
+        return cls(train.axle_offsets_m, train.static_wheel_loads_n("left"),
+                   train.static_axle_loads_n, train.vehicle_index)
+
+
+def paper8() -> TrainDef:
+    return TrainDef.of(paper8_train())
+
+
+def calibration_train() -> TrainDef:
+    return TrainDef.of(Train((shimmns("loaded", "ref-1"), shimmns("loaded", "ref-2"),
+                              shimmns("empty", "ref-3"))))
+
+
+def basis_config(bandwidth_hz: float | None, zeta: float = 0.7) -> BasisConfig:
+    return BasisConfig("paper", CHANNEL_X_M, RATE_HZ, SensorDynamics(bandwidth_hz, zeta))
+
+
+# --- simulation: model (a) by superposition of one unit-load response ----------------------
+
+
+def sim_step_s(speed_mps: float) -> float:
+    """Simulation step dividing the sample period, <= 2.5 mm of travel."""
+    return 1.0 / RATE_HZ / max(1, math.ceil(speed_mps / RATE_HZ / 0.0025))
+
+
+@lru_cache(maxsize=16)
+def site_response(site_seed: int, perturb: tuple[float, float] | None, speed_mps: float
+                  ) -> tuple[float, float, np.ndarray]:
+    """(x_start, dt, R (n_ch, n_t)): unit-force load-cell response of one (true) site."""
+    track = build_track(track_preset("paper"), perturb=perturb,
+                        seed=site_seed if perturb else None)
+    dt = sim_step_s(speed_mps)
+    _, resp = unit_response(track, speed_mps, np.asarray(CHANNEL_X_M), dt)
+    return float(track.x_start_m), dt, resp
+
+
+@dataclass(frozen=True, eq=False)
+class SimPassage:
+    samples: np.ndarray
+    t_s: np.ndarray
+    detections: tuple[AxleDetection, ...]
+
+
+@dataclass(frozen=True)
+class _Motion:
+    speed_mps: float
+    accel_mps2: float
+    x_front0_m: float
+
+
+def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
+                     rng: np.random.Generator) -> SimPassage:
+    """Recorded samples and counter detections of ``train`` over site ``site_seed``."""
+    v = cond.speed_mps
+    x_start, dt, resp = site_response(site_seed, cond.perturb, v)
+    resp = apply_bandwidth(resp, dt, cond.dynamics)
+    # the window `PassageBuffer` cuts: from PRE_ROLL_S before the first axle is INFLUENCE_M
+    # ahead of the first channel to MARGIN_S after the last is INFLUENCE_M past the last one
+    x_front0 = CHANNEL_X_M[0] - INFLUENCE_M - PRE_ROLL_S * v + train.offsets_m[0]
+    x_end = CHANNEL_X_M[-1] + INFLUENCE_M + MARGIN_S * v
+    n_s = int((x_end - x_front0 + train.offsets_m[-1]) / v * RATE_HZ)
+    t = np.arange(n_s) / RATE_HZ
+    true = np.zeros((len(CHANNEL_X_M), n_s))
+    t_resp = np.arange(resp.shape[1]) * dt
+    for d, a in zip(train.offsets_m, train.wheel_n, strict=True):
+        lag = (x_start - (x_front0 - d)) / v  # when this axle reaches the rail's start
+        tau = t - lag
+        for j in range(true.shape[0]):
+            true[j] += a * np.interp(tau, t_resp, resp[j], left=0.0, right=0.0)
+    spec = LoadCellSpec(dynamics=cond.dynamics, noise_pct=cond.noise_pct, noise="uniform",
+                        bias_pct=cond.bias_pct, sample_rate_hz=RATE_HZ, range_n=100e3)
+    samples = disturb(true, spec, rng)
+    motion = _Motion(v, 0.0, x_front0)
+    dets = axle_counter(train.offsets_m, motion, HEADS_X_M, jitter_s=cond.jitter_s, rng=rng)
+    return SimPassage(samples, t, tuple(dets))
+
+
+def axle_positions(sim: SimPassage, train: TrainDef) -> tuple[np.ndarray, np.ndarray]:
+    """(axle_x_m (n_axles, n_s), speeds (n_axles,)) from the counter (RFID offsets known)."""
+    kin = fit_kinematics(sim.detections, HEADS_X_M, axle_offsets_m=train.offsets_m, t0_ns=0,
+                         section_x_m=0.5 * (CHANNEL_X_M[0] + CHANNEL_X_M[-1]))
+    return kin.x_m(sim.t_s), kin.axle_speeds_mps(kin.section_x_m)
+
+
+# --- one run: a site, every mode ---------------------------------------------------------
+
+
+def _errors(est_wheel_n: np.ndarray, train: TrainDef) -> dict[str, object]:
+    axle = 2.0 * est_wheel_n
+    e_axle = (axle / train.axle_n - 1.0) * 100.0
+    n_veh = int(train.vehicle.max()) + 1
+    wagon = [(axle[train.vehicle == k].sum() / train.axle_n[train.vehicle == k].sum() - 1) * 100
+             for k in range(n_veh)]
+    return {"axle": np.abs(e_axle).tolist(), "wagon": np.abs(wagon).tolist(),
+            "train": abs((axle.sum() / train.axle_n.sum() - 1) * 100)}
+
+
+def calibrate(site_seed: int, cond: Conditions, basis: Basis, config: BasisConfig) -> Basis:
+    """The site's calibrated basis from reference passages of the calibration train."""
+    ref_train = calibration_train()
+    refs = []
+    for k, v in enumerate(CAL_SPEEDS_MPS):
+        rng = np.random.default_rng([site_seed, 2, k])
+        sim = simulate_passage(ref_train, replace(cond, speed_mps=v), site_seed, rng)
+        ax, sp = axle_positions(sim, ref_train)
+        refs.append(ReferencePassage(sim.samples, ax, sp, ref_train.wheel_n))
+    return calibrated_basis(basis, fit_calibration(refs, basis, config), config)
+
+
+def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[str, object]]:
+    """Errors of every mode on one site (seed) and condition."""
+    site_seed, cond, modes = args
+    config = basis_config(cond.bandwidth_hz, cond.zeta)
+    basis = get_basis(config)
+    train = paper8()
+    sim = simulate_passage(train, cond, site_seed, np.random.default_rng([site_seed, 1]))
+    ax, sp = axle_positions(sim, train)
+    out = {}
+    for mode in modes:
+        if mode == "calibrated":
+            b = calibrate(site_seed, cond, basis, config)
+            sol = solve(sim.samples, ax, sp, b, "best")
+        else:
+            sol = solve(sim.samples, ax, sp, basis, mode)
+        out[mode] = _errors(sol.loads_n, train)
+    return out
+
+
+def _pool_map(func: object, items: list, workers: int) -> list:
+    if workers <= 1 or len(items) <= 1:
+        return [func(i) for i in items]
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(workers) as pool:
+        return pool.map(func, items, chunksize=1)
+
+
+# --- the three parts --------------------------------------------------------------------
+
+
+def table3(runs: int, workers: int) -> dict[str, dict[str, object]]:
+    items = [(seed, Conditions(), MODES) for seed in range(1, runs + 1)]
+    results = _pool_map(run_site, items, workers)
+    ideal = run_site((0, IDEAL, MODES))
+    out = {}
+    for mode in MODES:
+        axle = np.array([r[mode]["axle"] for r in results])  # (runs, 8)
+        wagon = np.array([r[mode]["wagon"] for r in results])
+        train = np.array([r[mode]["train"] for r in results])
+        out[mode] = {
+            "runs": runs,
+            "axle_error_pct_median": float(np.median(axle)),
+            "axle_error_pct_mean": float(np.mean(axle)),
+            "train_max_axle_error_pct_p95": float(np.percentile(axle.max(axis=1), 95)),
+            "axle_error_pct_max": float(axle.max()),
+            "ideal_axle_error_pct_max": float(np.max(ideal[mode]["axle"])),
+            "wagon_mass_error_pct_max": float(wagon.max()),
+            "train_mass_error_pct_max": float(train.max()),
+            "per_axle_mean_pct": axle.mean(axis=0).tolist(),
+            "per_axle_max_pct": axle.max(axis=0).tolist(),
+        }
+    return out
+
+
+def speed_map(map_runs: int, workers: int, modes: Sequence[str] = ("paper", "best")
+              ) -> dict[str, dict[str, object]]:
+    for bw in MAP_BANDWIDTHS_HZ:
+        get_basis(basis_config(bw))  # computed once here, read from the cache by workers
+    items = [(seed, Conditions(speed_mps=v, bandwidth_hz=bw), tuple(modes))
+             for v in MAP_SPEEDS_MPS for bw in MAP_BANDWIDTHS_HZ
+             for seed in range(1, map_runs + 1)]
+    results = _pool_map(run_site, items, workers)
+    out = {}
+    for mode in modes:
+        grid = np.zeros((len(MAP_SPEEDS_MPS), len(MAP_BANDWIDTHS_HZ)))
+        for (seed, cond, _), r in zip(items, results, strict=True):
+            del seed
+            i = MAP_SPEEDS_MPS.index(cond.speed_mps)
+            j = MAP_BANDWIDTHS_HZ.index(cond.bandwidth_hz)
+            grid[i, j] = max(grid[i, j], max(r[mode]["axle"]))
+        out[mode] = {"speeds_mps": list(MAP_SPEEDS_MPS), "bandwidths_hz": list(MAP_BANDWIDTHS_HZ),
+                     "runs_per_cell": map_runs, "max_axle_error_pct": grid.tolist(),
+                     "max_pct": float(grid.max())}
+    return out
+
+
+def repeated_train(n_wagons: int) -> TrainDef:
+    base = paper8()
+    per = 2  # paper-8 has two wagons of 12.04 m
+    reps = math.ceil(n_wagons / per)
+    offs = np.concatenate([base.offsets_m + 24.08 * r for r in range(reps)])
+    take = 4 * n_wagons
+    return TrainDef(offs[:take], np.tile(base.wheel_n, reps)[:take],
+                    np.tile(base.axle_n, reps)[:take],
+                    np.concatenate([base.vehicle + per * r for r in range(reps)])[:take])
+
+
+def speed_figures(n_axles_list: Sequence[int] = (8, 40, 100, 400)) -> list[dict[str, float]]:
+    """Solve time and peak traced memory of `best` for trains of growing length."""
+    basis = get_basis(basis_config(20.0))
+    cond = Conditions()
+    out = []
+    for n in n_axles_list:
+        train = repeated_train(n // 4)
+        sim = simulate_passage(train, cond, 1, np.random.default_rng(5))
+        ax, sp = axle_positions(sim, train)
+        solve(sim.samples, ax, sp, basis, "best")  # warm-up (imports, caches)
+        reps = 5 if n <= 40 else 1
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            solve(sim.samples, ax, sp, basis, "best")
+        dt = (time.perf_counter() - t0) / reps
+        tracemalloc.start()
+        solve(sim.samples, ax, sp, basis, "best")
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        out.append({"n_axles": n, "n_samples": int(sim.samples.shape[1]),
+                    "solve_ms": dt * 1e3, "peak_mb": peak / 1e6})
+    return out
+
+
+# --- output ---------------------------------------------------------------------------------
+
+
+def write_map(maps: dict[str, dict[str, object]], out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fig, axes = plt.subplots(1, len(maps), figsize=(5.5 * len(maps), 4.2), squeeze=False)
+    for ax, (mode, m) in zip(axes[0], maps.items(), strict=True):
+        grid = np.array(m["max_axle_error_pct"])
+        csv = out_dir / f"fig18_{mode}.csv"
+        lines = ["speed_mps," + ",".join(f"bw_{b:g}_hz" for b in m["bandwidths_hz"])]
+        lines += [f"{v:g}," + ",".join(f"{e:.4f}" for e in row)
+                  for v, row in zip(m["speeds_mps"], grid, strict=True)]
+        csv.write_text("\n".join(lines) + "\n")
+        paths.append(csv)
+        im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
+                       extent=(m["bandwidths_hz"][0] - 10, m["bandwidths_hz"][-1] + 10,
+                               m["speeds_mps"][0] - 2.5, m["speeds_mps"][-1] + 2.5))
+        for i, v in enumerate(m["speeds_mps"]):
+            for j, b in enumerate(m["bandwidths_hz"]):
+                ax.text(b, v, f"{grid[i, j]:.1f}", ha="center", va="center", fontsize=7,
+                        color="w")
+        ax.set_xlabel("load-cell bandwidth (Hz)")
+        ax.set_ylabel("speed (m/s)")
+        ax.set_title(f"{mode}: max axle error (%)")
+        fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    png = out_dir / "fig18.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return [png, *paths]
+
+
+def print_report(res: dict[str, object]) -> None:
+    t3 = res["table3"]
+    print(f"Table 3 conditions (paper-8, 20 m/s, 20 Hz, noise 5 %, bias 0.2 %, perturbation "
+          f"5-10 %), {t3['paper']['runs']} sites; axle errors in % of the static load")
+    print(f"{'':24s}" + "".join(f"{m:>12s}" for m in MODES))
+    rows = [("axle error median", "axle_error_pct_median"),
+            ("axle error mean", "axle_error_pct_mean"),
+            ("per-train max, p95", "train_max_axle_error_pct_p95"),
+            ("axle error max", "axle_error_pct_max"),
+            ("ideal twin max", "ideal_axle_error_pct_max"),
+            ("wagon mass max", "wagon_mass_error_pct_max"),
+            ("train mass max", "train_mass_error_pct_max")]
+    for label, key in rows:
+        print(f"{label:24s}" + "".join(f"{t3[m][key]:12.3f}" for m in MODES))
+    print("per axle mean / max (%):")
+    for i in range(len(t3["paper"]["per_axle_mean_pct"])):
+        print(f"  axle {i + 1}" + "".join(
+            f"   {m}: {t3[m]['per_axle_mean_pct'][i]:5.2f} / {t3[m]['per_axle_max_pct'][i]:5.2f}"
+            for m in MODES))
+    for mode, m in res.get("map", {}).items():
+        print(f"Figure 18 ({mode}): max axle error (%) over {m['runs_per_cell']} sites per cell")
+        print("  v \\ bw " + "".join(f"{b:8g}" for b in m["bandwidths_hz"]))
+        for v, row in zip(m["speeds_mps"], m["max_axle_error_pct"], strict=True):
+            print(f"  {v:6g} " + "".join(f"{e:8.2f}" for e in row))
+    for s in res.get("speed", []):
+        print(f"best solve, {s['n_axles']:4d} axles, {s['n_samples']:6d} samples: "
+              f"{s['solve_ms']:8.1f} ms, peak {s['peak_mb']:6.1f} MB")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="wim-bench accuracy", description=__doc__.split("\n")[0])
+    p.add_argument("--runs", type=int, default=50, help="sites (seeds) for Table 3")
+    p.add_argument("--map-runs", type=int, default=3, help="sites per Figure 18 cell")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, default=None, help="directory for fig18.png and CSVs")
+    p.add_argument("--no-map", action="store_true", help="skip Figure 18")
+    p.add_argument("--no-speed", action="store_true", help="skip the solve-time figures")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.runs < 1 or args.map_runs < 1:
+        p.error("--runs and --map-runs must be >= 1")
+    get_basis(basis_config(20.0))
+    get_basis(basis_config(None))
+    t0 = time.perf_counter()
+    res: dict[str, object] = {"table3": table3(args.runs, args.workers)}
+    if not args.no_map:
+        res["map"] = speed_map(args.map_runs, args.workers)
+    if not args.no_speed:
+        res["speed"] = speed_figures()
+    res["elapsed_s"] = time.perf_counter() - t0
+    files = write_map(res["map"], args.out) if (args.out and "map" in res) else []
+    if args.json:
+        doc = {mode: dict(res["table3"][mode]) for mode in MODES}
+        for mode, m in res.get("map", {}).items():
+            doc[mode]["map"] = m
+        doc["speed"] = res.get("speed", [])
+        doc["vehicle_model"] = "a (superposition of one unit-load response)"
+        doc["elapsed_s"] = res["elapsed_s"]
+        print(json.dumps(doc, indent=1))
+    else:
+        print_report(res)
+        for f in files:
+            print(f"wrote {f}")
+        print(f"elapsed {res['elapsed_s']:.0f} s")
+    return 0
