@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import json
 import os
 import signal
 import subprocess
@@ -29,6 +30,10 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from wim_estimator.alarms import tonnes_to_n
+from wim_msgs_py import convert, topics
+from wim_msgs_py.records import PassageReport, TrainTruth
 
 NODES = {
     "sim": "wim_sim.node",
@@ -111,3 +116,109 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=-1, help="seed override (-1: scenario's)")
     ap.add_argument("--timeout", type=float, default=600.0, help="give up after S seconds")
     return ap.parse_args(argv)
+
+
+def _axle_table(report: PassageReport, truth: TrainTruth | None) -> str:
+    """The per-axle table of one report against its train's truth (t, %)."""
+    t_of = 1.0 / tonnes_to_n(1.0)
+    lines = [f"passage {report.passage_id}  train {truth.train_id if truth else '?'}  "
+             f"{report.speed_mps:.2f} m/s  mode {report.mode}  fit rms "
+             f"{report.fit_rms_n / 1e3:.2f} kN",
+             f"{'axle':>4} {'vehicle':>7} {'estimate t':>10} {'std t':>6} {'truth t':>8} "
+             f"{'error %':>8}"]
+    true_loads = [a.load_n for a in truth.axles] if truth else []
+    for a in report.axles:
+        true_n = true_loads[a.index] if a.index < len(true_loads) else None
+        err = f"{100 * (a.load_n - true_n) / true_n:8.2f}" if true_n else f"{'-':>8}"
+        shown = f"{true_n * t_of:8.2f}" if true_n else f"{'-':>8}"
+        lines.append(f"{a.index:4d} {a.vehicle_index:7d} {a.load_n * t_of:10.2f} "
+                     f"{a.std_n * t_of:6.2f} {shown} {err}")
+    total = sum(true_loads) if truth and len(true_loads) == len(report.axles) else None
+    err = f"{100 * (report.train.load_n - total) / total:8.2f}" if total else f"{'-':>8}"
+    lines.append(f"{'train':>12} {report.train.load_n * t_of:10.2f} "
+                 f"{report.train.std_n * t_of:6.2f} "
+                 f"{(total or 0) * t_of:8.2f} {err}")
+    lines += [f"  alarm {a.severity}: {a.message}" for a in report.alarms]
+    return "\n".join(lines)
+
+
+def truth_of(report: PassageReport, truths: Sequence[TrainTruth]) -> TrainTruth | None:
+    """The train whose front passed x = 0 inside the report's window."""
+    return next((t for t in truths if report.start_ns <= t.stamp_ns < report.end_ns), None)
+
+
+def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
+    """The per-node ``name:=value`` parameters of a ``wim-pipeline`` run."""
+    trains = args.trains if args.once else 0
+    sim = [f"scenario:={args.scenario}", f"trains:={trains}",
+           f"realtime:={str(args.realtime).lower()}", f"seed:={args.seed}",
+           "wait_for_subscribers.raw_blocks:=1", "wait_for_subscribers.axle_counter:=2",
+           "wait_for_subscribers.train_info:=1", "wait_for_subscribers.truth:=1"]
+    sim_time = [] if args.realtime else ["use_sim_time:=true"]
+    return {"sim": sim, "conditioning": sim_time, "estimator": sim_time}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``wim-pipeline``."""
+    args = parse_args(argv)
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    ros_args = []
+    if args.namespace:
+        ros_args += ["-r", f"__ns:={args.namespace}"]
+    if args.params:
+        ros_args += ["--params-file", str(args.params)]
+    chain = Chain(ros_args, node_arguments(args))
+    rclpy.init(args=[])
+    node = rclpy.create_node("wim_pipeline", namespace=args.namespace or "")
+    reports: list[PassageReport] = []
+    truths: list[TrainTruth] = []
+
+    def on_report(msg: object) -> None:
+        report = convert.report_from_msg(msg)
+        reports.append(report)
+        if args.json:
+            print(json.dumps(json.loads(msg.data)), flush=True)
+        else:
+            print(_axle_table(report, truth_of(report, truths)) + "\n", flush=True)
+
+    node.create_subscription(topics.TRUTH.msg_class(), topics.TRUTH.name,
+                             lambda m: truths.append(convert.truth_from_msg(m)),
+                             topics.TRUTH.qos_profile())
+    node.create_subscription(topics.PASSAGES.msg_class(), topics.PASSAGES.name, on_report,
+                             topics.PASSAGES.qos_profile())
+    code = 0
+    try:
+        chain.start()
+        deadline = time.monotonic() + args.timeout
+        sim_done_at = None
+        while time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            state = chain.poll()
+            if any(c not in (None, 0) for c in state.values()):
+                print(f"wim-pipeline: a node failed: {state}", file=sys.stderr)
+                code = 1
+                break
+            if state["sim"] == 0:
+                sim_done_at = sim_done_at or time.monotonic()
+                if len(reports) >= len(truths) or time.monotonic() - sim_done_at > 30.0:
+                    break
+        else:
+            print(f"wim-pipeline: timed out after {args.timeout} s", file=sys.stderr)
+            code = 1
+        if args.once and len(reports) != len(truths):
+            print(f"wim-pipeline: {len(reports)} report(s) for {len(truths)} train(s)",
+                  file=sys.stderr)
+            code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        chain.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

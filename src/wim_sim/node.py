@@ -65,7 +65,9 @@ PARAMS: tuple[tuple[str, Any, str], ...] = (
     ("wait_for_subscribers.raw_blocks", 1, "subscribers of the raw blocks to wait for"),
     ("wait_for_subscribers.axle_counter", 1, "subscribers of the axle counter to wait for"),
     ("wait_for_subscribers.train_info", 0, "subscribers of the RFID reads to wait for"),
+    ("wait_for_subscribers.truth", 0, "subscribers of the ground truth to wait for"),
     ("wait_for_subscribers.timeout_s", 30.0, "stream anyway after this long (s)"),
+    ("wait_for_subscribers.settle_s", 0.5, "then wait this long for the rest of the graph (s)"),
     ("tail_s", 3.0, "simulated time the clock runs on after the last train (s)"),
     ("exit_when_done", True, "exit 0 after the last train (else idle until shutdown)"),
 )
@@ -148,6 +150,7 @@ class SimNode(Node):
         self._now_ns: int | None = None
         self._tail: tuple[float, int] | None = None  # (wall s, clock ns) at its start
         self._waiting_since: float | None = None
+        self._matched_at: float | None = None
         self.trains_sent = 0
         self.events_sent = 0
         self._timer = self.create_timer(TICK_S, self._tick)
@@ -175,18 +178,22 @@ class SimNode(Node):
         return run_traffic(self.p["scenario"], spec, over)
 
     def _subscribers_ready(self) -> bool:
-        need = {"block": "raw_blocks", "detection": "axle_counter", "vehicle": "train_info"}
+        need = {"block": "raw_blocks", "detection": "axle_counter", "vehicle": "train_info",
+                "truth": "truth"}
         wanted = {kind: self.p[f"wait_for_subscribers.{key}"] for kind, key in need.items()}
         missing = {kind: n for kind, n in wanted.items()
                    if self.pub[kind].get_subscription_count() < n}
-        if not missing:
-            return True
+        now = time.monotonic()
         if self._waiting_since is None:
-            self._waiting_since: float | None = None
-        if time.monotonic() - self._waiting_since > self.p["wait_for_subscribers.timeout_s"]:
+            self._waiting_since = now
+        if missing and now - self._waiting_since > self.p["wait_for_subscribers.timeout_s"]:
             self.get_logger().warning(f"streaming without all subscribers: wanted {missing}")
-            return True
-        return False
+            missing = {}
+        if missing:
+            return False
+        # Matched: give the nodes downstream the same time to find each other.
+        self._matched_at = self._matched_at or now
+        return now - self._matched_at >= self.p["wait_for_subscribers.settle_s"]
 
     # --------------------------------------------------------------- streaming
     def _tick(self) -> None:
@@ -223,16 +230,17 @@ class SimNode(Node):
             return "done"
         if not self._next.done():
             return "waiting"
-        if self._site is None and not self._subscribers_ready():
-            return "waiting"
         run = self._next.result()
         if run is None:
             self._next = None
             return "done"
-        self._next = self._pool.submit(next, self._runs, None)
         if run.site != self._site:
+            # Published before the subscriber wait, so the nodes are set up before data come.
             self._site = run.site
             self.site_pub.publish(convert.site_to_msg(run.site))
+        if self.trains_sent == 0 and not self._subscribers_ready():
+            return "waiting"
+        self._next = self._pool.submit(next, self._runs, None)
         self._events, self._i = train_events(run, int(self.p["block_samples"])), 0
         first = self._events[0].due_ns
         now_wall = time.monotonic()

@@ -68,6 +68,22 @@ class Processes:
     def log(self, name: str) -> str:
         return (self.log_dir / f"{name}.log").read_text(errors="replace")
 
+    def poll_alive(self, name: str) -> bool:
+        return self._procs[name].poll() is None
+
+    def signal(self, name: str, sig: int) -> None:
+        os.killpg(self._procs[name].pid, sig)
+
+    def wait(self, name: str, timeout_s: float = 10.0) -> int:
+        """Wait for ``name`` to exit by itself; its exit code (SIGKILLed after the timeout)."""
+        proc = self._procs[name]
+        try:
+            code = proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return self.stop(name)
+        del self._procs[name]
+        return code
+
     def kill(self, name: str) -> None:
         """SIGKILL the whole group of ``name`` (a crash, as the restart test needs)."""
         proc = self._procs.pop(name)
@@ -151,10 +167,11 @@ class Listener:
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _dds_env() -> Iterator[None]:
+def _dds_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """This process (the test-side listener) uses the same transports as the nodes."""
-    saved = {k: os.environ.get(k) for k in _DDS_ENV}
-    os.environ.update(_DDS_ENV)
+    env = {**_DDS_ENV, "ROS_LOG_DIR": str(tmp_path_factory.mktemp("ros_log"))}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     yield
     for key, value in saved.items():

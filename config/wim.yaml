@@ -1,0 +1,70 @@
+# Example parameters of the three WIM nodes (every parameter, with its default).
+# Use: wim-pipeline paper-8 --once --params config/wim.yaml
+#  or: wim-estimator-node --ros-args --params-file config/wim.yaml
+# "/**/" matches the node in any namespace (two sites: -r __ns:=/site_a, /site_b).
+/**/wim_sim:
+  ros__parameters:
+    scenario: paper-8          # shipped name or YAML path
+    set: [""]                  # scenario overrides "dotted.path=value"
+    seed: -1                   # -1: the scenario's own seed
+    block_samples: 100         # samples per channel per block (0.1 s at 1 kHz)
+    realtime: false            # false: publish /clock, run `speedup` x real time
+    speedup: 20.0              # 0: as fast as possible
+    skip_gaps: true
+    stamps_from_wall: true     # realtime only
+    trains: 1                  # > 1: a day of traffic (wim_sim.traffic); 0: endless
+    traffic:
+      vehicles: [1, 4]
+      speed_mps: [10.0, 25.0]
+      gap_s: [30.0, 300.0]
+      vehicle_types: [shimmns, passenger_coach]
+    wait_for_subscribers:
+      raw_blocks: 1
+      axle_counter: 2          # conditioning (tare) + estimator
+      train_info: 1
+      truth: 0
+      timeout_s: 30.0
+      settle_s: 0.5
+    tail_s: 3.0
+    exit_when_done: true
+
+/**/wim_conditioning:
+  ros__parameters:
+    filter:
+      lowpass_hz: 0.0          # 0: no low-pass; the estimator's basis applies the same
+      lowpass_order: 4
+      notch_hz: [50.0]         # e.g. mains hum; remove the line for no notch
+      notch_q: 30.0
+    tare:
+      enabled: true
+      tau_s: 30.0
+      margin_s: 0.5
+    # calibration: {gains: [1.0, ...], offsets: [0.0, ...]}  one per channel, site order
+    health:
+      stuck_samples: 200
+      saturation_fraction: 1.0
+      hold_s: 2.0
+    mask_bad_channels: false
+    diagnostics_period_s: 1.0
+
+/**/wim_estimator:
+  ros__parameters:
+    mode: best                 # or "paper" (seed eq. 10)
+    passage:
+      influence_m: 4.0
+      margin_s: 0.25
+      pre_roll_s: 0.5
+      timeout_s: 10.0
+      data_wait_s: 2.0
+    alarms:
+      axle_load_t: 22.5
+      wagon_gross_t: 90.0
+      bogie_ratio: 3.0
+      axle_ratio: 1.5
+      lateral_ratio: 1.25
+      warn_fraction: 0.95
+      uncertainty_k: 0.0
+    basis_cache: ""            # "": the core's default cache directory
+    poll_with_clock: true
+    poll_period_s: 0.05
+    diagnostics_period_s: 1.0

@@ -1,0 +1,237 @@
+"""`wim-estimator-node`: passages in, one report per train and its alarms out.
+
+A thin shell over the estimator core: conditioned blocks, axle detections and RFID
+reads go into `wim_estimator.passage.PassageBuffer`; each finished passage goes to
+`wim_estimator.estimate.estimate_passage` in a worker thread (so the node keeps
+draining its inputs while it solves), and the `PassageReport` goes out on
+``wim/passages`` (JSON), its alarms on ``wim/alarms`` (DiagnosticArray). The node's
+health (passages, rejected messages by reason, last solve time) goes to
+``/diagnostics``.
+
+Basis: as soon as the site (``wim/site``) and the conditioning's filter
+(``wim/conditioning``) are known, the worker loads the influence basis from the
+disk cache, computing and caching it the first time (start-up, not lazily at the
+first train); passages that finish before it is ready wait in the worker's queue.
+
+The buffer is polled on every input and on a timer with the node's clock (the
+simulator's ``/clock`` with ``use_sim_time``, or the wall clock for live stamps),
+so a train closes on time even when the data stop (``poll_with_clock``).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from rclpy.node import Node
+
+from wim_estimator import alarms, estimate
+from wim_estimator.nodes_common import (
+    CONDITIONING_TOPIC,
+    Health,
+    Param,
+    declare_params,
+    filter_from_msg,
+    run_node,
+)
+from wim_estimator.passage import Passage, PassageBuffer
+from wim_msgs_py import convert, topics
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
+
+PENDING_INPUTS = 2000
+
+PARAMS = (
+    Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'"),
+    Param("passage.influence_m", 4.0, "an axle loads a channel up to this far beyond it (m)"),
+    Param("passage.margin_s", 0.25, "time after the last axle leaves the zone (s)"),
+    Param("passage.pre_roll_s", 0.5, "samples kept before the first axle enters (s)"),
+    Param("passage.timeout_s", 10.0, "an open passage with no detection this long closes (s)"),
+    Param("passage.data_wait_s", 2.0, "wait this long past the end for missing blocks (s)"),
+    Param("alarms.axle_load_t", 22.5, "axle load limit (t)"),
+    Param("alarms.wagon_gross_t", 90.0, "vehicle gross load limit (t)"),
+    Param("alarms.bogie_ratio", 3.0, "bogie-to-bogie load ratio limit"),
+    Param("alarms.axle_ratio", 1.5, "axle-to-axle ratio limit within a bogie"),
+    Param("alarms.lateral_ratio", 1.25, "wheel-to-wheel ratio limit on an axle"),
+    Param("alarms.warn_fraction", 0.95, "warn at this fraction of a limit"),
+    Param("alarms.uncertainty_k", 0.0, "error only when value - k*std > limit"),
+    Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
+    Param("poll_with_clock", True, "close passages on the node's clock, not only on data"),
+    Param("poll_period_s", 0.05, "period of the clock poll (s)"),
+    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
+)
+
+
+class EstimatorNode(Node):
+    """Weighs every train of one site; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__("wim_estimator")
+        self.p = declare_params(self, PARAMS)
+        self.health = Health(self)
+        self.limits = alarms.AlarmLimits.from_mapping(
+            {k.split(".", 1)[1]: v for k, v in self.p.items() if k.startswith("alarms.")})
+        self.site: SiteInfo | None = None
+        self.filter: FilterSpec | None = None
+        self.buffer: PassageBuffer | None = None
+        self.config: object | None = None
+        self._pending: deque[tuple[str, object]] = deque(maxlen=PENDING_INPUTS)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
+        self._lock = threading.Lock()
+        self._basis_ready = False
+        self._in_flight: list[Future] = []
+        self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
+                                         topics.PASSAGES.qos_profile())
+        self.alarm_pub = self.create_publisher(topics.ALARMS.msg_class(), topics.ALARMS.name,
+                                               topics.ALARMS.qos_profile())
+        self.diag = self.create_publisher(topics.DIAGNOSTICS.msg_class(), topics.DIAGNOSTICS.name,
+                                          topics.DIAGNOSTICS.qos_profile())
+        self.create_subscription(topics.SITE.msg_class(), topics.SITE.name, self._on_site,
+                                 topics.SITE.qos_profile())
+        self.create_subscription(CONDITIONING_TOPIC.msg_class(), CONDITIONING_TOPIC.name,
+                                 self._on_filter, CONDITIONING_TOPIC.qos_profile())
+        for t, kind in ((topics.AXLE_COUNTER, "detection"), (topics.TRAIN_INFO, "vehicle"),
+                        (topics.CONDITIONED_BLOCKS, "block")):
+            self.create_subscription(t.msg_class(), t.name,
+                                     lambda msg, kind=kind: self._on_input(kind, msg),
+                                     t.qos_profile())
+        if self.p["poll_with_clock"]:
+            self.create_timer(self.p["poll_period_s"], self._poll_clock)
+        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+
+    # ------------------------------------------------------------- set-up
+    def _on_site(self, msg: object) -> None:
+        try:
+            site = convert.site_from_msg(msg)
+            if site == self.site:
+                return
+            buffer = PassageBuffer(
+                site, **{k.split(".", 1)[1]: self.p[k] for k in self.p
+                         if k.startswith("passage.")})
+        except RecordError as exc:
+            self.health.reject("site", str(exc))
+            return
+        self.site, self.buffer = site, buffer
+        self.get_logger().info(f"site {site.site_id}: {len(site.channels)} channels")
+        self._configure()
+        while self._pending:
+            self._on_input(*self._pending.popleft())
+
+    def _on_filter(self, msg: object) -> None:
+        try:
+            spec = filter_from_msg(msg)
+        except RecordError as exc:
+            self.health.reject("filter", str(exc))
+            return
+        if spec != self.filter:
+            self.filter = spec
+            self._configure()
+
+    def _configure(self) -> None:
+        """Once site and filter are known: build the core's config, warm the basis up."""
+        if self.site is None or self.filter is None:
+            return
+        try:
+            config = estimate.estimator_config(
+                self.site, self.filter, mode=self.p["mode"], limits=self.limits,
+                cache=self.p["basis_cache"] or None)
+        except RecordError as exc:
+            self.health.reject("config", str(exc))
+            return
+        self.config = config
+        self._basis_ready = False
+        self._pool.submit(self._warm_up, self.site, config)
+
+    def _warm_up(self, site: SiteInfo, config: object) -> None:
+        t0 = time.perf_counter()
+        estimate.prepare(site, config)
+        self._basis_ready = True
+        self.health.values["basis_s"] = f"{time.perf_counter() - t0:.3f}"
+        self.get_logger().info(f"basis ready in {time.perf_counter() - t0:.2f} s")
+
+    # ------------------------------------------------------------- inputs
+    def _on_input(self, kind: str, msg: object) -> None:
+        if self.buffer is None:
+            if len(self._pending) == self._pending.maxlen:
+                self.health.reject("no_site", f"{kind} dropped: no site description yet")
+            self._pending.append((kind, msg))
+            return
+        site = self.site
+        try:
+            if kind == "block":
+                self.buffer.add_block(convert.block_from_msg(
+                    msg, channels=site.channel_names, rate_hz=site.sample_rate_hz))
+            elif kind == "detection":
+                self.buffer.add_detection(convert.detection_from_msg(
+                    msg, heads=site.counter_heads_x_m.keys()))
+            else:
+                self.buffer.add_vehicle_read(convert.vehicle_from_msg(msg))
+        except RecordError as exc:
+            self.health.reject(kind, str(exc))
+            return
+        self.health.count(f"{kind}s_in")
+        self._hand_over(self.buffer.poll())
+
+    def _poll_clock(self) -> None:
+        if self.buffer is not None:
+            self._hand_over(self.buffer.poll(self.get_clock().now().nanoseconds))
+
+    def _hand_over(self, passages: list[Passage]) -> None:
+        for passage in passages:
+            self.health.count("passages_closed")
+            self._pool.submit(self._estimate, passage, self.site, self.config)
+
+    # ------------------------------------------------------------ outputs
+    def _estimate(self, passage: Passage, site: SiteInfo, config: object) -> None:
+        """In the worker: solve, publish the report and its alarms (never raises)."""
+        t0 = time.perf_counter()
+        try:
+            report: PassageReport = estimate.estimate_passage(passage, site, config)
+        except Exception as exc:  # one bad passage must not stop the node
+            self.health.reject("passage", f"{passage.passage_id}: {type(exc).__name__}: {exc}")
+            return
+        solve_s = time.perf_counter() - t0
+        self.pub.publish(convert.report_to_msg(report))
+        self.alarm_pub.publish(convert.alarms_to_msg(report.alarms, site_id=site.site_id,
+                                                     stamp_ns=report.end_ns))
+        with self._lock:
+            self.health.count("passages_reported")
+            self.health.count("alarms", len(report.alarms))
+            self.health.values["last_solve_s"] = f"{solve_s:.4f}"
+            self.health.values["last_passage"] = report.passage_id
+        self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
+                               f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
+
+    def _publish_diagnostics(self) -> None:
+        site_id = self.site.site_id if self.site else "?"
+        if self.health.counters["rejected"]:
+            level, message = "warn", f"{self.health.counters['rejected']} message(s) rejected"
+        elif not self._basis_ready:
+            level, message = "warn", "waiting for site, filter and basis"
+        else:
+            level, message = "ok", "estimating"
+        self.health.values["basis_ready"] = str(self._basis_ready)
+        if self.buffer is not None:
+            self.health.values.update(
+                {f"buffer.{k}": str(v) for k, v in vars(self.buffer.stats).items()})
+        with self._lock:
+            own = self.health.status(f"wim/{site_id}/estimator", self.get_fully_qualified_name(),
+                                     level, message)
+        self.diag.publish(convert.health_to_msg([own], self.get_clock().now().nanoseconds))
+
+    def destroy_node(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        super().destroy_node()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``wim-estimator-node``; ROS arguments after ``--ros-args``."""
+    return run_node(EstimatorNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
