@@ -291,7 +291,9 @@ class Conditioner:
         ----------
         block : raw samples; channels in any order (output: the site's order).
         section_clear : the caller's word (axle counter) on whether no axle is
-            near during this block; None lets the block's own levels decide.
+            near during this block; None lets the block's own levels decide
+            (``occupied_fraction``), block by block, so that where the
+            decision changes the output depends on the block boundaries.
 
         Raises
         ------
