@@ -93,6 +93,12 @@ def test_yaml_copy_loads_back_equal(tmp_path):
         ({"sim.dt_s": 0}, "sim.dt_s", "must be > 0"),
         ({"start_ns": "yesterday"}, "start_ns", "ISO time"),
         ({"motion": 5}, "motion", "must be a mapping"),
+        ({"irregularity": {"psd": "ore"}}, "irregularity.psd", "must be one of"),
+        (
+            {"sensors.strain_gauges": [{"x_m": 1.0, "kind": "torsion"}]},
+            "sensors.strain_gauges.0.kind",
+            "must be one of bending_strain, shear_strain",
+        ),
     ],
 )
 def test_errors_name_the_field_path(overrides, field, reason):

@@ -53,9 +53,11 @@ class SimRun:
     detections, vehicle_reads : axle-counter and RFID records, by time.
     truth : the train's ground truth (static axle and wheel loads, vehicles, flats).
     true_channels : (n_ch, n_s) the true (pre-sensor) channel values at the sample times.
-    axle_x_m : (n_axles, n_s) axle positions, site frame (m).
+    axle_x_m : (n_axles, n_s) axle positions, site frame (m); may be a read-only view of
+        the simulator's history.
     contact_rails : rails simulated, one per row of ``contact_force_n``.
-    contact_force_n : (n_rails, n_axles, n_s) wheel-rail contact force of each wheel (N).
+    contact_force_n : (n_rails, n_axles, n_s) wheel-rail contact force of each wheel (N);
+        for model (a) a read-only broadcast of the static wheel loads (no memory).
     track_x_m : (start, end) of the modelled rail (m).
     """
 
@@ -349,7 +351,8 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
         ):
             names = [n for n, k, _ in gauges if k == kind]
             true_rows.update(zip(names, np.asarray(values)[: len(names)], strict=True))
-        contact.append(np.asarray(resp.contact_force_n))
+        if scenario.model != "a":  # (a): static loads, see below; do not keep the copy
+            contact.append(np.asarray(resp.contact_force_n))
         wheel_x = np.asarray(resp.wheel_x_m)
 
     names = [c.name for c in chans]
@@ -364,7 +367,11 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
             samples[mask] = sensors.measure(t_sim, true_sim[mask], spec, rng)[1]
     _, true_out = sensors.resample(t_sim, true_sim, rate)
     _, axle_x = sensors.resample(t_sim, wheel_x, rate)
-    contact_out = np.array([sensors.resample(t_sim, c, rate)[1] for c in contact])
+    if scenario.model == "a":  # travelling forces: the contact force is the static load
+        static = np.array([train.static_wheel_loads_n(rail) for rail in s.rails])
+        contact_out = np.broadcast_to(static[:, :, None], (*static.shape, sample_t.size))
+    else:
+        contact_out = np.array([sensors.resample(t_sim, c, rate)[1] for c in contact])
 
     dets = detectors.axle_counter(
         layout.axle_offsets_m,

@@ -24,8 +24,8 @@ import yaml
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import RAILS, SensorDynamics
 from wim_sim.errors import ScenarioError
-from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
 from wim_sim.irregularity import PSDS
+from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
 from wim_sim.track import BEAM_TYPES
 
 MODELS = ("a", "b", "c", "d", "e")
@@ -152,7 +152,8 @@ class RfidSpec:
 
 @dataclass(frozen=True)
 class SimSpec:
-    """Time step (None = ``auto``) and how far past the section the run goes (m)."""
+    """Time step (None = ``auto``: ``wim_sim.simulate``'s per-model defaults) and how far
+    past the section and the detectors the run goes (m)."""
 
     dt_s: float | None = None
     end_margin_m: float = 5.0
@@ -365,15 +366,18 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
         if fl.axle > 3:
             _fail(f"{f.at('flats')}.{i}.axle", f"must be 0..3 (4 axles), got {fl.axle}")
         if axles.count(fl.axle) > 1:
-            _fail(f"{f.at('flats')}.{i}.axle", f"axle {fl.axle} has more than one flat "
-                                               "(the model takes one flat per axle)")
+            _fail(
+                f"{f.at('flats')}.{i}.axle",
+                f"axle {fl.axle} has more than one flat (the model takes one flat per axle)",
+            )
     if loads is not None and len(loads) != 4:
         _fail(f.at("axle_loads_t"), f"needs 4 axle loads (t), got {len(loads)}")
     if kind != "shimmns" and loads is not None:
         _fail(f.at("axle_loads_t"), f"applies to shimmns wagons only, not {kind}")
     if spec.left_share is not None and len(spec.left_share) not in (1, 4):
-        _fail(f.at("left_share"), f"needs one value or 4 (one per axle), got "
-                                  f"{len(spec.left_share)}")
+        _fail(
+            f.at("left_share"), f"needs one value or 4 (one per axle), got {len(spec.left_share)}"
+        )
     f.close()
     return spec
 
@@ -414,7 +418,7 @@ def _irregularity(value: object, path: str) -> IrregularitySpec:
         return IrregularitySpec()
     f = _Fields(value, path)
     spec = IrregularitySpec(
-        psd=f.text("psd", "zhang2001"),
+        psd=f.choice("psd", "zhang2001", sorted(PSDS)),
         seed=f.number("seed", None, ge=0, nullable=True, integer=True),
     )
     f.close()

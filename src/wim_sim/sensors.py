@@ -172,8 +172,9 @@ def resample(t_s: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray
     """Sample signals at ``rate_hz`` from t_s[0] on, up to t_s[-1].
 
     When the simulation step divides the sample period (to 1e-9 relative) the
-    samples are the simulated values themselves (every k-th); otherwise they are
-    linearly interpolated between simulation steps.
+    samples are the simulated values themselves (every k-th; then ``samples`` is a
+    read-only strided VIEW of ``x``, so long per-axle histories are not copied);
+    otherwise they are linearly interpolated between simulation steps.
 
     Parameters
     ----------
@@ -195,7 +196,7 @@ def resample(t_s: np.ndarray, x: np.ndarray, rate_hz: float) -> tuple[np.ndarray
         ratio = period / dt
         k = round(ratio)
         if k >= 1 and abs(ratio - k) < 1e-9 * ratio:
-            return sample_t, x[:, ::k][:, :n_s].copy()
+            return sample_t, x[:, ::k][:, :n_s]
     pos = np.interp(sample_t, t_s, np.arange(len(t_s), dtype=np.float64))
     i0 = np.minimum(np.floor(pos).astype(np.intp), len(t_s) - 1)
     i1 = np.minimum(i0 + 1, len(t_s) - 1)
