@@ -95,6 +95,14 @@ def test_yaml_copy_loads_back_equal(tmp_path):
         ({"motion": 5}, "motion", "must be a mapping"),
         ({"irregularity": {"psd": "ore"}}, "irregularity.psd", "must be one of"),
         (
+            {
+                "train.preset": None,
+                "train.vehicles": [{"type": "shimmns", "axle_loads_t": [1, 1, 1, 1]}],
+            },
+            "train.vehicles.0",
+            "too small to carry",
+        ),
+        (
             {"sensors.strain_gauges": [{"x_m": 1.0, "kind": "torsion"}]},
             "sensors.strain_gauges.0.kind",
             "must be one of bending_strain, shear_strain",
@@ -149,3 +157,21 @@ def test_vehicle_list_and_iso_start():
     assert v[1].flats[0].side == "right" and v[1].flats[0].length_m == 0.05
     assert v[2].vehicle_id == "passenger_coach-2"
     assert s.start_ns == DEFAULT_START_NS + (31 + 28) * 86400 * 10**9 + 12 * 3600 * 10**9
+
+
+def test_vehicle_list_builds_the_catalogue_train():
+    from wim_sim.scenario import build_train
+
+    s = parse_scenario({"train": {"vehicles": [
+        {"type": "shimmns", "axle_loads_t": [20, 20, 18, 18], "left_share": 0.55,
+         "flats": [{"axle": 2, "side": "right", "length_m": 0.05, "angle_deg": 90}]},
+        {"type": "passenger_coach", "id": "coach-1"},
+    ]}})
+    train = build_train(s.train)
+    w, c = train.vehicles
+    assert [q / 9.80665e3 for q in w.axle_loads_n] == pytest.approx([20, 20, 18, 18])
+    assert w.left_share == (0.55,) * 4
+    assert w.flats[2].side == "right" and w.flats[2].angle_rad == pytest.approx(3.14159265 / 2)
+    assert [f is None for f in w.flats] == [True, True, False, True]
+    assert c.vehicle_id == "coach-1" and c.vehicle_type == "passenger_coach"
+    assert train.n_axles == 8

@@ -30,8 +30,8 @@ from wim_msgs_py.records import (
     VehicleRead,
 )
 from wim_sim import detectors, sensors
-from wim_sim.scenario import Scenario, TrainSpec, VehicleSpec
-from wim_sim.vehicles import G_MPS2, Train, Vehicle, WheelFlat, paper8_train
+from wim_sim.scenario import Scenario, build_train
+from wim_sim.vehicles import Train
 
 Progress = Callable[[float], None]  # fraction done, 0..1
 
@@ -117,38 +117,6 @@ def iter_blocks(run: SimRun, block_samples: int = 100) -> Iterator[SampleBlock]:
 
 
 # --- the train ---------------------------------------------------------------------------
-
-
-def build_vehicle(spec: VehicleSpec) -> Vehicle:
-    """The catalogue vehicle of one scenario entry (loads t -> N, flats deg -> rad)."""
-    from wim_sim.vehicles import passenger_coach, shimmns
-
-    flats: list[WheelFlat | None] = [None] * 4
-    for f in spec.flats:
-        flats[f.axle] = WheelFlat(
-            length_m=f.length_m, angle_rad=math.radians(f.angle_deg), side=f.side
-        )
-    share = (
-        spec.left_share
-        if spec.left_share is None or len(spec.left_share) > 1
-        else (spec.left_share[0])
-    )
-    kw = {
-        "vehicle_id": spec.vehicle_id,
-        "left_share": 0.5 if share is None else share,
-        "flats": tuple(flats) if spec.flats else (),
-    }
-    if spec.type == "passenger_coach":
-        return passenger_coach(**kw)
-    load = spec.load or tuple(t * 1000.0 * G_MPS2 for t in spec.axle_loads_t)
-    return shimmns(load, **kw)
-
-
-def build_train(spec: TrainSpec) -> Train:
-    """The scenario's train: the ``paper-8`` preset or its list of vehicles."""
-    if spec.preset == "paper-8":
-        return paper8_train()
-    return Train(tuple(build_vehicle(v) for v in spec.vehicles))
 
 
 @dataclass(frozen=True)

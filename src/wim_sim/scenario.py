@@ -27,6 +27,7 @@ from wim_sim.errors import ScenarioError
 from wim_sim.irregularity import PSDS
 from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
 from wim_sim.track import BEAM_TYPES
+from wim_sim.vehicles import G_MPS2, Train, Vehicle, WheelFlat, paper8_train
 
 MODELS = ("a", "b", "c", "d", "e")
 LAYOUTS = ("one-rail", "two-rail")
@@ -379,6 +380,10 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
             f.at("left_share"), f"needs one value or 4 (one per axle), got {len(spec.left_share)}"
         )
     f.close()
+    try:  # the catalogue's own rules (e.g. loads too small to carry the bogies)
+        build_vehicle(spec)
+    except RecordError as e:
+        raise ScenarioError(f.path, f"{e.field}: {e.reason}") from e
     return spec
 
 
@@ -553,6 +558,36 @@ def parse_scenario(data: object, name: str = "scenario") -> Scenario:
     )
     f.close()
     return scenario
+
+
+# --- the train of a scenario ------------------------------------------------------------
+
+
+def build_vehicle(spec: VehicleSpec) -> Vehicle:
+    """The catalogue vehicle of one scenario entry (loads t -> N, flat angles deg -> rad)."""
+    from wim_sim.vehicles import passenger_coach, shimmns
+
+    flats: list[WheelFlat | None] = [None] * 4
+    for f in spec.flats:
+        flats[f.axle] = WheelFlat(
+            length_m=f.length_m, angle_rad=math.radians(f.angle_deg), side=f.side
+        )
+    share = spec.left_share or (0.5,)
+    kw = {
+        "vehicle_id": spec.vehicle_id,
+        "left_share": share[0] if len(share) == 1 else share,
+        "flats": tuple(flats) if spec.flats else (),
+    }
+    if spec.type == "passenger_coach":
+        return passenger_coach(**kw)
+    return shimmns(spec.load or tuple(t * 1000.0 * G_MPS2 for t in spec.axle_loads_t), **kw)
+
+
+def build_train(spec: TrainSpec) -> Train:
+    """The scenario's train: the ``paper-8`` preset or its list of vehicles."""
+    if spec.preset == "paper-8":
+        return paper8_train()
+    return Train(tuple(build_vehicle(v) for v in spec.vehicles))
 
 
 # --- files, names and overrides ----------------------------------------------------------
