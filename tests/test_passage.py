@@ -14,10 +14,10 @@ PAPER8 = np.concatenate([WAGON, np.array(WAGON) + 12.04])
 V = 20.0
 
 
-def make_site(rate_hz=1000.0, heads=HEADS):
+def make_site(rate_hz=1000.0, heads=HEADS, rfid_x_m=-20.0):
     chans = tuple(ChannelInfo(name=f"lc_l_{i:02d}", x_m=0.6 * i) for i in range(10))
     return SiteInfo(site_id="t", channels=chans, sample_rate_hz=rate_hz,
-                    counter_heads_x_m=dict(heads))
+                    counter_heads_x_m=dict(heads), rfid_x_m=rfid_x_m)
 
 
 @dataclass(frozen=True)
@@ -34,19 +34,22 @@ class Train:
     offsets_m: tuple = tuple(PAPER8)
     rfid: bool = False
     rfid_vehicles: int | None = None  # default: every vehicle is read
+    name: str = "a"
 
     def detections(self, heads=HEADS):
         m = Motion(speed_mps=V, accel_mps2=self.accel_mps2, x_front0_m=-30.0)
         return axle_counter(self.offsets_m, m, heads, jitter_s=0.0,
                             rng=np.random.default_rng(0), start_ns=round(self.t_start_s * 1e9))
 
-    def reads(self):
+    def reads(self, rfid_x_m):
+        """One read per vehicle as its front buffer passes the reader."""
         if not self.rfid:
             return []
         n = len(self.offsets_m) // 4 if self.rfid_vehicles is None else self.rfid_vehicles
-        return [VehicleRead(stamp_ns=round((self.t_start_s + 1.5) * 1e9) + k, vehicle_id=f"w{k}",
-                            vehicle_type="Shimmns", position=k, length_m=12.04,
-                            axle_offsets_m=WAGON, speed_mps=V) for k in range(n)]
+        return [VehicleRead(stamp_ns=round(self.time_at_s(rfid_x_m, 12.04 * k) * 1e9),
+                            vehicle_id=f"{self.name}{k}", vehicle_type="Shimmns", position=k,
+                            length_m=12.04, axle_offsets_m=WAGON, speed_mps=V)
+                for k in range(n)]
 
     def time_at_s(self, x_m, offset_m):
         d = x_m + offset_m + 30.0
@@ -68,7 +71,7 @@ def run(site, trains, duration_s, block_n=100, *, drop=(), swap=(), drop_det=lam
     buf = buf or PassageBuffer(site, **kwargs)
     events = [(d.stamp_ns, 1, d) for t in trains for d in t.detections(site.counter_heads_x_m)
               if not drop_det(d)]
-    events += [(r.stamp_ns, 2, r) for t in trains for r in t.reads()]
+    events += [(r.stamp_ns, 2, r) for t in trains for r in t.reads(site.rfid_x_m)]
     events.sort(key=lambda e: (e[0], e[1]))
     n_total = round(duration_s * site.sample_rate_hz)
     blocks = [ramp_block(site, k, min(block_n, n_total - k)) for k in range(0, n_total, block_n)]
@@ -134,6 +137,20 @@ def test_two_back_to_back_trains_do_not_mix():
     assert out[1].t0_ns < out[0].t0_ns + out[0].n_samples * 1e6
     out[0].data[:] = -1.0
     check_ramp(site, out[1])
+
+
+def test_back_to_back_trains_keep_their_own_rfid_reads():
+    """The reader is upstream of the entry head: the second train's reads arrive while
+    the first passage is still open."""
+    site = make_site(rfid_x_m=-20.0)
+    first = Train(t_start_s=1.0, rfid=True, name="a")
+    t_clear = first.time_at_s(15.4, PAPER8[-1])
+    second = Train(t_start_s=t_clear + 0.3 - 20.0 / V + PAPER8[0] / V, rfid=True, name="b")
+    assert second.reads(-20.0)[0].stamp_ns < t_clear * 1e9
+    out, _, buf = run(site, [first, second], 12.0)
+    assert [[r.vehicle_id for r in p.vehicle_reads] for p in out] == [["a0", "a1"], ["b0", "b1"]]
+    assert all(p.flags == () for p in out)
+    assert buf.stats.reads_dropped == 0
 
 
 def test_a_stopping_train_times_out():
@@ -251,3 +268,33 @@ def test_memory_stays_bounded_without_trains():
         buf.poll()
     # pre-roll + data_wait (+ one block) of history
     assert buf.n_buffered_samples <= 1600
+
+
+def test_a_simulated_paper8_passage_is_cut_and_placed():
+    """The simulator's own stream: one passage, every axle placed where the physics had it."""
+    from wim_sim.run import iter_blocks, run_scenario
+    from wim_sim.scenario import load_scenario
+
+    sim = run_scenario(load_scenario("paper-8"))
+    buf = PassageBuffer(sim.site)
+    dets = sorted([*sim.detections, *sim.vehicle_reads], key=lambda r: r.stamp_ns)
+    out = []
+    for block in iter_blocks(sim, 50):
+        buf.add_block(block)
+        while dets and dets[0].stamp_ns < block.end_ns:
+            rec = dets.pop(0)
+            (buf.add_detection if hasattr(rec, "head") else buf.add_vehicle_read)(rec)
+        out += buf.poll()
+    out += buf.flush()
+    assert len(out) == 1
+    p = out[0]
+    assert p.flags == () and p.n_axles_counted("entry") == 8
+    kin = passage_kinematics(p, sim.site)
+    assert kin.offsets_source == "rfid"
+    assert kin.section_speed_mps == pytest.approx(sim.truth.speed_mps, abs=0.01)
+    k0 = round((p.t0_ns - sim.start_ns) * sim.site.sample_rate_hz * 1e-9)
+    truth_x = sim.axle_x_m[:, k0:k0 + p.n_samples]
+    assert truth_x.shape[1] == p.n_samples  # the window lies inside the simulated record
+    # counter jitter 0.1 ms at 20 m/s: millimetres
+    np.testing.assert_allclose(kin.x_m(p.t_s()), truth_x, atol=5e-3)
+    np.testing.assert_array_equal(p.data, sim.samples[:, k0:k0 + p.n_samples])

@@ -171,7 +171,6 @@ class _Open:
     first_entry_ns: int
     start_ns: int
     dets: dict[str, dict[int, AxleDetection]]
-    reads: list[VehicleRead] = field(default_factory=list)
     flags: set[str] = field(default_factory=set)
     last_det_ns: int = 0
     end_ns: int | None = None  # set once the end is decided
@@ -253,7 +252,12 @@ class PassageBuffer:
         self._latest_ns: int | None = None
         self._open: _Open | None = None
         self._finishing: list[_Open] = []
-        self._held_reads: deque[VehicleRead] = deque(maxlen=1000)
+        self._reads: deque[VehicleRead] = deque(maxlen=1000)
+        self._entry_x_m = entry_x
+        span_m = heads[-1][1] - entry_x
+        # Two trains pass the entry head at least (exit - entry) / v apart (the
+        # counter must see the section clear in between): half that separates them.
+        self._read_sep_m = 0.5 * (span_m if span_m > 0 else 10.0)
         self._stats: dict[str, int | str] = dict(BufferStats().__dict__)
 
     # ----------------------------------------------------------------- inputs
@@ -336,18 +340,18 @@ class PassageBuffer:
         self._stats["detections_accepted"] += 1
 
     def add_vehicle_read(self, read: VehicleRead) -> None:
-        """Attribute an RFID read to the open passage, or hold it for the next one."""
+        """Keep an RFID read until it can be attributed to a train.
+
+        A read belongs to the passage whose entry detections its vehicle
+        explains: the read's first axle, carried at the read speed from the
+        reader (``site.rfid_x_m``) to the entry head, falls within the train's
+        entry detections, to half the head spacing. Reads that no train
+        claims within ``timeout_s`` are dropped (counted).
+        """
         self._see(read.stamp_ns)
-        if self._open is not None:
-            self._open.reads.append(read)
-            return
-        pending = [p for p in self._finishing if p.end_ns is not None and read.stamp_ns < p.end_ns]
-        if pending:
-            pending[-1].reads.append(read)
-            return
-        if len(self._held_reads) == self._held_reads.maxlen:
+        if len(self._reads) == self._reads.maxlen:
             self._stats["reads_dropped"] += 1
-        self._held_reads.append(read)
+        self._reads.append(read)
 
     # ---------------------------------------------------------------- outputs
     def poll(self, now_ns: int | None = None) -> list[Passage]:
@@ -421,7 +425,23 @@ class PassageBuffer:
 
     def _trim(self) -> None:
         horizon = self._horizon_k()
-        self._blocks = [b for b in self._blocks if b[0] + b[1].shape[1] > horizon]
+        # blocks are sorted by start: drop from the front (amortised O(1) per block)
+        n_old = 0
+        while (n_old < len(self._blocks)
+               and self._blocks[n_old][0] + self._blocks[n_old][1].shape[1] <= horizon):
+            n_old += 1
+        del self._blocks[:n_old]
+        if self._latest_ns is None:
+            return
+        # a read no train can claim any more: its window ended before every
+        # pending passage began and longer than timeout_s ago
+        oldest = min((p.first_entry_ns for p in (*self._finishing, self._open) if p is not None),
+                     default=self._latest_ns)
+        limit = min(oldest, self._latest_ns - round(self.timeout_s * 1e9))
+        stale = [r for r in self._reads if self._read_window_ns(r)[1] < limit]
+        for r in stale:
+            self._reads.remove(r)
+        self._stats["reads_dropped"] += len(stale)
 
     def _entry_target(self, det: AxleDetection) -> _Open | None:
         p = self._open
@@ -443,10 +463,6 @@ class PassageBuffer:
             start = det.stamp_ns - round(self._lookback_s * 1e9)
             p = _Open(first_entry_ns=det.stamp_ns, start_ns=start, dets={},
                       last_det_ns=det.stamp_ns)
-            held = [r for r in self._held_reads
-                    if r.stamp_ns >= det.stamp_ns - round(self.timeout_s * 1e9)]
-            p.reads.extend(held)
-            self._held_reads.clear()
             self._open = p
         return p
 
@@ -479,11 +495,33 @@ class PassageBuffer:
         p.end_ns = max(end_ns, p.last_det_ns)
         self._finishing.append(p)
 
+    def _read_window_ns(self, read: VehicleRead) -> tuple[int, int]:
+        """When the read vehicle's first axle should pass the entry head, +- the tolerance."""
+        v = max(read.speed_mps, 0.1)
+        at_ns = read.stamp_ns + round(
+            (self._entry_x_m - self.site.rfid_x_m + read.axle_offsets_m[0]) / v * 1e9)
+        tol_ns = round(self._read_sep_m / v * 1e9)
+        return at_ns - tol_ns, at_ns + tol_ns
+
+    def _reads_for(self, p: _Open) -> list[VehicleRead]:
+        entry = p.dets.get(self.entry_head, {})
+        if not entry:
+            return []
+        lo = min(d.stamp_ns for d in entry.values())
+        hi = max(d.stamp_ns for d in entry.values())
+        out = []
+        for r in self._reads:
+            a, b = self._read_window_ns(r)
+            if b >= lo and a <= hi:
+                out.append(r)
+        return out
+
     def _layout(self, p: _Open) -> TrainLayout | None:
-        if not p.reads:
+        reads = self._reads_for(p)
+        if not reads:
             return None
         try:
-            return train_layout(p.reads)
+            return train_layout(reads)
         except RecordError:
             return None
 
@@ -494,7 +532,8 @@ class PassageBuffer:
         dets = [d for ds in p.dets.values() for d in ds.values()]
         n = max((d.axle_index for d in dets), default=-1) + 1
         offsets = layout.offsets_m if layout is not None and layout.n_axles >= n else None
-        hint = float(np.median([r.speed_mps for r in p.reads])) if p.reads else None
+        reads = self._reads_for(p)
+        hint = float(np.median([r.speed_mps for r in reads])) if reads else None
         margin = round(self.margin_s * 1e9)
         try:
             kin = fit_kinematics(dets, self.site.counter_heads_x_m, axle_offsets_m=offsets,
@@ -514,14 +553,19 @@ class PassageBuffer:
             flags.add(PARTIAL_TRAIN)
         if self.exit_head == self.entry_head:
             flags.add(NO_EXIT_HEAD)
-        elif p.count(self.exit_head) != n_in:
+        elif p.count(self.exit_head) > n_in or (
+                p.count(self.exit_head) < n_in and not p.closed_by_rfid):
+            # closed on the RFID count, the exit head has not seen every axle yet
             flags.add(AXLE_COUNT_MISMATCH)
-        if p.reads:
+        reads = self._reads_for(p)
+        if reads:
             layout = self._layout(p)
             if layout is None:
                 flags.add(RFID_INCOMPLETE)
             elif layout.n_axles != n_in:
                 flags.add(RFID_AXLE_COUNT_MISMATCH)
+        for r in reads:
+            self._reads.remove(r)
         t0_ns, data, covered = self._window(p.start_ns, p.end_ns)
         if not covered.all():
             flags.add(SAMPLES_MISSING)
@@ -537,7 +581,7 @@ class PassageBuffer:
             covered=covered,
             detections={h: tuple(sorted(ds.values(), key=lambda d: d.stamp_ns))
                         for h, ds in p.dets.items()},
-            vehicle_reads=tuple(sorted(p.reads, key=lambda r: (r.position, r.stamp_ns))),
+            vehicle_reads=tuple(sorted(reads, key=lambda r: (r.position, r.stamp_ns))),
             flags=tuple(sorted(flags)),
         )
 
