@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from wim_msgs_py.records import (
+    CHANNEL_KINDS,
     RAILS,
     AxleDetection,
     AxleTruth,
@@ -264,39 +265,39 @@ def _profile(scenario: Scenario, seed: np.random.SeedSequence, track: object, ra
     )
 
 
-def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun:
-    """Simulate the scenario's passage and record it as the site would.
+@dataclass(frozen=True, eq=False)
+class _Physics:
+    """The simulator's histories of every channel, on its own time grid."""
 
-    Parameters
-    ----------
-    scenario : a validated scenario (``load_scenario``).
-    progress : called with the fraction done (0..1) as the run advances.
-    """
+    t_s: np.ndarray  # (n_t,)
+    true: np.ndarray  # (n_ch, n_t), channel order
+    wheel_x_m: np.ndarray  # (n_axles, n_t)
+    contact_n: list[np.ndarray]  # per rail (n_axles, n_t); empty for model (a)
+
+
+def _simulate_rails(
+    scenario: Scenario,
+    tracks: dict[str, object],
+    train: Train,
+    motion: object,
+    chans: tuple[ChannelInfo, ...],
+    t_end_s: float,
+    profile_seed: np.random.SeedSequence,
+    report: Progress,
+) -> _Physics:
+    """One ``simulate`` per instrumented rail; the channels' true histories."""
     from wim_sim.simulate import Probes, simulate
 
-    report = progress or (lambda _f: None)
-    seeds = _seeds(scenario)
-    tracks = {rail: _track(scenario, seeds[0], rail) for rail in scenario.sensors.rails}
-    track = tracks[scenario.sensors.rails[0]]
-    train = build_train(scenario.train)
-    layout = train_layout(train)
-    motion = motion_of(scenario)
-    s = scenario.sensors
-    cells_x = np.asarray(track.instrumented_x_m, dtype=np.float64)
-    chans = channels(scenario, cells_x)
-    t_end = end_time_s(scenario, motion, layout, float(cells_x[-1]))
-    report(0.02)
-
-    true_rows: dict[str, np.ndarray] = {}
-    contact, wheel_x, t_sim = [], None, None
-    for r, rail in enumerate(s.rails):
-        gauges = [
-            (c.name, c.kind, c.x_m) for c in chans if c.rail == rail and c.kind != "load_cell"
-        ]
+    rails = scenario.sensors.rails
+    rows: dict[str, np.ndarray] = {}
+    contact = []
+    for r, rail in enumerate(rails):
+        mine = [c for c in chans if c.rail == rail]
+        by_kind = {k: [c for c in mine if c.kind == k] for k in CHANNEL_KINDS}
         probes = Probes(
-            sleeper_x_m=tuple(float(x) for x in cells_x),
-            bending_x_m=tuple(x for _, k, x in gauges if k == "bending_strain"),
-            shear_x_m=tuple(x for _, k, x in gauges if k == "shear_strain"),
+            sleeper_x_m=tuple(c.x_m for c in by_kind["load_cell"]),
+            bending_x_m=tuple(c.x_m for c in by_kind["bending_strain"]),
+            shear_x_m=tuple(c.x_m for c in by_kind["shear_strain"]),
         )
         resp = simulate(
             tracks[rail],
@@ -305,41 +306,75 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
             model=scenario.model,
             probes=probes,
             dt_s=scenario.sim.dt_s,
-            t_end_s=t_end,
-            profile=_profile(scenario, seeds[1], track, rail),
+            t_end_s=t_end_s,
+            profile=_profile(scenario, profile_seed, tracks[rail], rail),
             side=rail,
-            progress=lambda f, r=r: report(0.02 + 0.9 * (r + f) / len(s.rails)),
+            progress=lambda f, r=r: report(0.02 + 0.9 * (r + f) / len(rails)),
         )
-        t_sim = np.asarray(resp.t_s)
-        for i, x in enumerate(resp.sleeper_force_n):
-            true_rows[f"lc_{rail[0]}_{i:02d}"] = x
         for kind, values in (
+            ("load_cell", resp.sleeper_force_n),
             ("bending_strain", resp.bending_strain),
             ("shear_strain", resp.shear_strain),
         ):
-            names = [n for n, k, _ in gauges if k == kind]
-            true_rows.update(zip(names, np.asarray(values)[: len(names)], strict=True))
-        if scenario.model != "a":  # (a): static loads, see below; do not keep the copy
+            rows.update(zip((c.name for c in by_kind[kind]), np.asarray(values), strict=True))
+        if scenario.model != "a":  # (a): the static loads, no need to keep the copy
             contact.append(np.asarray(resp.contact_force_n))
-        wheel_x = np.asarray(resp.wheel_x_m)
+    return _Physics(
+        t_s=np.asarray(resp.t_s),
+        true=np.array([rows[c.name] for c in chans]),
+        wheel_x_m=np.asarray(resp.wheel_x_m),
+        contact_n=contact,
+    )
 
-    names = [c.name for c in chans]
-    true_sim = np.array([true_rows[n] for n in names])
-    kinds = np.array([c.kind == "load_cell" for c in chans])
-    rate = s.sample_rate_hz
-    rngs = [np.random.default_rng(q) for q in seeds[2:]]
-    sample_t, _ = sensors.resample(t_sim, true_sim[:1], rate)
-    samples = np.empty((len(chans), sample_t.size))
-    for mask, spec, rng in ((kinds, s.load_cell, rngs[0]), (~kinds, s.strain_gauge, rngs[1])):
+
+def _record(
+    scenario: Scenario,
+    phys: _Physics,
+    chans: tuple[ChannelInfo, ...],
+    cell_rng: np.random.Generator,
+    gauge_rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sample_t_s, samples, true values at the sample times) of every channel."""
+    s = scenario.sensors
+    sample_t, true_out = sensors.resample(phys.t_s, phys.true, s.sample_rate_hz)
+    samples = np.empty(true_out.shape)
+    cells = np.array([c.kind == "load_cell" for c in chans])
+    for mask, spec, rng in ((cells, s.load_cell, cell_rng), (~cells, s.strain_gauge, gauge_rng)):
         if mask.any():
-            samples[mask] = sensors.measure(t_sim, true_sim[mask], spec, rng)[1]
-    _, true_out = sensors.resample(t_sim, true_sim, rate)
-    _, axle_x = sensors.resample(t_sim, wheel_x, rate)
+            samples[mask] = sensors.measure(phys.t_s, phys.true[mask], spec, rng)[1]
+    return sample_t, samples, true_out
+
+
+def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun:
+    """Simulate the scenario's passage and record it as the site would.
+
+    Parameters
+    ----------
+    scenario : a validated scenario (``load_scenario``).
+    progress : called with the fraction done (0..1) as the run advances.
+    """
+    report = progress or (lambda _f: None)
+    seeds = _seeds(scenario)
+    s = scenario.sensors
+    tracks = {rail: _track(scenario, seeds[0], rail) for rail in s.rails}
+    track = tracks[s.rails[0]]
+    train = build_train(scenario.train)
+    layout = train_layout(train)
+    motion = motion_of(scenario)
+    cells_x = np.asarray(track.instrumented_x_m, dtype=np.float64)
+    chans = channels(scenario, cells_x)
+    t_end = end_time_s(scenario, motion, layout, float(cells_x[-1]))
+    report(0.02)
+    phys = _simulate_rails(scenario, tracks, train, motion, chans, t_end, seeds[1], report)
+    rngs = [np.random.default_rng(q) for q in seeds[2:]]
+    sample_t, samples, true_out = _record(scenario, phys, chans, rngs[0], rngs[1])
+    rate = s.sample_rate_hz
+    _, axle_x = sensors.resample(phys.t_s, phys.wheel_x_m, rate)
     if scenario.model == "a":  # travelling forces: the contact force is the static load
         static = np.array([train.static_wheel_loads_n(rail) for rail in s.rails])
         contact_out = np.broadcast_to(static[:, :, None], (*static.shape, sample_t.size))
     else:
-        contact_out = np.array([sensors.resample(t_sim, c, rate)[1] for c in contact])
+        contact_out = np.array([sensors.resample(phys.t_s, c, rate)[1] for c in phys.contact_n])
 
     dets = detectors.axle_counter(
         layout.axle_offsets_m,
