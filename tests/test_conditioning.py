@@ -6,6 +6,7 @@ from wim_estimator.conditioning import (
     ChannelCalibration,
     Conditioner,
     ConditioningConfig,
+    SectionOccupancy,
     StreamFilter,
     apply_filter_spec,
     calibration_from_mapping,
@@ -14,7 +15,7 @@ from wim_estimator.conditioning import (
 from wim_estimator.errors import ConfigError
 from wim_estimator.health import HealthLimits
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import ChannelInfo, FilterSpec, SampleBlock, SiteInfo
+from wim_msgs_py.records import AxleDetection, ChannelInfo, FilterSpec, SampleBlock, SiteInfo
 
 RATE = 1000.0
 SITE = SiteInfo(site_id="s", channels=tuple(ChannelInfo(name=f"lc_l_{i:02d}", x_m=0.6 * i)
@@ -270,3 +271,22 @@ def test_mask_bad_channels_blanks_a_stuck_one():
     out = run(cond, x, [100] * 6)
     assert np.isnan(out[6, 100:]).all()
     assert np.isfinite(np.delete(out, 6, axis=0)).all()
+
+
+def test_section_occupancy_from_the_axle_counter():
+    occ = SectionOccupancy(SITE, hold_s=0.5, timeout_s=5.0)
+    s = 1_000_000_000
+    assert occ.is_clear(0, s)
+    for i, t in enumerate((1.0, 1.1)):
+        occ.add_detection(AxleDetection(stamp_ns=round(t * s), head="entry", axle_index=i))
+    assert occ.is_clear(0, s)  # before the first axle
+    assert not occ.is_clear(round(1.2 * s), round(1.3 * s))
+    occ.add_detection(AxleDetection(stamp_ns=round(2.0 * s), head="exit", axle_index=0))
+    assert not occ.is_clear(round(2.1 * s), round(2.2 * s))  # one axle still inside
+    occ.add_detection(AxleDetection(stamp_ns=round(2.1 * s), head="exit", axle_index=1))
+    assert not occ.is_clear(round(2.2 * s), round(2.3 * s))  # within the hold after it left
+    assert occ.is_clear(round(2.7 * s), round(2.8 * s))
+    # an exit detection that never comes: clear again after the timeout
+    occ.add_detection(AxleDetection(stamp_ns=round(10.0 * s), head="entry", axle_index=0))
+    assert not occ.is_clear(round(12.0 * s), round(12.1 * s))
+    assert occ.is_clear(round(16.0 * s), round(16.1 * s))

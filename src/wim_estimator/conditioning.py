@@ -20,6 +20,7 @@ filter from rest on a whole array: the estimator applies it to its basis.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -29,13 +30,14 @@ from scipy import signal
 from wim_estimator.errors import ConfigError
 from wim_estimator.health import ChannelHealthMonitor, HealthLimits
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import FilterSpec, HealthStatus, SampleBlock, SiteInfo
+from wim_msgs_py.records import AxleDetection, FilterSpec, HealthStatus, SampleBlock, SiteInfo
 
 __all__ = [
     "ChannelCalibration",
     "Conditioner",
     "ConditioningConfig",
     "FilterSpec",
+    "SectionOccupancy",
     "StreamFilter",
     "TareTracker",
     "apply_filter_spec",
@@ -354,3 +356,56 @@ class Conditioner:
         dev = np.abs(np.nanmean(y, axis=1) - self._tare.value)
         limit = self.config.occupied_fraction * self._ranges * np.abs(self.gain)
         return bool(np.all(dev <= limit))
+
+
+class SectionOccupancy:
+    """Whether axles are on the section, from the axle counter (the caller's word for the tare).
+
+    The section between the entry head (smallest x) and the exit head (largest
+    x) is occupied from the entry detection that finds it empty until the exit
+    head has counted as many axles as the entry head. An interval of
+    ``[start, end)`` is clear when no occupied time falls within it or within
+    ``hold_s`` before it (the sensor and filter tails). An occupancy without
+    any detection for ``timeout_s`` (an exit detection that never came) ends
+    at its last detection, so the tare does not freeze for ever.
+    """
+
+    def __init__(self, site: SiteInfo, *, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
+        for name, value in (("hold_s", hold_s), ("timeout_s", timeout_s)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"occupancy.{name}", f"must be finite and >= 0, got {value}")
+        heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
+        if not heads:
+            raise ConfigError("site.counter_heads_x_m", "needs at least one counter head")
+        self.entry_head, self.exit_head = heads[0][0], heads[-1][0]
+        self.hold_ns = round(hold_s * 1e9)
+        self.timeout_ns = round(timeout_s * 1e9)
+        self._inside = 0
+        self._busy_from: int | None = None
+        self._last_det_ns = 0
+        self._intervals: deque[tuple[int, int]] = deque(maxlen=64)
+
+    def add_detection(self, det: AxleDetection) -> None:
+        """Count one detection (other heads than entry and exit are ignored)."""
+        if det.head == self.entry_head:
+            if self._inside == 0:
+                self._busy_from = det.stamp_ns
+            self._inside += 1
+        elif det.head == self.exit_head and self._inside > 0:
+            self._inside -= 1
+        else:
+            return
+        self._last_det_ns = max(self._last_det_ns, det.stamp_ns)
+        if self._inside == 0 and self._busy_from is not None:
+            self._intervals.append((self._busy_from, det.stamp_ns))
+            self._busy_from = None
+
+    def is_clear(self, start_ns: int, end_ns: int) -> bool:
+        """True when no axle was on the section in ``[start_ns - hold_s, end_ns)``."""
+        if self._busy_from is not None and end_ns - self._last_det_ns > self.timeout_ns:
+            self._intervals.append((self._busy_from, self._last_det_ns))
+            self._busy_from, self._inside = None, 0
+        lo = start_ns - self.hold_ns
+        if self._busy_from is not None and self._busy_from < end_ns:
+            return False
+        return not any(a < end_ns and b > lo for a, b in self._intervals)
