@@ -1,0 +1,328 @@
+"""One passage of a train over the modelled line: motion, probes, `simulate`, and the
+superposition path `moving_unit_load_response` (seed eqs. 3-5 and 9).
+
+Models (seed section 3, Figures 9-10): (a) travelling constant forces (the static wheel
+loads; a rail profile or wheel flat has no effect on them); (b) force plus the unsprung
+mass riding rigidly on the rail; (c) quarter vehicle, primary suspension, rigid contact;
+(d) (c) with a linearised Hertz contact spring; (e) planar vehicle: body and two bogies
+in bounce and pitch, four wheelsets, primary and secondary suspension, contact springs.
+Rigid contact (b, c) is an exact bilateral constraint (Lagrange multiplier); contact in
+(d), (e) is unilateral (`wim_sim.contact`). One wheel per axle runs on the simulated rail
+``side`` with that rail's share of the axle load.
+
+Superposition: a linear, time-invariant line under forces moving at one constant speed
+responds with f_tot(t) = sum_i F_i f(t - t_di) (seed eq. 5), f the response to ONE unit
+force. `simulate` uses this for model (a) at constant speed (`moving_unit_load_response`,
+then delayed sums); accelerating trains and models (b)-(e) are integrated directly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse as sp
+
+from wim_msgs_py.errors import RecordError
+from wim_sim.contact import wheel_irregularity_m
+from wim_sim.dynamics import (
+    MODELS,
+    RHO_INF_DEFAULT,
+    Scheme,
+    integrate_coupled,
+    integrate_moving_forces,
+    vehicle_system,
+)
+from wim_sim.track import TrackModel
+from wim_sim.vehicles import SIDES, Train
+
+# Default steps (s), chosen from the convergence measurements in tests/test_dynamics.py:
+# smooth passages are quasi-static (sleeper response ~30 ms at 20 m/s); impacts from wheel
+# flats last L/v ~ 2-3 ms and excite the contact resonance (~1 kHz) and need finer steps.
+DT_DEFAULT_S = {"a": 1e-3, "b": 5e-4, "c": 5e-4, "d": 5e-4, "e": 5e-4}
+DT_FLATS_S = 1e-4
+_UNIT_DX_MAX_M = 0.02  # travel per step of the unit-load response (interpolation grid)
+_EXIT_MARGIN_M = 1.0  # default end: last axle this far past the model end
+
+
+class RailProfile(Protocol):
+    """A vertical rail profile: ``r_m(x)`` (m, dip positive) at positions x (m)."""
+
+    def r_m(self, x_m: np.ndarray) -> np.ndarray:
+        """Profile at ``x_m`` (any shape), same shape."""
+        ...
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Front buffer position x_front(t) = x_front0 + v t + a t^2 / 2 (t >= 0), site frame.
+
+    ``accel_mps2`` < 0 brakes; the train stops at v = 0 and stays there (no reversing).
+    """
+
+    speed_mps: float
+    accel_mps2: float = 0.0
+    x_front0_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed_mps", "accel_mps2", "x_front0_m"):
+            if not math.isfinite(getattr(self, name)):
+                raise RecordError(f"motion.{name}", "must be finite")
+        if self.speed_mps < 0:
+            raise RecordError("motion.speed_mps", f"must be >= 0, got {self.speed_mps!r}")
+        if self.speed_mps == 0 and self.accel_mps2 <= 0:
+            raise RecordError("motion.speed_mps", "is 0 and the train does not accelerate")
+
+    @property
+    def stop_time_s(self) -> float:
+        """When the train stops (inf if it never does)."""
+        return -self.speed_mps / self.accel_mps2 if self.accel_mps2 < 0 else math.inf
+
+    def front_m(self, t_s: np.ndarray) -> np.ndarray:
+        """Front buffer position (m) at times ``t_s`` (any shape)."""
+        t = np.minimum(np.asarray(t_s, dtype=float), self.stop_time_s)
+        return self.x_front0_m + self.speed_mps * t + 0.5 * self.accel_mps2 * t * t
+
+    def time_at(self, x_front_m: float) -> float:
+        """First time the front buffer reaches ``x_front_m`` (inf if never)."""
+        dx = x_front_m - self.x_front0_m
+        if dx <= 0:
+            return 0.0
+        v, acc = self.speed_mps, self.accel_mps2
+        if acc == 0:
+            return dx / v
+        disc = v * v + 2 * acc * dx
+        if disc < 0:
+            return math.inf
+        return (math.sqrt(disc) - v) / acc
+
+
+@dataclass(frozen=True)
+class Probes:
+    """Where the responses are wanted (site frame, m): load cells under sleepers, foot
+    bending and web shear strain gauges on the rail."""
+
+    sleeper_x_m: tuple[float, ...] = ()
+    bending_x_m: tuple[float, ...] = ()
+    shear_x_m: tuple[float, ...] = ()
+
+    def operator(self, track: TrackModel) -> sp.csr_matrix:
+        """(n_cells + n_bending + n_shear, 2 n_dof) rows on the state [u; v]."""
+        n = track.n_dof
+        rows = []
+        if self.sleeper_x_m:
+            su, sv = track.load_cell_operator(self.sleeper_x_m)
+            rows.append(sp.hstack([su, sv]))
+        for x, kind in ((self.bending_x_m, "bending"), (self.shear_x_m, "shear")):
+            if x:
+                rows.append(sp.hstack([track.strain_operator(x, kind),
+                                       sp.csr_matrix((len(x), n))]))
+        if not rows:
+            return sp.csr_matrix((0, 2 * n))
+        return sp.vstack(rows).tocsr()
+
+    def split(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows of ``y`` (n_out, n) -> (sleeper force, bending strain, shear strain)."""
+        a = len(self.sleeper_x_m)
+        b = a + len(self.bending_x_m)
+        return y[:a], y[a:b], y[b:]
+
+
+@dataclass(frozen=True, eq=False)
+class Response:
+    """Histories of one passage on one rail.
+
+    Attributes
+    ----------
+    t_s : (n_steps,) times, 0 at the start (s), step dt.
+    sleeper_force_n : (n_cells, n_steps) load-cell forces, `Probes.sleeper_x_m` order (N,
+        compression positive; what the load cell measures: `TrackModel.load_cell_operator`).
+    bending_strain, shear_strain : (n_gauges, n_steps) rail strains (1).
+    wheel_x_m : (n_wheels, n_steps) wheel (axle) positions (m), train order.
+    contact_force_n : (n_wheels, n_steps) wheel-rail contact forces (N, >= 0 in d, e).
+    static_wheel_load_n : (n_wheels,) static wheel loads on this rail (N).
+    """
+
+    t_s: np.ndarray
+    sleeper_force_n: np.ndarray
+    bending_strain: np.ndarray
+    shear_strain: np.ndarray
+    wheel_x_m: np.ndarray
+    contact_force_n: np.ndarray
+    static_wheel_load_n: np.ndarray
+
+
+def _response(probes: Probes, t: np.ndarray, y: np.ndarray, wheel_x: np.ndarray,
+              force: np.ndarray, static: np.ndarray) -> Response:
+    cells, bend, shear = probes.split(y)
+    return Response(t, cells, bend, shear, wheel_x, force, static)
+
+
+def moving_unit_load_response(track: TrackModel, speed_mps: float, probes: Probes,
+                              dt_s: float, *, rho_inf: float = RHO_INF_DEFAULT,
+                              progress: Callable[[float], None] | None = None) -> Response:
+    """The probes' response to ONE unit force (1 N) crossing the whole model at constant
+    speed (model a): the f of seed eq. 5 and the basis [f*] of seed eq. 9.
+
+    Parameters
+    ----------
+    track : the line. speed_mps : v > 0 (m/s). probes : where to respond.
+    dt_s : time step = output step (s).
+    rho_inf : HHT spectral radius (1 = Newmark average acceleration).
+
+    Returns
+    -------
+    `Response` with one wheel: ``wheel_x_m[0]`` (n_steps,) is the load position
+    x(t_k) = x_start_m - v dt + v k dt (k = 0 .. n_steps - 1): the load enters the model
+    at step 1, so the line is at rest before it; the run ends when the load is 1 m past
+    the model end (the free decay after that is below the track's end criterion).
+    Responses are per newton: N/N for load cells, strain per N for gauges.
+    ``contact_force_n`` is 1.
+
+    Cost: one sparse solve per step (~(x_end - x_start)/(v dt) steps).
+    """
+    if not (math.isfinite(speed_mps) and speed_mps > 0):
+        raise RecordError("speed_mps", f"must be a finite number > 0, got {speed_mps!r}")
+    scheme = Scheme(dt_s, rho_inf)
+    x0 = track.x_start_m - speed_mps * dt_s
+    n_steps = math.ceil((track.x_end_m + _EXIT_MARGIN_M - x0) / (speed_mps * dt_s)) + 1
+    t = dt_s * np.arange(n_steps)
+    x = (x0 + speed_mps * t)[:, None]
+    y = integrate_moving_forces(track, scheme, x, np.ones(1), probes.operator(track),
+                                static_start=False, progress=progress)
+    return _response(probes, t, y, x.T.copy(), np.ones((1, n_steps)), np.ones(1))
+
+
+def superpose(unit: Response, unit_x0_m: float, speed_mps: float, dt_s: float,
+              n_steps: int, load_x0_m: np.ndarray, force_n: np.ndarray) -> np.ndarray:
+    """Seed eq. 5: sum_i F_i f(t - t_di) on the grid t_k = k dt.
+
+    Parameters
+    ----------
+    unit : `moving_unit_load_response` (step ``dt_u``), stacked outputs taken in the
+        order cells, bending, shear. unit_x0_m : its load position at its t = 0 (m).
+    speed_mps, dt_s, n_steps : the output grid.
+    load_x0_m : (n_loads,) load positions at t = 0 (m). force_n : (n_loads,) forces (N).
+
+    Returns
+    -------
+    (n_out, n_steps). Load i is at the unit load's place at tau = t - t_di with
+    t_di = (unit_x0 - x_i0) / v; f is linearly interpolated in tau between its samples
+    (exact when t_di / dt_u is an integer and dt = dt_u; otherwise the error is
+    <= (v dt_u)^2 / 8 max|d^2 f/dx^2|, with v dt_u <= 2 cm by default). Before the load
+    enters and after it leaves the model f = 0.
+    """
+    f = np.vstack([unit.sleeper_force_n, unit.bending_strain, unit.shear_strain])
+    dt_u = float(unit.t_s[1] - unit.t_s[0])
+    n_u = f.shape[1]
+    f = np.hstack([f, np.zeros((f.shape[0], 1))])
+    out = np.zeros((f.shape[0], n_steps))
+    t = dt_s * np.arange(n_steps)
+    for x_i, f_i in zip(load_x0_m, force_n, strict=True):
+        tau = (t - (unit_x0_m - x_i) / speed_mps) / dt_u
+        inside = (tau >= 0) & (tau <= n_u - 1)
+        if not inside.any():
+            continue
+        k = np.flatnonzero(inside)
+        k0, k1 = k[0], k[-1] + 1
+        tk = tau[k0:k1]
+        j = np.minimum(np.floor(tk).astype(np.int64), n_u - 1)
+        w = tk - j
+        out[:, k0:k1] += f_i * (f[:, j] * (1.0 - w) + f[:, j + 1] * w)
+    return out
+
+
+def _n_steps(track: TrackModel, train: Train, motion: Motion, dt_s: float,
+             t_end_s: float | None) -> int:
+    if t_end_s is None:
+        last = float(train.axle_offsets_m[-1])
+        t_end_s = motion.time_at(track.x_end_m + _EXIT_MARGIN_M + last)
+        if not math.isfinite(t_end_s):
+            t_end_s = motion.stop_time_s + 1.0
+    if not (math.isfinite(t_end_s) and t_end_s > 0):
+        raise RecordError("t_end_s", f"must be a finite number > 0, got {t_end_s!r}")
+    return math.floor(t_end_s / dt_s + 1e-9) + 1
+
+
+def _default_dt(train: Train, model: str, side: str) -> float:
+    has_flats = any(v.flat_of_axle(i, side) is not None
+                    for v in train.vehicles for i in range(v.n_axles))
+    return DT_FLATS_S if has_flats and model != "a" else DT_DEFAULT_S[model]
+
+
+def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
+             probes: Probes, dt_s: float | None = None, t_end_s: float | None = None,
+             profile: RailProfile | None = None, side: str = "left",
+             rho_inf: float = RHO_INF_DEFAULT, progress: Callable[[float], None] | None = None
+             ) -> Response:
+    """Simulate one passage of ``train`` over ``track`` with vehicle model ``model``.
+
+    Parameters
+    ----------
+    track : the line (`wim_sim.track.build_track`). train : vehicles from the front.
+    motion : the front buffer's motion. model : ``a`` .. ``e`` (module docstring).
+    probes : load cells and strain gauges to record.
+    dt_s : time step = output step (s); None = `DT_DEFAULT_S` per model, `DT_FLATS_S`
+        when a wheel on this rail has a flat (models b-e).
+    t_end_s : duration (s); None = until the last axle is 1 m past the model end (or
+        1 s after the train stops).
+    profile : rail profile with vectorised ``r_m(x)`` (m, dip positive); None = smooth.
+        Models b-e only (model a is a pure force).
+    side : rail simulated, ``left`` or ``right``.
+    rho_inf : HHT spectral radius (1 = Newmark average acceleration, no damping; the
+        default 0.9 is what keeps the rigid contact of models b, c stable).
+    progress : called with the completed fraction (0..1) during long runs.
+
+    Returns
+    -------
+    `Response` on the grid t_k = k dt, k = 0 .. n_steps - 1. Direct integrations start
+    from static equilibrium at t = 0 (vehicle and track); model (a) at constant speed is
+    the superposition of `moving_unit_load_response` (every load as if it had entered
+    at the model start: the same when all axles start off the model).
+    """
+    if model not in MODELS:
+        raise RecordError("model", f"must be one of {MODELS}, got {model!r}")
+    if side not in SIDES:
+        raise RecordError("side", f"must be one of {SIDES}, got {side!r}")
+    dt = _default_dt(train, model, side) if dt_s is None else float(dt_s)
+    Scheme(dt, rho_inf)
+    n_steps = _n_steps(track, train, motion, dt, t_end_s)
+    t = dt * np.arange(n_steps)
+    offsets = train.axle_offsets_m
+    wheel_x = motion.front_m(t)[:, None] - offsets[None, :]
+    static = train.static_wheel_loads_n(side)
+    if model == "a" and motion.accel_mps2 == 0.0:
+        unit = moving_unit_load_response(track, motion.speed_mps, probes,
+                                         _unit_step(motion.speed_mps, dt), rho_inf=rho_inf,
+                                         progress=progress)
+        y = superpose(unit, float(unit.wheel_x_m[0, 0]), motion.speed_mps, dt, n_steps,
+                      motion.x_front0_m - offsets, static)
+        force = np.repeat(static[:, None], n_steps, axis=1)
+        return _response(probes, t, y, wheel_x.T.copy(), force, static)
+    scheme = Scheme(dt, rho_inf)
+    out_op = probes.operator(track)
+    if model == "a":
+        y = integrate_moving_forces(track, scheme, wheel_x, static, out_op, progress=progress)
+        force = np.repeat(static[:, None], n_steps, axis=1)
+        return _response(probes, t, y, wheel_x.T.copy(), force, static)
+    veh = vehicle_system(train, model, side)
+    rolled = motion.front_m(t) - motion.x_front0_m
+    s = wheel_irregularity_m(train, side, wheel_x, rolled,
+                             None if profile is None else profile.r_m)
+    hist = integrate_coupled(track, scheme, veh, wheel_x, s, static, out_op, progress=progress)
+    return _response(probes, t, hist.outputs, wheel_x.T.copy(), hist.contact_force_n, static)
+
+
+def _unit_step(speed_mps: float, dt_s: float) -> float:
+    """The unit response's step: dt / m with v dt / m <= `_UNIT_DX_MAX_M`."""
+    return dt_s / max(1, math.ceil(speed_mps * dt_s / _UNIT_DX_MAX_M - 1e-9))
+
+
+__all__ = [
+    "DT_DEFAULT_S", "DT_FLATS_S", "Motion", "Probes", "RailProfile", "Response",
+    "moving_unit_load_response", "simulate", "superpose",
+]
+
