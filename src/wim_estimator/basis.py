@@ -34,13 +34,14 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from wim_estimator.conditioning import apply_filter_spec
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import SensorDynamics
-from wim_sim.dynamics import Scheme, integrate_moving_forces
+from wim_msgs_py.records import FilterSpec, SensorDynamics
 from wim_sim.sensors import apply_bandwidth
+from wim_sim.simulate import Probes, moving_unit_load_response
 from wim_sim.track import TrackModel, build_track, track_preset
 
-BASIS_VERSION = "1"
+BASIS_VERSION = "2"
 DEFAULT_SPEEDS_MPS = tuple(2.5 * k for k in range(1, 21))  # 2.5 ... 50 m/s
 DEFAULT_X_RANGE_M = (-7.0, 9.0)  # behind the channel (-) to past it (+, the lag side)
 DEFAULT_DX_M = 0.01
@@ -203,13 +204,15 @@ class BasisConfig:
     channel_x_m: tuple[float, ...]
     sample_rate_hz: float
     sensor: SensorDynamics
-    filter_spec: object | None = None
+    filter_spec: FilterSpec | None = None
     speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS
     x_range_m: tuple[float, float] = DEFAULT_X_RANGE_M
     dx_m: float = DEFAULT_DX_M
     rail: str = "left"
 
     def __post_init__(self) -> None:
+        if self.filter_spec is not None and self.filter_spec.is_identity:
+            object.__setattr__(self, "filter_spec", None)  # one key for "no filter"
         if not self.channel_x_m:
             raise RecordError("basis.channel_x_m", "needs at least one channel")
         if not self.sample_rate_hz > 0:
@@ -275,19 +278,26 @@ def load_basis(path: Path) -> Basis:
         raise RecordError(str(path), f"not a readable basis file ({exc})") from exc
 
 
+_MEMO: dict[str, Basis] = {}  # this process's bases: one disk read per configuration
+
+
 def get_basis(config: BasisConfig, *, cache: Path | None = None) -> Basis:
     """The basis for ``config``: from the disk cache when present, else computed and stored."""
     key = config.key()
     path = (cache or cache_dir()) / f"basis-{key}.npz"
+    if key in _MEMO:
+        return _MEMO[key]
     if path.exists():
         try:
             basis = load_basis(path)
             if basis.key == key:
+                _MEMO[key] = basis
                 return basis
         except RecordError:
             pass  # a damaged cache entry is recomputed
     basis = compute_basis(config)
     save_basis(basis, path)
+    _MEMO[key] = basis
     return basis
 
 
@@ -308,8 +318,6 @@ def sensor_chain(
         out = apply_bandwidth(np.asarray(series, dtype=np.float64), dt_fine_s, config.sensor)
         if config.filter_spec is None:
             return out
-        from wim_estimator.conditioning import apply_filter_spec
-
         m = max(1, round(1.0 / (config.sample_rate_hz * dt_fine_s)))
         filtered = np.empty_like(out)
         for phase in range(m):
@@ -389,14 +397,10 @@ def unit_response(
     """One unit force crossing the whole modelled rail at constant speed (model (a)).
 
     Returns ``x_load`` (n_t,) the force's position (m) and ``force`` (n_ch, n_t)
-    the load-cell force of every channel per N of load. The track starts in
-    static equilibrium under the force at the rail's start, far enough from the
-    channels (the track model's end margin) for the entry not to matter.
+    the load-cell force of every channel per N of load, from the simulator's
+    own `moving_unit_load_response` (the line at rest before the force enters).
     """
-    x0, x1 = track.x_start_m + 1e-6, track.x_end_m - 1e-6
-    x_load = x0 + speed_mps * dt_s * np.arange(int((x1 - x0) / (speed_mps * dt_s)) + 1)
-    su, sv = track.load_cell_operator(channel_x_m)
-    out = integrate_moving_forces(
-        track, Scheme(dt_s), x_load[:, None], np.ones(1), sp.hstack([su, sv]).tocsr()
+    resp = moving_unit_load_response(
+        track, speed_mps, Probes(sleeper_x_m=tuple(float(x) for x in channel_x_m)), dt_s
     )
-    return x_load, out
+    return np.asarray(resp.wheel_x_m)[0], np.asarray(resp.sleeper_force_n)
