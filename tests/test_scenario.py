@@ -162,11 +162,21 @@ def test_vehicle_list_and_iso_start():
 def test_vehicle_list_builds_the_catalogue_train():
     from wim_sim.scenario import build_train
 
-    s = parse_scenario({"train": {"vehicles": [
-        {"type": "shimmns", "axle_loads_t": [20, 20, 18, 18], "left_share": 0.55,
-         "flats": [{"axle": 2, "side": "right", "length_m": 0.05, "angle_deg": 90}]},
-        {"type": "passenger_coach", "id": "coach-1"},
-    ]}})
+    s = parse_scenario(
+        {
+            "train": {
+                "vehicles": [
+                    {
+                        "type": "shimmns",
+                        "axle_loads_t": [20, 20, 18, 18],
+                        "left_share": 0.55,
+                        "flats": [{"axle": 2, "side": "right", "length_m": 0.05, "angle_deg": 90}],
+                    },
+                    {"type": "passenger_coach", "id": "coach-1"},
+                ]
+            }
+        }
+    )
     train = build_train(s.train)
     w, c = train.vehicles
     assert [q / 9.80665e3 for q in w.axle_loads_n] == pytest.approx([20, 20, 18, 18])

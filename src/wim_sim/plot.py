@@ -131,8 +131,14 @@ def plot_share(run: SimRun, path: Path, n: int = 10) -> Path:
     k = np.arange(1, n + 1)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(k, 100 * static_share(track, x_mid, n), "o", ms=7, mfc="none",
-            label="static, load over a sleeper")
+    ax.plot(
+        k,
+        100 * static_share(track, x_mid, n),
+        "o",
+        ms=7,
+        mfc="none",
+        label="static, load over a sleeper",
+    )
     ax.plot(k, 100 * static_share(track, x_mid + a / 2, n), "s-", label="static, load at mid-bay")
     for v in sorted({5.0, 10.0, 20.0, speed} - {0.0}):
         ax.plot(
