@@ -274,19 +274,29 @@ def test_mask_bad_channels_blanks_a_stuck_one():
 
 
 def test_section_occupancy_from_the_axle_counter():
-    occ = SectionOccupancy(SITE, hold_s=0.5, timeout_s=5.0)
+    occ = SectionOccupancy(SITE, margin_s=0.5, timeout_s=5.0)
     s = 1_000_000_000
-    assert occ.is_clear(0, s)
+    assert occ.clear(0, s)
     for i, t in enumerate((1.0, 1.1)):
-        occ.add_detection(AxleDetection(stamp_ns=round(t * s), head="entry", axle_index=i))
-    assert occ.is_clear(0, s)  # before the first axle
-    assert not occ.is_clear(round(1.2 * s), round(1.3 * s))
-    occ.add_detection(AxleDetection(stamp_ns=round(2.0 * s), head="exit", axle_index=0))
-    assert not occ.is_clear(round(2.1 * s), round(2.2 * s))  # one axle still inside
-    occ.add_detection(AxleDetection(stamp_ns=round(2.1 * s), head="exit", axle_index=1))
-    assert not occ.is_clear(round(2.2 * s), round(2.3 * s))  # within the hold after it left
-    assert occ.is_clear(round(2.7 * s), round(2.8 * s))
+        occ.add(AxleDetection(stamp_ns=round(t * s), head="entry", axle_index=i))
+    assert occ.clear(0, round(0.4 * s))  # before the first axle and its margin
+    assert not occ.clear(round(0.4 * s), round(0.6 * s))
+    assert not occ.clear(round(1.2 * s), round(1.3 * s))
+    occ.add(AxleDetection(stamp_ns=round(2.0 * s), head="exit", axle_index=0))
+    assert not occ.clear(round(2.1 * s), round(2.2 * s))  # one axle still inside
+    occ.add(AxleDetection(stamp_ns=round(2.1 * s), head="exit", axle_index=1))
+    assert not occ.clear(round(2.2 * s), round(2.3 * s))  # within the margin after it left
+    assert occ.clear(round(2.7 * s), round(2.8 * s))
     # an exit detection that never comes: clear again after the timeout
-    occ.add_detection(AxleDetection(stamp_ns=round(10.0 * s), head="entry", axle_index=0))
-    assert not occ.is_clear(round(12.0 * s), round(12.1 * s))
-    assert occ.is_clear(round(16.0 * s), round(16.1 * s))
+    occ.add(AxleDetection(stamp_ns=round(10.0 * s), head="entry", axle_index=0))
+    assert not occ.clear(round(12.0 * s), round(12.1 * s))
+    assert occ.clear(round(16.0 * s), round(16.1 * s))
+
+
+def test_section_occupancy_with_one_head():
+    site = SiteInfo(site_id="s", channels=SITE.channels, sample_rate_hz=RATE,
+                    counter_heads_x_m={"only": 0.0})
+    occ = SectionOccupancy(site, margin_s=0.5)
+    occ.add(AxleDetection(stamp_ns=10**9, head="only", axle_index=0))
+    assert not occ.clear(round(0.6e9), round(0.7e9))
+    assert occ.clear(round(1.6e9), round(1.7e9))

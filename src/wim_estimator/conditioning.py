@@ -359,53 +359,60 @@ class Conditioner:
 
 
 class SectionOccupancy:
-    """Whether axles are on the section, from the axle counter (the caller's word for the tare).
+    """Whether an axle may be on the section, from the axle counter (the tare's caller word).
 
-    The section between the entry head (smallest x) and the exit head (largest
-    x) is occupied from the entry detection that finds it empty until the exit
-    head has counted as many axles as the entry head. An interval of
-    ``[start, end)`` is clear when no occupied time falls within it or within
-    ``hold_s`` before it (the sensor and filter tails). An occupancy without
-    any detection for ``timeout_s`` (an exit detection that never came) ends
-    at its last detection, so the tare does not freeze for ever.
+    The section counts as occupied from ``margin_s`` before a train's first
+    entry detection (entry head: smallest x) to ``margin_s`` after the exit head
+    (largest x) has counted as many axles as the entry head; with a single head,
+    ``margin_s`` around each detection. An occupancy without any detection for
+    ``timeout_s`` (an exit detection that never came) ends ``margin_s`` after
+    its last detection, so the tare does not freeze for ever.
     """
 
-    def __init__(self, site: SiteInfo, *, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
-        for name, value in (("hold_s", hold_s), ("timeout_s", timeout_s)):
+    def __init__(self, site: SiteInfo, *, margin_s: float = 0.5, timeout_s: float = 30.0
+                 ) -> None:
+        for name, value in (("margin_s", margin_s), ("timeout_s", timeout_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"occupancy.{name}", f"must be finite and >= 0, got {value}")
         heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
         if not heads:
             raise ConfigError("site.counter_heads_x_m", "needs at least one counter head")
         self.entry_head, self.exit_head = heads[0][0], heads[-1][0]
-        self.hold_ns = round(hold_s * 1e9)
+        self.margin_ns = round(margin_s * 1e9)
         self.timeout_ns = round(timeout_s * 1e9)
-        self._inside = 0
-        self._busy_from: int | None = None
+        self._spans: deque[tuple[int, int]] = deque(maxlen=64)  # closed [start, end)
+        self._open_from: int | None = None
+        self._n_in = self._n_out = 0
         self._last_det_ns = 0
-        self._intervals: deque[tuple[int, int]] = deque(maxlen=64)
 
-    def add_detection(self, det: AxleDetection) -> None:
-        """Count one detection (other heads than entry and exit are ignored)."""
+    def add(self, det: AxleDetection) -> None:
+        """Count one detection (heads other than entry and exit are ignored)."""
+        if self.entry_head == self.exit_head:
+            if det.head == self.entry_head:
+                self._spans.append((det.stamp_ns - self.margin_ns, det.stamp_ns + self.margin_ns))
+            return
         if det.head == self.entry_head:
-            if self._inside == 0:
-                self._busy_from = det.stamp_ns
-            self._inside += 1
-        elif det.head == self.exit_head and self._inside > 0:
-            self._inside -= 1
+            if self._open_from is None:
+                self._open_from = det.stamp_ns - self.margin_ns
+                self._n_in = self._n_out = 0
+            self._n_in = max(self._n_in, det.axle_index + 1)
+        elif det.head == self.exit_head and self._open_from is not None:
+            self._n_out = max(self._n_out, det.axle_index + 1)
         else:
             return
         self._last_det_ns = max(self._last_det_ns, det.stamp_ns)
-        if self._inside == 0 and self._busy_from is not None:
-            self._intervals.append((self._busy_from, det.stamp_ns))
-            self._busy_from = None
+        if self._n_out >= self._n_in:
+            self._close(det.stamp_ns)
 
-    def is_clear(self, start_ns: int, end_ns: int) -> bool:
-        """True when no axle was on the section in ``[start_ns - hold_s, end_ns)``."""
-        if self._busy_from is not None and end_ns - self._last_det_ns > self.timeout_ns:
-            self._intervals.append((self._busy_from, self._last_det_ns))
-            self._busy_from, self._inside = None, 0
-        lo = start_ns - self.hold_ns
-        if self._busy_from is not None and self._busy_from < end_ns:
+    def clear(self, start_ns: int, end_ns: int) -> bool:
+        """True when no axle can be on the section during ``[start_ns, end_ns)``."""
+        if self._open_from is not None and end_ns - self._last_det_ns > self.timeout_ns:
+            self._close(self._last_det_ns)
+        if self._open_from is not None and self._open_from < end_ns:
             return False
-        return not any(a < end_ns and b > lo for a, b in self._intervals)
+        return not any(a < end_ns and b > start_ns for a, b in self._spans)
+
+    def _close(self, last_ns: int) -> None:
+        assert self._open_from is not None
+        self._spans.append((self._open_from, last_ns + self.margin_ns))
+        self._open_from = None
