@@ -27,6 +27,7 @@ from wim_msgs_py.bag import (
     repair_bag,
 )
 from wim_msgs_py.bag.scan import scan_mcap
+from wim_msgs_py.recorder import main as record_main
 from wim_msgs_py.topics import message_class
 
 N_ROUNDS = 30
@@ -136,8 +137,9 @@ def test_sigkilled_writer_bag_is_repaired(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
     assert not (bag / "metadata.yaml").exists()
-    info, reports = repair_bag(bag)
-    assert reports[0].problem is not None and Path(reports[0].kept_original).exists()
+    assert record_main(["repair", str(bag)]) == 0  # `wim-record repair BAG`
+    assert (bag / "killed_0.mcap.broken").exists()
+    info = BagReader(bag).metadata
     assert info.message_count >= flushed
     with AnyReader([bag]) as reader:
         got = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()]

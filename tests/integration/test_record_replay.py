@@ -60,8 +60,8 @@ def _decoded(bag) -> dict[str, list]:
     return out
 
 
-def _record(procs, name: str, bag) -> None:
-    procs.start(name, ["-m", "wim_msgs_py.recorder", "--out", str(bag),
+def _record(procs, name: str, bag):
+    return procs.start(name, ["-m", "wim_msgs_py.recorder", "--out", str(bag),
                        "--topics", *USED, "--discovery-interval", "0.2"])
 
 
@@ -104,3 +104,46 @@ def test_record_replay_record_gives_the_same_messages(procs, listener, tmp_path)
     assert [q["durability"] for q in info_b["/wim/site"].offered_qos_profiles] == [
         "transient_local"]
     assert all(info_b[n].type == spec.type_name for n, (spec, _) in USED.items())
+
+
+@pytest.mark.timeout(90)
+def test_replay_clock_and_a_late_topic_then_sigterm_finalises(procs, listener, tmp_path):
+    """The recorder picks up a topic whose publisher appears late and is finalised by
+    SIGTERM; replaying with --clock publishes /clock at bag time, within the bag's span."""
+    import signal
+
+    from rosgraph_msgs.msg import Clock
+
+    from wim_msgs_py.convert import clock_from_msg
+
+    bag = tmp_path / "late"
+    rec = _record(procs, "rec", bag)
+    dets = _published()["/wim/axle_counter"]
+    early = listener.publisher("/wim/axle_counter", topics.AXLE_COUNTER.msg_class(),
+                               topics.AXLE_COUNTER.qos_profile())
+    listener.wait_for_subscribers("/wim/axle_counter", 1, timeout_s=30)
+    for d in dets[:10]:
+        early.publish(detection_to_msg(d))
+    late = listener.publisher("/wim/train_info", topics.TRAIN_INFO.msg_class(),
+                              topics.TRAIN_INFO.qos_profile())
+    listener.wait_for_subscribers("/wim/train_info", 1, timeout_s=30)
+    reads = _published()["/wim/train_info"]
+    for r in reads:
+        late.publish(vehicle_to_msg(r))
+    for d in dets[10:]:
+        early.publish(detection_to_msg(d))
+    wait_until(lambda: early.wait_for_all_acked() and late.wait_for_all_acked(), 10, "acks")
+    rec.send_signal(signal.SIGTERM)
+    assert rec.wait(20) == 0, procs.log("rec")
+    got = _decoded(bag)
+    assert got["/wim/axle_counter"] == dets and got["/wim/train_info"] == reads
+
+    reader = BagReader(bag)
+    listener.subscribe("/clock", Clock, topics.CLOCK_TOPIC.qos_profile())
+    replay = procs.start("replay", ["-m", "wim_msgs_py.replay", str(bag), "--clock", "200",
+                                    "--rate", "0.5", "--wait-for-subscribers", "0"])
+    assert replay.wait(60) == 0, procs.log("replay")
+    clock_ns = [clock_from_msg(m) for m in listener.got("/clock")]
+    assert len(clock_ns) > 10
+    assert clock_ns == sorted(clock_ns)
+    assert reader.start_time_ns <= clock_ns[0] and clock_ns[-1] <= reader.end_time_ns
