@@ -84,7 +84,6 @@ class _OpenFile:
     mcap: McapWriter
     channel_ids: dict[str, int] = field(default_factory=dict)
     schema_ids: dict[str, int] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
     start_ns: int | None = None
     end_ns: int | None = None
     messages_in_chunks: int = 0  # messages in chunks already on disk
@@ -233,7 +232,6 @@ class BagWriter:
             )
         except OSError as exc:
             self._fail(exc)
-        f.counts[topic] = f.counts.get(topic, 0) + 1
         f.messages += 1
         self._totals[topic] = self._totals.get(topic, 0) + 1
         f.start_ns = log_time_ns if f.start_ns is None else min(f.start_ns, log_time_ns)
@@ -307,6 +305,8 @@ class BagWriter:
         except OSError as exc:
             self._fail(exc)
         f.good_size = sink.size
+        if self._fsync:  # the new directory entry must survive a power cut too
+            _fsync_dir(self.path)
         return f
 
     def _register(self, f: _OpenFile, topic: TopicInfo) -> None:
@@ -378,6 +378,14 @@ class BagWriter:
             str(path), reason, kept_messages=kept_messages, kept_bytes=f.good_size
         )
         raise self._failed from exc
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _hold_space(path: Path, size_b: int) -> None:
