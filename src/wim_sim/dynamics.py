@@ -19,12 +19,14 @@ Scheme
 
 Coupling (models b-e)
     The contact forces P (n_wheels) enter the track as N(x)^T P and the vehicle as
-    -E^T P (E picks the wheel DOFs). Each step first advances both with P = 0, then
-    the wheel compression is linear in P: g - A P, with the small matrix
-    A = diag(1/k_H) + c (E Sv^-1 E^T + N G N^T), c = (1 - af) beta dt^2 — a Schur
-    complement of size n_wheels, no refactorisation. A and its inverse are precomputed
-    for blocks of steps (the wheel positions are known in advance); the unilateral law
-    is solved by `wim_sim.contact.solve_unilateral`.
+    -E^T P (E picks the wheel DOFs). Track and vehicles form one block-diagonal
+    system (one banded solve per step). Each step first advances it with P = 0, then the
+    wheel compressions are linear in P: g - A P, with the small matrix
+    A = diag(1/k_H) + c B G B^T, c = (1 - af) beta dt^2, G = S^-1 and B the compression
+    rows (wheel DOF minus the rail under it) — a Schur complement of size n_wheels, no
+    refactorisation. A and its inverse are precomputed for blocks of steps (the wheel
+    positions are known in advance); the unilateral law is solved by
+    `wim_sim.contact.solve_unilateral`.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ MODELS = ("a", "b", "c", "d", "e")
 # (a moving position constraint) shows the scheme's weak instability and diverges.
 RHO_INF_DEFAULT = 0.9
 _BLOCK_STEPS = 512  # steps per block of recorded states / precomputed contact matrices
+_NATURAL_BAND_MAX = 12  # keep the DOF order when its half bandwidth is this small
 
 
 @dataclass(frozen=True)
@@ -225,7 +228,7 @@ class _BandedSPD:
         n = S.shape[0]
         perm = np.arange(n)
         coo = S.tocoo()
-        if np.abs(coo.row - coo.col).max(initial=0) > 8:
+        if np.abs(coo.row - coo.col).max(initial=0) > _NATURAL_BAND_MAX:
             perm = reverse_cuthill_mckee(S, symmetric_mode=True).astype(np.int64)
             S = S[perm][:, perm].tocsr()
             coo = S.tocoo()
@@ -375,17 +378,16 @@ def integrate_moving_forces(track: TrackModel, scheme: Scheme, wheel_x_m: np.nda
 
 
 def _contact_matrices(G: np.ndarray, dofs: np.ndarray, wts: np.ndarray, g_extra: np.ndarray,
-                      hv0: np.ndarray, compliance: np.ndarray, c: float
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """A = diag(compliance + g) + c (Hv0 + N G N^T) and its inverse for a block of steps.
+                      compliance: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """A = diag(compliance + g) + c B G B^T and its inverse for a block of steps.
 
-    dofs, wts : (n_b, n_w, 4) rail DOFs and weights under each wheel at each step.
+    dofs, wts : (n_b, n_w, 5) DOFs and weights of the compression rows B (the 4 rail
+        DOFs under the wheel with -N, the wheel DOF with +1).
     g_extra : (n_b, n_w) receptance of the continuation beyond the model ends (m/N).
     Returns (n_b, n_w, n_w) A and A^-1.
     """
     g = G[dofs[:, :, :, None, None], dofs[:, None, None, :, :]]
-    hr = np.einsum("bia,biajc,bjc->bij", wts, g, wts, optimize=True)
-    a_mat = c * (hr + hv0[None])
+    a_mat = c * np.einsum("bia,biajc,bjc->bij", wts, g, wts, optimize=True)
     idx = np.arange(compliance.size)
     a_mat[:, idx, idx] += compliance[None, :] + g_extra
     return a_mat, np.linalg.inv(a_mat)
@@ -405,81 +407,73 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
     irregularity_m : (n_steps, n_wheels) r(x) + flat drop under each wheel (m).
     static_wheel_load_n : (n_wheels,) static wheel loads, the contact forces of the
         static start (exact: the vehicle models are statically determinate).
-    out_op : (n_out, 2 n_dof) output rows on [u; v].
+    out_op : (n_out, 2 n_dof) output rows on the track's [u; v].
 
-    Starts from the static equilibrium of vehicle and track at t = 0.
+    Track and vehicles are stepped as ONE block-diagonal system x = [u; q] (one banded
+    solve per step); the contact forces enter as -B^T P with the compression rows
+    B x = z_j - w_j. Starts from the static equilibrium of vehicle and track at t = 0.
     """
     n_steps, n_w = wheel_x_m.shape
     n = track.n_dof
     rail = RailInterface(track)
     k_track = (track.K + rail.end_stiffness()).tocsc()
-    tr = _Second(track.M, track.C, k_track, scheme)
-    ve = _Second(vehicle.M, vehicle.C, vehicle.K, scheme)
-    G = tr.inverse()
-    sv_inv = ve.inverse()
-    sv_inv_e = np.ascontiguousarray(sv_inv[:, vehicle.wheel_dof])
-    hv0 = sv_inv_e[vehicle.wheel_dof]
+    sysm = _Second(*(sp.block_diag([tm, sp.csr_matrix(vm)]).tocsr() for tm, vm in
+                     ((track.M, vehicle.M), (track.C, vehicle.C), (k_track, vehicle.K))),
+                   scheme)
+    n_all = sysm.n
+    G = sysm.inverse()
     comp = vehicle.compliance_m_per_n
     unilateral = vehicle.unilateral
-    c = tr.q * tr.bdt2
-    dofs_all, wts_all, g_all = rail.shape(wheel_x_m.ravel())
-    dofs_all = dofs_all.reshape(n_steps, n_w, 4)
-    wts_all = wts_all.reshape(n_steps, n_w, 4)
+    c = sysm.q * sysm.bdt2
+    rd, rw, g_all = rail.shape(wheel_x_m.ravel())
+    dofs_all = np.concatenate([rd.reshape(n_steps, n_w, 4),
+                               np.broadcast_to(n + vehicle.wheel_dof, (n_steps, n_w))[..., None]],
+                              axis=2)
+    wts_all = np.concatenate([-rw.reshape(n_steps, n_w, 4), np.ones((n_steps, n_w, 1))], axis=2)
     g_all = g_all.reshape(n_steps, n_w)
+    f_g = np.concatenate([np.zeros(n), vehicle.f_n])
     # static start: P = Q (statically determinate vehicles)
     p = np.asarray(static_wheel_load_n, dtype=float).copy()
-    f_tr = np.bincount(dofs_all[0].ravel(), (wts_all[0] * p[:, None]).ravel(), minlength=n)
-    u = spla.splu(k_track).solve(f_tr)
-    v = np.zeros(n)
-    a = np.zeros(n)
-    w0 = (wts_all[0] * u[dofs_all[0]]).sum(axis=1) + g_all[0] * p
-    qv = vehicle.static_state(w0 + irregularity_m[0] + comp * p)
-    vv = np.zeros_like(qv)
-    av = np.zeros_like(qv)
+    f_tr = np.bincount(rd[:n_w].ravel(), (rw[:n_w] * p[:, None]).ravel(), minlength=n)
+    u0 = spla.splu(k_track).solve(f_tr)
+    w0 = -(wts_all[0, :, :4] * u0[dofs_all[0, :, :4]]).sum(axis=1) + g_all[0] * p
+    x = np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0] + comp * p)])
+    xd = np.zeros(n_all)
+    xdd = np.zeros(n_all)
+    f_c = -np.bincount(dofs_all[0].ravel(), (wts_all[0] * p[:, None]).ravel(),
+                       minlength=n_all)  # -B^T P of the last step (HHT)
     rec = _Recorder(out_op, n_steps, n)
-    rec.add(u, v)
+    rec.add(x[:n], xd[:n])
     forces = np.empty((n_steps, n_w))
     forces[0] = p
     every = _progress_every(n_steps)
-    blk = max(1, min(_BLOCK_STEPS, int(4e6 // (16 * n_w * n_w))))
-    af, q = tr.af, tr.q
-    fv = vehicle.f_n
-    wd = vehicle.wheel_dof
+    blk = max(1, min(_BLOCK_STEPS, int(4e6 // (25 * n_w * n_w))))
+    af, q, bdt2, gdt = sysm.af, sysm.q, sysm.bdt2, sysm.gdt
     for k0 in range(1, n_steps, blk):
         k1 = min(n_steps, k0 + blk)
         a_blk, ainv_blk = _contact_matrices(G, dofs_all[k0:k1], wts_all[k0:k1],
-                                         g_all[k0:k1], hv0, comp, c)
+                                            g_all[k0:k1], comp, c)
         for k in range(k0, k1):
             d = dofs_all[k]
             wk = wts_all[k]
-            ut, vt, rhs = tr.history(u, v, a)
-            utv, vtv, rhsv = ve.history(qv, vv, av)
-            rhsv += fv
+            ut, vt, rhs = sysm.history(x, xd, xdd)
+            rhs += f_g
             if af:
-                rhs += af * f_tr
-                rhsv[wd] -= af * p
-            a_free = tr.solve(rhs)
-            av_free = sv_inv @ rhsv
-            w_free = (wk * (ut + tr.bdt2 * a_free)[d]).sum(axis=1)
-            z_free = (utv + ve.bdt2 * av_free)[wd]
-            gap = z_free - w_free - irregularity_m[k]
+                rhs += af * f_c
+            a_free = sysm.solve(rhs)
+            gap = (wk * (ut + bdt2 * a_free)[d]).sum(axis=1) - irregularity_m[k]
             j = k - k0
-            if unilateral:
-                p = solve_unilateral(a_blk[j], ainv_blk[j], gap, comp)
-            else:
-                p = ainv_blk[j] @ gap
-            np_flat = (wk * p[:, None]).ravel()
+            p = (solve_unilateral(a_blk[j], ainv_blk[j], gap, comp) if unilateral
+                 else ainv_blk[j] @ gap)
+            bp = (wk * p[:, None]).ravel()
             d_flat = d.ravel()
-            a = a_free + q * (np_flat @ G[d_flat])
-            u = ut + tr.bdt2 * a
-            v = vt + tr.gdt * a
-            av = av_free - q * (sv_inv_e @ p)
-            qv = utv + ve.bdt2 * av
-            vv = vtv + ve.gdt * av
+            xdd = a_free - q * (bp @ G[d_flat])
+            x = ut + bdt2 * xdd
+            xd = vt + gdt * xdd
             if af:
-                f_tr = np.bincount(d_flat, np_flat, minlength=n)
+                f_c = -np.bincount(d_flat, bp, minlength=n_all)
             forces[k] = p
-            rec.add(u, v)
+            rec.add(x[:n], xd[:n])
             if progress is not None and k % every == 0:
                 progress(k / n_steps)
     rec.flush()
