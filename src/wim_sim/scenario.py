@@ -423,7 +423,7 @@ def _irregularity(value: object, path: str) -> IrregularitySpec:
         return IrregularitySpec()
     f = _Fields(value, path)
     spec = IrregularitySpec(
-        psd=f.choice("psd", "zhang2001", sorted(PSDS)),
+        psd=f.choice("psd", "fra-class-6", sorted(PSDS)),
         seed=f.number("seed", None, ge=0, nullable=True, integer=True),
     )
     f.close()
