@@ -1,0 +1,135 @@
+"""`wim-estimate DATA`: conditioning, passage buffering and estimation over a recorded run.
+
+    wim-estimate DATA [--mode paper|best] [--calibration FILE ...] [--lowpass HZ] [--json]
+
+DATA is a directory written by ``wim-sim run``. Its blocks, axle detections and
+RFID reads are fed in time order through the conditioning (``--lowpass``: a
+4th-order Butterworth the basis then includes) and the passage buffer; each
+passage is estimated and printed as a table per axle (estimate, truth when
+the run has it, error %), per vehicle and for the train; ``--json`` prints
+``{"passages": [report, ...]}`` instead. Exit codes: 0 done, 1 the estimate
+failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from wim_estimator.alarms import G_MPS2
+from wim_estimator.conditioning import Conditioner, ConditioningConfig
+from wim_estimator.errors import EstimatorError
+from wim_estimator.estimate import EstimatorConfig, estimate_passage, load_calibrations
+from wim_estimator.passage import Passage, PassageBuffer
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import FilterSpec, PassageReport, TrainTruth
+from wim_sim.io import read_run
+from wim_sim.run import SimRun, iter_blocks
+
+
+def passages_of(run: SimRun, conditioning: ConditioningConfig) -> list[Passage]:
+    """Replay a run in time order through the conditioning and the passage buffer."""
+    cond = Conditioner(run.site, conditioning)
+    buf = PassageBuffer(run.site)
+    events = sorted([*run.detections, *run.vehicle_reads], key=lambda e: e.stamp_ns)
+    k = 0
+    out: list[Passage] = []
+    for block in iter_blocks(run):
+        while k < len(events) and events[k].stamp_ns < block.end_ns:
+            e = events[k]
+            if hasattr(e, "axle_index"):
+                buf.add_detection(e)
+            else:
+                buf.add_vehicle_read(e)
+            k += 1
+        buf.add_block(cond.process(block))
+        out += buf.poll(block.end_ns)
+    for e in events[k:]:
+        buf.add_detection(e) if hasattr(e, "axle_index") else buf.add_vehicle_read(e)
+    return out + buf.flush()
+
+
+def _t(load_n: float) -> float:
+    return load_n / (G_MPS2 * 1000.0)
+
+
+def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
+    """Human-readable tables of one report (loads in t, errors in % of the truth)."""
+    true_axles = {a.index: a.load_n for a in truth.axles} if truth else {}
+    lines = [f"passage {rep.passage_id}  mode {rep.mode}  speed {rep.speed_mps:.2f} m/s  "
+             f"fit rms {rep.fit_rms_n:.0f} N  chi2/dof {rep.fit_quality:.2f}"]
+    if rep.flags:
+        lines.append(f"flags: {', '.join(rep.flags)}")
+    lines.append(f"{'axle':>4} {'veh':>3} {'bogie':>5} {'est t':>8} {'std t':>7} "
+                 f"{'true t':>8} {'err %':>7}  flags")
+    for a in rep.axles:
+        true = true_axles.get(a.index)
+        tcol = f"{_t(true):8.3f} {(a.load_n / true - 1) * 100:7.2f}" if true else f"{'':8} {'':7}"
+        lines.append(f"{a.index:4d} {a.vehicle_index:3d} {a.bogie_index:5d} {a.load_t:8.3f} "
+                     f"{_t(a.std_n):7.3f} {tcol}  {','.join(a.flags)}")
+    for g in (*rep.vehicles, rep.train):
+        true = sum(true_axles[i] for i in g.axles if i in true_axles) if true_axles else 0.0
+        cmp = f"  true {_t(true):.3f} t  err {(g.load_n / true - 1) * 100:6.2f} %" if true else ""
+        name = f"vehicle {g.vehicle_id or g.index}" if g.kind == "vehicle" else "train"
+        lines.append(f"{name:>20s} {_t(g.load_n):9.3f} t  std {_t(g.std_n):6.3f}{cmp}")
+    for al in rep.alarms:
+        lines.append(f"ALARM {al.severity}: {al.kind} {al.subject}: {al.message}")
+    return "\n".join(lines)
+
+
+def report_to_dict(rep: PassageReport) -> dict:
+    return dataclasses.asdict(rep)
+
+
+def _parse(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="wim-estimate", description=__doc__.split("\n")[0])
+    p.add_argument("data", type=Path, help="directory written by `wim-sim run`")
+    p.add_argument("--mode", choices=("paper", "best"), default="best")
+    p.add_argument("--calibration", type=Path, action="append", default=[],
+                   help="site calibration file (repeatable, one per rail)")
+    p.add_argument("--lowpass", type=float, default=None,
+                   help="conditioning low-pass cut-off (Hz), default none")
+    p.add_argument("--json", action="store_true", help="print the JSON reports")
+    return p.parse_args(list(argv))
+
+
+def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig
+        ) -> tuple[SimRun, list[PassageReport]]:
+    """Read a run and estimate each of its passages."""
+    sim = read_run(data)
+    return sim, [estimate_passage(p, sim.site, config) for p in passages_of(sim, conditioning)]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parse(sys.argv[1:] if argv is None else argv)
+    try:
+        if not args.data.is_dir():
+            raise RecordError(str(args.data), "is not a directory written by `wim-sim run`")
+        spec = FilterSpec(lowpass_hz=args.lowpass)
+        config = EstimatorConfig(mode=args.mode, filter_spec=spec,
+                                 calibrations=load_calibrations(args.calibration))
+        sim, reports = run(args.data, config, ConditioningConfig(filter=spec))
+    except (RecordError, OSError) as exc:
+        print(f"wim-estimate: bad input: {exc}", file=sys.stderr)
+        return 2
+    except EstimatorError as exc:
+        print(f"wim-estimate: estimate failed: {exc}", file=sys.stderr)
+        return 1
+    if not reports:
+        print("wim-estimate: no complete passage in the data", file=sys.stderr)
+        return 1
+    _print(reports, sim.truth, args.json)
+    return 0
+
+
+def _print(reports: Iterable[PassageReport], truth: TrainTruth | None, as_json: bool) -> None:
+    reports = list(reports)
+    if as_json:
+        print(json.dumps({"passages": [report_to_dict(r) for r in reports]}, indent=1))
+        return
+    for r in reports:
+        print(format_report(r, truth if len(reports) == 1 else None))

@@ -1,0 +1,140 @@
+"""One passage in, one `PassageReport` out: kinematics, basis, solver, results, alarms.
+
+``estimate_passage(passage, site, config)`` is what the estimator node and
+``wim-estimate`` call. Per instrumented rail it takes that rail's load-cell
+channels, drops the samples that are missing (NaN) on any of them, fits the
+axle motion to the counter (and RFID) data, gets the basis of that rail's
+configuration (disk cache, then memory), applies the site calibration when
+one matches, solves and assembles the report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from wim_estimator.alarms import AlarmLimits
+from wim_estimator.basis import DEFAULT_SPEEDS_MPS, Basis, BasisConfig, get_basis
+from wim_estimator.calibration import SiteCalibration, calibrated_basis
+from wim_estimator.errors import ConfigError, SolverError
+from wim_estimator.passage import Passage, passage_kinematics
+from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
+from wim_estimator.solver import MODES, Solution, SolverOptions, solve
+from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How passages are estimated.
+
+    Attributes
+    ----------
+    mode : ``paper`` (seed eq. 10) or ``best``.
+    filter_spec : the filter the conditioning applied to the samples (None: raw).
+    calibrations : site calibrations; one whose basis key matches a rail's
+        basis is applied to that rail in ``best`` mode (report mode ``calibrated``).
+    solver : options of the ``best`` solver.
+    confidence, alarms : thresholds of the low-confidence flags and alarm limits.
+    speeds_mps : speed grid of the basis.
+    cache_dir : basis cache directory (None: ``$WIM_CACHE_DIR`` or ``~/.cache/wim``).
+    """
+
+    mode: str = "best"
+    filter_spec: FilterSpec | None = None
+    calibrations: tuple[SiteCalibration, ...] = ()
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    confidence: ConfidenceLimits = field(default_factory=ConfidenceLimits)
+    alarms: AlarmLimits = field(default_factory=AlarmLimits)
+    speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS
+    cache_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("estimator.mode", f"must be one of {MODES}, got {self.mode!r}")
+
+
+def rail_channels(site: SiteInfo) -> dict[str, np.ndarray]:
+    """rail -> indices (into ``site.channels``) of its load cells, in increasing x."""
+    out = {}
+    for rail in ("left", "right"):
+        idx = [i for i, c in enumerate(site.channels) if c.rail == rail and c.kind == "load_cell"]
+        if idx:
+            out[rail] = np.array(sorted(idx, key=lambda i: site.channels[i].x_m))
+    if not out:
+        raise ConfigError("site.channels", "has no load-cell channel to estimate from")
+    return out
+
+
+def basis_config(site: SiteInfo, idx: np.ndarray, config: EstimatorConfig, rail: str
+                 ) -> BasisConfig:
+    return BasisConfig(
+        track_preset=site.track_preset,
+        channel_x_m=tuple(float(site.channels[i].x_m) for i in idx),
+        sample_rate_hz=site.sample_rate_hz,
+        sensor=site.sensor,
+        filter_spec=config.filter_spec,
+        speeds_mps=config.speeds_mps,
+        rail=rail,
+    )
+
+
+def rail_basis(bcfg: BasisConfig, config: EstimatorConfig) -> tuple[Basis, bool]:
+    """The basis of one rail and whether a site calibration was applied to it."""
+    basis = get_basis(bcfg, cache=config.cache_dir)
+    if config.mode == "best":
+        for cal in config.calibrations:
+            if cal.basis_key == basis.key:
+                return calibrated_basis(basis, cal, bcfg), True
+    return basis, False
+
+
+def estimate_passage(
+    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None
+) -> PassageReport:
+    """Estimate every axle of one passage.
+
+    Raises
+    ------
+    KinematicsError
+        when the counter data do not place the axles.
+    SolverError
+        when no usable sample is left or the system is singular.
+    """
+    cfg = config or EstimatorConfig()
+    if passage.channels != site.channel_names:
+        raise ConfigError("passage.channels", "must be the site's channels in the site's order")
+    kin = passage_kinematics(passage, site)
+    t = passage.t_s()
+    speeds = kin.axle_speeds_mps(kin.section_x_m)
+    if not np.all(np.isfinite(speeds) & (speeds > 0)):
+        raise SolverError("an axle does not cross the section (the train stopped?)")
+    ax_all = kin.x_m(t)
+    solutions: dict[str, Solution] = {}
+    calibrated: list[bool] = []
+    flags: list[str] = list(passage.flags)
+    for rail, idx in rail_channels(site).items():
+        y = passage.data[idx]
+        keep = np.all(np.isfinite(y), axis=0)
+        if keep.sum() < 10:
+            raise SolverError(f"rail {rail}: fewer than 10 complete samples in the passage")
+        if not keep.all():
+            flags.append("samples_dropped")
+        basis, cal = rail_basis(basis_config(site, idx, cfg, rail), cfg)
+        calibrated.append(cal)
+        solutions[rail] = solve(y[:, keep], ax_all[:, keep], speeds, basis, cfg.mode, cfg.solver)
+    mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
+    if any(calibrated) and not all(calibrated):
+        flags.append("partly_calibrated")
+    meta = PassageMeta(passage_id=passage.passage_id, site_id=site.site_id,
+                       start_ns=passage.start_ns, end_ns=passage.end_ns, mode=mode,
+                       flags=tuple(flags))
+    return build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
+                        alarm_limits=cfg.alarms)
+
+
+def load_calibrations(paths: Sequence[str | Path]) -> tuple[SiteCalibration, ...]:
+    """Read site-calibration files (`SiteCalibration.load`)."""
+    return tuple(SiteCalibration.load(p) for p in paths)
