@@ -185,3 +185,36 @@ def test_train_layout_chains_vehicles_and_groups_bogies():
     assert lay.vehicle_ids == ("v0", "v1")
     with pytest.raises(RecordError, match=r"vehicle_reads\.position"):
         train_layout([read(0, WAGON), read(2, WAGON)])
+
+
+def renumbered(dets):
+    """Each head numbers the axles it saw itself, as a counter does."""
+    out, count = [], {}
+    for d in sorted(dets, key=lambda d: d.stamp_ns):
+        i = count.get(d.head, 0)
+        count[d.head] = i + 1
+        out.append(AxleDetection(stamp_ns=d.stamp_ns, head=d.head, axle_index=i))
+    return out
+
+
+@pytest.mark.parametrize("offsets", [PAPER8, None])
+def test_a_head_that_missed_an_axle_is_renumbered_by_time(offsets):
+    m = Motion(speed_mps=20.0, accel_mps2=0.4, x_front0_m=-30.0)
+    dets = renumbered(d for d in detections(m) if not (d.head == "exit" and d.axle_index == 3))
+    assert [d.axle_index for d in dets if d.head == "exit"] == list(range(7))
+    kin = fit_kinematics(dets, HEADS, axle_offsets_m=offsets, t0_ns=0, speed_hint_mps=20.0)
+    assert "detections_reassociated" in kin.flags
+    t = np.linspace(0.5, 2.5, 5)
+    np.testing.assert_allclose(kin.x_m(t), true_positions(m, PAPER8, t), atol=1e-5)
+    # without re-numbering, the shifted indices break the fit
+    naive = fit_kinematics(dets, HEADS, axle_offsets_m=offsets, t0_ns=0, associate=False)
+    assert naive.rms_residual_s > 1e-3
+
+
+def test_a_spurious_detection_is_left_out():
+    m = Motion(speed_mps=20.0, accel_mps2=0.0, x_front0_m=-30.0)
+    dets = detections(m)
+    extra = AxleDetection(stamp_ns=dets[-1].stamp_ns + 400_000_000, head="exit", axle_index=8)
+    kin = fit_kinematics(renumbered([*dets, extra]), HEADS, axle_offsets_m=PAPER8, t0_ns=0)
+    assert "detections_unmatched" in kin.flags
+    assert kin.det_axle.size == 16 and kin.rms_residual_s < 1e-9

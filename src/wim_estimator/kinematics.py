@@ -235,6 +235,7 @@ def fit_kinematics(
     section_x_m: float = 0.0,
     accel: bool | None = None,
     speed_hint_mps: float | None = None,
+    associate: bool = True,
 ) -> AxleKinematics:
     """Fit the motion of every axle to the counter detections.
 
@@ -253,6 +254,12 @@ def fit_kinematics(
         fit it when the system is over-determined with it (None).
     speed_hint_mps : speed (e.g. the RFID reader's) used, at constant speed,
         when the detections alone do not determine it (one head, no offsets).
+    associate : when a head counted another number of axles than expected (a
+        missed or doubled axle shifts a counter's own indices), re-number that
+        head's detections by time against the motion fitted to a complete head
+        (needs the RFID offsets or the speed hint); flags
+        ``detections_reassociated`` and, for detections near no axle,
+        ``detections_unmatched`` (those are left out).
 
     Returns
     -------
@@ -273,11 +280,14 @@ def fit_kinematics(
             raise RecordError(
                 "detection.head", f"unknown head {d.head!r}, known {sorted(heads_x_m)}"
             )
+    flags: list[str] = []
+    if associate:
+        dets, assoc_flags = _associate_by_time(dets, heads_x_m, axle_offsets_m, speed_hint_mps)
+        flags += assoc_flags
     origin = dets[0].stamp_ns if t0_ns is None else int(t0_ns)
     axle = np.array([d.axle_index for d in dets], dtype=int)
     t = np.array([(d.stamp_ns - origin) * 1e-9 for d in dets])
     xh = np.array([float(heads_x_m[d.head]) for d in dets])
-    flags: list[str] = []
 
     offsets = None if axle_offsets_m is None else np.asarray(axle_offsets_m, dtype=np.float64)
     if offsets is not None and axle.max() >= offsets.shape[0]:
@@ -314,6 +324,62 @@ def fit_kinematics(
     with np.errstate(divide="ignore", invalid="ignore"):
         res_s = res_m / kin.speed_mps(t)
     return replace(kin, residuals_m=res_m, residuals_s=res_s)
+
+
+def _associate_by_time(
+    dets: list[AxleDetection],
+    heads_x_m: Mapping[str, float],
+    offsets: Sequence[float] | np.ndarray | None,
+    speed_hint_mps: float | None,
+) -> tuple[list[AxleDetection], list[str]]:
+    """Re-number the detections of incomplete heads by time (see `fit_kinematics`)."""
+    by_head: dict[str, list[AxleDetection]] = {}
+    for d in dets:
+        by_head.setdefault(d.head, []).append(d)
+    n_expected = len(offsets) if offsets is not None else max(len(v) for v in by_head.values())
+    if len(by_head) < 2 or all(len(v) == n_expected for v in by_head.values()):
+        return dets, []
+    complete = [h for h, v in by_head.items()
+                if sorted(d.axle_index for d in v) == list(range(n_expected))]
+    if not complete:
+        return dets, []
+    ref = min(complete, key=lambda h: heads_x_m[h])
+    try:
+        kin = fit_kinematics(by_head[ref], heads_x_m, axle_offsets_m=offsets,
+                             speed_hint_mps=speed_hint_mps, associate=False)
+    except KinematicsError:
+        return dets, []
+    out = list(by_head[ref])
+    changed = unmatched = False
+    for head, head_dets in by_head.items():
+        if head == ref:
+            continue
+        t_pred = kin.t0_ns + kin.time_at_s(heads_x_m[head]) * 1e9
+        gaps = np.diff(t_pred)
+        tol = max(0.5 * float(np.nanmin(gaps)) if gaps.size else 0.0, 1e6)
+        # Track the prediction error along the train (a speed hint or an
+        # extrapolated acceleration drifts slowly, a missed axle jumps a gap).
+        drift = 0.0
+        best: dict[int, tuple[float, AxleDetection]] = {}
+        for d in head_dets:
+            err = np.abs(t_pred + drift - d.stamp_ns)
+            if not np.any(np.isfinite(err)) or np.nanmin(err) > tol:
+                unmatched = True
+                continue
+            i = int(np.nanargmin(err))
+            if i in best:
+                unmatched = True
+                if err[i] >= best[i][0]:
+                    continue
+            best[i] = (float(err[i]), d)
+            drift = d.stamp_ns - t_pred[i]
+        for i, (_, d) in best.items():
+            changed |= i != d.axle_index
+            out.append(AxleDetection(stamp_ns=d.stamp_ns, head=d.head, axle_index=i))
+    flags = (["detections_reassociated"] if changed else []) + (
+        ["detections_unmatched"] if unmatched else [])
+    out.sort(key=lambda d: (d.stamp_ns, d.head, d.axle_index))
+    return out, flags
 
 
 def _solve_motion(
