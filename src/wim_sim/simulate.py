@@ -18,6 +18,7 @@ then delayed sums); accelerating trains and models (b)-(e) are integrated direct
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -141,8 +142,12 @@ class Response:
     sleeper_force_n : (n_cells, n_steps) load-cell forces, `Probes.sleeper_x_m` order (N,
         compression positive; what the load cell measures: `TrackModel.load_cell_operator`).
     bending_strain, shear_strain : (n_gauges, n_steps) rail strains (1).
-    wheel_x_m : (n_wheels, n_steps) wheel (axle) positions (m), train order.
-    contact_force_n : (n_wheels, n_steps) wheel-rail contact forces (N, >= 0 in d, e).
+    front_m : (n_steps,) front buffer position (m). axle_offsets_m : (n_wheels,) axle
+        offsets from the front buffer (m), train order.
+    wheel_x_m : (n_wheels, n_steps) wheel (axle) positions (m) = front_m - offsets,
+        formed on first access (for a 400-axle train it is 200 MB).
+    contact_force_n : (n_wheels, n_steps) wheel-rail contact forces (N, >= 0 in d, e);
+        for model (a) a read-only broadcast of the static loads (no memory).
     static_wheel_load_n : (n_wheels,) static wheel loads on this rail (N).
     """
 
@@ -150,15 +155,21 @@ class Response:
     sleeper_force_n: np.ndarray
     bending_strain: np.ndarray
     shear_strain: np.ndarray
-    wheel_x_m: np.ndarray
+    front_m: np.ndarray
+    axle_offsets_m: np.ndarray
     contact_force_n: np.ndarray
     static_wheel_load_n: np.ndarray
 
+    @functools.cached_property
+    def wheel_x_m(self) -> np.ndarray:
+        """(n_wheels, n_steps) wheel positions (m)."""
+        return self.front_m[None, :] - self.axle_offsets_m[:, None]
 
-def _response(probes: Probes, t: np.ndarray, y: np.ndarray, wheel_x: np.ndarray,
-              force: np.ndarray, static: np.ndarray) -> Response:
+
+def _response(probes: Probes, t: np.ndarray, y: np.ndarray, front: np.ndarray,
+              offsets: np.ndarray, force: np.ndarray, static: np.ndarray) -> Response:
     cells, bend, shear = probes.split(y)
-    return Response(t, cells, bend, shear, wheel_x, force, static)
+    return Response(t, cells, bend, shear, front, offsets, force, static)
 
 
 def moving_unit_load_response(track: TrackModel, speed_mps: float, probes: Probes,
@@ -175,7 +186,7 @@ def moving_unit_load_response(track: TrackModel, speed_mps: float, probes: Probe
 
     Returns
     -------
-    `Response` with one wheel: ``wheel_x_m[0]`` (n_steps,) is the load position
+    `Response` with one wheel: ``wheel_x_m[0]`` = ``front_m`` (n_steps,) is the load position
     x(t_k) = x_start_m - v dt + v k dt (k = 0 .. n_steps - 1): the load enters the model
     at step 1, so the line is at rest before it; the run ends when the load is 1 m past
     the model end (the free decay after that is below the track's end criterion).
@@ -193,7 +204,7 @@ def moving_unit_load_response(track: TrackModel, speed_mps: float, probes: Probe
     x = (x0 + speed_mps * t)[:, None]
     y = integrate_moving_forces(track, scheme, x, np.ones(1), probes.operator(track),
                                 static_start=False, progress=progress)
-    return _response(probes, t, y, x.T.copy(), np.ones((1, n_steps)), np.ones(1))
+    return _response(probes, t, y, x[:, 0], np.zeros(1), np.ones((1, n_steps)), np.ones(1))
 
 
 def superpose(unit: Response, unit_x0_m: float, speed_mps: float, dt_s: float,
@@ -220,17 +231,15 @@ def superpose(unit: Response, unit_x0_m: float, speed_mps: float, dt_s: float,
     n_u = f.shape[1]
     f = np.hstack([f, np.zeros((f.shape[0], 1))])
     out = np.zeros((f.shape[0], n_steps))
-    t = dt_s * np.arange(n_steps)
     for x_i, f_i in zip(load_x0_m, force_n, strict=True):
-        tau = (t - (unit_x0_m - x_i) / speed_mps) / dt_u
-        inside = (tau >= 0) & (tau <= n_u - 1)
-        if not inside.any():
+        t_d = (unit_x0_m - x_i) / speed_mps
+        k0 = max(0, math.ceil(t_d / dt_s - 1e-9))
+        k1 = min(n_steps, math.floor((t_d + (n_u - 1) * dt_u) / dt_s + 1e-9) + 1)
+        if k1 <= k0:
             continue
-        k = np.flatnonzero(inside)
-        k0, k1 = k[0], k[-1] + 1
-        tk = tau[k0:k1]
-        j = np.minimum(np.floor(tk).astype(np.int64), n_u - 1)
-        w = tk - j
+        tau = np.clip((dt_s * np.arange(k0, k1) - t_d) / dt_u, 0.0, n_u - 1)
+        j = np.minimum(tau.astype(np.int64), n_u - 1)
+        w = tau - j
         out[:, k0:k1] += f_i * (f[:, j] * (1.0 - w) + f[:, j + 1] * w)
     return out
 
@@ -292,28 +301,28 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     n_steps = _n_steps(track, train, motion, dt, t_end_s)
     t = dt * np.arange(n_steps)
     offsets = train.axle_offsets_m
-    wheel_x = motion.front_m(t)[:, None] - offsets[None, :]
+    front = motion.front_m(t)
     static = train.static_wheel_loads_n(side)
+    constant = np.broadcast_to(static[:, None], (static.size, n_steps))  # no copy
     if model == "a" and motion.accel_mps2 == 0.0:
         unit = moving_unit_load_response(track, motion.speed_mps, probes,
                                          _unit_step(motion.speed_mps, dt), rho_inf=rho_inf,
                                          progress=progress)
         y = superpose(unit, float(unit.wheel_x_m[0, 0]), motion.speed_mps, dt, n_steps,
                       motion.x_front0_m - offsets, static)
-        force = np.repeat(static[:, None], n_steps, axis=1)
-        return _response(probes, t, y, wheel_x.T.copy(), force, static)
+        return _response(probes, t, y, front, offsets, constant, static)
+    wheel_x = front[:, None] - offsets[None, :]
     scheme = Scheme(dt, rho_inf)
     out_op = probes.operator(track)
     if model == "a":
         y = integrate_moving_forces(track, scheme, wheel_x, static, out_op, progress=progress)
-        force = np.repeat(static[:, None], n_steps, axis=1)
-        return _response(probes, t, y, wheel_x.T.copy(), force, static)
+        return _response(probes, t, y, front, offsets, constant, static)
     veh = vehicle_system(train, model, side)
-    rolled = motion.front_m(t) - motion.x_front0_m
-    s = wheel_irregularity_m(train, side, wheel_x, rolled,
+    s = wheel_irregularity_m(train, side, wheel_x, front - motion.x_front0_m,
                              None if profile is None else profile.r_m)
-    hist = integrate_coupled(track, scheme, veh, wheel_x, s, static, out_op, progress=progress)
-    return _response(probes, t, hist.outputs, wheel_x.T.copy(), hist.contact_force_n, static)
+    hist = integrate_coupled(track, scheme, veh, wheel_x, s, static, out_op,
+                             progress=progress)
+    return _response(probes, t, hist.outputs, front, offsets, hist.contact_force_n, static)
 
 
 def _unit_step(speed_mps: float, dt_s: float) -> float:
