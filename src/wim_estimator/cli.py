@@ -113,8 +113,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
                                  calibrations=load_calibrations(args.calibration))
         sim, reports = run(args.data, config, ConditioningConfig(filter=spec))
-    except (RecordError, OSError) as exc:
+    except RecordError as exc:
         print(f"wim-estimate: bad input: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError, KeyError) as exc:  # what read_run lets through
+        print(f"wim-estimate: bad input: cannot read {args.data}: {exc!r}", file=sys.stderr)
         return 2
     except EstimatorError as exc:
         print(f"wim-estimate: estimate failed: {exc}", file=sys.stderr)

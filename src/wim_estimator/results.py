@@ -101,7 +101,8 @@ def build_report(
     for r in rails:
         flags += [f.replace("channel_dropped:", f"channel_dropped:{r}:")
                   for f in solutions[r].flags]
-    quality = float(np.nanmax([solutions[r].quality for r in rails]))
+    qs = [solutions[r].quality for r in rails if np.isfinite(solutions[r].quality)]
+    quality = max(qs) if qs else float("nan")
     if quality > lim.max_quality:
         flags.append("poor_fit")
     if abs(scale - 1.0) > lim.speed_refine_tol:

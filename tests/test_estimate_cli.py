@@ -1,0 +1,77 @@
+"""`wim-estimate` and `estimate_passage` over a real `wim-sim run` directory (paper-8)."""
+
+import functools
+import json
+
+import pytest
+
+from wim_estimator import cli
+from wim_estimator.conditioning import ConditioningConfig
+from wim_estimator.estimate import EstimatorConfig
+from wim_sim import cli as sim_cli
+from wim_sim.io import read_run
+
+SPEEDS = (15.0, 20.0, 25.0)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert sim_cli.main(["run", "paper-8", "--out", str(out), "--set", "model=a",
+                         "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def fast_config(tmp_path_factory):
+    return functools.partial(EstimatorConfig, speeds_mps=SPEEDS,
+                             cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+@pytest.mark.parametrize("mode", ["paper", "best"])
+def test_estimates_every_axle_of_the_run(run_dir, fast_config, mode):
+    sim, reports = cli.run(run_dir, fast_config(mode=mode), ConditioningConfig())
+    assert len(reports) == 1
+    rep = reports[0]
+    truth = {a.index: a.load_n for a in sim.truth.axles}
+    assert len(rep.axles) == len(truth) == 8
+    errs = [abs(a.load_n / truth[a.index] - 1) for a in rep.axles]
+    assert max(errs) < 0.03, errs  # disturbed Table 3 conditions
+    assert rep.mode == mode
+    assert [v.vehicle_id for v in rep.vehicles] == list(sim.truth.vehicle_ids)
+    assert rep.train.load_n == pytest.approx(sum(a.load_n for a in rep.axles))
+
+
+def test_json_output(run_dir, fast_config, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    assert cli.main([str(run_dir), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (rep,) = doc["passages"]
+    assert len(rep["axles"]) == 8 and rep["mode"] == "best"
+    assert {"load_n", "std_n", "speed_mps", "stamp_ns", "flags"} <= set(rep["axles"][0])
+
+
+def test_table_output_has_truth_and_errors(run_dir, fast_config, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    assert cli.main([str(run_dir), "--mode", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert "true t" in out and "vehicle wagon-1" in out and "train" in out
+
+
+def test_missing_and_broken_input(tmp_path, run_dir, capsys):
+    assert cli.main([str(tmp_path / "nope")]) == 2
+    assert "bad input" in capsys.readouterr().err
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in run_dir.iterdir():
+        (broken / f.name).write_bytes(f.read_bytes())
+    (broken / "site.json").write_text("{")
+    assert cli.main([str(broken)]) == 2
+    assert "broken" in capsys.readouterr().err
+    bad_cal = tmp_path / "cal.json"
+    bad_cal.write_text("[]")
+    assert cli.main([str(run_dir), "--calibration", str(bad_cal)]) == 2
+
+
+def test_the_run_reads_back(run_dir):
+    assert read_run(run_dir).samples.shape[0] == 10
