@@ -53,6 +53,7 @@ MAX_DURATION = "max_duration"
 FLUSHED = "flushed"
 NO_EXIT_HEAD = "no_exit_head"
 PARTIAL_TRAIN = "partial_train"
+CLOCK_JUMP = "clock_jump"
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +127,7 @@ class BufferStats:
     blocks_rejected: int = 0
     blocks_out_of_order: int = 0
     blocks_dropped_late: int = 0
+    blocks_duplicate: int = 0
     gaps: int = 0
     gap_samples: int = 0
     detections_accepted: int = 0
@@ -134,6 +136,7 @@ class BufferStats:
     detections_stray: int = 0
     reads_dropped: int = 0
     passages_emitted: int = 0
+    clock_jumps: int = 0
     last_rejection: str = ""
 
 
@@ -203,6 +206,12 @@ class PassageBuffer:
     data_wait_s : after the decided end, how long to wait for blocks still
         missing before handing the passage over anyway (s); also how late a
         detection may arrive after the samples of its time.
+    clock_jump_s : a block that repeats samples already held and starts this
+        much before the latest samples (or a detection or read stamped this
+        much plus ``data_wait_s`` before the latest input) means the stream's
+        clock went back (a replay or simulator restarted): what is pending is
+        handed over (flag ``clock_jump``) and the history forgotten. A block
+        repeating samples less far back is a duplicate, dropped (counted).
     """
 
     def __init__(
@@ -216,13 +225,15 @@ class PassageBuffer:
         max_passage_s: float = 600.0,
         min_speed_mps: float = 1.0,
         data_wait_s: float = 2.0,
+        clock_jump_s: float = 1.0,
     ) -> None:
         for name, value in (("influence_m", influence_m), ("margin_s", margin_s),
                             ("pre_roll_s", pre_roll_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and >= 0, got {value}")
         for name, value in (("timeout_s", timeout_s), ("max_passage_s", max_passage_s),
-                            ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s)):
+                            ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s),
+                            ("clock_jump_s", clock_jump_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and > 0, got {value}")
         if not site.counter_heads_x_m:
@@ -236,6 +247,7 @@ class PassageBuffer:
         self.timeout_s = float(timeout_s)
         self.max_passage_s = float(max_passage_s)
         self.data_wait_s = float(data_wait_s)
+        self.clock_jump_s = float(clock_jump_s)
         heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
         self.entry_head, self.exit_head = heads[0][0], heads[-1][0]
         xs = [c.x_m for c in site.channels]
@@ -252,6 +264,7 @@ class PassageBuffer:
         self._latest_ns: int | None = None
         self._open: _Open | None = None
         self._finishing: list[_Open] = []
+        self._ready: list[Passage] = []  # handed over at the next poll
         self._reads: deque[VehicleRead] = deque(maxlen=1000)
         self._entry_x_m = entry_x
         span_m = heads[-1][1] - entry_x
@@ -288,10 +301,17 @@ class PassageBuffer:
             self._stats["blocks_rejected"] += 1
             self._stats["last_rejection"] = str(exc)
             raise
+        n = data.shape[1]
+        if self._grid0_ns is not None and self._repeats_held(self._index(block.stamp_ns), n):
+            data_end = self._data_end_ns()
+            assert data_end is not None
+            if block.stamp_ns >= data_end - round(self.clock_jump_s * 1e9):
+                self._stats["blocks_duplicate"] += 1
+                return
+            self._restart_stream()
         if self._grid0_ns is None:
             self._grid0_ns = block.stamp_ns
         k0 = self._index(block.stamp_ns)
-        n = data.shape[1]
         if self._next_k is not None and k0 > self._next_k:
             self._stats["gaps"] += 1
             self._stats["gap_samples"] += k0 - self._next_k
@@ -321,6 +341,7 @@ class PassageBuffer:
             self._stats["last_rejection"] = f"detection.head: unknown head {det.head!r}"
             raise RecordError("detection.head", f"unknown head {det.head!r}, site has "
                               f"{sorted(self.site.counter_heads_x_m)}")
+        self._check_clock(det.stamp_ns)
         self._see(det.stamp_ns)
         if det.head == self.entry_head:
             target = self._entry_target(det)
@@ -348,6 +369,7 @@ class PassageBuffer:
         entry detections, to half the head spacing. Reads that no train
         claims within ``timeout_s`` are dropped (counted).
         """
+        self._check_clock(read.stamp_ns)
         self._see(read.stamp_ns)
         if len(self._reads) == self._reads.maxlen:
             self._stats["reads_dropped"] += 1
@@ -360,13 +382,13 @@ class PassageBuffer:
         ``now_ns`` is the current time of the stream's clock; default the latest
         stamp seen in any input (offline replay).
         """
+        out, self._ready = self._ready, []
         now = self._latest_ns if now_ns is None else int(now_ns)
         if now is None:
-            return []
+            return out
         if self._open is not None:
             self._decide_end(self._open, now)
-        out = []
-        data_end = self._stamp(self._next_k) if self._next_k is not None else None
+        data_end = self._data_end_ns()
         while self._finishing:
             p = self._finishing[0]
             assert p.end_ns is not None
@@ -381,8 +403,9 @@ class PassageBuffer:
         """Close and hand over everything still open (end of the data)."""
         if self._open is not None:
             p, self._open = self._open, None
-            self._finish(p, None, {FLUSHED})
-        out = [self._emit(p) for p in self._finishing]
+            self._finish(p, self._data_end_ns(), {FLUSHED})
+        out, self._ready = self._ready, []
+        out += [self._emit(p) for p in self._finishing]
         self._finishing.clear()
         self._trim()
         return out
@@ -400,6 +423,34 @@ class PassageBuffer:
                               f"site's {list(self._names)}")
         order = [block.channels.index(n) for n in self._names]
         return block.data[order]
+
+    def _data_end_ns(self) -> int | None:
+        """End of the latest samples received (ns)."""
+        return self._stamp(self._next_k) if self._next_k is not None else None
+
+    def _check_clock(self, stamp_ns: int) -> None:
+        """Restart on a detection or read from before the latest input by far."""
+        back_ns = round((self.clock_jump_s + self.data_wait_s) * 1e9)
+        if self._latest_ns is not None and stamp_ns < self._latest_ns - back_ns:
+            self._restart_stream()
+
+    def _repeats_held(self, k0: int, n: int) -> bool:
+        """Whether grid samples [k0, k0 + n) overlap samples already held."""
+        return self._next_k is not None and k0 < self._next_k and any(
+            k0 < kb + b.shape[1] and kb < k0 + n for kb, b in self._blocks)
+
+    def _restart_stream(self) -> None:
+        """The clock went back: hand over what is pending, forget the history."""
+        if self._open is not None:
+            p, self._open = self._open, None
+            self._finish(p, self._latest_ns, {CLOCK_JUMP})
+        self._ready += [self._emit(p) for p in self._finishing]
+        self._finishing.clear()
+        self._stats["reads_dropped"] += len(self._reads)
+        self._reads.clear()
+        self._blocks.clear()
+        self._grid0_ns = self._next_k = self._latest_ns = None
+        self._stats["clock_jumps"] += 1
 
     def _index(self, stamp_ns: int) -> int:
         assert self._grid0_ns is not None
@@ -483,14 +534,13 @@ class PassageBuffer:
             self._open = None
             self._finish(p, now, {MAX_DURATION})
 
-    def _finish(self, p: _Open, end_ns: int | None, flags: set[str]) -> None:
-        """Fix the end of ``p`` (predicted when ``end_ns`` is None) and queue it."""
+    def _finish(self, p: _Open, cap_ns: int | None, flags: set[str]) -> None:
+        """Fix the end of ``p`` and queue it: the predicted end, not after ``cap_ns``
+        (timeout, flush, restart), nor before its last detection."""
         p.flags |= flags
-        predicted = self._predicted_end_ns(p)
-        if end_ns is None:
-            end_ns = predicted
-        elif FLUSHED not in flags:
-            end_ns = min(end_ns, max(predicted, p.last_det_ns))
+        end_ns = self._predicted_end_ns(p)
+        if cap_ns is not None:
+            end_ns = min(end_ns, cap_ns)
         end_ns = min(end_ns, p.start_ns + round(self.max_passage_s * 1e9))
         p.end_ns = max(end_ns, p.last_det_ns)
         self._finishing.append(p)
