@@ -193,7 +193,7 @@ _ARRIVALS = textwrap.dedent(
         spec = topic(name)
         node.create_subscription(spec.msg_class(), name, on(name), spec.qos_profile(), raw=True)
     print("ready", flush=True)
-    idle_since = time.monotonic()
+    idle_since = time.monotonic() + 60.0  # the first message may take a while
     seen = 0
     while time.monotonic() - idle_since < 3.0:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -234,6 +234,8 @@ def _replay_run(bag: Path, rate: float) -> dict[str, Any]:
         arrivals.append((int(t), log_times[name][seen[name]]))
         seen[name] += 1
     arrivals.sort()
+    if not arrivals:
+        raise RuntimeError(f"replay benchmark: nothing arrived; replay said {out.stdout}")
     t_arr0, t_log0 = arrivals[0]
     # Arrival error against the bag's schedule, anchored so the median offset is the latency.
     offsets = [(ta - t_arr0) - (tl - t_log0) / rate for ta, tl in arrivals]
