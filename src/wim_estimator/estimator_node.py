@@ -20,12 +20,15 @@ so a train closes on time even when the data stop (``poll_with_clock``).
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 from rclpy.node import Node
 
@@ -60,6 +63,8 @@ PARAMS = (
     Param("alarms.warn_fraction", 0.95, "warn at this fraction of a limit"),
     Param("alarms.uncertainty_k", 0.0, "error only when value - k*std > limit"),
     Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
+    Param("hold_s", 0.5, "detections/reads wait for the blocks of their time at most this "
+          "long on the node's clock (s)"),
     Param("poll_with_clock", True, "close passages on the node's clock, not only on data"),
     Param("poll_period_s", 0.05, "period of the clock poll (s)"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
@@ -78,12 +83,15 @@ class EstimatorNode(Node):
         self.site: SiteInfo | None = None
         self.filter: FilterSpec | None = None
         self.buffer: PassageBuffer | None = None
-        self.config: object | None = None
+        self.config: estimate.EstimatorConfig | None = None
         self._pending: deque[tuple[str, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
         self._lock = threading.Lock()
         self._basis_ready = False
-        self._in_flight: list[Future] = []
+        self._held: list[tuple[int, int, str, object]] = []  # heap by stamp
+        self._order = itertools.count()
+        self._blocks_end_ns: int | None = None
+        self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
                                          topics.PASSAGES.qos_profile())
         self.alarm_pub = self.create_publisher(topics.ALARMS.msg_class(), topics.ALARMS.name,
@@ -136,19 +144,27 @@ class EstimatorNode(Node):
         if self.site is None or self.filter is None:
             return
         try:
-            config = estimate.estimator_config(
-                self.site, self.filter, mode=self.p["mode"], limits=self.limits,
-                cache=self.p["basis_cache"] or None)
+            config = estimate.EstimatorConfig(
+                mode=self.p["mode"], filter_spec=self.filter, alarms=self.limits,
+                cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None)
         except RecordError as exc:
             self.health.reject("config", str(exc))
             return
         self.config = config
         self._basis_ready = False
         self._pool.submit(self._warm_up, self.site, config)
+        waiting, self._unconfigured = self._unconfigured, []
+        self._hand_over(waiting)
 
-    def _warm_up(self, site: SiteInfo, config: object) -> None:
+    def _warm_up(self, site: SiteInfo, config: estimate.EstimatorConfig) -> None:
+        """In the worker: load (or compute once and cache) the basis of every rail."""
         t0 = time.perf_counter()
-        estimate.prepare(site, config)
+        try:
+            for rail, idx in estimate.rail_channels(site).items():
+                estimate.rail_basis(estimate.basis_config(site, idx, config, rail), config)
+        except Exception as exc:  # a bad site must not stop the node: reported
+            self.health.reject("basis", f"{type(exc).__name__}: {exc}")
+            return
         self._basis_ready = True
         self.health.values["basis_s"] = f"{time.perf_counter() - t0:.3f}"
         self.get_logger().info(f"basis ready in {time.perf_counter() - t0:.2f} s")
@@ -163,30 +179,66 @@ class EstimatorNode(Node):
         site = self.site
         try:
             if kind == "block":
-                self.buffer.add_block(convert.block_from_msg(
-                    msg, channels=site.channel_names, rate_hz=site.sample_rate_hz))
+                record = convert.block_from_msg(msg, channels=site.channel_names,
+                                                rate_hz=site.sample_rate_hz)
             elif kind == "detection":
-                self.buffer.add_detection(convert.detection_from_msg(
-                    msg, heads=site.counter_heads_x_m.keys()))
+                record = convert.detection_from_msg(msg, heads=site.counter_heads_x_m.keys())
             else:
-                self.buffer.add_vehicle_read(convert.vehicle_from_msg(msg))
+                record = convert.vehicle_from_msg(msg)
         except RecordError as exc:
             self.health.reject(kind, str(exc))
             return
         self.health.count(f"{kind}s_in")
+        if kind == "block":
+            self._release(record.end_ns)
+            self._feed(kind, record)
+            self._blocks_end_ns = max(self._blocks_end_ns or 0, record.end_ns)
+        else:
+            heapq.heappush(self._held, (record.stamp_ns, next(self._order), kind, record))
+            if self._blocks_end_ns is not None and record.stamp_ns < self._blocks_end_ns:
+                self._release(self._blocks_end_ns)  # late: the blocks have passed its time
         self._hand_over(self.buffer.poll())
+
+    def _release(self, before_ns: int) -> None:
+        """Feed the held detections and reads stamped before ``before_ns``, by stamp.
+
+        The buffer then sees every input in stream-time order (a block at the time of
+        its last sample, the others at their stamps), whatever the transport did: the
+        conditioned blocks come one hop later than the detections, and the detections
+        a passage holds must not depend on that.
+        """
+        while self._held and self._held[0][0] < before_ns:
+            _, _, kind, record = heapq.heappop(self._held)
+            self._feed(kind, record)
+
+    def _feed(self, kind: str, record: object) -> None:
+        try:
+            if kind == "block":
+                self.buffer.add_block(record)
+            elif kind == "detection":
+                self.buffer.add_detection(record)
+            else:
+                self.buffer.add_vehicle_read(record)
+        except RecordError as exc:
+            self.health.reject(kind, str(exc))
 
     def _poll_clock(self) -> None:
         if self.buffer is not None:
-            self._hand_over(self.buffer.poll(self.get_clock().now().nanoseconds))
+            now = self.get_clock().now().nanoseconds
+            self._release(now - round(self.p["hold_s"] * 1e9))
+            self._hand_over(self.buffer.poll(now))
 
     def _hand_over(self, passages: list[Passage]) -> None:
         for passage in passages:
+            if self.config is None:
+                self._unconfigured.append(passage)
+                continue
             self.health.count("passages_closed")
             self._pool.submit(self._estimate, passage, self.site, self.config)
 
     # ------------------------------------------------------------ outputs
-    def _estimate(self, passage: Passage, site: SiteInfo, config: object) -> None:
+    def _estimate(self, passage: Passage, site: SiteInfo,
+                  config: estimate.EstimatorConfig) -> None:
         """In the worker: solve, publish the report and its alarms (never raises)."""
         t0 = time.perf_counter()
         try:

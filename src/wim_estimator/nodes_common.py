@@ -109,36 +109,47 @@ class Health:
 class SectionOccupancy:
     """Whether an axle may be on the section, from the axle counter (for the tare).
 
-    The section counts as occupied from ``margin_s`` before a train's first entry
+    The section counts as occupied from the block holding a train's first entry
     detection to ``margin_s`` after the exit head has counted as many axles as the
-    entry head (with a single head: ``margin_s`` around each detection).
+    entry head (with a single head: to ``margin_s`` after each detection). The entry
+    head lies before the zone where an axle loads a channel, so no margin is needed
+    before the first detection (and none could be had causally).
+
+    Causal in stream time: for a block ending at ``end_ns`` only detections stamped
+    before ``end_ns`` count, so the answer does not depend on whether a later
+    detection happened to arrive before the block (online and offline agree).
     """
 
     def __init__(self, site: SiteInfo, *, margin_s: float) -> None:
         heads = sorted(site.counter_heads_x_m, key=site.counter_heads_x_m.__getitem__)
         self.entry, self.exit = heads[0], heads[-1]
         self.margin_ns = round(margin_s * 1e9)
-        self._spans: deque[list[int | None]] = deque(maxlen=64)  # [start, end or None]
+        # [first detection ns, closing detection ns or None]
+        self._spans: deque[list[int | None]] = deque(maxlen=64)
         self._n_in = self._n_out = 0
 
     def add(self, det: AxleDetection) -> None:
         if self.entry == self.exit:
-            self._spans.append([det.stamp_ns - self.margin_ns, det.stamp_ns + self.margin_ns])
+            self._spans.append([det.stamp_ns, det.stamp_ns])
             return
         open_span = self._spans[-1] if self._spans and self._spans[-1][1] is None else None
         if det.head == self.entry:
             if open_span is None:
-                self._spans.append([det.stamp_ns - self.margin_ns, None])
+                self._spans.append([det.stamp_ns, None])
                 self._n_in = self._n_out = 0
             self._n_in = max(self._n_in, det.axle_index + 1)
         elif det.head == self.exit and open_span is not None:
             self._n_out = max(self._n_out, det.axle_index + 1)
             if self._n_out >= self._n_in:
-                open_span[1] = det.stamp_ns + self.margin_ns
+                open_span[1] = det.stamp_ns
 
     def clear(self, start_ns: int, end_ns: int) -> bool:
         """True when no axle can be on the section during [start_ns, end_ns)."""
-        return not any(a < end_ns and (b is None or b > start_ns) for a, b in self._spans)
+        # A train detected by the end of the block (first < end_ns) and not known to
+        # be gone margin_s before its start occupies it.
+        return not any(
+            first < end_ns and (last is None or last >= end_ns or last + self.margin_ns > start_ns)
+            for first, last in self._spans)
 
 
 def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -> int:

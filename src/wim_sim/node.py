@@ -148,6 +148,7 @@ class SimNode(Node):
         self._offset_ns = 0
         self._anchor: tuple[float, int] | None = None  # (wall s, stream ns) of pacing
         self._now_ns: int | None = None
+        self._last_due: int | None = None
         self._tail: tuple[float, int] | None = None  # (wall s, clock ns) at its start
         self._waiting_since: float | None = None
         self._matched_at: float | None = None
@@ -217,8 +218,12 @@ class SimNode(Node):
             self._publish(ev)
             self._i += 1
             sent += 1
-        if self.clock_pub is not None and self._i > 0:
-            self._set_clock(self._events[self._i - 1].due_ns + self._offset_ns)
+        if self.clock_pub is not None and self._last_due is not None:
+            # The clock runs on between events (and through kept gaps), never past the next.
+            now = self._last_due
+            if limit is not None and self._i < len(self._events):
+                now = max(now, min(limit, self._events[self._i].due_ns - 1))
+            self._set_clock(now + self._offset_ns)
 
     def _speed(self) -> float:
         """Stream seconds per wall second (0: no limit)."""
@@ -270,6 +275,7 @@ class SimNode(Node):
             msg = convert.truth_to_msg(record)
         self.pub[ev.kind].publish(msg)
         self.events_sent += 1
+        self._last_due = ev.due_ns
 
     def _set_clock(self, now: int) -> None:
         """Publish ``/clock`` = ``now`` (ns) unless time would stand still or go back."""

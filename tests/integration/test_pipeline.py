@@ -1,0 +1,198 @@
+"""The whole chain over DDS, each node its own process on the test's own domain.
+
+- paper-8 through sim -> conditioning -> estimator equals the offline path (the same
+  blocks through the same cores, no DDS) to 1e-9 relative, and the alarms the
+  train's truth calls for arrive;
+- a day of traffic (50 trains, model a, as fast as possible): one report per train;
+- SIGKILL and restart of the estimator between trains loses no later train.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from conftest import Listener, Processes, wait_until
+from rclpy.parameter import Parameter
+
+from wim_estimator import conditioning_node, estimator_node
+from wim_estimator.alarms import AlarmLimits
+from wim_estimator.conditioning import Conditioner
+from wim_estimator.estimate import EstimatorConfig, estimate_passage
+from wim_estimator.nodes_common import SectionOccupancy
+from wim_estimator.passage import PassageBuffer
+from wim_msgs_py import convert, topics
+from wim_msgs_py.records import PassageReport, TrainTruth
+from wim_sim.node import train_events
+from wim_sim.run import run_scenario
+from wim_sim.scenario import load_scenario
+from wim_sim.traffic import TrafficSpec, plan_traffic
+
+SIM = "wim_sim.node"
+COND = "wim_estimator.conditioning_node"
+EST = "wim_estimator.estimator_node"
+SIM_TIME = ["-p", "use_sim_time:=true"]
+# Relative tolerance of the truth-based alarm expectations: the estimator's per-train
+# maximum axle error target (issue 3: p95 of the per-train maximum <= 2 %) plus 0.5 %.
+AXLE_TOL = 0.025
+
+
+def _defaults(params: tuple) -> dict:
+    """A node's parameter values when nothing overrides them."""
+    return {p.name: None if isinstance(p.default, Parameter.Type) else p.default for p in params}
+
+
+def offline_reports(scenario: str, block_samples: int = 100) -> list[PassageReport]:
+    """The chain without DDS: the sim node's events, in its order, through the same cores
+    with the nodes' default parameters (conditioning, section occupancy, passage buffer,
+    estimate)."""
+    run = run_scenario(load_scenario(scenario))
+    cond_p, est_p = _defaults(conditioning_node.PARAMS), _defaults(estimator_node.PARAMS)
+    conditioner = Conditioner(run.site, conditioning_node.conditioning_config(cond_p, run.site))
+    occupancy = SectionOccupancy(run.site, margin_s=cond_p["tare.margin_s"])
+    buffer = PassageBuffer(run.site, **{k.split(".", 1)[1]: v for k, v in est_p.items()
+                                        if k.startswith("passage.")})
+    config = EstimatorConfig(mode=est_p["mode"], filter_spec=conditioner.filter_spec)
+    passages = []
+    for ev in train_events(run, block_samples):
+        if ev.kind == "detection":
+            occupancy.add(ev.record)
+            buffer.add_detection(ev.record)
+        elif ev.kind == "vehicle":
+            buffer.add_vehicle_read(ev.record)
+        elif ev.kind == "block":
+            clear = occupancy.clear(ev.record.stamp_ns, ev.record.end_ns)
+            buffer.add_block(conditioner.process(ev.record, section_clear=clear))
+        passages += buffer.poll()
+    passages += buffer.flush()
+    return [estimate_passage(p, run.site, config) for p in passages]
+
+
+def _listen(listener: Listener) -> None:
+    for t in (topics.PASSAGES, topics.ALARMS, topics.TRUTH, topics.DIAGNOSTICS):
+        listener.subscribe(t.name, t.msg_class(), t.qos_profile())
+
+
+def _start_chain(procs: Processes, sim_params: list[str], *, est_name: str = "est") -> None:
+    procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME])
+    procs.start(est_name, ["-m", EST, "--ros-args", *SIM_TIME])
+    params = ["wait_for_subscribers.axle_counter:=2", "wait_for_subscribers.train_info:=1",
+              "wait_for_subscribers.truth:=1", *sim_params]
+    procs.start("sim", ["-m", SIM, "--ros-args", *[a for p in params for a in ("-p", p)]])
+
+
+def _reports(listener: Listener) -> list[PassageReport]:
+    return [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
+
+
+def _truths(listener: Listener) -> list[TrainTruth]:
+    return [convert.truth_from_msg(m) for m in listener.got(topics.TRUTH.name)]
+
+
+def _train_of(report: PassageReport, truths: list[TrainTruth]) -> TrainTruth:
+    (truth,) = [t for t in truths if report.start_ns <= t.stamp_ns < report.end_ns]
+    return truth
+
+
+def _expected_alarms(truth: TrainTruth, lim: AlarmLimits) -> tuple[set, set]:
+    """(must fire, must not fire) (kind, subject) pairs from the truth's static loads.
+
+    An alarm must fire (warn or error) when the true value is clearly at or above
+    the warn threshold, and must not when it is clearly below; values within the
+    estimator's tolerance of the threshold are not judged.
+    """
+    must, must_not = set(), set()
+
+    def judge(key: tuple[str, str], value: float, limit: float, tol: float) -> None:
+        threshold = lim.warn_fraction * limit
+        if value >= threshold * (1 + tol):
+            must.add(key)
+        elif value < threshold * (1 - tol):
+            must_not.add(key)
+
+    for a in truth.axles:
+        judge(("axle_overload", f"axle {a.index}"), a.load_n, lim.axle_load_n, AXLE_TOL)
+    for v, vid in enumerate(truth.vehicle_ids):
+        gross = sum(a.load_n for a in truth.axles if a.vehicle_index == v)
+        judge(("wagon_overload", f"vehicle {vid}"), gross, lim.wagon_gross_n, AXLE_TOL)
+    return must, must_not
+
+
+def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listener):
+    _listen(listener)
+    _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"])
+    wait_until(lambda: _reports(listener), 120, "the paper-8 report")
+    assert procs.wait("sim", 30) == 0
+    (report,) = _reports(listener)
+    (truth,) = _truths(listener)
+    (expected,) = offline_reports("paper-8")
+    assert report.passage_id == expected.passage_id
+    assert len(report.axles) == len(truth.axles) == 8
+    for got, want in zip(report.axles, expected.axles, strict=True):
+        assert math.isclose(got.load_n, want.load_n, rel_tol=1e-9), (got, want)
+        assert math.isclose(got.std_n, want.std_n, rel_tol=1e-9)
+    assert math.isclose(report.train.load_n, expected.train.load_n, rel_tol=1e-9)
+
+    wait_until(lambda: listener.got(topics.ALARMS.name), 10, "the alarms of the passage")
+    got = {(a.kind, a.subject) for m in listener.got(topics.ALARMS.name)
+           for a in convert.alarms_from_msg(m)}
+    must, must_not = _expected_alarms(truth, AlarmLimits())
+    assert must, "paper-8's 22 t axles against 22.5 t must warn"
+    assert must <= got
+    assert not (must_not & got)
+
+
+def _day_params(n: int, seed: int) -> list[str]:
+    return [f"trains:={n}", f"seed:={seed}", "set:=['model=a']", "speedup:=50.0",
+            "traffic.vehicles:=[1, 3]", "traffic.speed_mps:=[12.0, 25.0]"]
+
+
+def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
+    n, seed = 50, 11
+    _listen(listener)
+    _start_chain(procs, _day_params(n, seed))
+    wait_until(lambda: len(_reports(listener)) >= n, 150, f"{n} reports")
+    time.sleep(1.0)  # a doubled report would come right after
+    reports, truths = _reports(listener), _truths(listener)
+    assert len(truths) == n
+    assert [t.train_id for t in truths] == [
+        f"{p.train_id}-{p.overrides['seed']}" for p in plan_traffic(TrafficSpec(n, seed))]
+    assert len(reports) == n
+    assert len({r.passage_id for r in reports}) == n
+    matched = [_train_of(r, truths).train_id for r in reports]
+    assert sorted(matched) == sorted(t.train_id for t in truths)
+    for r in reports:
+        assert len(r.axles) == len(_train_of(r, truths).axles)
+
+
+def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listener):
+    n = 6
+    _listen(listener)
+    # 60 s gaps kept at 20x: 3 s of wall time between trains for the restart.
+    _start_chain(procs, [*_day_params(n, 5), "speedup:=20.0", "skip_gaps:=false",
+                         "traffic.gap_s:=[60.0, 60.0]"])
+    wait_until(lambda: len(_reports(listener)) >= 1, 120, "the first report")
+    procs.kill("est")
+    killed_at = time.monotonic()
+    procs.start("est2", ["-m", EST, "--ros-args", *SIM_TIME, "-p", "diagnostics_period_s:=0.2"])
+
+    def ready() -> float | None:
+        arrivals = listener.arrivals[topics.DIAGNOSTICS.name]
+        for msg, at in zip(listener.got(topics.DIAGNOSTICS.name), arrivals, strict=False):
+            if at > killed_at and any(kv.key == "basis_ready" and kv.value == "True"
+                                      for s in msg.status for kv in s.values):
+                return at
+        return None
+
+    wait_until(lambda: ready() is not None, 60, "the restarted estimator ready")
+    assert procs.wait("sim", 60) == 0
+    wait_until(lambda: len(_truths(listener)) == n, 5, "every train's truth")
+    ready_at = ready()
+    truth_arrivals = dict(zip([t.train_id for t in _truths(listener)],
+                              listener.arrivals[topics.TRUTH.name], strict=True))
+    later = {tid for tid, at in truth_arrivals.items() if at > ready_at}
+    assert len(later) >= 2, f"the restart took too long to test anything: {truth_arrivals}"
+    time.sleep(2.0)
+    reported = {_train_of(r, _truths(listener)).train_id for r in _reports(listener)}
+    assert later <= reported
+    assert len(_reports(listener)) == len(reported)  # none doubled
