@@ -125,7 +125,7 @@ def test_two_back_to_back_trains_do_not_mix():
     # the second front reaches the entry head 0.3 s after the first train's last exit,
     # less than the pre-roll (0.5 s)
     t_clear = first.time_at_s(15.4, PAPER8[-1])
-    second = Train(t_start_s=t_clear + 0.3 - 20.0 / V + PAPER8[0] / V)
+    second = Train(t_start_s=t_clear + 0.3 - (20.0 + PAPER8[0]) / V)
     out, _, _ = run(site, [first, second], 12.0)
     assert len(out) == 2
     for p, train in zip(out, (first, second), strict=True):
@@ -145,7 +145,7 @@ def test_back_to_back_trains_keep_their_own_rfid_reads():
     site = make_site(rfid_x_m=-20.0)
     first = Train(t_start_s=1.0, rfid=True, name="a")
     t_clear = first.time_at_s(15.4, PAPER8[-1])
-    second = Train(t_start_s=t_clear + 0.3 - 20.0 / V + PAPER8[0] / V, rfid=True, name="b")
+    second = Train(t_start_s=t_clear + 0.3 - (20.0 + PAPER8[0]) / V, rfid=True, name="b")
     assert second.reads(-20.0)[0].stamp_ns < t_clear * 1e9
     out, _, buf = run(site, [first, second], 12.0)
     assert [[r.vehicle_id for r in p.vehicle_reads] for p in out] == [["a0", "a1"], ["b0", "b1"]]

@@ -536,13 +536,13 @@ class PassageBuffer:
 
     def _finish(self, p: _Open, cap_ns: int | None, flags: set[str]) -> None:
         """Fix the end of ``p`` and queue it: the predicted end, not after ``cap_ns``
-        (timeout, flush, restart), nor before its last detection."""
+        (timeout, flush, restart) nor ``max_passage_s``, nor before its first axle."""
         p.flags |= flags
         end_ns = self._predicted_end_ns(p)
         if cap_ns is not None:
             end_ns = min(end_ns, cap_ns)
         end_ns = min(end_ns, p.start_ns + round(self.max_passage_s * 1e9))
-        p.end_ns = max(end_ns, p.last_det_ns)
+        p.end_ns = max(end_ns, p.first_entry_ns)
         self._finishing.append(p)
 
     def _read_window_ns(self, read: VehicleRead) -> tuple[int, int]:
