@@ -18,14 +18,25 @@ that stops (no detection for ``timeout_s``) closes with flag ``timeout``; an
 exit count that does not match the entry count adds ``axle_count_mismatch``.
 Back-to-back trains never mix: an entry detection opens a new passage once the
 previous one is known complete (or the counter restarted its count at 0).
-Windows that overlap in time each get their own copy of the samples.
+Windows that overlap in time each get their own copy of the samples. RFID
+reads are attributed by place, not by arrival: a read belongs to the train
+whose entry detections its vehicle explains (see `PassageBuffer.add_vehicle_read`),
+so a reader upstream of the entry head does not give the next train's reads to
+the train still on the section.
 
 Samples live on a grid of the site rate anchored at the first block; a block
 whose stamp does not continue the previous one leaves a gap (flag
 ``samples_missing``, samples NaN) unless a late block fills it before the
-passage is handed over. Memory is bounded: blocks older than what any open
-passage or the pre-roll history needs are dropped, and no passage is longer
-than ``max_passage_s`` (flag ``max_duration``).
+passage is handed over; a block repeating samples already held is a duplicate
+(dropped) or, from far enough back, a clock that went back (flag
+``clock_jump``, the history restarts). Memory is bounded: blocks older than
+what any open passage or the pre-roll history needs are dropped, and no
+passage is longer than ``max_passage_s`` (flag ``max_duration``).
+
+Flags of a `Passage`: ``timeout``, ``axle_count_mismatch`` (exit count differs
+from entry count), ``rfid_axle_count_mismatch``, ``rfid_incomplete`` (reads
+not 0..n-1), ``samples_missing``, ``max_duration``, ``flushed``,
+``no_exit_head``, ``partial_train`` (first axle not seen), ``clock_jump``.
 """
 
 from __future__ import annotations
