@@ -46,7 +46,13 @@ from pathlib import Path
 
 import numpy as np
 
-from wim_estimator.basis import Basis, BasisConfig, get_basis, unit_response
+from wim_estimator.basis import (
+    DEFAULT_SPEEDS_MPS,
+    Basis,
+    BasisConfig,
+    get_basis,
+    unit_response,
+)
 from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.solver import solve
@@ -110,8 +116,10 @@ def calibration_train() -> TrainDef:
                               shimmns("empty", "ref-3"))))
 
 
-def basis_config(bandwidth_hz: float | None, zeta: float = 0.7) -> BasisConfig:
-    return BasisConfig("paper", CHANNEL_X_M, RATE_HZ, SensorDynamics(bandwidth_hz, zeta))
+def basis_config(bandwidth_hz: float | None, zeta: float = 0.7,
+                 speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS) -> BasisConfig:
+    return BasisConfig("paper", CHANNEL_X_M, RATE_HZ, SensorDynamics(bandwidth_hz, zeta),
+                       speeds_mps=speeds_mps)
 
 
 # --- simulation: model (a) by superposition of one unit-load response ----------------------
@@ -125,12 +133,13 @@ def sim_step_s(speed_mps: float) -> float:
 @lru_cache(maxsize=16)
 def site_response(site_seed: int, perturb: tuple[float, float] | None, speed_mps: float
                   ) -> tuple[float, float, np.ndarray]:
-    """(x_start, dt, R (n_ch, n_t)): unit-force load-cell response of one (true) site."""
+    """(x0, dt, R (n_ch, n_t)): unit-force load-cell response of one (true) site, the
+    force being at x0 + v k dt at step k."""
     track = build_track(track_preset("paper"), perturb=perturb,
                         seed=site_seed if perturb else None)
     dt = sim_step_s(speed_mps)
-    _, resp = unit_response(track, speed_mps, np.asarray(CHANNEL_X_M), dt)
-    return float(track.x_start_m), dt, resp
+    x_load, resp = unit_response(track, speed_mps, np.asarray(CHANNEL_X_M), dt)
+    return float(x_load[0]), dt, resp
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,7 +171,7 @@ def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
     true = np.zeros((len(CHANNEL_X_M), n_s))
     t_resp = np.arange(resp.shape[1]) * dt
     for d, a in zip(train.offsets_m, train.wheel_n, strict=True):
-        lag = (x_start - (x_front0 - d)) / v  # when this axle reaches the rail's start
+        lag = (x_start - (x_front0 - d)) / v  # when this axle is where the unit force starts
         tau = t - lag
         for j in range(true.shape[0]):
             true[j] += a * np.interp(tau, t_resp, resp[j], left=0.0, right=0.0)
@@ -222,6 +231,52 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
         else:
             sol = solve(sim.samples, ax, sp, basis, mode)
         out[mode] = _errors(sol.loads_n, train)
+    return out
+
+
+ROBUSTNESS = ("baseline", "dead_channel", "speed_error_2pct", "bandwidth_error_10pct")
+
+
+def run_robustness(args: tuple[int, str, tuple[float, ...]]) -> float:
+    """Largest axle error (%) of `best` on one site under one robustness case.
+
+    ``dead_channel``: channel 4 records noise only. ``speed_error_2pct``: the
+    counter's speed is 2 % high, positions anchored at the entry head (so the
+    axles are placed ~0.25 m wrong in the section). ``bandwidth_error_10pct``:
+    the basis assumes 22 Hz for the 20 Hz cells.
+    """
+    site_seed, case, speeds = args
+    cond = Conditions()
+    bw = 22.0 if case == "bandwidth_error_10pct" else 20.0
+    basis = get_basis(basis_config(bw, speeds_mps=speeds))
+    train = paper8()
+    rng = np.random.default_rng([site_seed, 1])
+    sim = simulate_passage(train, cond, site_seed, rng)
+    ax, sp = axle_positions(sim, train)
+    samples = sim.samples
+    if case == "dead_channel":
+        samples = samples.copy()
+        samples[4] = rng.uniform(-5e3, 5e3, samples.shape[1])
+    if case == "speed_error_2pct":
+        x_head = HEADS_X_M["entry"]
+        t_head = sim.t_s[np.argmin(np.abs(ax - x_head), axis=1)]
+        ax = x_head + 1.02 * sp[:, None] * (sim.t_s[None, :] - t_head[:, None])
+        sp = 1.02 * sp
+    sol = solve(samples, ax, sp, basis, "best")
+    return float(max(_errors(sol.loads_n, train)["axle"]))
+
+
+def robustness(runs: int, workers: int, speeds: tuple[float, ...] = DEFAULT_SPEEDS_MPS
+               ) -> dict[str, dict[str, float]]:
+    """Per case: mean and max over sites of the per-train max axle error (%)."""
+    get_basis(basis_config(22.0, speeds_mps=speeds))
+    items = [(seed, case, speeds) for case in ROBUSTNESS for seed in range(1, runs + 1)]
+    errs = _pool_map(run_robustness, items, workers)
+    out = {}
+    for case in ROBUSTNESS:
+        e = np.array([x for (_, c, _), x in zip(items, errs, strict=True) if c == case])
+        out[case] = {"runs": runs, "train_max_axle_error_pct_mean": float(e.mean()),
+                     "train_max_axle_error_pct_max": float(e.max())}
     return out
 
 
