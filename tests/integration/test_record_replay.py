@@ -90,6 +90,11 @@ def test_record_replay_record_gives_the_same_messages(procs, listener, tmp_path)
     site_qos = BagReader(bag_a).topics["/wim/site"].offered_qos_profiles
     assert [q["durability"] for q in site_qos] == ["transient_local"]
 
+    # The type hashes we store are those DDS announces for the publishers.
+    for name in USED:
+        announced = listener.node.get_publishers_info_by_topic(name)[0].topic_type_hash
+        assert BagReader(bag_a).topics[name].type_description_hash == str(announced)
+
     # Replay into a second recorder: the replay waits until the recorder is matched.
     listener.close()
     _record(procs, "rec_b", bag_b)
@@ -140,10 +145,13 @@ def test_replay_clock_and_a_late_topic_then_sigterm_finalises(procs, listener, t
 
     reader = BagReader(bag)
     listener.subscribe("/clock", Clock, topics.CLOCK_TOPIC.qos_profile())
+    for spec in (topics.AXLE_COUNTER, topics.TRAIN_INFO):  # the replay waits for these
+        listener.subscribe("/" + spec.name, spec.msg_class(), spec.qos_profile())
     replay = procs.start("replay", ["-m", "wim_msgs_py.replay", str(bag), "--clock", "200",
-                                    "--rate", "0.5", "--wait-for-subscribers", "0"])
+                                    "--rate", "0.1", "--wait-for-subscribers", "1"])
     assert replay.wait(60) == 0, procs.log("replay")
     clock_ns = [clock_from_msg(m) for m in listener.got("/clock")]
     assert len(clock_ns) > 10
+    assert len(listener.got("/wim/axle_counter")) == len(dets)
     assert clock_ns == sorted(clock_ns)
     assert reader.start_time_ns <= clock_ns[0] and clock_ns[-1] <= reader.end_time_ns
