@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 from mcap.reader import make_reader
-from mcap_ros2.reader import read_ros2_messages
+from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as RosbagsReader
@@ -109,7 +109,9 @@ def test_rosbags_reads_each_bare_mcap(split_bag, msgs):
 def test_mcap_ros2_decodes_with_the_embedded_schemas(split_bag, msgs):
     got = []
     for path in sorted(split_bag.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1])):
-        got += [plain(m.ros_msg) for m in read_ros2_messages(str(path))]
+        with path.open("rb") as stream:
+            reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+            got += [plain(m.decoded_message) for m in reader.iter_decoded_messages()]
     assert got == _expected(msgs)
 
 

@@ -178,7 +178,7 @@ class BagReader:
             reader = SeekingReader(stream, validate_crcs=True)
             it = reader.iter_messages(
                 topics=None if wanted is None else sorted(wanted),
-                start_time=start_ns, end_time=end_ns, log_time_order=True,
+                starting_at=start_ns, ending_before=end_ns, log_time_order=True,
             )
             count = 0
             try:
