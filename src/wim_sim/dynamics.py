@@ -249,44 +249,57 @@ class _BandedSPD:
 
 
 class _Second:
-    """One linear second-order system stepped by a `Scheme` (shared formulas).
+    """One linear second-order system stepped by a `Scheme`, state s = [v; u; a] (3 n).
 
-    ``solve`` applies S^-1 (banded Cholesky for the sparse track, a dense inverse for the
-    small vehicle systems); ``inverse`` is the dense S^-1 the contact coupling needs.
+    The right side's state part is one product ``rhs = R @ s`` (R formed once from the
+    predictors), ``solve`` applies S^-1 (banded Cholesky for the sparse track, a dense
+    inverse for a small dense system), ``advance`` forms the next state.
     """
 
     def __init__(self, M: object, C: object, K: object, scheme: Scheme) -> None:
         dt, af = scheme.dt_s, scheme.alpha_f
         self.af, self.q = af, 1.0 - af
+        q = self.q
         self.h1 = (0.5 - scheme.beta) * dt * dt
         self.h2 = (1.0 - scheme.gamma) * dt
         self.bdt2 = scheme.beta * dt * dt
         self.gdt = scheme.gamma * dt
         self.dt = dt
-        S = M + self.q * scheme.gamma * dt * C + self.q * self.bdt2 * K
+        S = M + q * scheme.gamma * dt * C + q * self.bdt2 * K
+        # C (q v~ + af v) + K (q u~ + af u) in terms of v, u, a
+        blocks = [C + q * dt * K, K, q * (self.h2 * C + self.h1 * K)]
         if sp.issparse(S):
-            self.minus_ck = -sp.hstack([C, K]).tocsr()
-            self._band = _BandedSPD(S)
-            self.solve = self._band.solve
+            self.R = -sp.hstack(blocks).tocsr()
+            self.solve = _BandedSPD(S).solve
         else:
-            self.minus_ck = -np.hstack([C, K])
-            inv = np.linalg.inv(S)
-            self.solve = inv.__matmul__
+            self.R = -np.hstack(blocks)
+            self.solve = np.linalg.inv(S).__matmul__
         self.n = S.shape[0]
 
     def inverse(self) -> np.ndarray:
         """(n, n) dense S^-1 (C order)."""
         return np.ascontiguousarray(self.solve(np.eye(self.n)))
 
-    def history(self, u: np.ndarray, v: np.ndarray, a: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(u~, v~, -C(...) - K(...)): predictors and the state part of the right side."""
-        ut = u + self.dt * v + self.h1 * a
-        vt = v + self.h2 * a
-        if self.af == 0.0:
-            return ut, vt, self.minus_ck @ np.concatenate((vt, ut))
-        vm = self.q * vt + self.af * v
-        return ut, vt, self.minus_ck @ np.concatenate((vm, self.q * ut + self.af * u))
+    def state(self, u: np.ndarray) -> np.ndarray:
+        """(3 n,) the state at rest at displacement ``u``."""
+        out = np.zeros(3 * self.n)
+        out[self.n:2 * self.n] = u
+        return out
+
+    def u_pred(self, s: np.ndarray, a_new: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Next displacement at DOFs ``idx`` for new accelerations ``a_new`` (at idx)."""
+        n = self.n
+        return s[n + idx] + self.dt * s[idx] + self.h1 * s[2 * n + idx] + self.bdt2 * a_new
+
+    def advance(self, s: np.ndarray, a_new: np.ndarray) -> np.ndarray:
+        """Next state [v'; u'; a'] from state ``s`` and new accelerations ``a_new``."""
+        n = self.n
+        v, u, a = s[:n], s[n:2 * n], s[2 * n:]
+        out = np.empty(3 * n)
+        out[:n] = v + self.h2 * a + self.gdt * a_new
+        out[n:2 * n] = u + self.dt * v + self.h1 * a + self.bdt2 * a_new
+        out[2 * n:] = a_new
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,7 +353,7 @@ def integrate_moving_forces(track: TrackModel, scheme: Scheme, wheel_x_m: np.nda
     force_n : (n_wheels,) the forces (N).
     out_op : (n_out, 2 n_dof) output rows on [u; v].
     static_start : start from static equilibrium under the loads at t = 0 (else at rest
-        undeformed; the same when every load is off the model at t = 0).
+        undeformed, M a0 = f0; the same when every load is off the model at t = 0).
 
     Returns
     -------
@@ -353,24 +366,24 @@ def integrate_moving_forces(track: TrackModel, scheme: Scheme, wheel_x_m: np.nda
     dofs = dofs.reshape(n_steps, 4 * n_w)
     loads = (wts.reshape(n_steps, n_w, 4) * force_n[None, :, None]).reshape(n_steps, -1)
     f = np.bincount(dofs[0], loads[0], minlength=n)
-    u = spla.splu(sp.csc_matrix(track.K)).solve(f) if static_start else np.zeros(n)
-    v = np.zeros(n)
-    a = np.zeros(n) if static_start else sys2.solve(f)
+    if static_start:
+        st = sys2.state(spla.splu(sp.csc_matrix(track.K)).solve(f))
+    else:
+        st = sys2.state(np.zeros(n))
+        if f.any():  # at rest, undeformed: M a0 = f0
+            st[2 * n:] = spla.spsolve(sp.csc_matrix(track.M), f)
     rec = _Recorder(out_op, n_steps, n)
-    rec.add(u, v)
+    rec.add(st[n:2 * n], st[:n])
     every = _progress_every(n_steps)
     q, af = sys2.q, sys2.af
     for k in range(1, n_steps):
-        ut, vt, rhs = sys2.history(u, v, a)
         f_new = np.bincount(dofs[k], loads[k], minlength=n)
-        rhs += q * f_new
+        rhs = sys2.R @ st + q * f_new
         if af:
             rhs += af * f
-        a = sys2.solve(rhs)
-        u = ut + sys2.bdt2 * a
-        v = vt + sys2.gdt * a
+        st = sys2.advance(st, sys2.solve(rhs))
         f = f_new
-        rec.add(u, v)
+        rec.add(st[n:2 * n], st[:n])
         if progress is not None and k % every == 0:
             progress(k / n_steps)
     rec.flush()
@@ -437,18 +450,16 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
     f_tr = np.bincount(rd[:n_w].ravel(), (rw[:n_w] * p[:, None]).ravel(), minlength=n)
     u0 = spla.splu(k_track).solve(f_tr)
     w0 = -(wts_all[0, :, :4] * u0[dofs_all[0, :, :4]]).sum(axis=1) + g_all[0] * p
-    x = np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0] + comp * p)])
-    xd = np.zeros(n_all)
-    xdd = np.zeros(n_all)
+    st = sysm.state(np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0] + comp * p)]))
     f_c = -np.bincount(dofs_all[0].ravel(), (wts_all[0] * p[:, None]).ravel(),
                        minlength=n_all)  # -B^T P of the last step (HHT)
     rec = _Recorder(out_op, n_steps, n)
-    rec.add(x[:n], xd[:n])
+    rec.add(st[n_all:n_all + n], st[:n])
     forces = np.empty((n_steps, n_w))
     forces[0] = p
     every = _progress_every(n_steps)
     blk = max(1, min(_BLOCK_STEPS, int(4e6 // (25 * n_w * n_w))))
-    af, q, bdt2, gdt = sysm.af, sysm.q, sysm.bdt2, sysm.gdt
+    af, q = sysm.af, sysm.q
     for k0 in range(1, n_steps, blk):
         k1 = min(n_steps, k0 + blk)
         a_blk, ainv_blk = _contact_matrices(G, dofs_all[k0:k1], wts_all[k0:k1],
@@ -456,24 +467,21 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
         for k in range(k0, k1):
             d = dofs_all[k]
             wk = wts_all[k]
-            ut, vt, rhs = sysm.history(x, xd, xdd)
-            rhs += f_g
+            rhs = sysm.R @ st + f_g
             if af:
                 rhs += af * f_c
             a_free = sysm.solve(rhs)
-            gap = (wk * (ut + bdt2 * a_free)[d]).sum(axis=1) - irregularity_m[k]
+            gap = (wk * sysm.u_pred(st, a_free[d], d)).sum(axis=1) - irregularity_m[k]
             j = k - k0
             p = (solve_unilateral(a_blk[j], ainv_blk[j], gap, comp) if unilateral
                  else ainv_blk[j] @ gap)
             bp = (wk * p[:, None]).ravel()
             d_flat = d.ravel()
-            xdd = a_free - q * (bp @ G[d_flat])
-            x = ut + bdt2 * xdd
-            xd = vt + gdt * xdd
+            st = sysm.advance(st, a_free - q * (bp @ G[d_flat]))
             if af:
                 f_c = -np.bincount(d_flat, bp, minlength=n_all)
             forces[k] = p
-            rec.add(x[:n], xd[:n])
+            rec.add(st[n_all:n_all + n], st[:n])
             if progress is not None and k % every == 0:
                 progress(k / n_steps)
     rec.flush()
