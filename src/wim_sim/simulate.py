@@ -40,10 +40,12 @@ from wim_sim.dynamics import (
 from wim_sim.track import TrackModel
 from wim_sim.vehicles import SIDES, Train
 
-# Default steps (s), chosen from the convergence measurements in tests/test_dynamics.py:
-# smooth passages are quasi-static (sleeper response ~30 ms at 20 m/s); impacts from wheel
-# flats last L/v ~ 2-3 ms and excite the contact resonance (~1 kHz) and need finer steps.
-DT_DEFAULT_S = {"a": 1e-3, "b": 5e-4, "c": 5e-4, "d": 5e-4, "e": 5e-4}
+# Default steps (s), from convergence runs (paper-8 at 20 m/s, paper track): the peak
+# load-cell force changes by < 0.01 % from 1 ms to 0.5 ms in models a and e (the smooth
+# passage is quasi-static: a sleeper's response lasts ~30 ms). A 50 mm flat's impact
+# (lasting L/v ~ 2.5 ms, exciting the ~1 kHz contact resonance) peaks 0.16 % (0.1 ms) and
+# 0.9 % (0.2 ms) above the 0.05 ms value; 0.1 ms is used when a wheel has a flat.
+DT_DEFAULT_S = {"a": 1e-3, "b": 1e-3, "c": 1e-3, "d": 1e-3, "e": 1e-3}
 DT_FLATS_S = 1e-4
 _UNIT_DX_MAX_M = 0.02  # travel per step of the unit-load response (interpolation grid)
 _EXIT_MARGIN_M = 1.0  # default end: last axle this far past the model end
