@@ -35,10 +35,12 @@ def test_multi_axle_direct_integration_equals_sum_of_delayed_unit_responses(trac
     assert err.max() < 1e-10
 
 
-def test_off_grid_delays_interpolate_the_unit_response(track):
-    """simulate (superposition, any delays) against direct integration at a fine step."""
+@pytest.mark.parametrize("speed_mps", [20.0, 45.0])
+def test_off_grid_delays_interpolate_the_unit_response(track, speed_mps):
+    """simulate (superposition, any delays) against direct integration at a fine step
+    (at 45 m/s the unit response runs at dt/3 so that it moves <= 2 cm per step)."""
     train = paper8_train()
-    motion = Motion(20.0, 0.0, -13.3337)
+    motion = Motion(speed_mps, 0.0, -13.3337)
     fast = simulate(track, train, motion, model="a", probes=PROBES, dt_s=1e-3)
     t = np.arange(0, fast.t_s[-1] + 1e-12, 2.5e-4)
     wheel_x = motion.front_m(t)[:, None] - train.axle_offsets_m[None, :]
@@ -58,7 +60,9 @@ def test_off_grid_delays_interpolate_the_unit_response(track):
 
 
 def test_unit_response_shapes_and_units(track):
-    unit = moving_unit_load_response(track, 15.0, PROBES, 1e-3)
+    seen = []
+    unit = moving_unit_load_response(track, 15.0, PROBES, 1e-3, progress=seen.append)
+    assert seen and all(0 < f <= 1 for f in seen) and seen == sorted(seen)
     n = unit.t_s.size
     assert unit.sleeper_force_n.shape == (3, n)
     assert unit.bending_strain.shape == (1, n) and unit.shear_strain.shape == (1, n)
