@@ -438,16 +438,22 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
     comp = vehicle.compliance_m_per_n
     unilateral = vehicle.unilateral
     c = sysm.q * sysm.bdt2
-    rd, rw, g_all = rail.shape(wheel_x_m.ravel())
-    dofs_all = np.concatenate([rd.reshape(n_steps, n_w, 4),
-                               np.broadcast_to(n + vehicle.wheel_dof, (n_steps, n_w))[..., None]],
-                              axis=2)
-    wts_all = np.concatenate([-rw.reshape(n_steps, n_w, 4), np.ones((n_steps, n_w, 1))], axis=2)
-    g_all = g_all.reshape(n_steps, n_w)
+
+    def rows(k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Compression rows B (DOFs, weights) and continuation receptance, steps k0..k1."""
+        rd, rw, g = rail.shape(wheel_x_m[k0:k1].ravel())
+        m = k1 - k0
+        wheel = np.broadcast_to(n + vehicle.wheel_dof, (m, n_w))[..., None]
+        return (np.concatenate([rd.reshape(m, n_w, 4), wheel], axis=2),
+                np.concatenate([-rw.reshape(m, n_w, 4), np.ones((m, n_w, 1))], axis=2),
+                g.reshape(m, n_w))
+
+    dofs_all, wts_all, g_all = rows(0, 1)
     f_g = np.concatenate([np.zeros(n), vehicle.f_n])
     # static start: P = Q (statically determinate vehicles)
     p = np.asarray(static_wheel_load_n, dtype=float).copy()
-    f_tr = np.bincount(rd[:n_w].ravel(), (rw[:n_w] * p[:, None]).ravel(), minlength=n)
+    f_tr = np.bincount(dofs_all[0, :, :4].ravel(), (-wts_all[0, :, :4] * p[:, None]).ravel(),
+                       minlength=n)
     u0 = spla.splu(k_track).solve(f_tr)
     w0 = -(wts_all[0, :, :4] * u0[dofs_all[0, :, :4]]).sum(axis=1) + g_all[0] * p
     st = sysm.state(np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0] + comp * p)]))
@@ -462,11 +468,11 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
     af, q = sysm.af, sysm.q
     for k0 in range(1, n_steps, blk):
         k1 = min(n_steps, k0 + blk)
-        a_blk, ainv_blk = _contact_matrices(G, dofs_all[k0:k1], wts_all[k0:k1],
-                                            g_all[k0:k1], comp, c)
+        dofs_all, wts_all, g_all = rows(k0, k1)
+        a_blk, ainv_blk = _contact_matrices(G, dofs_all, wts_all, g_all, comp, c)
         for k in range(k0, k1):
-            d = dofs_all[k]
-            wk = wts_all[k]
+            d = dofs_all[k - k0]
+            wk = wts_all[k - k0]
             rhs = sysm.R @ st + f_g
             if af:
                 rhs += af * f_c

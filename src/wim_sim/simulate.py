@@ -8,7 +8,11 @@ mass riding rigidly on the rail; (c) quarter vehicle, primary suspension, rigid 
 in bounce and pitch, four wheelsets, primary and secondary suspension, contact springs.
 Rigid contact (b, c) is an exact bilateral constraint (Lagrange multiplier); contact in
 (d), (e) is unilateral (`wim_sim.contact`). One wheel per axle runs on the simulated rail
-``side`` with that rail's share of the axle load.
+``side`` with that rail's share of the axle load. A train may start and end off the model:
+model (a) loads off it have no effect; in models (b)-(e) wheels off it roll on a static
+continuation of the nominal track (`wim_sim.contact.RailInterface`), so vehicles roll on
+and off without a step. Cost of (b)-(e) per step grows with n_wheels^2..3 (the contact
+system): meant for trains of a few vehicles; long trains use model (a).
 
 Superposition: a linear, time-invariant line under forces moving at one constant speed
 responds with f_tot(t) = sum_i F_i f(t - t_di) (seed eq. 5), f the response to ONE unit
