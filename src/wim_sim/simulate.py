@@ -303,7 +303,7 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     if side not in SIDES:
         raise RecordError("side", f"must be one of {SIDES}, got {side!r}")
     dt = _default_dt(train, model, side) if dt_s is None else float(dt_s)
-    Scheme(dt, rho_inf)
+    scheme = Scheme(dt, rho_inf)
     n_steps = _n_steps(track, train, motion, dt, t_end_s)
     t = dt * np.arange(n_steps)
     offsets = train.axle_offsets_m
@@ -318,7 +318,6 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
                       motion.x_front0_m - offsets, static)
         return _response(probes, t, y, front, offsets, constant, static)
     wheel_x = front[:, None] - offsets[None, :]
-    scheme = Scheme(dt, rho_inf)
     out_op = probes.operator(track)
     if model == "a":
         y = integrate_moving_forces(track, scheme, wheel_x, static, out_op, progress=progress)
