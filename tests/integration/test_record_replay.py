@@ -155,3 +155,49 @@ def test_replay_clock_and_a_late_topic_then_sigterm_finalises(procs, listener, t
     assert len(listener.got("/wim/axle_counter")) == len(dets)
     assert clock_ns == sorted(clock_ns)
     assert reader.start_time_ns <= clock_ns[0] and clock_ns[-1] <= reader.end_time_ns
+
+
+@pytest.mark.timeout(90)
+def test_recorder_on_a_full_disk_stops_and_keeps_a_readable_bag(procs, listener, tmp_path):
+    import subprocess
+    import time
+
+    disk = tmp_path / "tiny"
+    disk.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
+                         capture_output=True)
+    if res.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
+    try:
+        bag = disk / "full"
+        rec = procs.start("rec", ["-m", "wim_msgs_py.recorder", "--out", str(bag),
+                                  "--topics", "/wim/load_cells/raw", "--discovery-interval",
+                                  "0.2", "--compression", "none"])
+        spec = topics.RAW_BLOCKS
+        pub = listener.publisher("/wim/load_cells/raw", spec.msg_class(), spec.qos_profile())
+        listener.wait_for_subscribers("/wim/load_cells/raw", 1, timeout_s=30)
+        rng = np.random.default_rng(9)
+        blocks = [
+            SampleBlock(T0_NS + k * 100_000_000, 1000.0, CHANNELS, rng.normal(0, 1, (10, 100)))
+            for k in range(200)  # 200 x 8 kB: more than the disk holds
+        ]
+        for block in blocks:  # paced: acks come with DDS heartbeats, seconds apart
+            if rec.poll() is not None:
+                break
+            pub.publish(block_to_msg(block))
+            time.sleep(0.01)
+        assert rec.wait(30) == 1
+        log = procs.log("rec")
+        assert "disk full" in log and str(bag / "full_0.mcap") in log
+        got = _decoded_blocks(bag)
+        assert 0 < len(got) < len(blocks)
+        assert got == blocks[: len(got)]
+        assert f"kept {len(got)} messages" in log
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def _decoded_blocks(bag) -> list:
+    reader = BagReader(bag)  # strict: the writer closed the file on the full disk
+    cls = topics.RAW_BLOCKS.msg_class()
+    return [block_from_msg(deserialize_message(m.data, cls)) for m in reader.messages()]
