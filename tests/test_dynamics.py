@@ -8,7 +8,7 @@ import pytest
 
 from wim_sim.simulate import Motion, Probes, simulate
 from wim_sim.track import build_track, track_preset
-from wim_sim.vehicles import G_MPS2, Train, WheelFlat, shimmns
+from wim_sim.vehicles import G_MPS2, Train, WheelFlat, paper8_train, shimmns
 
 CELLS = Probes(sleeper_x_m=(0.0, 1.2, 2.4, 3.6, 5.4))
 
@@ -144,3 +144,42 @@ def test_braking_train_stops_and_direct_integration_matches_superposition(track)
     assert diff < 1e-3 * sup.sleeper_force_n.max()
     stop = simulate(track, train, Motion(8.0, -4.0, -14.0), model="a", probes=CELLS)
     assert stop.wheel_x_m[0, -1] == pytest.approx(-14.0 - 1.62 + 8.0**2 / 8.0)
+
+
+def test_vehicles_roll_on_and_off_the_model_without_a_step(track):
+    """Wheels start 15 m before the model and leave past its end: the static continuation
+    of the track beyond the ends keeps the wheel loads at their static values (a free rail
+    end on rigid ground would give a 1-2 mm step and impacts of many times Q)."""
+    train = paper8_train()
+    start = track.x_start_m - 15.0
+    r = simulate(track, train, Motion(20.0, 0.0, start), model="e", probes=CELLS)
+    assert r.wheel_x_m[:, 0].max() < track.x_start_m
+    assert r.wheel_x_m[:, -1].min() > track.x_end_m
+    q = r.static_wheel_load_n[:, None]
+    dev = np.abs(r.contact_force_n - q).max() / q.min()
+    print(f"roll on/off: max wheel-load deviation {100 * dev:.2f} % of the lightest wheel")
+    assert dev < 2e-2
+
+
+def test_track_continuation_makes_the_ends_as_stiff_as_the_interior(track):
+    """Static deflection under a load at, or 3 m beyond, the model's end with the
+    continuation equals the interior deflection under the same load over a sleeper."""
+    import scipy.sparse.linalg as spla
+
+    from wim_sim.contact import RailInterface
+
+    rail = RailInterface(track)
+    lu = spla.splu((track.K + rail.end_stiffness()).tocsc())
+
+    def deflection(x_m):
+        dofs, wts, g = rail.shape(np.array([x_m]))
+        f = np.zeros(track.n_dof)
+        np.add.at(f, dofs[0], wts[0])
+        u = lu.solve(f)
+        return float(wts[0] @ u[dofs[0]] + g[0])
+
+    interior = deflection(2.4)
+    free_end = track.static_solve([(track.x_start_m, 1.0)]).u[0]
+    for x in (track.x_start_m, track.x_start_m - 3.0, track.x_end_m, track.x_end_m + 3.0):
+        assert deflection(x) == pytest.approx(interior, rel=1e-2)
+    assert free_end > 1.8 * interior  # what the continuation removes (a free end: ~2x)
