@@ -33,7 +33,8 @@ class RailInterface:
     beyond the end sees w = phi(d) . u_end + g(d) P (phi: the continuation's static shape
     for unit end displacements; g: its receptance with the end held), so a vehicle rolls
     on and off the model without a step (a free rail end deflects ~2x more than the
-    interior and would hit it). Past 12 m the values are taken at 12 m (phi ~ 1e-7).
+    interior: a wheel coming off rigid ground would drop onto it). Past 12 m the values
+    are taken at 12 m (phi ~ 1e-7).
     """
 
     def __init__(self, track: TrackModel) -> None:
