@@ -151,7 +151,11 @@ class Recorder:
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="wim-record", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="wim-record",
+        description="Record topics into a rosbag2 MCAP bag directory "
+        "(`wim-record repair BAG` recovers a damaged one).",
+    )
     which = p.add_mutually_exclusive_group()
     which.add_argument("--all-wim", action="store_true",
                        help="every topic of the WIM contract (the default)")
@@ -165,7 +169,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                    help="chunk size in KiB (default 1024)")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="write the open chunk out at least every S s (default 1)")
-    p.add_argument("--discovery-interval", type=float, default=0.5, metavar="S")
+    p.add_argument("--discovery-interval", type=float, default=0.5, metavar="S",
+                   help="look for new publishers every S s (default 0.5)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s")
     p.add_argument("--executor", choices=("events", "single"), default="events")
     return p.parse_args(argv)

@@ -244,15 +244,22 @@ class Player:
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="wim-replay", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="wim-replay",
+        description="Publish a recorded bag with its original timing and QoS.",
+    )
     p.add_argument("bag", type=Path)
-    p.add_argument("--rate", type=float, default=1.0)
-    p.add_argument("--loop", action="store_true")
-    p.add_argument("--topics", nargs="+", metavar="T")
-    p.add_argument("--start-offset", type=float, default=0.0, metavar="S")
-    p.add_argument("--clock", type=float, nargs="?", const=100.0, metavar="HZ")
-    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N")
-    p.add_argument("--wait-timeout", type=float, default=10.0, metavar="S")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    p.add_argument("--loop", action="store_true", help="play again until stopped")
+    p.add_argument("--topics", nargs="+", metavar="T", help="only these topics")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S s of the bag")
+    p.add_argument("--clock", type=float, nargs="?", const=100.0, metavar="HZ",
+                   help="publish /clock at bag time, HZ times per s (default 100)")
+    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                   help="start once every topic has N subscribers")
+    p.add_argument("--wait-timeout", type=float, default=10.0, metavar="S",
+                   help="give up waiting for subscribers after S s (default 10)")
     p.add_argument("--strict", action="store_true", help="refuse a damaged bag")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p.parse_args(argv)
