@@ -16,6 +16,7 @@ reported; the node goes on.
 from __future__ import annotations
 
 import sys
+import time
 from collections import deque
 from collections.abc import Sequence
 
@@ -61,6 +62,9 @@ PARAMS = (
     Param("health.saturation_fraction", 1.0, "|sample| >= this fraction of range: saturated"),
     Param("health.hold_s", 2.0, "how long a condition stays reported after it clears (s)"),
     Param("mask_bad_channels", False, "output NaN for channels whose health is error"),
+    Param("wait_for_subscribers", 0, "hold conditioned blocks until this many subscribers "
+          "are matched (nothing lost at start)"),
+    Param("wait_for_subscribers_timeout_s", 30.0, "then publish anyway (s)"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
 )
 
@@ -105,6 +109,9 @@ class ConditioningNode(Node):
         self.core: Conditioner | None = None
         self.occupancy: SectionOccupancy | None = None
         self._pending: deque = deque(maxlen=PENDING_BLOCKS)
+        self._held: deque = deque()  # conditioned, waiting for the subscribers
+        self._released = False
+        self._started = time.monotonic()
         self.out = self.create_publisher(topics.CONDITIONED_BLOCKS.msg_class(),
                                          topics.CONDITIONED_BLOCKS.name,
                                          topics.CONDITIONED_BLOCKS.qos_profile())
@@ -122,6 +129,7 @@ class ConditioningNode(Node):
         self.create_subscription(topics.RAW_BLOCKS.msg_class(), topics.RAW_BLOCKS.name,
                                  self._on_block, topics.RAW_BLOCKS.qos_profile())
         self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+        self.create_timer(0.05, self._publish_held)
 
     def _on_site(self, msg: object) -> None:
         try:
@@ -169,8 +177,21 @@ class ConditioningNode(Node):
         except RecordError as exc:
             self.health.reject("block", str(exc))
             return
-        self.out.publish(convert.block_to_msg(out))
-        self.health.count("blocks_out")
+        self._held.append(convert.block_to_msg(out))
+        self._publish_held()
+
+    def _publish_held(self) -> None:
+        """Publish the conditioned blocks, once the expected subscribers are matched."""
+        if not self._held:
+            return
+        if not self._released:
+            waited = time.monotonic() - self._started > self.p["wait_for_subscribers_timeout_s"]
+            if self.out.get_subscription_count() < self.p["wait_for_subscribers"] and not waited:
+                return
+            self._released = True
+        while self._held:
+            self.out.publish(self._held.popleft())
+            self.health.count("blocks_out")
 
     def _publish_diagnostics(self) -> None:
         statuses = list(self.core.health()) if self.core is not None else []

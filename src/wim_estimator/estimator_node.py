@@ -13,9 +13,12 @@ Basis: as soon as the site (``wim/site``) and the conditioning's filter
 disk cache, computing and caching it the first time (start-up, not lazily at the
 first train); passages that finish before it is ready wait in the worker's queue.
 
-The buffer is polled on every input and on a timer with the node's clock (the
-simulator's ``/clock`` with ``use_sim_time``, or the wall clock for live stamps),
-so a train closes on time even when the data stop (``poll_with_clock``).
+Inputs reach the buffer in stream-time order (detections and reads are held until
+the blocks of their time have come), so what a passage holds does not depend on
+transport timing. The buffer is polled on every input and, once blocks have
+stopped for ``idle_s``, on the node's clock (the simulator's ``/clock`` with
+``use_sim_time``, or the wall clock for live stamps), so the last train closes
+even when the data stop (``poll_with_clock``).
 """
 
 from __future__ import annotations
@@ -64,8 +67,9 @@ PARAMS = (
     Param("alarms.uncertainty_k", 0.0, "error only when value - k*std > limit"),
     Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
     Param("hold_s", 0.5, "detections/reads wait for the blocks of their time at most this "
-          "long on the node's clock (s)"),
-    Param("poll_with_clock", True, "close passages on the node's clock, not only on data"),
+          "long on the node's clock once blocks stop (s)"),
+    Param("poll_with_clock", True, "close passages on the node's clock once blocks stop"),
+    Param("idle_s", 1.0, "blocks have stopped when none came for this long (wall s)"),
     Param("poll_period_s", 0.05, "period of the clock poll (s)"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
 )
@@ -91,6 +95,7 @@ class EstimatorNode(Node):
         self._held: list[tuple[int, int, str, object]] = []  # heap by stamp
         self._order = itertools.count()
         self._blocks_end_ns: int | None = None
+        self._last_block_wall = time.monotonic()
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
                                          topics.PASSAGES.qos_profile())
@@ -193,6 +198,7 @@ class EstimatorNode(Node):
             self._release(record.end_ns)
             self._feed(kind, record)
             self._blocks_end_ns = max(self._blocks_end_ns or 0, record.end_ns)
+            self._last_block_wall = time.monotonic()
         else:
             heapq.heappush(self._held, (record.stamp_ns, next(self._order), kind, record))
             if self._blocks_end_ns is not None and record.stamp_ns < self._blocks_end_ns:
@@ -223,7 +229,14 @@ class EstimatorNode(Node):
             self.health.reject(kind, str(exc))
 
     def _poll_clock(self) -> None:
-        if self.buffer is not None:
+        """With no block for ``idle_s`` (wall): release held inputs and poll on the clock.
+
+        Only then: while blocks flow, the data decide (the node's clock, the
+        simulator's ``/clock`` in particular, runs ahead of the conditioned blocks,
+        which come one hop later; closing on it would cut passages short).
+        """
+        idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
+        if self.buffer is not None and idle:
             now = self.get_clock().now().nanoseconds
             self._release(now - round(self.p["hold_s"] * 1e9))
             self._hand_over(self.buffer.poll(now))

@@ -155,7 +155,8 @@ def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
            "wait_for_subscribers.raw_blocks:=1", "wait_for_subscribers.axle_counter:=2",
            "wait_for_subscribers.train_info:=1", "wait_for_subscribers.truth:=1"]
     sim_time = [] if args.realtime else ["use_sim_time:=true"]
-    return {"sim": sim, "conditioning": sim_time, "estimator": sim_time}
+    return {"sim": sim, "conditioning": [*sim_time, "wait_for_subscribers:=1"],
+            "estimator": sim_time}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

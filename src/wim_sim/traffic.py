@@ -6,12 +6,14 @@ loads, passenger coaches), its speed, its noise seed and the gap before the next
 train; it is pure (the same spec gives the same plan). ``run_traffic(base, spec)``
 turns the plan into scenario overrides of a base scenario (the site, the sensors,
 the vehicle model) and yields one ``SimRun`` per train, lazily, each starting
-``gap_s`` after the previous train's recording ended (the acquisition records
+``gap_s`` after the previous train's recording ended, its truth's ``train_id``
+the plan's (the acquisition records
 from the approach of a train to its departure, as triggered WIM sites do).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -98,7 +100,6 @@ def plan_traffic(spec: TrafficSpec) -> tuple[TrainPlan, ...]:
         kinds = [spec.vehicle_types[k] for k in rng.integers(len(spec.vehicle_types), size=n_veh)]
         vehicles = [_vehicle(rng, kind, f"{i:04d}-{k}") for k, kind in enumerate(kinds)]
         overrides = {
-            "name": train_id,
             "seed": int(rng.integers(2**31 - 1)),
             "train": {"preset": None, "vehicles": vehicles},
             "motion.speed_mps": round(float(rng.uniform(*spec.speed_mps)), 3),
@@ -129,5 +130,7 @@ def run_traffic(
         if start_ns is not None:
             train_over["start_ns"] = start_ns
         run = run_scenario(load_scenario(base, train_over))
-        yield run
+        # The scenario's name stays the base's (it names the site); the train gets its own.
+        yield dataclasses.replace(run, truth=dataclasses.replace(run.truth,
+                                                                 train_id=plan.train_id))
         start_ns = run_end_ns(run) + round(plan.gap_s * 1e9)

@@ -74,7 +74,7 @@ def _listen(listener: Listener) -> None:
 
 
 def _start_chain(procs: Processes, sim_params: list[str], *, est_name: str = "est") -> None:
-    procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME])
+    procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME, "-p", "wait_for_subscribers:=1"])
     procs.start(est_name, ["-m", EST, "--ros-args", *SIM_TIME])
     params = ["wait_for_subscribers.axle_counter:=2", "wait_for_subscribers.train_info:=1",
               "wait_for_subscribers.truth:=1", *sim_params]
@@ -155,8 +155,7 @@ def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
     time.sleep(1.0)  # a doubled report would come right after
     reports, truths = _reports(listener), _truths(listener)
     assert len(truths) == n
-    assert [t.train_id for t in truths] == [
-        f"{p.train_id}-{p.overrides['seed']}" for p in plan_traffic(TrafficSpec(n, seed))]
+    assert [t.train_id for t in truths] == [p.train_id for p in plan_traffic(TrafficSpec(n, seed))]
     assert len(reports) == n
     assert len({r.passage_id for r in reports}) == n
     matched = [_train_of(r, truths).train_id for r in reports]
