@@ -15,6 +15,7 @@ files). Every file, column and unit is documented in ``docs/sim-output.md``.
                          vehicle_ids
     truth_axles.csv      one row per axle: AxleTruth fields + vehicle_id
     truth.npz            t_s, true_channels (n_ch, n_s), axle_x_m (n_axles, n_s),
+                         front_x_m (n_s,), axle_offsets_m (n_axles,),
                          contact_force_n (n_rails, n_axles, n_s), contact_rails, names
     truth_channels.csv   time_s, one column per channel: the true (pre-sensor) values
     truth_contact.csv    time_s, axle, rail, x_m, contact_force_n: long form, only the
@@ -217,6 +218,8 @@ def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:
         t_s=run.sample_t_s,
         true_channels=run.true_channels,
         axle_x_m=run.axle_x_m,
+        front_x_m=run.front_x_m,
+        axle_offsets_m=run.axle_offsets_m,
         contact_force_n=run.contact_force_n,
         contact_rails=np.array(run.contact_rails),
         names=np.array(names),
@@ -310,7 +313,8 @@ def read_run(out_dir: str | Path) -> SimRun:
             axles=axles,
         ),
         true_channels=tr["true_channels"],
-        axle_x_m=tr["axle_x_m"],
+        front_x_m=tr["front_x_m"],
+        axle_offsets_m=tr["axle_offsets_m"],
         contact_rails=tuple(str(r) for r in tr["contact_rails"]),
         contact_force_n=tr["contact_force_n"],
         track_x_m=(float(track_x[0]), float(track_x[1])),

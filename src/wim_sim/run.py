@@ -54,8 +54,11 @@ class SimRun:
     detections, vehicle_reads : axle-counter and RFID records, by time.
     truth : the train's ground truth (static axle and wheel loads, vehicles, flats).
     true_channels : (n_ch, n_s) the true (pre-sensor) channel values at the sample times.
-    axle_x_m : (n_axles, n_s) axle positions, site frame (m); may be a read-only view of
-        the simulator's history.
+    front_x_m : (n_s,) position of the train's front buffer at the sample times, site
+        frame (m).
+    axle_offsets_m : (n_axles,) each axle's distance behind the front buffer (m);
+        ``axle_x_m`` = front_x_m - axle_offsets_m, built only when asked for (a 400-axle
+        train would otherwise carry 200 MB of positions through every run).
     contact_rails : rails simulated, one per row of ``contact_force_n``.
     contact_force_n : (n_rails, n_axles, n_s) wheel-rail contact force of each wheel (N);
         for model (a) a read-only broadcast of the static wheel loads (no memory).
@@ -71,10 +74,16 @@ class SimRun:
     vehicle_reads: tuple[VehicleRead, ...]
     truth: TrainTruth
     true_channels: np.ndarray
-    axle_x_m: np.ndarray
+    front_x_m: np.ndarray
+    axle_offsets_m: np.ndarray
     contact_rails: tuple[str, ...]
     contact_force_n: np.ndarray
     track_x_m: tuple[float, float]
+
+    @property
+    def axle_x_m(self) -> np.ndarray:
+        """(n_axles, n_s) axle positions at the sample times, site frame (m)."""
+        return self.front_x_m[None, :] - np.asarray(self.axle_offsets_m)[:, None]
 
     @property
     def duration_s(self) -> float:
@@ -84,7 +93,14 @@ class SimRun:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SimRun):
             return NotImplemented
-        arrays = ("sample_t_s", "samples", "true_channels", "axle_x_m", "contact_force_n")
+        arrays = (
+            "sample_t_s",
+            "samples",
+            "true_channels",
+            "front_x_m",
+            "axle_offsets_m",
+            "contact_force_n",
+        )
         plain = (
             "scenario_yaml",
             "site",
@@ -271,7 +287,7 @@ class _Physics:
 
     t_s: np.ndarray  # (n_t,)
     true: np.ndarray  # (n_ch, n_t), channel order
-    wheel_x_m: np.ndarray  # (n_axles, n_t)
+    front_m: np.ndarray  # (n_t,) front buffer position
     contact_n: list[np.ndarray]  # per rail (n_axles, n_t); empty for model (a)
 
 
@@ -322,7 +338,7 @@ def _simulate_rails(
     return _Physics(
         t_s=np.asarray(resp.t_s),
         true=np.array([rows[c.name] for c in chans]),
-        wheel_x_m=np.asarray(resp.wheel_x_m),
+        front_m=np.asarray(resp.front_m),
         contact_n=contact,
     )
 
@@ -369,7 +385,7 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
     rngs = [np.random.default_rng(q) for q in seeds[2:]]
     sample_t, samples, true_out = _record(scenario, phys, chans, rngs[0], rngs[1])
     rate = s.sample_rate_hz
-    _, axle_x = sensors.resample(phys.t_s, phys.wheel_x_m, rate)
+    _, front_x = sensors.resample(phys.t_s, phys.front_m[None, :], rate)
     if scenario.model == "a":  # travelling forces: the contact force is the static load
         static = np.array([train.static_wheel_loads_n(rail) for rail in s.rails])
         contact_out = np.broadcast_to(static[:, :, None], (*static.shape, sample_t.size))
@@ -414,7 +430,8 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
         vehicle_reads=tuple(reads),
         truth=_truth(scenario, motion, layout, site.site_id),
         true_channels=true_out,
-        axle_x_m=axle_x,
+        front_x_m=front_x[0],
+        axle_offsets_m=np.asarray(layout.axle_offsets_m, dtype=np.float64),
         contact_rails=s.rails,
         contact_force_n=contact_out,
         track_x_m=(float(track.x_start_m), float(track.x_end_m)),
