@@ -41,7 +41,8 @@ from wim_sim.run import SimRun, iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
 from wim_sim.traffic import TrafficSpec, run_traffic
 
-TICK_S = 0.005
+# Pacing tick (s): an event goes out at most this late; each tick costs CPU.
+TICK_S = 0.01
 # How many events one tick may publish when streaming flat out (speedup 0), so the
 # executor still serves the node's other work between bursts.
 MAX_EVENTS_PER_TICK = 50
