@@ -37,8 +37,7 @@ def test_speed_refinement_recovers_most_of_a_counter_error():
     train = acc.paper8()
     sim = acc.simulate_passage(train, acc.Conditions(), 1, np.random.default_rng([1, 1]))
     ax, sp = acc.axle_positions(sim, train)
-    t_head = sim.t_s[np.argmin(np.abs(ax + 10.0), axis=1)]
-    ax_bad = -10.0 + 1.02 * sp[:, None] * (sim.t_s[None, :] - t_head[:, None])
+    ax_bad = ax.adjusted(0.0, 1.02, acc.HEADS_X_M["entry"])  # right at the head, 2 % fast
     plain = solve(sim.samples, ax_bad, 1.02 * sp, basis, "best",
                   SolverOptions(refine_kinematics=False))
     refined = solve(sim.samples, ax_bad, 1.02 * sp, basis, "best")

@@ -46,7 +46,7 @@ TRUE = table(BETA * (1 + rng0.uniform(-0.08, 0.08, 10)), 1 + rng0.uniform(-0.06,
 def run(loads, offs, v, seed, noise=5e3):
     t = np.arange(0.0, (offs[-1] + 25.0) / v, 1e-3)
     ax = -10.0 + v * t[None, :] - offs[:, None]
-    y = (TRUE.design(ax, np.full(len(loads), v)) @ loads).reshape(10, -1)
+    y = (TRUE.design(ax, np.full(len(loads), v))[0] @ loads).reshape(10, -1)
     y += np.random.default_rng(seed).uniform(-noise, noise, y.shape)
     return y, ax
 

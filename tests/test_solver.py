@@ -72,7 +72,7 @@ def test_paper_is_exact_least_squares_on_clean_data(basis):
 def test_paper_equals_dense_pseudo_inverse(basis):
     y, ax = passage(LOADS, OFFS, 17.0, noise=2e3, seed=3)
     sol = solve(y, ax, np.full(8, 17.0), basis, mode="paper")
-    F = basis.design(ax, np.full(8, 17.0)).toarray()
+    F = basis.design(ax, np.full(8, 17.0))[0].toarray()
     a = np.linalg.lstsq(F, y.reshape(-1), rcond=None)[0]
     np.testing.assert_allclose(sol.loads_n, a, rtol=1e-9)
 
@@ -139,7 +139,7 @@ def test_group_std_matches_dense_covariance(basis):
 
     y, ax = passage(LOADS, OFFS, 20.0, noise=3e3, seed=4)
     sol = solve(y, ax, np.full(8, 20.0), basis, mode="paper")
-    F = basis.design(ax, np.full(8, 20.0)).toarray()
+    F = basis.design(ax, np.full(8, 20.0))[0].toarray()
     r = y.reshape(-1) - F @ sol.loads_n
     C = np.linalg.inv(F.T @ F) * (r @ r) / (r.size - 8)
     for grp in ([0, 1], [0, 1, 2, 3], [4, 5, 6, 7]):

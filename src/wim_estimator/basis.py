@@ -30,6 +30,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -83,8 +84,6 @@ class Basis:
         object.__setattr__(self, "values", vals)
         object.__setattr__(self, "speed_mps", spd)
         object.__setattr__(self, "channel_x_m", chx)
-        # d f / d x, used by the solver's kinematic refinement (Gauss-Newton).
-        object.__setattr__(self, "_slope", np.gradient(vals, self.dx_m, axis=2))
 
     @property
     def n_channels(self) -> int:
@@ -100,10 +99,9 @@ class Basis:
         """(lo, hi): the relative positions (m) outside of which the table is zero."""
         return self.x0_m, self.x0_m + self.dx_m * (self.values.shape[2] - 1)
 
-    def at_speed(self, speed_mps: float, *, slope: bool = False) -> np.ndarray:
+    def at_speed(self, speed_mps: float) -> np.ndarray:
         """(n_ch, n_x) table linearly interpolated in speed (clamped to the grid)."""
-        table = self._slope if slope else self.values
-        spd = self.speed_mps
+        table, spd = self.values, self.speed_mps
         if spd.size == 1 or speed_mps <= spd[0]:
             return table[0]
         if speed_mps >= spd[-1]:
@@ -112,61 +110,123 @@ class Basis:
         w = (speed_mps - spd[i]) / (spd[i + 1] - spd[i])
         return (1.0 - w) * table[i] + w * table[i + 1]
 
-    def evaluate(
-        self, x_rel_m: np.ndarray, speed_mps: float, *, slope: bool = False
-    ) -> np.ndarray:
-        """f*_j(x_rel, v) for every channel: ``x_rel_m`` (n_ch, n) -> (n_ch, n)."""
-        table = self.at_speed(speed_mps, slope=slope)
-        return _lookup(table, (np.asarray(x_rel_m, dtype=np.float64) - self.x0_m) / self.dx_m)
+    def evaluate(self, x_rel_m: np.ndarray, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+        """f*_j(x_rel, v) and its x-derivative for every channel: (n_ch, n) -> two (n_ch, n).
 
-    def design(
-        self,
-        axle_x_m: np.ndarray,
-        axle_speed_mps: np.ndarray,
-        *,
-        slope: bool = False,
-    ) -> sp.csc_matrix:
-        """Sparse [f*] (seed eq. 9): rows ``j * n_s + k``, one column per axle.
+        Linear interpolation in x; the derivative is that of the interpolant.
+        """
+        table = self.at_speed(speed_mps)
+        u = (np.asarray(x_rel_m, dtype=np.float64) - self.x0_m) / self.dx_m
+        n_x = table.shape[1]
+        i0 = np.floor(u).astype(np.int64)
+        inside = (i0 >= 0) & (i0 < n_x - 1)
+        i0 = np.clip(i0, 0, n_x - 2)
+        w = u - i0
+        rows = np.arange(table.shape[0])[:, None]
+        t0, t1 = table[rows, i0], table[rows, i0 + 1]
+        value = np.where(inside, t0 + w * (t1 - t0), 0.0)
+        slope = np.where(inside, (t1 - t0) / self.dx_m, 0.0)
+        return value, slope
+
+    def windows(
+        self, axle_x_m: np.ndarray | AxlePositions, axle_speed_mps: np.ndarray
+    ) -> Windows:
+        """[f*] (seed eq. 9) and d[f*]/dx as one dense block per axle over its sample window.
 
         Parameters
         ----------
         axle_x_m : (n_axles, n_s) position of every axle at every sample time
-            (m, site frame, increasing in time).
+            (m, site frame, monotone in time), or an `AxlePositions` (e.g.
+            `RigidAxles`, which costs O(n_axles + n_s) memory instead).
         axle_speed_mps : (n_axles,) speed at which each axle's column is
             interpolated (m/s).
-        slope : return d f*/dx instead (for the Gauss-Newton refinement).
 
-        Only the samples where an axle is within the support of a channel are
-        stored, so the matrix has O(n_axles) non-zeros and memory.
+        Axle i touches the channels only while it is within the table's support
+        of one of them: samples [k0_i, k1_i), a few metres of travel, so the
+        blocks hold O(n_axles) numbers whatever the train length.
         """
-        ax = np.asarray(axle_x_m, dtype=np.float64)
-        n_axles, n_s = ax.shape
+        pos = as_positions(axle_x_m)
         lo, hi = self.support_m
         x_min = self.channel_x_m.min() + lo
         x_max = self.channel_x_m.max() + hi
-        rows, cols, vals = [], [], []
-        n_ch = self.n_channels
-        for i in range(n_axles):
-            xi = ax[i]
-            k0, k1 = _window(xi, x_min, x_max)
-            if k1 <= k0:
-                continue
-            xr = xi[None, k0:k1] - self.channel_x_m[:, None]
-            f = self.evaluate(xr, float(axle_speed_mps[i]), slope=slope)
-            jj, kk = np.nonzero(f)
-            rows.append(jj * n_s + kk + k0)
-            cols.append(np.full(jj.size, i, dtype=np.int64))
-            vals.append(f[jj, kk])
-        if rows:
-            r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        else:
-            r = c = np.zeros(0, dtype=np.int64)
-            v = np.zeros(0)
-        return sp.csc_matrix((v, (r, c)), shape=(n_ch * n_s, n_axles))
+        k0 = np.zeros(pos.n_axles, dtype=np.int64)
+        k1 = np.zeros(pos.n_axles, dtype=np.int64)
+        vals, slopes, xs = [], [], []
+        for i in range(pos.n_axles):
+            k0[i], k1[i], xi = pos.segment(i, x_min, x_max)
+            f, d = self.evaluate(xi[None, :] - self.channel_x_m[:, None],
+                                 float(axle_speed_mps[i]))
+            vals.append(f)
+            slopes.append(d)
+            xs.append(xi)
+        return Windows(self.n_channels, pos.n_samples, k0, k1, tuple(vals), tuple(slopes),
+                       tuple(xs))
+
+    def design(
+        self, axle_x_m: np.ndarray | AxlePositions, axle_speed_mps: np.ndarray
+    ) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """Sparse [f*] and d[f*]/dx: rows ``j * n_s + k``, one column per axle (`windows`)."""
+        return self.windows(axle_x_m, axle_speed_mps).sparse()
 
     def with_values(self, values: np.ndarray, key: str) -> Basis:
         """The same grid with other values (e.g. a site-calibrated correction)."""
         return Basis(self.channel_x_m, self.x0_m, self.dx_m, self.speed_mps, values, key)
+
+
+@dataclass(frozen=True, eq=False)
+class Windows:
+    """[f*] of one passage as per-axle blocks (see `Basis.windows`).
+
+    Attributes
+    ----------
+    n_channels, n_samples : size of the passage.
+    k0, k1 : (n_axles,) sample window [k0_i, k1_i) of each axle.
+    values, slopes : per axle (n_ch, k1_i - k0_i) f* and df*/dx.
+    x_m : per axle (k1_i - k0_i,) its positions over the window (m).
+    """
+
+    n_channels: int
+    n_samples: int
+    k0: np.ndarray
+    k1: np.ndarray
+    values: tuple[np.ndarray, ...]
+    slopes: tuple[np.ndarray, ...]
+    x_m: tuple[np.ndarray, ...]
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.k0.size)
+
+    def combine(self, a: np.ndarray, *, slope: bool = False,
+                weight_x: float | None = None) -> np.ndarray:
+        """(n_ch, n_s) sum_i a_i f*_i (or df*/dx, times (x_i - weight_x) when given)."""
+        out = np.zeros((self.n_channels, self.n_samples))
+        blocks = self.slopes if slope else self.values
+        for i in range(self.n_axles):
+            blk = blocks[i] * a[i]
+            if weight_x is not None:
+                blk = blk * (self.x_m[i] - weight_x)[None, :]
+            out[:, self.k0[i] : self.k1[i]] += blk
+        return out
+
+    def sparse(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """(F, D) as CSC matrices with rows ``j * n_s + k`` (zeros dropped)."""
+        rows, vals, slopes = [], [], []
+        indptr = np.zeros(self.n_axles + 1, dtype=np.int64)
+        ch_rows = np.arange(self.n_channels)[:, None] * self.n_samples
+        for i in range(self.n_axles):
+            f, d = self.values[i], self.slopes[i]
+            keep = (f != 0.0) | (d != 0.0)
+            rows.append((ch_rows + np.arange(self.k0[i], self.k1[i])[None, :])[keep])
+            vals.append(f[keep])
+            slopes.append(d[keep])
+            indptr[i + 1] = indptr[i] + rows[-1].size
+        idx = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        shape = (self.n_channels * self.n_samples, self.n_axles)
+        f_all = np.concatenate(vals) if vals else np.zeros(0)
+        d_all = np.concatenate(slopes) if slopes else np.zeros(0)
+        return (sp.csc_matrix((f_all, idx, indptr), shape=shape),
+                sp.csc_matrix((d_all, idx, indptr), shape=shape))
 
 
 def _window(x: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
@@ -177,16 +237,94 @@ def _window(x: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
     return (int(mask[0]), int(mask[-1]) + 1) if mask.size else (0, 0)
 
 
-def _lookup(table: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Linear interpolation of each row of ``table`` at fractional indices ``u``; 0 outside."""
-    n_x = table.shape[1]
-    i0 = np.floor(u).astype(np.int64)
-    inside = (i0 >= 0) & (i0 < n_x - 1)
-    i0c = np.clip(i0, 0, n_x - 2)
-    w = u - i0c
-    rows = np.arange(table.shape[0])[:, None]
-    out = (1.0 - w) * table[rows, i0c] + w * table[rows, i0c + 1]
-    return np.where(inside, out, 0.0)
+class AxlePositions(Protocol):
+    """Where every axle is at every sample time, without necessarily storing it all."""
+
+    @property
+    def n_axles(self) -> int: ...
+
+    @property
+    def n_samples(self) -> int: ...
+
+    def segment(self, i: int, lo: float, hi: float) -> tuple[int, int, np.ndarray]:
+        """(k0, k1, x): samples [k0, k1) where axle i is in [lo, hi] m, its positions there."""
+        ...
+
+    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Positions (m) of axles ``axle`` at samples ``k`` (same shapes)."""
+        ...
+
+    def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> AxlePositions:
+        """x -> x + shift + (scale - 1) (x - x_c): a time offset and a speed error."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class DenseAxles:
+    """Axle positions as an (n_axles, n_s) array (m)."""
+
+    x_m: np.ndarray
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.x_m.shape[0])
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.x_m.shape[1])
+
+    def segment(self, i: int, lo: float, hi: float) -> tuple[int, int, np.ndarray]:
+        k0, k1 = _window(self.x_m[i], lo, hi)
+        return k0, k1, self.x_m[i, k0:k1]
+
+    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
+        return self.x_m[axle, k]
+
+    def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> DenseAxles:
+        return DenseAxles(self.x_m + shift_m + (scale - 1.0) * (self.x_m - x_c_m))
+
+
+@dataclass(frozen=True, eq=False)
+class RigidAxles:
+    """A rigid train: axle i is at ``x_ref_m[k] - offsets_m[i]`` at sample k (m).
+
+    ``x_ref_m`` (n_s,) is a reference point's track (increasing), ``offsets_m``
+    (n_axles,) the distances behind it, e.g. ``AxleKinematics.x_ref_m(t)`` and
+    ``.offsets_m``. Memory O(n_axles + n_s): the form for long trains.
+    """
+
+    x_ref_m: np.ndarray
+    offsets_m: np.ndarray
+
+    @property
+    def n_axles(self) -> int:
+        return int(np.size(self.offsets_m))
+
+    @property
+    def n_samples(self) -> int:
+        return int(np.size(self.x_ref_m))
+
+    def segment(self, i: int, lo: float, hi: float) -> tuple[int, int, np.ndarray]:
+        d = float(self.offsets_m[i])
+        k0, k1 = _window(self.x_ref_m, lo + d, hi + d)
+        return k0, k1, self.x_ref_m[k0:k1] - d
+
+    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
+        return self.x_ref_m[k] - self.offsets_m[axle]
+
+    def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> RigidAxles:
+        return RigidAxles(self.x_ref_m + shift_m + (scale - 1.0) * (self.x_ref_m - x_c_m),
+                          np.asarray(self.offsets_m) * scale)
+
+
+def as_positions(axle_x_m: np.ndarray | AxlePositions) -> AxlePositions:
+    """An `AxlePositions` from an (n_axles, n_s) array or one already."""
+    if isinstance(axle_x_m, (DenseAxles, RigidAxles)):
+        return axle_x_m
+    arr = np.asarray(axle_x_m, dtype=np.float64)
+    if arr.ndim != 2:
+        raise RecordError("axle_x_m", f"must be (n_axles, n_samples), got {arr.shape}")
+    return DenseAxles(arr)
 
 
 # --- the configuration, its key and the disk cache ---------------------------------------

@@ -165,14 +165,15 @@ def fit_calibration(
     for p, ref in enumerate(passages):
         y, ax, v, a = _checked(ref, n_ch, p)
         n_s = y.shape[1]
-        base = (basis.design(ax, v) @ a).reshape(n_ch, n_s)
-        slope = (basis.design(ax, v, slope=True) @ a).reshape(n_ch, n_s)
+        F, D = basis.design(ax, v)
+        base = (F @ a).reshape(n_ch, n_s)
+        slope = (D @ a).reshape(n_ch, n_s)
         res = y - base
         res -= res.mean(axis=1, keepdims=True)
         ss0 += np.sum(res**2, axis=1)
         count += n_s
         for j in range(n_ch):
-            sh = (shapes.design(ax - basis.channel_x_m[j], v) @ a).reshape(n_m, n_s)
+            sh = (shapes.design(ax - basis.channel_x_m[j], v)[0] @ a).reshape(n_m, n_s)
             X = np.zeros((n_par, n_s))
             X[0], X[1], X[2 : 2 + n_m] = base[j], slope[j], sh
             X[2 + n_m + p] = 1.0
@@ -224,7 +225,7 @@ def _rms_after(
     count = 0
     for p, ref in enumerate(passages):
         y, ax, v, a = _checked(ref, basis.n_channels, p)
-        res = y - (corrected.design(ax, v) @ a).reshape(y.shape)
+        res = y - (corrected.design(ax, v)[0] @ a).reshape(y.shape)
         res -= res.mean(axis=1, keepdims=True)
         ss += np.sum(res**2, axis=1)
         count += y.shape[1]

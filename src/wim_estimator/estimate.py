@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from wim_estimator.alarms import AlarmLimits
-from wim_estimator.basis import DEFAULT_SPEEDS_MPS, Basis, BasisConfig, get_basis
+from wim_estimator.basis import DEFAULT_SPEEDS_MPS, Basis, BasisConfig, RigidAxles, get_basis
 from wim_estimator.calibration import SiteCalibration, calibrated_basis
 from wim_estimator.errors import ConfigError, SolverError
 from wim_estimator.passage import Passage, passage_kinematics
@@ -111,7 +111,7 @@ def estimate_passage(
     speeds = kin.axle_speeds_mps(kin.section_x_m)
     if not np.all(np.isfinite(speeds) & (speeds > 0)):
         raise SolverError("an axle does not cross the section (the train stopped?)")
-    ax_all = kin.x_m(t)
+    x_ref = kin.x_ref_m(t)
     solutions: dict[str, Solution] = {}
     calibrated: list[bool] = []
     flags: list[str] = list(passage.flags)
@@ -124,7 +124,8 @@ def estimate_passage(
             flags.append("samples_dropped")
         basis, cal = rail_basis(basis_config(site, idx, cfg, rail), cfg)
         calibrated.append(cal)
-        solutions[rail] = solve(y[:, keep], ax_all[:, keep], speeds, basis, cfg.mode, cfg.solver)
+        axles = RigidAxles(x_ref[keep], kin.offsets_m)
+        solutions[rail] = solve(y[:, keep], axles, speeds, basis, cfg.mode, cfg.solver)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
     if any(calibrated) and not all(calibrated):
         flags.append("partly_calibrated")

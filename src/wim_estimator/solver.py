@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from wim_estimator.basis import Basis
+from wim_estimator.basis import AxlePositions, Basis, Windows, as_positions
 from wim_estimator.errors import SolverError
 from wim_msgs_py.errors import RecordError
 
@@ -45,8 +45,10 @@ class SolverOptions:
     """Tuning of the ``best`` solver (defaults are the benchmarked ones).
 
     huber_k : Huber threshold in noise sigmas.
-    max_iter : re-weighting / Gauss-Newton iterations.
+    max_gn : Gauss-Newton steps of the kinematic refinement.
     refine_kinematics : fit a common time offset and speed scale.
+    refine_chi2_drop : keep the refinement only if it lowers chi^2 by more than
+        this (a 2-parameter fit lowers it by ~2 on pure noise).
     health_gain_tol : a channel whose gain against the model differs from 1 by
         more than this is dropped.
     health_noise_ratio : a channel whose noise exceeds this many times the
@@ -55,8 +57,9 @@ class SolverOptions:
     """
 
     huber_k: float = 2.5
-    max_iter: int = 6
+    max_gn: int = 3
     refine_kinematics: bool = True
+    refine_chi2_drop: float = 25.0
     health_gain_tol: float = 0.4
     health_noise_ratio: float = 8.0
     offsets: bool = True
@@ -101,7 +104,7 @@ class Solution:
 
 def solve(
     samples: np.ndarray,
-    axle_x_m: np.ndarray,
+    axle_x_m: np.ndarray | AxlePositions,
     axle_speed_mps: np.ndarray,
     basis: Basis,
     mode: str = "best",
@@ -112,34 +115,36 @@ def solve(
     Parameters
     ----------
     samples : (n_ch, n_s) channel samples, same channel order as ``basis``.
-    axle_x_m : (n_axles, n_s) position of each axle at each sample time (m).
+    axle_x_m : (n_axles, n_s) position of each axle at each sample time (m),
+        or an `AxlePositions` (`RigidAxles`: linear memory for long trains).
     axle_speed_mps : (n_axles,) speed of each axle over the section (m/s).
     basis : the influence basis (nominal or site-calibrated).
     mode : ``paper`` (seed eq. 10) or ``best``.
     """
     y = np.asarray(samples, dtype=np.float64)
-    ax = np.asarray(axle_x_m, dtype=np.float64)
+    pos = as_positions(axle_x_m)
     v = np.asarray(axle_speed_mps, dtype=np.float64).reshape(-1)
-    _check(y, ax, v, basis, mode)
+    _check(y, pos, v, basis, mode)
     if mode == "paper":
-        return _solve_paper(y, ax, v, basis)
-    return _solve_best(y, ax, v, basis, options or SolverOptions())
+        return _solve_paper(y, pos, v, basis)
+    return _solve_best(y, pos, v, basis, options or SolverOptions())
 
 
-def _check(y: np.ndarray, ax: np.ndarray, v: np.ndarray, basis: Basis, mode: str) -> None:
+def _check(y: np.ndarray, pos: AxlePositions, v: np.ndarray, basis: Basis, mode: str) -> None:
     if mode not in MODES:
         raise RecordError("solver.mode", f"must be one of {MODES}, got {mode!r}")
     if y.ndim != 2 or y.shape[0] != basis.n_channels:
         raise RecordError(
             "solver.samples", f"must be ({basis.n_channels}, n_samples), got {y.shape}"
         )
-    if ax.ndim != 2 or ax.shape[1] != y.shape[1] or ax.shape[0] == 0:
+    if pos.n_samples != y.shape[1] or pos.n_axles == 0:
         raise RecordError(
-            "solver.axle_x_m", f"must be (n_axles >= 1, {y.shape[1]}), got {ax.shape}"
+            "solver.axle_x_m",
+            f"must be (n_axles >= 1, {y.shape[1]}), got ({pos.n_axles}, {pos.n_samples})",
         )
-    if v.shape != (ax.shape[0],) or not np.all(v > 0):
-        raise RecordError("solver.axle_speed_mps", f"must be ({ax.shape[0]},) speeds > 0")
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(ax))):
+    if v.shape != (pos.n_axles,) or not np.all(v > 0):
+        raise RecordError("solver.axle_speed_mps", f"must be ({pos.n_axles},) speeds > 0")
+    if not np.all(np.isfinite(y)):
         raise RecordError("solver.samples", "must be finite (mask or drop bad samples first)")
 
 
@@ -192,24 +197,21 @@ def group_std(cov_band: np.ndarray, axles: np.ndarray) -> float:
     return float(np.sqrt(max(var, 0.0)))
 
 
-def _solve_paper(y: np.ndarray, ax: np.ndarray, v: np.ndarray, basis: Basis) -> Solution:
-    F = basis.design(ax, v)
-    n = F.shape[1]
-    lu = _factor((F.T @ F).tocsc())
-    a = lu.solve(F.T @ y.reshape(-1))
-    r = y.reshape(-1) - F @ a
-    dof = max(1, r.size - n)
-    s2 = float(r @ r) / dof
-    band, var_sum = _cov_band(lu, n, n)
-    n_ch = y.shape[0]
-    noise = r.reshape(n_ch, -1).std(axis=1)
+def _solve_paper(y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis) -> Solution:
+    n_ch, n_s = y.shape
+    win = basis.windows(ax, v)
+    state = _State(n_ch, n_s, ax.n_axles, SolverOptions(offsets=False))
+    a, r, rss, _ = state.fit(win, None, y)
+    n = ax.n_axles
+    s2 = rss / max(1, r.size - n)
+    band, var_sum = _cov_band(state.lu, n, n)
     return Solution(
         loads_n=a,
         std_n=np.sqrt(np.maximum(band[:, COV_BAND] * s2, 0.0)),
         cov_band=band * s2,
         train_std_n=float(np.sqrt(max(var_sum * s2, 0.0))),
         offsets=np.zeros(n_ch),
-        noise=noise,
+        noise=r.reshape(n_ch, n_s).std(axis=1),
         channel_used=np.ones(n_ch, dtype=bool),
         fit_rms=float(np.sqrt(s2)),
         quality=float("nan"),
@@ -225,109 +227,181 @@ def _robust_sigma(r: np.ndarray) -> np.ndarray:
 
 
 def _solve_best(
-    y: np.ndarray, ax: np.ndarray, v: np.ndarray, basis: Basis, opt: SolverOptions
+    y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis, opt: SolverOptions
 ) -> Solution:
     n_ch, n_s = y.shape
-    n_ax = ax.shape[0]
-    yf = y.reshape(-1)
-    chan = np.repeat(np.arange(n_ch), n_s)
-    E = sp.csc_matrix((np.ones(n_ch * n_s), (np.arange(n_ch * n_s), chan)), (n_ch * n_s, n_ch))
+    n_ax = ax.n_axles
     x_ref = float(np.mean(basis.channel_x_m))
-    shift, eps = 0.0, 0.0
-    used = np.ones(n_ch, dtype=bool)
-    sigma = np.ones(n_ch)
-    w = np.ones(n_ch * n_s)
-    flags: list[str] = []
-    a = np.zeros(n_ax)
-    b = np.zeros(n_ch)
-    it = 0
-    for it in range(1, opt.max_iter + 1):
-        xk = ax + shift + eps * (ax - x_ref)
-        F = basis.design(xk, v * (1.0 + eps))
-        cols = [F, E] if opt.offsets else [F]
-        refine = opt.refine_kinematics and it > 1
-        if refine:
-            D = basis.design(xk, v * (1.0 + eps), slope=True)
-            g_shift = D @ a
-            g_scale = _scaled_column(D, a, xk - x_ref, n_s)
-            cols.append(sp.csc_matrix(np.column_stack([g_shift, g_scale])))
-        A = sp.hstack(cols, format="csc")
-        lu, theta = _weighted_solve(A, w, yf, n_ax, used if opt.offsets else None)
-        a = theta[:n_ax]
-        b = theta[n_ax : n_ax + n_ch] if opt.offsets else np.zeros(n_ch)
-        step = theta[-2:] if refine else np.zeros(2)
-        r = yf - A @ theta
-        # the health test and the weights use the residual of this iterate
-        R = r.reshape(n_ch, n_s)
-        sigma = _robust_sigma(R)
-        pred = (F @ a).reshape(n_ch, n_s)
-        used_new = _healthy(y - b[:, None], pred, sigma, used, opt)
-        dropped = used & ~used_new
-        used = used_new
-        flags.extend(f"channel_dropped:{j}" for j in np.nonzero(dropped)[0])
-        u = np.minimum(1.0, opt.huber_k / np.maximum(np.abs(R / sigma[:, None]), 1e-12))
-        w = (u / sigma[:, None] ** 2 * used[:, None]).reshape(-1)
-        shift += float(step[0])
-        eps += float(step[1])
-        if it > 2 and not dropped.any() and abs(step[0]) < 1e-4 and abs(step[1]) < 1e-6:
-            break
-    # final linear solve at the refined kinematics with the final weights
-    xk = ax + shift + eps * (ax - x_ref)
-    F = basis.design(xk, v * (1.0 + eps))
-    A = sp.hstack([F, E] if opt.offsets else [F], format="csc")
-    lu, theta = _weighted_solve(A, w, yf, n_ax, used if opt.offsets else None)
-    a = theta[:n_ax]
-    b = theta[n_ax:] if opt.offsets else np.zeros(n_ch)
-    r = yf - A @ theta
-    n_par = A.shape[1] + (2 if opt.refine_kinematics else 0)
-    n_eff = int(np.count_nonzero(w))
-    dof = max(1, n_eff - n_par)
-    chi2 = float(np.sum(w * r**2))
-    red = chi2 / dof
-    band, var_sum = _cov_band(lu, n_ax, A.shape[1])
-    fit_rms = float(np.sqrt(np.mean(r.reshape(n_ch, n_s)[used] ** 2)))
-    quality = _quality(r.reshape(n_ch, n_s), F, used, n_s)
+    state = _State(n_ch, n_s, n_ax, opt)
+
+    def design(shift: float, eps: float) -> Windows:
+        return basis.windows(ax.adjusted(shift, 1.0 + eps, x_ref), v * (1.0 + eps))
+
+    # 1. unweighted fit: noise level and health of every channel, Huber weights
+    win = design(0.0, 0.0)
+    a, r, _, _ = state.fit(win, None, y)
+    state.reweight(y, win, a, r)
+    # 2. Gauss-Newton on a common time offset (shift) and speed scale (eps), kept only
+    # when the data ask for it: a chi^2 drop far beyond the ~2 a 2-parameter fit gains
+    # on pure noise (otherwise it would only add variance)
+    a, r, chi2, _ = state.fit(win, None, y)
+    kept = (state.lu, state.b)  # the g fits below overwrite them
+    shift = eps = 0.0
+    if opt.refine_kinematics:
+        threshold = opt.refine_chi2_drop * max(chi2 / max(state.dof(), 1), 1.0)
+        s1 = e1 = 0.0
+        a1, win1 = a, win
+        for it in range(1, opt.max_gn + 1):
+            g = [win1.combine(a1, slope=True), win1.combine(a1, slope=True, weight_x=x_ref)]
+            a1, _, chi2_g, step = state.fit(win1, g, y)
+            if it == 1 and chi2 - chi2_g < threshold:
+                break  # not significant: keep the counter's kinematics
+            s1, e1 = s1 + float(step[0]), e1 + float(step[1])
+            win1 = design(s1, e1)
+            state.iterations += 1
+            if abs(step[0]) < 1e-4 and abs(step[1]) < 1e-6:
+                break
+        if win1 is not win:
+            # 3. re-weight on the refined model and solve
+            a1, r1, _, _ = state.fit(win1, None, y)
+            state.reweight(y, win1, a1, r1)
+            a, r, chi2, _ = state.fit(win1, None, y)
+            shift, eps, win = s1, e1, win1
+        else:
+            state.lu, state.b = kept
+    red = chi2 / max(state.dof() - (2 if shift or eps else 0), 1)
+    band, var_sum = _cov_band(state.lu, n_ax, state.n_par(0))
+    R = r.reshape(n_ch, n_s)
     return Solution(
         loads_n=a,
         std_n=np.sqrt(np.maximum(band[:, COV_BAND] * red, 0.0)),
         cov_band=band * red,
         train_std_n=float(np.sqrt(max(var_sum * red, 0.0))),
-        offsets=b,
-        noise=sigma,
-        channel_used=used,
-        fit_rms=fit_rms,
-        quality=quality,
+        offsets=state.b,
+        noise=state.sigma,
+        channel_used=state.used,
+        fit_rms=float(np.sqrt(np.mean(R[state.used] ** 2))),
+        quality=_quality(R, _active(win), state.used),
         shift_m=shift,
         speed_scale=1.0 + eps,
-        iterations=it,
-        flags=tuple(flags),
+        iterations=state.iterations,
+        flags=tuple(state.flags),
     )
 
 
-def _weighted_solve(
-    A: sp.csc_matrix, w: np.ndarray, y: np.ndarray, n_ax: int, used: np.ndarray | None
-) -> tuple[spla.SuperLU, np.ndarray]:
-    """Solve min sum w (y - A theta)^2 by the sparse normal equations.
+class _State:
+    """Weights, channel health and offsets of one solve; the normal equations (internal).
 
-    The offset of a dropped channel (no weighted rows) is pinned to 0 by a unit
-    diagonal so the system stays regular.
+    Unknowns, in this order: the axle loads (their normal block is banded: an
+    axle only overlaps the few next ones in time), the channel offsets, then
+    the dense extra columns ``g`` (the kinematic derivatives).
     """
-    Aw = sp.diags(w) @ A
-    normal = (A.T @ Aw).tocsc()
-    if used is not None and not used.all():
-        pin = np.zeros(A.shape[1])
-        pin[n_ax + np.nonzero(~used)[0]] = 1.0
-        normal = (normal + sp.diags(pin)).tocsc()
-    lu = _factor(normal)
-    return lu, lu.solve(Aw.T @ y)
+
+    def __init__(self, n_ch: int, n_s: int, n_ax: int, opt: SolverOptions) -> None:
+        self.n_ch, self.n_s, self.n_ax, self.opt = n_ch, n_s, n_ax, opt
+        self.w = np.ones((n_ch, n_s))
+        self.used = np.ones(n_ch, dtype=bool)
+        self.sigma = np.ones(n_ch)
+        self.b = np.zeros(n_ch)
+        self.flags: list[str] = []
+        self.iterations = 1
+        self.lu: spla.SuperLU | None = None
+
+    def n_par(self, n_g: int) -> int:
+        return self.n_ax + (self.n_ch if self.opt.offsets else 0) + n_g
+
+    def dof(self) -> int:
+        return int(np.count_nonzero(self.w)) - self.n_par(0)
+
+    def fit(self, win: Windows, g: list[np.ndarray] | None, y: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Weighted LS on [f* | offsets | g]: (loads, residual, chi^2, g coefficients)."""
+        W, n_ax, n_ch = self.w, self.n_ax, self.n_ch
+        g = g or []
+        n_e = n_ch if self.opt.offsets else 0
+        n = self.n_par(len(g))
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
+        rhs = np.zeros(n)
+        k0, k1 = win.k0, win.k1
+        ordered = bool(np.all(np.diff(k0) >= 0))
+        e_cols = n_ax + np.arange(n_e)
+        for i in range(n_ax):
+            a0, a1 = k0[i], k1[i]
+            WV = W[:, a0:a1] * win.values[i]
+            rhs[i] = np.sum(WV * y[:, a0:a1])
+            partners, entries = [i], [np.sum(WV * win.values[i])]
+            for i2 in range(i + 1, n_ax):
+                if ordered and k0[i2] >= a1:
+                    break
+                lo, hi = max(a0, k0[i2]), min(a1, k1[i2])
+                if hi > lo:
+                    partners.append(i2)
+                    entries.append(np.sum(WV[:, lo - a0 : hi - a0]
+                                          * win.values[i2][:, lo - k0[i2] : hi - k0[i2]]))
+            if n_e:
+                partners.extend(e_cols)
+                entries.extend(WV.sum(axis=1))
+            for m, gm in enumerate(g):
+                partners.append(n_ax + n_e + m)
+                entries.append(np.sum(WV * gm[:, a0:a1]))
+            rows.append(np.full(len(partners), i))
+            cols.append(np.array(partners))
+            vals.append(np.array(entries))
+        tail = np.zeros((n - n_ax, n - n_ax))
+        if n_e:  # offsets: indicator columns of each channel's rows
+            tail[:n_e, :n_e] = np.diag(W.sum(axis=1))
+            rhs[n_ax : n_ax + n_e] = np.sum(W * y, axis=1)
+        for m, gm in enumerate(g):
+            Wg = W * gm
+            rhs[n_ax + n_e + m] = np.sum(Wg * y)
+            if n_e:
+                tail[:n_e, n_e + m] = tail[n_e + m, :n_e] = Wg.sum(axis=1)
+            for m2 in range(m, len(g)):
+                tail[n_e + m, n_e + m2] = tail[n_e + m2, n_e + m] = np.sum(Wg * g[m2])
+        if n_e and not self.used.all():
+            tail[np.nonzero(~self.used)[0], np.nonzero(~self.used)[0]] += 1.0  # pin to 0
+        r_ax, c_ax, v_ax = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        off = c_ax != r_ax
+        tr, tc = np.nonzero(tail)
+        normal = sp.csc_matrix(
+            (np.concatenate([v_ax, v_ax[off], tail[tr, tc]]),
+             (np.concatenate([r_ax, c_ax[off], tr + n_ax]),
+              np.concatenate([c_ax, r_ax[off], tc + n_ax]))),
+            shape=(n, n),
+        )
+        self.lu = _factor(normal)
+        theta = self.lu.solve(rhs)
+        a = theta[:n_ax]
+        model = win.combine(a)
+        if n_e:
+            self.b = theta[n_ax : n_ax + n_e]
+            model += self.b[:, None]
+        c = theta[n_ax + n_e :]
+        for cm, gm in zip(c, g, strict=True):
+            model += cm * gm
+        r = y - model
+        return a, r.reshape(-1), float(np.sum(W * r * r)), c
+
+    def reweight(self, y: np.ndarray, win: Windows, a: np.ndarray, r: np.ndarray) -> None:
+        """Noise per channel (MAD), health (drop), Huber weights from a fit's residual."""
+        R = r.reshape(self.n_ch, self.n_s)
+        self.sigma = _robust_sigma(R)
+        used = _healthy(y - self.b[:, None], win.combine(a), self.sigma, self.used, self.opt)
+        self.flags.extend(f"channel_dropped:{j}" for j in np.nonzero(self.used & ~used)[0])
+        self.used = used
+        u = np.minimum(1.0, self.opt.huber_k / np.maximum(np.abs(R / self.sigma[:, None]), 1e-12))
+        self.w = u / self.sigma[:, None] ** 2 * self.used[:, None]
+        self.iterations += 1
 
 
-def _scaled_column(D: sp.csc_matrix, a: np.ndarray, dx: np.ndarray, n_s: int) -> np.ndarray:
-    """sum_i a_i D[row, i] * dx[i, k(row)]: the model's derivative w.r.t. the speed scale."""
-    c = D.tocoo()
-    return np.bincount(
-        c.row, c.data * a[c.col] * dx[c.col, c.row % n_s], minlength=D.shape[0]
-    )
+def _active(win: Windows) -> np.ndarray:
+    """(n_ch, n_s) True where some axle's f* is non-zero."""
+    out = np.zeros((win.n_channels, win.n_samples), dtype=bool)
+    for i in range(win.n_axles):
+        out[:, win.k0[i] : win.k1[i]] |= win.values[i] != 0.0
+    return out
 
 
 def _healthy(
@@ -344,11 +418,8 @@ def _healthy(
     return ok
 
 
-def _quality(R: np.ndarray, F: sp.csc_matrix, used: np.ndarray, n_s: int) -> float:
+def _quality(R: np.ndarray, active: np.ndarray, used: np.ndarray) -> float:
     """chi^2/dof of the residuals under the axles against the noise of the quiet samples."""
-    active = np.zeros(R.size, dtype=bool)
-    active[F.indices] = True
-    active = active.reshape(R.shape)
     num, den = 0.0, 0
     for j in np.nonzero(used)[0]:
         quiet = R[j, ~active[j]]

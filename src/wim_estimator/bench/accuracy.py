@@ -50,6 +50,7 @@ from wim_estimator.basis import (
     DEFAULT_SPEEDS_MPS,
     Basis,
     BasisConfig,
+    RigidAxles,
     get_basis,
     unit_response,
 )
@@ -183,11 +184,11 @@ def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
     return SimPassage(samples, t, tuple(dets))
 
 
-def axle_positions(sim: SimPassage, train: TrainDef) -> tuple[np.ndarray, np.ndarray]:
-    """(axle_x_m (n_axles, n_s), speeds (n_axles,)) from the counter (RFID offsets known)."""
+def axle_positions(sim: SimPassage, train: TrainDef) -> tuple[RigidAxles, np.ndarray]:
+    """(axle positions, speeds (n_axles,)) from the counter (RFID offsets known)."""
     kin = fit_kinematics(sim.detections, HEADS_X_M, axle_offsets_m=train.offsets_m, t0_ns=0,
                          section_x_m=0.5 * (CHANNEL_X_M[0] + CHANNEL_X_M[-1]))
-    return kin.x_m(sim.t_s), kin.axle_speeds_mps(kin.section_x_m)
+    return RigidAxles(kin.x_ref_m(sim.t_s), kin.offsets_m), kin.axle_speeds_mps(kin.section_x_m)
 
 
 # --- one run: a site, every mode ---------------------------------------------------------
@@ -257,10 +258,8 @@ def run_robustness(args: tuple[int, str, tuple[float, ...]]) -> float:
     if case == "dead_channel":
         samples = samples.copy()
         samples[4] = rng.uniform(-5e3, 5e3, samples.shape[1])
-    if case == "speed_error_2pct":
-        x_head = HEADS_X_M["entry"]
-        t_head = sim.t_s[np.argmin(np.abs(ax - x_head), axis=1)]
-        ax = x_head + 1.02 * sp[:, None] * (sim.t_s[None, :] - t_head[:, None])
+    if case == "speed_error_2pct":  # right at the entry head, 2 % fast from there on
+        ax = ax.adjusted(0.0, 1.02, HEADS_X_M["entry"])
         sp = 1.02 * sp
     sol = solve(samples, ax, sp, basis, "best")
     return float(max(_errors(sol.loads_n, train)["axle"]))
@@ -434,6 +433,10 @@ def print_report(res: dict[str, object]) -> None:
         print("  v \\ bw " + "".join(f"{b:8g}" for b in m["bandwidths_hz"]))
         for v, row in zip(m["speeds_mps"], m["max_axle_error_pct"], strict=True):
             print(f"  {v:6g} " + "".join(f"{e:8.2f}" for e in row))
+    for case, r in res.get("robustness", {}).items():
+        print(f"robustness {case:24s} per-train max axle error over {r['runs']} sites: "
+              f"mean {r['train_max_axle_error_pct_mean']:.2f} %, "
+              f"max {r['train_max_axle_error_pct_max']:.2f} %")
     for s in res.get("speed", []):
         print(f"best solve, {s['n_axles']:4d} axles, {s['n_samples']:6d} samples: "
               f"{s['solve_ms']:8.1f} ms, peak {s['peak_mb']:6.1f} MB")
@@ -447,6 +450,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="directory for fig18.png and CSVs")
     p.add_argument("--no-map", action="store_true", help="skip Figure 18")
     p.add_argument("--no-speed", action="store_true", help="skip the solve-time figures")
+    p.add_argument("--no-robustness", action="store_true", help="skip the robustness cases")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.runs < 1 or args.map_runs < 1:
@@ -457,6 +461,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     res: dict[str, object] = {"table3": table3(args.runs, args.workers)}
     if not args.no_map:
         res["map"] = speed_map(args.map_runs, args.workers)
+    if not args.no_robustness:
+        res["robustness"] = robustness(min(args.runs, 20), args.workers)
     if not args.no_speed:
         res["speed"] = speed_figures()
     res["elapsed_s"] = time.perf_counter() - t0
@@ -466,6 +472,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for mode, m in res.get("map", {}).items():
             doc[mode]["map"] = m
         doc["speed"] = res.get("speed", [])
+        doc["robustness"] = res.get("robustness", {})
         doc["vehicle_model"] = "a (superposition of one unit-load response)"
         doc["elapsed_s"] = res["elapsed_s"]
         print(json.dumps(doc, indent=1))
