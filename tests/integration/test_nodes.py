@@ -63,8 +63,9 @@ def test_conditioning_rejects_bad_blocks_counts_them_and_goes_on(procs, listener
     wait_until(lambda: _counter(listener, topics.DIAGNOSTICS.name, "rejected.block") >= 2, 10,
                "two rejections counted on /diagnostics")
     reasons = [kv.value for msg in listener.got(topics.DIAGNOSTICS.name) for s in msg.status
+               if s.name.endswith("conditioning/node")
                for kv in s.values if kv.key == "last_rejection"]
-    assert any("block.channels" in r or "block.fields" in r for r in reasons)
+    assert "block.data" in reasons[-1]  # the last one: the truncated payload, by field
     out = convert.block_from_msg(listener.got(topics.CONDITIONED_BLOCKS.name)[0])
     assert out.channels == SITE.channel_names and out.stamp_ns == 10**9 + 2 * 10**8
     assert procs.stop("cond") == 0
