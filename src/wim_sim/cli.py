@@ -1,11 +1,13 @@
 """`wim-sim`: run a scenario offline, plot a run, list the shipped scenarios.
 
-    wim-sim run SCENARIO --out DIR [--seed N] [--set path=value ...] [--quiet]
+    wim-sim run SCENARIO [--out DIR] [--bag DIR] [--seed N] [--set path=value ...] [--quiet]
     wim-sim plot DIR --out DIR_OR_PNG [--kind sleeper|share|all] [--channel NAME]
     wim-sim scenarios
 
 SCENARIO is a YAML path or a shipped name (``wim-sim scenarios``). ``--set`` takes
 a dotted scenario path and a YAML value, e.g. ``--set motion.speed_mps=15``.
+``run`` writes the run's files (``--out``), a rosbag2 MCAP bag of the pipeline's
+topics (``--bag``: raw blocks of 100 samples, axle counter, RFID, site, truth), or both.
 Bad input exits with status 2 and a message naming the field.
 """
 
@@ -57,7 +59,6 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     run = run_scenario(scenario, progress=bar)
     wall = time.perf_counter() - t0
-    files = write_run(run, args.out)
     truth = run.truth
     print(
         f"scenario {scenario.name} (seed {scenario.seed}, model {scenario.model}): "
@@ -70,7 +71,15 @@ def _run(args: argparse.Namespace) -> int:
         f"{run.site.sample_rate_hz:g} Hz, {len(run.detections)} axle detections, "
         f"{len(run.vehicle_reads)} RFID reads"
     )
-    print(f"wrote {len(files)} files to {args.out}: {', '.join(f.name for f in files)}")
+    if args.out is not None:
+        files = write_run(run, args.out)
+        print(f"wrote {len(files)} files to {args.out}: {', '.join(f.name for f in files)}")
+    if args.bag is not None:
+        from wim_sim.bagexport import write_run_bag
+
+        info = write_run_bag(run, args.bag)
+        print(f"wrote bag {args.bag}: {info.message_count} messages on "
+              f"{len(info.topics)} topics, {info.duration_ns / 1e9:.2f} s")
     return 0
 
 
@@ -98,7 +107,8 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="simulate a scenario and write its files")
     r.add_argument("scenario", help="YAML path or shipped scenario name")
-    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--out", help="output directory of the run's files")
+    r.add_argument("--bag", help="rosbag2 MCAP bag directory to write (with or instead of --out)")
     r.add_argument("--seed", type=int, help="override the scenario seed")
     r.add_argument(
         "--set",
@@ -125,7 +135,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.command == "run" and args.out is None and args.bag is None:
+        p.error("run: give --out DIR, --bag DIR or both")
     try:
         return args.func(args)
     except (WimError, OSError) as e:
