@@ -23,6 +23,7 @@ which uses every complete chunk and lists the damage.
 from __future__ import annotations
 
 import heapq
+import importlib
 import itertools
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
+from rosidl_parser import definition as idl
 
 from wim_msgs_py import convert, topics
 from wim_msgs_py.bag import BagInfo, BagReader, BagWriter, qos_profile
@@ -176,9 +178,9 @@ def write_records_bag(
                                  [qos_profile(**t.qos.as_dict())])
         start_ns = 0 if first is None else first[0]
         for t, record in latched:
-            writer.write(topic_name(t, namespace), serialize_message(_to_msg(t, record)), start_ns)
+            writer.write(topic_name(t, namespace), _serialized(_to_msg(t, record)), start_ns)
         for log_ns, _, t, record in itertools.chain([first] if first else [], stream):
-            writer.write(topic_name(t, namespace), serialize_message(_to_msg(t, record)), log_ns)
+            writer.write(topic_name(t, namespace), _serialized(_to_msg(t, record)), log_ns)
     return writer.info()
 
 
@@ -192,6 +194,68 @@ def _checked_blocks(blocks: Iterable[SampleBlock], site: SiteInfo) -> Iterator[S
                               f"block's {last}: blocks must come in stamp order")
         last = b.stamp_ns
         yield b
+
+
+def _serialized(msg: Any) -> bytes:
+    """CDR bytes of ``msg`` with zero padding, so that the same records give the same bag.
+
+    (rmw leaves the alignment padding uninitialised: arbitrary bytes.)
+    """
+    buf = bytearray(serialize_message(msg))
+    end = _zero_padding(buf, _CDR_HEADER_B, type(msg))
+    if end != len(buf):  # the walk must account for every byte rmw wrote
+        raise TypeError(f"CDR walk of {type(msg).__name__} ends at {end}, not {len(buf)}")
+    return bytes(buf)
+
+
+_CDR_HEADER_B = 4  # encapsulation header; alignment counts from its end
+_BASIC_SIZE_B = {
+    "boolean": 1, "octet": 1, "char": 1, "uint8": 1, "int8": 1, "uint16": 2, "int16": 2,
+    "uint32": 4, "int32": 4, "float": 4, "uint64": 8, "int64": 8, "double": 8,
+}
+_COUNT_B = 4  # uint32 length of strings and sequences
+
+
+def _align(buf: bytearray, pos: int, size: int) -> int:
+    """Zero the padding before a ``size``-byte item at ``pos``; the aligned position."""
+    rel = pos - _CDR_HEADER_B
+    end = pos + (-rel % size)
+    buf[pos:end] = bytes(end - pos)
+    return end
+
+
+def _zero_padding(buf: bytearray, pos: int, cls: type) -> int:
+    """Walk the CDR of one ``cls`` message from ``pos`` zeroing its padding; its end."""
+    for slot in cls.SLOT_TYPES:
+        pos = _zero_item(buf, pos, slot)
+    return pos
+
+
+def _zero_item(buf: bytearray, pos: int, slot: Any) -> int:
+    if isinstance(slot, idl.BasicType):
+        size = _BASIC_SIZE_B[slot.typename]
+        return _align(buf, pos, size) + size
+    if isinstance(slot, idl.AbstractString) and not isinstance(slot, idl.AbstractWString):
+        pos = _align(buf, pos, _COUNT_B)
+        return pos + _COUNT_B + int.from_bytes(buf[pos : pos + _COUNT_B], "little")
+    if isinstance(slot, idl.NamespacedType):
+        module = importlib.import_module(".".join(slot.namespaces))
+        return _zero_padding(buf, pos, getattr(module, slot.name))
+    if isinstance(slot, idl.AbstractNestedType):
+        if isinstance(slot, idl.Array):
+            n = slot.size
+        else:
+            pos = _align(buf, pos, _COUNT_B)
+            n = int.from_bytes(buf[pos : pos + _COUNT_B], "little")
+            pos += _COUNT_B
+        item = slot.value_type
+        if isinstance(item, idl.BasicType):  # packed after one alignment
+            size = _BASIC_SIZE_B[item.typename]
+            return (_align(buf, pos, size) if n else pos) + n * size
+        for _ in range(n):
+            pos = _zero_item(buf, pos, item)
+        return pos
+    raise TypeError(f"no CDR layout known for {slot!r}")  # wide strings: not in the contract
 
 
 def _to_msg(t: topics.Topic, record: Any) -> Any:
