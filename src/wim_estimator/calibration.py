@@ -33,7 +33,14 @@ from pathlib import Path
 
 import numpy as np
 
-from wim_estimator.basis import Basis, BasisConfig, position_grid, through_chain
+from wim_estimator.basis import (
+    AxlePositions,
+    Basis,
+    BasisConfig,
+    as_positions,
+    position_grid,
+    through_chain,
+)
 from wim_estimator.errors import CalibrationError
 
 CALIBRATION_VERSION = 1
@@ -44,13 +51,14 @@ class ReferencePassage:
     """One passage of the reference train.
 
     samples : (n_ch, n_s) recorded samples (conditioned, as the estimator sees them).
-    axle_x_m : (n_axles, n_s) axle positions at every sample time (m).
+    axle_x_m : (n_axles, n_s) axle positions at every sample time (m), or an
+        `AxlePositions` (e.g. `RigidAxles`).
     axle_speed_mps : (n_axles,) speeds (m/s).
     loads_n : (n_axles,) known static loads on the instrumented rail (N).
     """
 
     samples: np.ndarray
-    axle_x_m: np.ndarray
+    axle_x_m: np.ndarray | AxlePositions
     axle_speed_mps: np.ndarray
     loads_n: np.ndarray
 
@@ -173,7 +181,8 @@ def fit_calibration(
         ss0 += np.sum(res**2, axis=1)
         count += n_s
         for j in range(n_ch):
-            sh = (shapes.design(ax - basis.channel_x_m[j], v)[0] @ a).reshape(n_m, n_s)
+            rel = ax.adjusted(-float(basis.channel_x_m[j]), 1.0, 0.0)  # x - x_j
+            sh = (shapes.design(rel, v)[0] @ a).reshape(n_m, n_s)
             X = np.zeros((n_par, n_s))
             X[0], X[1], X[2 : 2 + n_m] = base[j], slope[j], sh
             X[2 + n_m + p] = 1.0
@@ -201,18 +210,18 @@ def fit_calibration(
 
 def _checked(
     ref: ReferencePassage, n_ch: int, p: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, AxlePositions, np.ndarray, np.ndarray]:
     y = np.asarray(ref.samples, dtype=np.float64)
-    ax = np.asarray(ref.axle_x_m, dtype=np.float64)
+    pos = as_positions(ref.axle_x_m)
     v = np.asarray(ref.axle_speed_mps, dtype=np.float64)
     a = np.asarray(ref.loads_n, dtype=np.float64)
     if y.ndim != 2 or y.shape[0] != n_ch:
         raise CalibrationError(f"calibration.passages[{p}].samples", f"must be ({n_ch}, n_s)")
-    if ax.shape != (a.size, y.shape[1]) or v.shape != (a.size,):
+    if (pos.n_axles, pos.n_samples) != (a.size, y.shape[1]) or v.shape != (a.size,):
         raise CalibrationError(f"calibration.passages[{p}]", "axle_x_m, speeds, loads disagree")
     if not np.all(np.isfinite(y)):
         raise CalibrationError(f"calibration.passages[{p}].samples", "must be finite")
-    return y, ax, v, a
+    return y, pos, v, a
 
 
 def _rms_after(
