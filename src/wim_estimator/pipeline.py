@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import ctypes
 import json
+import math
 import os
 import signal
 import subprocess
@@ -114,7 +115,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--namespace", default="", help="ROS namespace of the site, e.g. /site_a")
     ap.add_argument("--trains", type=int, default=1, help="trains per run (traffic if > 1)")
     ap.add_argument("--seed", type=int, default=-1, help="seed override (-1: scenario's)")
-    ap.add_argument("--timeout", type=float, default=600.0, help="give up after S seconds")
+    ap.add_argument("--timeout", type=float, default=600.0,
+                    help="--once: give up after S seconds")
+    ap.add_argument("--verbose", action="store_true", help="the nodes log at info level")
     return ap.parse_args(argv)
 
 
@@ -165,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    ros_args = []
+    ros_args = [] if args.verbose else ["--log-level", "warn"]
     if args.namespace:
         ros_args += ["-r", f"__ns:={args.namespace}"]
     if args.params:
@@ -192,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     code = 0
     try:
         chain.start()
-        deadline = time.monotonic() + args.timeout
+        deadline = time.monotonic() + (args.timeout if args.once else math.inf)
         sim_done_at = None
         while time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.1)

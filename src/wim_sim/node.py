@@ -170,7 +170,7 @@ class SimNode(Node):
         if n == 1:
             return iter([run_scenario(load_scenario(self.p["scenario"], over))])
         spec = TrafficSpec(
-            n_trains=n if n > 0 else 10**9,
+            n_trains=n if n > 0 else None,
             seed=max(0, int(self.p["seed"])),
             vehicles=tuple(int(v) for v in self.p["traffic.vehicles"]),
             speed_mps=tuple(float(v) for v in self.p["traffic.speed_mps"]),

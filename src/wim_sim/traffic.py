@@ -14,6 +14,7 @@ from the approach of a train to its departure, as triggered WIM sites do).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ class TrafficSpec:
 
     Attributes
     ----------
-    n_trains : number of trains (>= 1).
+    n_trains : number of trains (>= 1); None: endless.
     seed : the one seed of the whole plan.
     vehicles : (min, max) vehicles per train, inclusive.
     speed_mps : (min, max) speed at the site (m/s), uniform.
@@ -47,7 +48,7 @@ class TrafficSpec:
     vehicle_types : catalogue types drawn from, uniformly.
     """
 
-    n_trains: int = 50
+    n_trains: int | None = 50
     seed: int = 0
     vehicles: tuple[int, int] = (1, 4)
     speed_mps: tuple[float, float] = (10.0, 25.0)
@@ -55,7 +56,7 @@ class TrafficSpec:
     vehicle_types: tuple[str, ...] = VEHICLE_TYPES
 
     def __post_init__(self) -> None:
-        if self.n_trains < 1:
+        if self.n_trains is not None and self.n_trains < 1:
             raise ScenarioError("traffic.n_trains", f"must be >= 1, got {self.n_trains}")
         for name, (lo, hi), floor in (("vehicles", self.vehicles, 1),
                                       ("speed_mps", self.speed_mps, 0.0),
@@ -91,10 +92,16 @@ def _vehicle(rng: np.random.Generator, kind: str, vehicle_id: str) -> dict[str, 
 
 
 def plan_traffic(spec: TrafficSpec) -> tuple[TrainPlan, ...]:
-    """The trains of ``spec``, drawn from ``spec.seed`` only (pure)."""
+    """The trains of ``spec`` (finite), drawn from ``spec.seed`` only (pure)."""
+    if spec.n_trains is None:
+        raise ScenarioError("traffic.n_trains", "an endless plan has no tuple: use iter_plans")
+    return tuple(iter_plans(spec))
+
+
+def iter_plans(spec: TrafficSpec) -> Iterator[TrainPlan]:
+    """The trains of ``spec`` one by one (endless when ``n_trains`` is None)."""
     rng = np.random.default_rng(spec.seed)
-    plans = []
-    for i in range(spec.n_trains):
+    for i in itertools.count() if spec.n_trains is None else range(spec.n_trains):
         train_id = f"traffic-{spec.seed}-{i:04d}"
         n_veh = int(rng.integers(spec.vehicles[0], spec.vehicles[1] + 1))
         kinds = [spec.vehicle_types[k] for k in rng.integers(len(spec.vehicle_types), size=n_veh)]
@@ -104,8 +111,7 @@ def plan_traffic(spec: TrafficSpec) -> tuple[TrainPlan, ...]:
             "train": {"preset": None, "vehicles": vehicles},
             "motion.speed_mps": round(float(rng.uniform(*spec.speed_mps)), 3),
         }
-        plans.append(TrainPlan(i, train_id, overrides, float(rng.uniform(*spec.gap_s))))
-    return tuple(plans)
+        yield TrainPlan(i, train_id, overrides, float(rng.uniform(*spec.gap_s)))
 
 
 def run_end_ns(run: SimRun) -> int:
@@ -116,7 +122,7 @@ def run_end_ns(run: SimRun) -> int:
 def run_traffic(
     base: str | Path, spec: TrafficSpec, overrides: Mapping[str, object] | None = None
 ) -> Iterator[SimRun]:
-    """Simulate the trains of ``plan_traffic(spec)`` one after the other, lazily.
+    """Simulate the trains of ``iter_plans(spec)`` one after the other, lazily.
 
     Parameters
     ----------
@@ -125,7 +131,7 @@ def run_traffic(
     overrides : dotted overrides applied to the base before each train's own.
     """
     start_ns: int | None = None
-    for plan in plan_traffic(spec):
+    for plan in iter_plans(spec):
         train_over = {**(overrides or {}), **plan.overrides}
         if start_ns is not None:
             train_over["start_ns"] = start_ns

@@ -10,7 +10,13 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 from conftest import Listener, Processes, wait_until
 from rclpy.parameter import Parameter
@@ -195,3 +201,57 @@ def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listen
     reported = {_train_of(r, _truths(listener)).train_id for r in _reports(listener)}
     assert later <= reported
     assert len(_reports(listener)) == len(reported)  # none doubled
+
+
+def _children(pid: int) -> list[int]:
+    """Pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_wim_pipeline_prints_the_table_and_ctrl_c_leaves_no_orphans(ros_env, tmp_path):
+    params = tmp_path / "fast.yaml"
+    params.write_text("/**/wim_sim:\n  ros__parameters:\n    set: ['model=a']\n")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "wim_estimator.pipeline", "paper-8", "--params", str(params)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in proc.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        wait_until(lambda: any(line.startswith("   7 ") for line in lines), 90,
+                   "the per-axle table of a first train")
+        nodes = _children(proc.pid)
+        assert len(nodes) == 3, nodes
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    reader.join(5)
+    wait_until(lambda: not any(_alive(p) for p in nodes), 5, "every node process gone")
+    text = "".join(lines)
+    assert "passage sim-paper-8-" in text and "truth t" in text
+    assert "Traceback" not in text
