@@ -75,3 +75,21 @@ def test_missing_and_broken_input(tmp_path, run_dir, capsys):
 
 def test_the_run_reads_back(run_dir):
     assert read_run(run_dir).samples.shape[0] == 10
+
+
+def test_make_and_use_a_site_calibration(run_dir, fast_config, monkeypatch, tmp_path, capsys):
+    refs = []
+    for k, v in enumerate((15.0, 25.0)):
+        out = tmp_path / f"ref{k}"
+        assert sim_cli.main(["run", "paper-8", "--out", str(out), "--set", "model=a",
+                             "--set", f"motion.speed_mps={v}", "--seed", str(10 + k),
+                             "--quiet"]) == 0
+        refs.append(str(out))
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    cal = tmp_path / "site.cal.json"
+    assert cli.main([*refs, "--make-calibration", str(cal)]) == 0
+    assert cal.exists()
+    capsys.readouterr()
+    assert cli.main([str(run_dir), "--calibration", str(cal), "--json"]) == 0
+    (rep,) = json.loads(capsys.readouterr().out)["passages"]
+    assert rep["mode"] == "calibrated"

@@ -1,14 +1,17 @@
 """`wim-estimate DATA`: conditioning, passage buffering and estimation over a recorded run.
 
-    wim-estimate DATA [--mode paper|best] [--calibration FILE ...] [--lowpass HZ] [--json]
+    wim-estimate DATA... [--mode paper|best] [--calibration FILE ...] [--lowpass HZ] [--json]
+    wim-estimate REF_DATA... --make-calibration FILE [--lowpass HZ]
 
 DATA is a directory written by ``wim-sim run``. Its blocks, axle detections and
 RFID reads are fed in time order through the conditioning (``--lowpass``: a
 4th-order Butterworth the basis then includes) and the passage buffer; each
 passage is estimated and printed as a table per axle (estimate, truth when
 the run has it, error %), per vehicle and for the train; ``--json`` prints
-``{"passages": [report, ...]}`` instead. Exit codes: 0 done, 1 the estimate
-failed, 2 bad input.
+``{"passages": [report, ...]}`` instead. ``--make-calibration`` fits a site
+calibration from reference runs instead (their ground truth gives the known
+wheel loads; one file per instrumented rail, ``FILE`` or ``<stem>-<rail>.json``).
+Exit codes: 0 done, 1 the estimate failed, 2 bad input.
 """
 
 from __future__ import annotations
@@ -17,13 +20,21 @@ import argparse
 import dataclasses
 import json
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
 
 from wim_estimator.alarms import G_MPS2
 from wim_estimator.conditioning import Conditioner, ConditioningConfig
 from wim_estimator.errors import EstimatorError
-from wim_estimator.estimate import EstimatorConfig, estimate_passage, load_calibrations
+from wim_estimator.estimate import (
+    EstimatorConfig,
+    calibrate_site,
+    estimate_passage,
+    load_calibrations,
+    rail_channels,
+)
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, PassageReport, TrainTruth
@@ -87,13 +98,15 @@ def report_to_dict(rep: PassageReport) -> dict:
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="wim-estimate", description=__doc__.split("\n")[0])
-    p.add_argument("data", type=Path, help="directory written by `wim-sim run`")
+    p.add_argument("data", type=Path, nargs="+", help="directory written by `wim-sim run`")
     p.add_argument("--mode", choices=("paper", "best"), default="best")
     p.add_argument("--calibration", type=Path, action="append", default=[],
                    help="site calibration file (repeatable, one per rail)")
     p.add_argument("--lowpass", type=float, default=None,
                    help="conditioning low-pass cut-off (Hz), default none")
     p.add_argument("--json", action="store_true", help="print the JSON reports")
+    p.add_argument("--make-calibration", type=Path, metavar="FILE", default=None,
+                   help="fit a site calibration from these reference runs and write it")
     return p.parse_args(list(argv))
 
 
@@ -104,15 +117,44 @@ def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig
     return sim, [estimate_passage(p, sim.site, config) for p in passages_of(sim, conditioning)]
 
 
+def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
+                     conditioning: ConditioningConfig) -> list[Path]:
+    """Fit and write the site calibration of every rail from reference runs."""
+    refs: list[tuple[SimRun, Passage]] = []
+    for d in data:
+        sim = read_run(d)
+        found = passages_of(sim, conditioning)
+        if len(found) != 1:
+            raise RecordError(str(d), f"a reference run needs one passage, found {len(found)}")
+        refs.append((sim, found[0]))
+    site = refs[0][0].site
+    rails = list(rail_channels(site))
+    written = []
+    for rail in rails:
+        pairs = [(p, np.array([a.left_n if rail == "left" else a.right_n
+                               for a in sim.truth.axles])) for sim, p in refs]
+        cal = calibrate_site(pairs, site, rail, config)
+        path = out if len(rails) == 1 else out.with_name(f"{out.stem}-{rail}.json")
+        cal.save(path)
+        written.append(path)
+    return written
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     try:
-        if not args.data.is_dir():
-            raise RecordError(str(args.data), "is not a directory written by `wim-sim run`")
+        for d in args.data:
+            if not d.is_dir():
+                raise RecordError(str(d), "is not a directory written by `wim-sim run`")
         spec = FilterSpec(lowpass_hz=args.lowpass)
+        conditioning = ConditioningConfig(filter=spec)
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
                                  calibrations=load_calibrations(args.calibration))
-        sim, reports = run(args.data, config, ConditioningConfig(filter=spec))
+        if args.make_calibration is not None:
+            for path in make_calibration(args.data, args.make_calibration, config, conditioning):
+                print(f"wrote {path}")
+            return 0
+        results = [run(d, config, conditioning) for d in args.data]
     except RecordError as exc:
         print(f"wim-estimate: bad input: {exc}", file=sys.stderr)
         return 2
@@ -122,17 +164,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except EstimatorError as exc:
         print(f"wim-estimate: estimate failed: {exc}", file=sys.stderr)
         return 1
-    if not reports:
+    if not any(reports for _, reports in results):
         print("wim-estimate: no complete passage in the data", file=sys.stderr)
         return 1
-    _print(reports, sim.truth, args.json)
+    if args.json:
+        doc = [report_to_dict(r) for _, reports in results for r in reports]
+        print(json.dumps({"passages": doc}, indent=1))
+        return 0
+    for sim, reports in results:
+        _print(reports, sim.truth)
     return 0
 
 
-def _print(reports: Iterable[PassageReport], truth: TrainTruth | None, as_json: bool) -> None:
-    reports = list(reports)
-    if as_json:
-        print(json.dumps({"passages": [report_to_dict(r) for r in reports]}, indent=1))
-        return
+def _print(reports: Sequence[PassageReport], truth: TrainTruth | None) -> None:
     for r in reports:
         print(format_report(r, truth if len(reports) == 1 else None))

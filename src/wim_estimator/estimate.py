@@ -18,7 +18,12 @@ import numpy as np
 
 from wim_estimator.alarms import AlarmLimits
 from wim_estimator.basis import DEFAULT_SPEEDS_MPS, Basis, BasisConfig, RigidAxles, get_basis
-from wim_estimator.calibration import SiteCalibration, calibrated_basis
+from wim_estimator.calibration import (
+    ReferencePassage,
+    SiteCalibration,
+    calibrated_basis,
+    fit_calibration,
+)
 from wim_estimator.errors import ConfigError, SolverError
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
@@ -134,6 +139,35 @@ def estimate_passage(
                        flags=tuple(flags))
     return build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
                         alarm_limits=cfg.alarms)
+
+
+def reference_passage(passage: Passage, site: SiteInfo, rail: str,
+                      wheel_loads_n: np.ndarray) -> ReferencePassage:
+    """One passage of a reference train of known static wheel loads on ``rail`` (N)."""
+    idx = rail_channels(site).get(rail)
+    if idx is None:
+        raise ConfigError("calibration.rail", f"no load cells on rail {rail!r}")
+    kin = passage_kinematics(passage, site)
+    y = passage.data[idx]
+    keep = np.all(np.isfinite(y), axis=0)
+    loads = np.asarray(wheel_loads_n, dtype=np.float64)
+    if loads.shape != (kin.n_axles,):
+        raise ConfigError("calibration.loads", f"need {kin.n_axles} wheel loads, got {loads.shape}")
+    return ReferencePassage(y[:, keep], RigidAxles(kin.x_ref_m(passage.t_s())[keep], kin.offsets_m),
+                            kin.axle_speeds_mps(kin.section_x_m), loads)
+
+
+def calibrate_site(refs: Sequence[tuple[Passage, np.ndarray]], site: SiteInfo, rail: str,
+                   config: EstimatorConfig | None = None) -> SiteCalibration:
+    """Site calibration of one rail from (passage, known wheel loads) pairs (`fit_calibration`)."""
+    cfg = config or EstimatorConfig()
+    idx = rail_channels(site).get(rail)
+    if idx is None:
+        raise ConfigError("calibration.rail", f"no load cells on rail {rail!r}")
+    bcfg = basis_config(site, idx, cfg, rail)
+    basis = get_basis(bcfg, cache=cfg.cache_dir)
+    passages = [reference_passage(p, site, rail, loads) for p, loads in refs]
+    return fit_calibration(passages, basis, bcfg)
 
 
 def load_calibrations(paths: Sequence[str | Path]) -> tuple[SiteCalibration, ...]:
