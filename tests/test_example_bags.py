@@ -107,6 +107,9 @@ def test_truth_topic_decodes_in_rosbags_to_our_truths(name, records):
 def test_traffic_trains_are_separated_by_empty_track(records):
     rec = records["traffic-3"]
     assert len({t.train_id for t in rec.truths}) == 3
+    for t in rec.truths:
+        assert rec.truth_between(t.stamp_ns - 10**9, t.stamp_ns + 10**9) is t
+    assert rec.truth_between(rec.truths[0].stamp_ns, rec.truths[-1].stamp_ns) is None
     stamps = np.array([b.stamp_ns for b in rec.blocks])
     data = np.concatenate([b.data for b in rec.blocks], axis=1)
     t_ns = stamps[0] + np.arange(data.shape[1]) * 1_000_000
