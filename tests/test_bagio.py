@@ -219,6 +219,11 @@ def test_a_truncated_bag_reads_leniently_up_to_its_last_complete_chunk(tmp_path)
     assert 0 < n < len(b) and rec.blocks == tuple(b[:n])
     assert n + 1 == err.value.readable_messages  # the site and n blocks
     assert rec.problems and "bag_0.mcap" in rec.problems[0]
+    # Cut inside the first chunk: the site is lost with it, and the error says why.
+    with mcap.open("r+b") as f:
+        f.truncate(1000)
+    with pytest.raises(RecordError, match=r"no valid site description.*bag_0\.mcap"):
+        read_records_bag(tmp_path / "bag")
 
 
 def test_writer_and_reader_refuse_what_does_not_fit(tmp_path):

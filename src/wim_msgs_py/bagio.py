@@ -388,8 +388,9 @@ def read_records_bag(
 
     sites = read(topics.SITE, convert.site_from_msg)
     if not sites:
+        why = rejects.summary() or ["no readable message"]
         raise RecordError(names[topics.SITE.name], "holds no valid site description: "
-                          + "; ".join(rejects.summary() or ["no message"]))
+                          + "; ".join([*why, *reader.problems]))
     site = sites[0]
     if any(s != site for s in sites[1:]):
         problems.append(f"{names[topics.SITE.name]}: the site description changes; "
