@@ -222,7 +222,7 @@ def test_a_truncated_bag_reads_leniently_up_to_its_last_complete_chunk(tmp_path)
     # Cut inside the first chunk: the site is lost with it, and the error says why.
     with mcap.open("r+b") as f:
         f.truncate(1000)
-    with pytest.raises(RecordError, match=r"no valid site description.*bag_0\.mcap"):
+    with pytest.raises(RecordError, match=r"no wim/site.*bag_0\.mcap: truncated"):
         read_records_bag(tmp_path / "bag")
 
 

@@ -326,7 +326,8 @@ def _site_topics(reader: BagReader, problems: list[str]) -> dict[str, dict[str, 
 
 
 def _choose_namespace(found: dict[str, dict[str, str]], namespace: str | None,
-                      path: Path) -> str:
+                      reader: BagReader) -> str:
+    path = reader.path
     sites = sorted(ns for ns, names in found.items() if topics.SITE.name in names)
     if namespace is not None:
         ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
@@ -336,7 +337,8 @@ def _choose_namespace(found: dict[str, dict[str, str]], namespace: str | None,
         return ns
     if not sites:
         raise RecordError(f"{path}", f"holds no {topics.SITE.name} topic under any namespace "
-                          "(the site description is needed to read the blocks)")
+                          "(the site description is needed to read the blocks)"
+                          + "".join(f"; {p}" for p in reader.problems))
     if len(sites) > 1:
         raise RecordError("namespace", f"{path} holds several sites, under {sites}: choose one")
     return sites[0]
@@ -378,7 +380,7 @@ def read_records_bag(
     reader = BagReader(path, lenient=lenient)
     problems: list[str] = []
     found = _site_topics(reader, problems)
-    ns = _choose_namespace(found, namespace, path)
+    ns = _choose_namespace(found, namespace, reader)
     names = found[ns]
     rejects = _Rejects()
 
