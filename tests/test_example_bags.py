@@ -138,3 +138,13 @@ def test_paper8_bag_is_the_scenario_run_again(records, tmp_path):
     assert wim_sim(["run", "paper-8", "--bag", str(tmp_path / "paper-8"), "--quiet"]) == 0
     (shipped,) = (BAGS / "paper-8").glob("*.mcap")
     assert (tmp_path / "paper-8" / shipped.name).read_bytes() == shipped.read_bytes()
+
+
+def test_wim_sim_run_writes_files_and_bag_together_and_wants_one(tmp_path, capsys):
+    assert wim_sim(["run", "paper-8", "--set", "model=a", "--quiet", "--out",
+                    str(tmp_path / "run"), "--bag", str(tmp_path / "bag")]) == 0
+    assert (tmp_path / "run" / "site.json").exists()
+    assert len(read_records_bag(tmp_path / "bag").blocks) > 0
+    with pytest.raises(SystemExit) as done:
+        wim_sim(["run", "paper-8"])
+    assert done.value.code == 2 and "--bag" in capsys.readouterr().err
