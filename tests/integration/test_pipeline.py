@@ -149,7 +149,9 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
 
 
 def _day_params(n: int, seed: int) -> list[str]:
-    return [f"trains:={n}", f"seed:={seed}", "set:=['model=a']", "speedup:=50.0",
+    # 20x: the readers keep up with margin on 2 shared cores (at 50x, under load from
+    # other processes, the keep-last 100 histories overflowed: blocks lost).
+    return [f"trains:={n}", f"seed:={seed}", "set:=['model=a']", "speedup:=20.0",
             "traffic.vehicles:=[1, 3]", "traffic.speed_mps:=[12.0, 25.0]"]
 
 
@@ -157,7 +159,7 @@ def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
     n, seed = 50, 11
     _listen(listener)
     _start_chain(procs, _day_params(n, seed))
-    wait_until(lambda: len(_reports(listener)) >= n, 150, f"{n} reports")
+    wait_until(lambda: len(_reports(listener)) >= n, 180, f"{n} reports")
     time.sleep(1.0)  # a doubled report would come right after
     reports, truths = _reports(listener), _truths(listener)
     assert len(truths) == n
@@ -168,13 +170,24 @@ def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
     assert sorted(matched) == sorted(t.train_id for t in truths)
     for r in reports:
         assert len(r.axles) == len(_train_of(r, truths).axles)
+    # Nothing lost on the way: the only gaps in time are the n - 1 between trains.
+    time.sleep(1.5)  # the last /diagnostics
+    assert _latest(listener, "conditioning", "gaps") == n - 1
+    assert _latest(listener, "estimator", "buffer.gaps") == n - 1
+
+
+def _latest(listener: Listener, status_suffix: str, key: str) -> int:
+    """The last value of ``key`` in the /diagnostics statuses whose name ends so."""
+    values = [int(kv.value) for m in listener.got(topics.DIAGNOSTICS.name) for s in m.status
+              if s.name.endswith(status_suffix) for kv in s.values if kv.key == key]
+    return values[-1]
 
 
 def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listener):
     n = 6
     _listen(listener)
     # 60 s gaps kept at 20x: 3 s of wall time between trains for the restart.
-    _start_chain(procs, [*_day_params(n, 5), "speedup:=20.0", "skip_gaps:=false",
+    _start_chain(procs, [*_day_params(n, 5), "skip_gaps:=false",
                          "traffic.gap_s:=[60.0, 60.0]"])
     wait_until(lambda: len(_reports(listener)) >= 1, 120, "the first report")
     procs.kill("est")
