@@ -176,10 +176,11 @@ def write_records_bag(
     first = next(stream, None)
     latched = [(topics.SITE, site)] + ([] if conditioned is None else
                                        [(topics.CONDITIONING, conditioned)])
-    present = {t.name for _, _, t, _ in events} | {block_topic.name}
+    present = {t.name for _, _, t, _ in events} | {t.name for t, _ in latched}
+    present.add(block_topic.name)
     with BagWriter(path, compression=compression) as writer:
         for t in _RECORD_TOPICS:
-            if t.name in present or any(t is lt for lt, _ in latched):
+            if t.name in present:
                 writer.add_topic(topic_name(t, namespace), t.type_name,
                                  [qos_profile(**t.qos.as_dict())])
         start_ns = 0 if first is None else first[0]
@@ -385,8 +386,9 @@ def read_records_bag(
     rejects = _Rejects()
 
     def read(t: topics.Topic, from_msg: Any) -> list[Any]:
-        return list(_decoded(reader, names[t.name], t, rejects, from_msg)) if t.name in names \
-            else []
+        if t.name not in names:
+            return []
+        return list(_decoded(reader, names[t.name], t, rejects, from_msg))
 
     sites = read(topics.SITE, convert.site_from_msg)
     if not sites:
@@ -404,7 +406,7 @@ def read_records_bag(
     rate = site.sample_rate_hz
     block_records = [] if block_t is None else read(
         block_t, lambda m: convert.block_from_msg(m, channels=chans, rate_hz=rate))
-    records = BagRecords(
+    return BagRecords(
         site=site,
         blocks=tuple(sorted(block_records, key=lambda b: b.stamp_ns)),
         detections=_by_stamp(read(topics.AXLE_COUNTER,
@@ -419,7 +421,6 @@ def read_records_bag(
         rejected=dict(rejects.counts),
         problems=(*reader.problems, *problems, *rejects.summary()),
     )
-    return records
 
 
 def _block_topic(names: dict[str, str], choice: str, path: Path) -> topics.Topic | None:
