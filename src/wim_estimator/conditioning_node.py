@@ -2,7 +2,9 @@
 
 A thin shell over `wim_estimator.conditioning.Conditioner`: calibration gains and
 offsets, the configured low-pass/notch filter (state carried across blocks), tare
-tracking while the axle counter says the section is clear, channel health. It
+tracking while the axle counter says the section is clear (or, with
+``tare.section_from: levels``, while the block's own levels say so, as the offline
+``wim-estimate`` does), channel health. It
 declares the filter it applies on ``wim/conditioning`` (transient-local) so the
 estimator's basis applies the same one, and reports the health of every channel
 and of itself on ``/diagnostics``.
@@ -52,8 +54,10 @@ PARAMS = (
     Param("filter.notch_q", 30.0, "quality factor of every notch"),
     Param("tare.enabled", True, "track and subtract the zero while the section is clear"),
     Param("tare.tau_s", 30.0, "time constant of the tare average (s of clear section)"),
-    Param("tare.margin_s", 0.5, "section taken as occupied this long around the counter's "
-          "first and last detection of a train (s)"),
+    Param("tare.section_from", "counter", "who says the section is clear: 'counter' (the "
+          "axle counter) or 'levels' (the block's own levels, as wim-estimate does)"),
+    Param("tare.margin_s", 0.5, "section taken as occupied this long after the counter's "
+          "last detection of a train (s)"),
     Param("calibration.gains", Parameter.Type.DOUBLE_ARRAY,
           "conditioned = gain * (raw - offset), one gain per channel in site order"),
     Param("calibration.offsets", Parameter.Type.DOUBLE_ARRAY,
@@ -86,6 +90,9 @@ def conditioning_config(values: dict, site: SiteInfo) -> ConditioningConfig:
                               f"has {len(given)} values for {len(names)} channels {list(names)}")
         for name, v in zip(names, given, strict=False):
             cal.setdefault(name, {})[key[:-1]] = float(v)
+    if values["tare.section_from"] not in ("counter", "levels"):
+        raise RecordError("tare.section_from", f"must be 'counter' or 'levels', got "
+                          f"{values['tare.section_from']!r}")
     limits = HealthLimits(
         stuck_samples=values["health.stuck_samples"],
         saturation_fraction=values["health.saturation_fraction"],
@@ -172,7 +179,8 @@ class ConditioningNode(Node):
         try:
             block = convert.block_from_msg(msg, channels=self.site.channel_names,
                                            rate_hz=self.site.sample_rate_hz)
-            clear = self.occupancy.clear(block.stamp_ns, block.end_ns)
+            clear = (self.occupancy.clear(block.stamp_ns, block.end_ns)
+                     if self.p["tare.section_from"] == "counter" else None)
             out = self.core.process(block, section_clear=clear)
         except RecordError as exc:
             self.health.reject("block", str(exc))

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import os
 import signal
@@ -18,6 +20,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 from conftest import Listener, Processes, wait_until
 from rclpy.parameter import Parameter
 
@@ -29,6 +32,7 @@ from wim_estimator.nodes_common import SectionOccupancy
 from wim_estimator.passage import PassageBuffer
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import PassageReport, TrainTruth
+from wim_sim.io import write_run
 from wim_sim.node import train_events
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
@@ -79,8 +83,10 @@ def _listen(listener: Listener) -> None:
         listener.subscribe(t.name, t.msg_class(), t.qos_profile())
 
 
-def _start_chain(procs: Processes, sim_params: list[str], *, est_name: str = "est") -> None:
-    procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME, "-p", "wait_for_subscribers:=1"])
+def _start_chain(procs: Processes, sim_params: list[str], *, est_name: str = "est",
+                 cond_params: tuple[str, ...] = ()) -> None:
+    cond = [a for p in ("wait_for_subscribers:=1", *cond_params) for a in ("-p", p)]
+    procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME, *cond])
     procs.start(est_name, ["-m", EST, "--ros-args", *SIM_TIME])
     params = ["wait_for_subscribers.axle_counter:=2", "wait_for_subscribers.train_info:=1",
               "wait_for_subscribers.truth:=1", *sim_params]
@@ -124,20 +130,37 @@ def _expected_alarms(truth: TrainTruth, lim: AlarmLimits) -> tuple[set, set]:
     return must, must_not
 
 
-def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listener):
+def wim_estimate_reports(scenario: str, out_dir: Path) -> list[dict]:
+    """``wim-estimate --json`` on the run written by the simulator core."""
+    write_run(run_scenario(load_scenario(scenario)), out_dir)
+    wim_estimate = Path(sys.executable).with_name("wim-estimate")  # the console script
+    done = subprocess.run([str(wim_estimate), str(out_dir), "--json"],
+                          capture_output=True, text=True, check=True, timeout=120)
+    return json.loads(done.stdout)["passages"]
+
+
+@pytest.mark.parametrize("section_from", ["counter", "levels"])
+def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listener, tmp_path,
+                                                                   section_from):
+    """counter (the node's default): against the same cores fed in the same order;
+    levels (the tare rule wim-estimate uses): against the ``wim-estimate`` command."""
     _listen(listener)
-    _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"])
+    _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"],
+                 cond_params=(f"tare.section_from:={section_from}",))
+    if section_from == "counter":
+        (expected,) = [dataclasses.asdict(r) for r in offline_reports("paper-8")]
+    else:
+        (expected,) = wim_estimate_reports("paper-8", tmp_path / "run")
     wait_until(lambda: _reports(listener), 120, "the paper-8 report")
     assert procs.wait("sim", 30) == 0
     (report,) = _reports(listener)
     (truth,) = _truths(listener)
-    (expected,) = offline_reports("paper-8")
-    assert report.passage_id == expected.passage_id
+    assert report.passage_id == expected["passage_id"]
     assert len(report.axles) == len(truth.axles) == 8
-    for got, want in zip(report.axles, expected.axles, strict=True):
-        assert math.isclose(got.load_n, want.load_n, rel_tol=1e-9), (got, want)
-        assert math.isclose(got.std_n, want.std_n, rel_tol=1e-9)
-    assert math.isclose(report.train.load_n, expected.train.load_n, rel_tol=1e-9)
+    for got, want in zip(report.axles, expected["axles"], strict=True):
+        assert math.isclose(got.load_n, want["load_n"], rel_tol=1e-9), (got, want)
+        assert math.isclose(got.std_n, want["std_n"], rel_tol=1e-9)
+    assert math.isclose(report.train.load_n, expected["train"]["load_n"], rel_tol=1e-9)
 
     wait_until(lambda: listener.got(topics.ALARMS.name), 10, "the alarms of the passage")
     got = {(a.kind, a.subject) for m in listener.got(topics.ALARMS.name)
