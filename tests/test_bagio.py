@@ -249,3 +249,22 @@ def test_is_bag_knows_directories_and_bare_files(tmp_path):
     assert not is_bag(tmp_path) and not is_bag(tmp_path / "missing")
     assert read_records_bag(tmp_path / "bag" / "bag_0.mcap").blocks == read_records_bag(
         tmp_path / "bag").blocks
+
+
+def test_canonical_cdr_is_rmw_cdr_with_zero_padding():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState, NavSatFix
+
+    from wim_msgs_py.bagio import serialize_canonical
+
+    fix = NavSatFix(latitude=1.5, position_covariance_type=2)
+    fix.header.frame_id = "abc"  # 8-byte values after a string and an int8
+    joints = JointState(name=["a", "bcd"], position=[1.0, 2.0])  # empty double sequences too
+    diag = DiagnosticArray(status=[DiagnosticStatus(level=b"\x01", name="n",
+                                                    values=[KeyValue(key="k", value="vv")])])
+    for msg in (fix, joints, diag, convert.block_to_msg(blocks(site(), 1)[0])):
+        data = serialize_canonical(msg)
+        assert deserialize_message(data, type(msg)) == msg
+        assert len(data) == len(serialize_message(msg))
+        assert all(serialize_canonical(msg) == data for _ in range(20))

@@ -184,10 +184,10 @@ def write_records_bag(
                 writer.add_topic(topic_name(t, namespace), t.type_name,
                                  [qos_profile(**t.qos.as_dict())])
         start_ns = 0 if first is None else first[0]
-        for t, record in latched:
-            writer.write(topic_name(t, namespace), _serialized(_to_msg(t, record)), start_ns)
-        for log_ns, _, t, record in itertools.chain([first] if first else [], stream):
-            writer.write(topic_name(t, namespace), _serialized(_to_msg(t, record)), log_ns)
+        rest = itertools.chain([first] if first else [], stream)
+        for log_ns, t, record in itertools.chain(((start_ns, t, r) for t, r in latched),
+                                                 ((e[0], e[2], e[3]) for e in rest)):
+            writer.write(topic_name(t, namespace), serialize_canonical(_to_msg(t, record)), log_ns)
     return writer.info()
 
 
@@ -203,15 +203,18 @@ def _checked_blocks(blocks: Iterable[SampleBlock], site: SiteInfo) -> Iterator[S
         yield b
 
 
-def _serialized(msg: Any) -> bytes:
+def serialize_canonical(msg: Any) -> bytes:
     """CDR bytes of ``msg`` with zero padding, so that the same records give the same bag.
 
-    (rmw leaves the alignment padding uninitialised: arbitrary bytes.)
+    rmw leaves the alignment padding uninitialised (arbitrary bytes), and its
+    buffer may run a few bytes past the message (its size estimate counts the
+    worst-case alignment of empty sequences): both are zeroed here.
     """
     buf = bytearray(serialize_message(msg))
     end = _zero_padding(buf, _CDR_HEADER_B, type(msg))
-    if end != len(buf):  # the walk must account for every byte rmw wrote
-        raise TypeError(f"CDR walk of {type(msg).__name__} ends at {end}, not {len(buf)}")
+    if end > len(buf):  # the walk must stay inside what rmw wrote
+        raise TypeError(f"CDR walk of {type(msg).__name__} ends at {end}, past {len(buf)}")
+    buf[end:] = bytes(len(buf) - end)
     return bytes(buf)
 
 
