@@ -183,11 +183,14 @@ def write_records_bag(
             if t.name in present:
                 writer.add_topic(topic_name(t, namespace), t.type_name,
                                  [qos_profile(**t.qos.as_dict())])
-        start_ns = 0 if first is None else first[0]
-        rest = itertools.chain([first] if first else [], stream)
-        for log_ns, t, record in itertools.chain(((start_ns, t, r) for t, r in latched),
-                                                 ((e[0], e[2], e[3]) for e in rest)):
+
+        def write(log_ns: int, t: topics.Topic, record: Any) -> None:
             writer.write(topic_name(t, namespace), serialize_canonical(_to_msg(t, record)), log_ns)
+
+        for t, record in latched:  # at the first stamp of all
+            write(0 if first is None else first[0], t, record)
+        for log_ns, _, t, record in itertools.chain([first] if first else [], stream):
+            write(log_ns, t, record)
     return writer.info()
 
 
