@@ -10,10 +10,13 @@ after a grace period: no orphans.
 
 The launcher itself listens on the site's topics: without ``--json`` it prints, for
 each passage, the per-axle table against the simulator's ground truth; with
-``--json`` one JSON line per passage report on stdout. ``--once`` runs the scenario
-(``--trains N`` trains) once, as fast as possible unless ``--realtime``, and exits
-0 when every train's report has arrived; without it the simulator keeps sending
-trains (a new seed each) until Ctrl-C.
+``--json`` one JSON line per passage report on stdout. ``--once`` runs the
+scenario (``--trains N`` trains) once, as fast as possible unless ``--realtime``,
+and exits 0 when every train's report has arrived; without it the simulator keeps
+sending trains (a day of traffic of random compositions on the scenario's site)
+until Ctrl-C. With ``--namespace`` every topic of the site is in that namespace,
+``/clock`` included (remapped to ``NS/clock``), so several sites, simulated or
+not, share one DDS domain.
 """
 
 from __future__ import annotations
@@ -170,7 +173,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     ros_args = [] if args.verbose else ["--log-level", "warn"]
     if args.namespace:
-        ros_args += ["-r", f"__ns:={args.namespace}"]
+        # /clock is absolute by convention; each site's simulated time is its own.
+        ros_args += ["-r", f"__ns:={args.namespace}",
+                     "-r", f"/clock:={args.namespace.rstrip('/')}/clock"]
     if args.params:
         ros_args += ["--params-file", str(args.params)]
     chain = Chain(ros_args, node_arguments(args))

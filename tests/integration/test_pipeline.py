@@ -291,3 +291,24 @@ def test_wim_pipeline_prints_the_table_and_ctrl_c_leaves_no_orphans(ros_env, tmp
     text = "".join(lines)
     assert "passage sim-paper-8-" in text and "truth t" in text
     assert "Traceback" not in text
+
+
+def test_two_sites_in_two_namespaces_share_one_domain(ros_env):
+    """Two whole chains (wim-pipeline --namespace), each with its own /clock, one domain."""
+    runs = {ns: subprocess.Popen(
+        [sys.executable, "-m", "wim_estimator.pipeline", "paper-8", "--once", "--json",
+         "--namespace", ns, "--seed", str(seed), "--timeout", "120"],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True) for ns, seed in (("/site_a", 1), ("/site_b", 2))}
+    try:
+        out = {ns: p.communicate(timeout=150) for ns, p in runs.items()}
+    finally:
+        for p in runs.values():
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+    for ns, (stdout, stderr) in out.items():
+        assert runs[ns].returncode == 0, stderr
+        (line,) = stdout.splitlines()
+        assert json.loads(line)["schema"] == "wim/passage_report/1"
+    loads = {ns: [a["load_n"] for a in json.loads(o[0])["axles"]] for ns, o in out.items()}
+    assert loads["/site_a"] != loads["/site_b"]  # each site weighed its own train (seeds)
