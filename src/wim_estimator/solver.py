@@ -54,12 +54,15 @@ class SolverOptions:
     health_noise_ratio : a channel whose noise exceeds this many times the
         median channel noise is dropped.
     offsets : fit one offset per channel.
+    offset_prior : standard deviation expected of the offsets (channel unit), a
+        Gaussian prior centred on 0 (ridge); None = free offsets.
     """
 
     huber_k: float = 2.5
     max_gn: int = 3
     refine_kinematics: bool = True
     refine_chi2_drop: float = 25.0
+    offset_prior: float | None = None
     health_gain_tol: float = 0.4
     health_noise_ratio: float = 8.0
     offsets: bool = True
@@ -351,7 +354,8 @@ class _State:
             vals.append(np.array(entries))
         tail = np.zeros((n - n_ax, n - n_ax))
         if n_e:  # offsets: indicator columns of each channel's rows
-            tail[:n_e, :n_e] = np.diag(W.sum(axis=1))
+            prior = 0.0 if self.opt.offset_prior is None else self.opt.offset_prior ** -2.0
+            tail[:n_e, :n_e] = np.diag(W.sum(axis=1) + prior)
             rhs[n_ax : n_ax + n_e] = np.sum(W * y, axis=1)
         for m, gm in enumerate(g):
             Wg = W * gm

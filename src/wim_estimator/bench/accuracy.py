@@ -81,6 +81,7 @@ class Conditions:
     bandwidth_hz: float | None = 20.0
     zeta: float = 0.7
     noise_pct: float = 5.0
+    noise: str = "uniform"
     bias_pct: float = 0.2
     perturb: tuple[float, float] | None = (0.05, 0.10)
     jitter_s: float = 1e-4
@@ -176,7 +177,7 @@ def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
         tau = t - lag
         for j in range(true.shape[0]):
             true[j] += a * np.interp(tau, t_resp, resp[j], left=0.0, right=0.0)
-    spec = LoadCellSpec(dynamics=cond.dynamics, noise_pct=cond.noise_pct, noise="uniform",
+    spec = LoadCellSpec(dynamics=cond.dynamics, noise_pct=cond.noise_pct, noise=cond.noise,
                         bias_pct=cond.bias_pct, sample_rate_hz=RATE_HZ, range_n=100e3)
     samples = disturb(true, spec, rng)
     motion = _Motion(v, 0.0, x_front0)
