@@ -36,20 +36,21 @@ from wim_estimator.estimate import (
     rail_channels,
 )
 from wim_estimator.passage import Passage, PassageBuffer
+from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, PassageReport, TrainTruth
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 
 
-def passages_of(run: SimRun, conditioning: ConditioningConfig) -> list[Passage]:
+def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> list[Passage]:
     """Replay a run in time order through the conditioning and the passage buffer."""
     cond = Conditioner(run.site, conditioning)
     buf = PassageBuffer(run.site)
     events = sorted([*run.detections, *run.vehicle_reads], key=lambda e: e.stamp_ns)
     k = 0
     out: list[Passage] = []
-    for block in iter_blocks(run):
+    for block in run.blocks if isinstance(run, BagRecords) else iter_blocks(run):
         while k < len(events) and events[k].stamp_ns < block.end_ns:
             e = events[k]
             if hasattr(e, "axle_index"):
@@ -88,7 +89,7 @@ def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
         name = f"vehicle {g.vehicle_id or g.index}" if g.kind == "vehicle" else "train"
         lines.append(f"{name:>20s} {_t(g.load_n):9.3f} t  std {_t(g.std_n):6.3f}{cmp}")
     for al in rep.alarms:
-        lines.append(f"ALARM {al.severity}: {al.kind} {al.subject}: {al.message}")
+        lines.append(f"ALARM {al.severity}: {al.message}")
     return "\n".join(lines)
 
 
@@ -98,7 +99,8 @@ def report_to_dict(rep: PassageReport) -> dict:
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="wim-estimate", description=__doc__.split("\n")[0])
-    p.add_argument("data", type=Path, nargs="+", help="directory written by `wim-sim run`")
+    p.add_argument("data", type=Path, nargs="+",
+                   help="directory written by `wim-sim run`, or a bag (directory or .mcap)")
     p.add_argument("--mode", choices=("paper", "best"), default="best")
     p.add_argument("--calibration", type=Path, action="append", default=[],
                    help="site calibration file (repeatable, one per rail)")
@@ -110,10 +112,20 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(list(argv))
 
 
+def read_data(data: Path) -> SimRun | BagRecords:
+    """A `wim-sim run` directory, or a bag (directory or .mcap) read leniently."""
+    if not is_bag(data):
+        return read_run(data)
+    records = read_records_bag(data)
+    for problem in records.problems:
+        print(f"wim-estimate: {data}: {problem}", file=sys.stderr)
+    return records
+
+
 def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig
-        ) -> tuple[SimRun, list[PassageReport]]:
+        ) -> tuple[SimRun | BagRecords, list[PassageReport]]:
     """Read a run and estimate each of its passages."""
-    sim = read_run(data)
+    sim = read_data(data)
     return sim, [estimate_passage(p, sim.site, config) for p in passages_of(sim, conditioning)]
 
 
@@ -122,7 +134,7 @@ def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
     """Fit and write the site calibration of every rail from reference runs."""
     refs: list[tuple[SimRun, Passage]] = []
     for d in data:
-        sim = read_run(d)
+        sim = read_data(d)
         found = passages_of(sim, conditioning)
         if len(found) != 1:
             raise RecordError(str(d), f"a reference run needs one passage, found {len(found)}")
@@ -144,8 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     try:
         for d in args.data:
-            if not d.is_dir():
-                raise RecordError(str(d), "is not a directory written by `wim-sim run`")
+            if not (d.is_dir() or is_bag(d)):
+                raise RecordError(str(d), "is neither a `wim-sim run` directory nor a bag")
         spec = FilterSpec(lowpass_hz=args.lowpass)
         conditioning = ConditioningConfig(filter=spec)
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
@@ -172,10 +184,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({"passages": doc}, indent=1))
         return 0
     for sim, reports in results:
-        _print(reports, sim.truth)
+        for r in reports:
+            print(format_report(r, _truth_of(sim, r, len(reports))))
     return 0
 
 
-def _print(reports: Sequence[PassageReport], truth: TrainTruth | None) -> None:
-    for r in reports:
-        print(format_report(r, truth if len(reports) == 1 else None))
+def _truth_of(sim: SimRun | BagRecords, rep: PassageReport, n_reports: int) -> TrainTruth | None:
+    """The truth of the train in ``rep``: a bag may hold many; a run holds one."""
+    if isinstance(sim, BagRecords):
+        return sim.truth_between(rep.start_ns, rep.end_ns)
+    return sim.truth if n_reports == 1 else None
