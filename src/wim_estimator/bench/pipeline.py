@@ -136,7 +136,7 @@ def realtime_figures(trains: int, window_s: float, block_samples: int, domain_id
         t0, c0 = time.monotonic(), {n: cpu_s(p) for n, p in pids.items()}
         time.sleep(window_s)
         t1, c1 = time.monotonic(), {n: cpu_s(p) for n, p in pids.items()}
-        done = _wait(lambda: chain.poll()["sim"] is not None, 600)
+        done = _wait(lambda: chain.poll()["sim"] is not None, 300)
         _wait(lambda: len(tap.got[topics.PASSAGES.name]) >= trains, 10)
         time.sleep(2.0)  # the last /diagnostics of every node
         sent = tap.counter("conditioning/node", "blocks_in")
@@ -144,10 +144,12 @@ def realtime_figures(trains: int, window_s: float, block_samples: int, domain_id
         reports = [(wall, convert.report_from_msg(m))
                    for wall, _, m in tap.got[topics.PASSAGES.name]]
         solves = [float(v) for v in tap.values("/estimator", "last_solve_s")]
+        axles = [len(r.axles) for _, r in reports]
     finally:
         chain.stop()
         tap.close()
-    latencies = sorted((wall - r.end_ns) * 1e-6 for wall, r in reports)
+    in_order = [round((wall - r.end_ns) * 1e-6, 1) for wall, r in reports]
+    latencies = sorted(in_order)
     per_node = {n: 100.0 * (c1[n] - c0[n]) / (t1 - t0) for n in pids}
     return {
         "trains": trains, "sim_finished": done, "window_s": round(t1 - t0, 2),
@@ -158,8 +160,10 @@ def realtime_figures(trains: int, window_s: float, block_samples: int, domain_id
         "reports_missing": trains - len(reports),
         "latency_ms_median": round(latencies[len(latencies) // 2], 1) if latencies else None,
         "latency_ms_max": round(latencies[-1], 1) if latencies else None,
+        "latency_ms_per_train": in_order,
         "block_samples": block_samples,
         "solve_ms_max_seen": round(1e3 * max(solves), 1) if solves else None,
+        "axles_per_train": axles,
     }
 
 
@@ -175,7 +179,7 @@ def fast_figures(domain_id: int, log_dir: str) -> dict:
     try:
         start = time.monotonic()
         chain.start()
-        ok = _wait(lambda: tap.got[topics.PASSAGES.name], 300)
+        ok = _wait(lambda: tap.got[topics.PASSAGES.name], 120)
         end = time.monotonic()
     finally:
         chain.stop()
@@ -199,9 +203,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--trains", type=int, default=8, help="real-time trains (back to back)")
     ap.add_argument("--window", type=float, default=15.0, help="CPU window (s)")
     ap.add_argument("--block-samples", type=int, default=100, help="samples per block")
+    ap.add_argument("--log-dir", type=Path, help="keep the node logs here (default: a temp dir)")
     args = ap.parse_args(argv)
     domain = 1 + os.getpid() % 200
     with tempfile.TemporaryDirectory(prefix="wim-bench-pipeline-") as tmp:
+        if args.log_dir is not None:
+            args.log_dir.mkdir(parents=True, exist_ok=True)
+            tmp = str(args.log_dir)
         fast = fast_figures(domain, tmp)
         rt = realtime_figures(args.trains, args.window, args.block_samples,
                               1 + (domain + 100) % 200, tmp)
