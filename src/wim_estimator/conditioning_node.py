@@ -73,14 +73,19 @@ PARAMS = (
 )
 
 
-def conditioning_config(values: dict, site: SiteInfo) -> ConditioningConfig:
-    """The core's configuration from the node's parameter values (``ConfigError`` if bad)."""
-    spec = FilterSpec(
+def filter_spec(values: dict) -> FilterSpec:
+    """The filter of the node's parameter values (``RecordError`` if bad)."""
+    return FilterSpec(
         lowpass_hz=values["filter.lowpass_hz"] or None,
         lowpass_order=values["filter.lowpass_order"],
         notch_hz=tuple(values["filter.notch_hz"] or ()),
         notch_q=values["filter.notch_q"],
     )
+
+
+def conditioning_config(values: dict, site: SiteInfo) -> ConditioningConfig:
+    """The core's configuration from the node's parameter values (``ConfigError`` if bad)."""
+    spec = filter_spec(values)
     names = site.channel_names
     cal: dict[str, dict[str, float]] = {}
     for key in ("gains", "offsets"):
@@ -90,9 +95,6 @@ def conditioning_config(values: dict, site: SiteInfo) -> ConditioningConfig:
                               f"has {len(given)} values for {len(names)} channels {list(names)}")
         for name, v in zip(names, given, strict=False):
             cal.setdefault(name, {})[key[:-1]] = float(v)
-    if values["tare.section_from"] not in ("counter", "levels"):
-        raise RecordError("tare.section_from", f"must be 'counter' or 'levels', got "
-                          f"{values['tare.section_from']!r}")
     limits = HealthLimits(
         stuck_samples=values["health.stuck_samples"],
         saturation_fraction=values["health.saturation_fraction"],
@@ -111,6 +113,10 @@ class ConditioningNode(Node):
     def __init__(self) -> None:
         super().__init__("wim_conditioning")
         self.p = declare_params(self, PARAMS)
+        filter_spec(self.p)  # bad parameters fail at start, naming the field
+        if self.p["tare.section_from"] not in ("counter", "levels"):
+            raise RecordError("tare.section_from", f"must be 'counter' or 'levels', got "
+                              f"{self.p['tare.section_from']!r}")
         self.health = Health(self)
         self.site: SiteInfo | None = None
         self.core: Conditioner | None = None

@@ -20,6 +20,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from wim_msgs_py import jsoncodec
+from wim_msgs_py.errors import WimError
 from wim_msgs_py.qos import reliable
 from wim_msgs_py.records import AxleDetection, FilterSpec, HealthStatus, SiteInfo
 from wim_msgs_py.topics import Topic
@@ -153,7 +154,8 @@ class SectionOccupancy:
 
 
 def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -> int:
-    """``rclpy.init``, build the node, spin; exit 0 on Ctrl-C/SIGTERM, without traceback.
+    """``rclpy.init``, build the node, spin; exit 0 on Ctrl-C/SIGTERM, without traceback,
+    2 with the reason for a bad parameter (``WimError`` while building the node).
 
     ``argv`` holds the ROS arguments (``--ros-args ...``); None means ``sys.argv``.
     A node that finishes by itself (e.g. the simulator at the end of its scenario)
@@ -166,6 +168,9 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except WimError as exc:  # a bad parameter: say which, exit 2
+        print(f"{sys.argv[0].rsplit('/', 1)[-1]}: {exc}", file=sys.stderr)
+        return 2
     finally:
         if node is not None:
             node.destroy_node()

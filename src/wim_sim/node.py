@@ -36,6 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from wim_msgs_py import convert, topics
+from wim_msgs_py.errors import WimError
 from wim_msgs_py.records import AxleDetection, SampleBlock, TrainTruth, VehicleRead
 from wim_sim.run import SimRun, iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
@@ -120,21 +121,12 @@ class SimNode(Node):
         if self.get_parameter("use_sim_time").value:
             # This node is the clock: it must not wait for its own /clock.
             self.set_parameters([Parameter("use_sim_time", value=False)])
-        qos = {t.name: t.qos_profile() for t in (topics.RAW_BLOCKS, topics.AXLE_COUNTER,
-                                                 topics.TRAIN_INFO, topics.SITE, topics.TRUTH)}
-        self.pub = {
-            "block": self.create_publisher(topics.RAW_BLOCKS.msg_class(), topics.RAW_BLOCKS.name,
-                                           qos[topics.RAW_BLOCKS.name]),
-            "detection": self.create_publisher(topics.AXLE_COUNTER.msg_class(),
-                                               topics.AXLE_COUNTER.name,
-                                               qos[topics.AXLE_COUNTER.name]),
-            "vehicle": self.create_publisher(topics.TRAIN_INFO.msg_class(),
-                                             topics.TRAIN_INFO.name, qos[topics.TRAIN_INFO.name]),
-            "truth": self.create_publisher(topics.TRUTH.msg_class(), topics.TRUTH.name,
-                                           qos[topics.TRUTH.name]),
-        }
+        streams = {"block": topics.RAW_BLOCKS, "detection": topics.AXLE_COUNTER,
+                   "vehicle": topics.TRAIN_INFO, "truth": topics.TRUTH}
+        self.pub = {kind: self.create_publisher(t.msg_class(), t.name, t.qos_profile())
+                    for kind, t in streams.items()}
         self.site_pub = self.create_publisher(topics.SITE.msg_class(), topics.SITE.name,
-                                              qos[topics.SITE.name])
+                                              topics.SITE.qos_profile())
         self.clock_pub = None
         if not self.p["realtime"]:
             self.clock_pub = self.create_publisher(topics.CLOCK_TOPIC.msg_class(),
@@ -165,10 +157,12 @@ class SimNode(Node):
         return over
 
     def _make_runs(self) -> Iterator[SimRun]:
+        """The trains to stream, simulated lazily (in the worker thread)."""
         over = self._overrides()
+        scenario = load_scenario(self.p["scenario"], over)  # a bad one fails here, clearly
         n = int(self.p["trains"])
         if n == 1:
-            return iter([run_scenario(load_scenario(self.p["scenario"], over))])
+            return (run_scenario(scenario) for _ in range(1))
         spec = TrafficSpec(
             n_trains=n if n > 0 else None,
             seed=max(0, int(self.p["seed"])),
@@ -323,6 +317,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         pass
     except SystemExit as done:
         return int(done.code or 0)
+    except WimError as exc:  # a bad scenario or parameter: say which, exit 2
+        print(f"wim-sim-node: {exc}", file=sys.stderr)
+        return 2
     finally:
         if node is not None:
             node.destroy_node()

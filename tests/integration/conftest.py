@@ -129,13 +129,18 @@ class Listener:
         self.messages: dict[str, list] = defaultdict(list)
         self.arrivals: dict[str, list[float]] = defaultdict(list)
         self._lock = threading.Lock()
+        self.error: Exception | None = None
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        with contextlib.suppress(Exception):
-            while self.context.ok():
+        while self.context.ok():
+            try:
                 self.executor.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # shutting down, or a bug worth seeing
+                if self.context.ok():
+                    self.error = exc
+                return
 
     def subscribe(self, topic: str, msg_type: type, qos: object) -> None:
         def _on(msg: object) -> None:
@@ -149,6 +154,7 @@ class Listener:
         return self.node.create_publisher(msg_type, topic, qos)
 
     def got(self, topic: str) -> list:
+        assert self.error is None, f"the listener's spin failed: {self.error!r}"
         with self._lock:
             return list(self.messages[topic])
 
