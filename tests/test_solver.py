@@ -146,3 +146,35 @@ def test_group_std_matches_dense_covariance(basis):
         assert group_std(sol.cov_band, np.array(grp)) == pytest.approx(
             np.sqrt(C[np.ix_(grp, grp)].sum()), rel=1e-6)
     assert sol.train_std_n == pytest.approx(np.sqrt(C.sum()), rel=1e-6)
+
+
+def redistributed_response(x_rel_all, v, k, delta):
+    """Channel responses when sleeper ``k`` is stiffer: it takes (1 + delta) of its
+    nominal share, the other sleepers give up that excess in proportion to their
+    shares, so the loads still add up (statics). (n_ch, n_s) for ``x_rel_all`` the
+    load's position relative to every channel (n_ch, n_s)."""
+    s = true_response(x_rel_all, v)
+    extra = delta * s[k]
+    others = s.sum(axis=0) - s[k]
+    out = s - extra * s / np.where(others == 0.0, 1.0, others)
+    out[k] = (1.0 + delta) * s[k]
+    return out
+
+
+def test_conservation_scale_recovers_train_mass_with_a_stiff_sleeper(basis):
+    """One instrumented sleeper 20 % stiffer: the per-channel fit is biased, the
+    channel sum is not; the conservation scale brings the train mass back to the truth."""
+    v = 20.0
+    t = np.arange(0.0, (OFFS[-1] + 30.0) / v, 1.0 / RATE)
+    ax = -10.0 + v * t[None, :] - OFFS[:, None]
+    y = np.zeros((CH_X.size, t.size))
+    for a, xi in zip(LOADS, ax, strict=True):
+        y += a * redistributed_response(xi[None, :] - CH_X[:, None], v, 4, 0.2)
+    y += np.random.default_rng(7).uniform(-500.0, 500.0, size=y.shape)
+    old = solve(y, ax, np.full(8, v), basis, "best", SolverOptions(conservation_scale=False))
+    new = solve(y, ax, np.full(8, v), basis, "best")
+    err_old = abs(old.loads_n.sum() / LOADS.sum() - 1.0) * 100.0
+    err_new = abs(new.loads_n.sum() / LOADS.sum() - 1.0) * 100.0
+    assert err_old > 0.3  # the bias the scale is there for
+    assert err_new < 0.2 * err_old
+    assert new.load_scale != 1.0 and old.load_scale == 1.0

@@ -60,6 +60,8 @@ class Basis:
     speed_mps : (n_v,) increasing speed grid (m/s); one speed means "exact".
     values : (n_v, n_ch, n_x) response per unit load (channel unit per N).
     key : hash of the configuration the table was computed from.
+    calibrated : True when the values were corrected from reference passages of
+        known loads (the site's sensitivities are then known, not nominal).
     """
 
     channel_x_m: np.ndarray
@@ -68,6 +70,7 @@ class Basis:
     speed_mps: np.ndarray
     values: np.ndarray
     key: str = ""
+    calibrated: bool = False
 
     def __post_init__(self) -> None:
         vals = np.asarray(self.values, dtype=np.float64)
@@ -168,9 +171,10 @@ class Basis:
         """Sparse [f*] and d[f*]/dx: rows ``j * n_s + k``, one column per axle (`windows`)."""
         return self.windows(axle_x_m, axle_speed_mps).sparse()
 
-    def with_values(self, values: np.ndarray, key: str) -> Basis:
-        """The same grid with other values (e.g. a site-calibrated correction)."""
-        return Basis(self.channel_x_m, self.x0_m, self.dx_m, self.speed_mps, values, key)
+    def with_values(self, values: np.ndarray, key: str, *, calibrated: bool = True) -> Basis:
+        """The same grid with other values (by default a site-calibrated correction)."""
+        return Basis(self.channel_x_m, self.x0_m, self.dx_m, self.speed_mps, values, key,
+                     calibrated)
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,6 +19,9 @@ at every sample time (from the kinematics) and a :class:`~wim_estimator.basis.Ba
   matrix is built sparse and the normal equations, banded in axle order plus
   the offset (and kinematic) columns at the end, are factorised by a sparse
   LU without reordering, so time and memory grow linearly with the train;
+- a common scale of the loads from the channel sum while the axles are inside
+  the section (load conservation: the sum does not depend on the individual
+  sleeper stiffnesses, the per-channel shapes do);
 - a standard error per axle from the covariance scaled by the reduced chi^2,
   and fit-quality figures (weighted residual RMS, chi^2 per degree of freedom
   against the noise seen where no axle is near).
@@ -56,6 +59,11 @@ class SolverOptions:
     offsets : fit one offset per channel.
     offset_prior : standard deviation expected of the offsets (channel unit), a
         Gaussian prior centred on 0 (ridge); None = free offsets.
+    conservation_scale : rescale the loads by the channel sum's own scale where
+        the axles are inside the section (see `conservation_scale`); not with
+        a calibrated basis, nor when a channel is dropped.
+    conservation_margin : channels at each end of the section left out of that
+        inside.
     """
 
     huber_k: float = 2.5
@@ -66,6 +74,8 @@ class SolverOptions:
     health_gain_tol: float = 0.4
     health_noise_ratio: float = 8.0
     offsets: bool = True
+    conservation_scale: bool = True
+    conservation_margin: int = 2
 
 
 @dataclass(frozen=True)
@@ -87,6 +97,8 @@ class Solution:
         noise; NaN when there are no quiet samples).
     shift_m, speed_scale : the kinematic refinement (x += shift + (scale - 1)
         * (x - x_ref)); 0 and 1 when not refined.
+    load_scale : the load-conservation scale applied to the loads (1 when not
+        applied).
     flags : reasons for low confidence (``channel_dropped:<j>``, ...).
     """
 
@@ -101,6 +113,7 @@ class Solution:
     quality: float
     shift_m: float = 0.0
     speed_scale: float = 1.0
+    load_scale: float = 1.0
     iterations: int = 1
     flags: tuple[str, ...] = ()
 
@@ -274,12 +287,20 @@ def _solve_best(
             state.lu, state.b = kept
     red = chi2 / max(state.dof() - (2 if shift or eps else 0), 1)
     band, var_sum = _cov_band(state.lu, n_ax, state.n_par(0))
+    band, var_sum = band * red, var_sum * red
+    scale = 1.0
+    # a calibrated basis knows the site's sensitivities: the scale would only add its noise
+    if opt.conservation_scale and not basis.calibrated and state.used.all():
+        cs = conservation_scale(y - state.b[:, None], win, a, basis.channel_x_m,
+                                opt.conservation_margin)
+        if cs is not None:
+            a, band, var_sum, scale = _rescaled(a, band, var_sum, *cs)
     R = r.reshape(n_ch, n_s)
     return Solution(
         loads_n=a,
-        std_n=np.sqrt(np.maximum(band[:, COV_BAND] * red, 0.0)),
-        cov_band=band * red,
-        train_std_n=float(np.sqrt(max(var_sum * red, 0.0))),
+        std_n=np.sqrt(np.maximum(band[:, COV_BAND], 0.0)),
+        cov_band=band,
+        train_std_n=float(np.sqrt(max(var_sum, 0.0))),
         offsets=state.b,
         noise=state.sigma,
         channel_used=state.used,
@@ -287,9 +308,71 @@ def _solve_best(
         quality=_quality(R, _active(win), state.used),
         shift_m=shift,
         speed_scale=1.0 + eps,
+        load_scale=scale,
         iterations=state.iterations,
         flags=tuple(state.flags),
     )
+
+
+def conservation_scale(
+    y0: np.ndarray, win: Windows, a: np.ndarray, channel_x_m: np.ndarray, margin: int
+) -> tuple[float, float] | None:
+    """Common scale of the loads from the sum of the channels (load conservation).
+
+    The support forces under an axle add up to its load whatever the stiffness
+    of each sleeper: a stiffer one takes more, its neighbours less. So while an
+    axle is inside the section (between the ``margin``-th channel from either
+    end) the sum of the channels is the same for the nominal and the true track
+    (within a few 1e-4 on sites perturbed by 5-10 %), while the per-channel
+    shapes, which the loads are fitted to, carry the site's sensitivity errors.
+    The channel sum is fitted as c * (its model from the axles inside) + c_e *
+    (from the axles near the ends, where leakage past the section does depend
+    on the site).
+
+    Parameters
+    ----------
+    y0 : (n_ch, n_s) samples minus the channel offsets, every channel healthy
+        (with one missing the sum is not the load).
+    win : the design of the fit that gave ``a``.
+    a : (n_axles,) fitted loads.
+    channel_x_m : (n_ch,) channel positions (m), same frame as ``win.x_m``.
+    margin : channels at each end left out of the inside.
+
+    Returns
+    -------
+    (c, var_c), or None when there is no inside or no axle inside.
+    """
+    xs = np.sort(np.asarray(channel_x_m, dtype=np.float64))
+    if xs.size < 2 * margin + 2:
+        return None
+    lo, hi = xs[margin], xs[-1 - margin]
+    inside = np.zeros(win.n_samples)
+    edge = np.zeros(win.n_samples)
+    for i in range(win.n_axles):
+        f_sum = a[i] * win.values[i].sum(axis=0)
+        ins = (win.x_m[i] >= lo) & (win.x_m[i] <= hi)
+        inside[win.k0[i] : win.k1[i]] += np.where(ins, f_sum, 0.0)
+        edge[win.k0[i] : win.k1[i]] += np.where(ins, 0.0, f_sum)
+    G = np.stack([inside, edge], axis=1)
+    gtg = G.T @ G
+    if gtg[0, 0] <= 0.0 or np.linalg.cond(gtg) > 1e12:
+        return None
+    total = y0.sum(axis=0)
+    coef = np.linalg.solve(gtg, G.T @ total)
+    res = total - G @ coef
+    s2 = float(res @ res) / max(res.size - 2, 1)
+    return float(coef[0]), s2 * float(np.linalg.inv(gtg)[0, 0])
+
+
+def _rescaled(a: np.ndarray, band: np.ndarray, var_sum: float, c: float, var_c: float
+              ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Loads c * a, their covariance c^2 C + var_c a a^T (band) and train variance."""
+    n, K = a.size, COV_BAND
+    out = c * c * band
+    for d in range(-K, K + 1):
+        i = np.arange(max(0, -d), min(n, n - d))
+        out[i, K + d] += var_c * a[i] * a[i + d]
+    return c * a, out, c * c * var_sum + var_c * float(a.sum()) ** 2, c
 
 
 class _State:
