@@ -27,6 +27,7 @@ import ctypes
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -106,6 +107,39 @@ class Chain:
                 codes[name] = p.wait()
         self.procs.clear()
         return codes
+
+
+def domain_is_quiet(domain_id: int, listen_s: float = 0.5) -> bool:
+    """True when no ROS node shows up on ``domain_id`` within ``listen_s``."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        node = rclpy.create_node("wim_domain_probe", context=context)
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline:
+            if [n for n in node.get_node_names() if n != "wim_domain_probe"]:
+                return False
+            time.sleep(0.05)
+        return True
+    finally:
+        context.try_shutdown()
+
+
+def quiet_domain_id(seed: int, tries: int = 20) -> int:
+    """A ROS domain id in 1..200 where no node is seen now, drawn at random from ``seed``.
+
+    For tests and benchmarks that must not hear anyone else's nodes (Fast DDS allows
+    ids up to 232; parallel runs draw theirs the same way).
+    """
+    rng = random.Random(seed)
+    for _ in range(tries):
+        candidate = rng.randint(1, 200)
+        if domain_is_quiet(candidate):
+            return candidate
+    raise RuntimeError(f"no quiet ROS domain in {tries} draws")
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

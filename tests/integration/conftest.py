@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+from wim_estimator.pipeline import quiet_domain_id
+
 PYTHON = sys.executable
 _DOMAINS = itertools.count()
 _DDS_ENV = {
@@ -33,8 +35,8 @@ _DDS_ENV = {
 
 
 def fresh_domain_id() -> int:
-    """A domain id in 1..200 no other test of this run uses (Fast DDS allows up to 232)."""
-    return 1 + (os.getpid() * 7 + next(_DOMAINS)) % 200
+    """A domain id nobody else is using now (another session may run its tests too)."""
+    return quiet_domain_id(os.getpid() * 1000 + next(_DOMAINS))
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:

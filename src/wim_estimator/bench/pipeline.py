@@ -31,7 +31,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from wim_estimator.pipeline import Chain
+from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
@@ -205,14 +205,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--block-samples", type=int, default=100, help="samples per block")
     ap.add_argument("--log-dir", type=Path, help="keep the node logs here (default: a temp dir)")
     args = ap.parse_args(argv)
-    domain = 1 + os.getpid() % 200
     with tempfile.TemporaryDirectory(prefix="wim-bench-pipeline-") as tmp:
         if args.log_dir is not None:
             args.log_dir.mkdir(parents=True, exist_ok=True)
             tmp = str(args.log_dir)
-        fast = fast_figures(domain, tmp)
+        fast = fast_figures(quiet_domain_id(os.getpid()), tmp)
         rt = realtime_figures(args.trains, args.window, args.block_samples,
-                              1 + (domain + 100) % 200, tmp)
+                              quiet_domain_id(os.getpid() + 1), tmp)
     goals = {
         "cpu_pct_total <= 25": rt["cpu_pct_total"] <= GOALS["cpu_pct_max"],
         "no block lost": rt["blocks_lost"] == 0 and rt["reports_missing"] == 0,
