@@ -342,6 +342,8 @@ def conservation_scale(
     -------
     (c, var_c), or None when there is no inside or no axle inside.
     """
+    if margin < 0:
+        raise RecordError("solver.options.conservation_margin", f"must be >= 0, got {margin}")
     xs = np.sort(np.asarray(channel_x_m, dtype=np.float64))
     if xs.size < 2 * margin + 2:
         return None
