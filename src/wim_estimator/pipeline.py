@@ -46,6 +46,7 @@ NODES = {
     "estimator": "wim_estimator.estimator_node",
 }
 STOP_GRACE_S = 5.0
+DISCOVERY_TIMEOUT_S = 30.0
 _PR_SET_PDEATHSIG = 1
 
 
@@ -233,7 +234,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                              topics.PASSAGES.qos_profile())
     code = 0
     try:
-        chain.start()
+        # The simulator last, once this launcher hears the estimator (a report sent
+        # before that match would be lost; the simulator itself waits for the rest).
+        chain.start(["conditioning", "estimator"])
+        heard_by = time.monotonic() + DISCOVERY_TIMEOUT_S
+        while node.count_publishers(topics.PASSAGES.name) < 1 and time.monotonic() < heard_by:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        chain.start(["sim"])
         deadline = time.monotonic() + (args.timeout if args.once else math.inf)
         sim_done_at = None
         while time.monotonic() < deadline:

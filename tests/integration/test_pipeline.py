@@ -83,11 +83,15 @@ def _listen(listener: Listener) -> None:
         listener.subscribe(t.name, t.msg_class(), t.qos_profile())
 
 
-def _start_chain(procs: Processes, sim_params: list[str], *, est_name: str = "est",
+def _start_chain(procs: Processes, sim_params: list[str], listener: Listener, *,
                  cond_params: tuple[str, ...] = ()) -> None:
+    """Conditioning and estimator first; the simulator once the listener hears the
+    estimator's outputs (a report sent before that match would be lost)."""
     cond = [a for p in ("wait_for_subscribers:=1", *cond_params) for a in ("-p", p)]
     procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME, *cond])
-    procs.start(est_name, ["-m", EST, "--ros-args", *SIM_TIME])
+    procs.start("est", ["-m", EST, "--ros-args", *SIM_TIME])
+    listener.wait_for_publishers(topics.PASSAGES.name, 1)
+    listener.wait_for_publishers(topics.ALARMS.name, 1)
     params = ["wait_for_subscribers.axle_counter:=2", "wait_for_subscribers.train_info:=1",
               "wait_for_subscribers.truth:=1", *sim_params]
     procs.start("sim", ["-m", SIM, "--ros-args", *[a for p in params for a in ("-p", p)]])
@@ -145,7 +149,7 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
     """counter (the node's default): against the same cores fed in the same order;
     levels (the tare rule wim-estimate uses): against the ``wim-estimate`` command."""
     _listen(listener)
-    _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"],
+    _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"], listener,
                  cond_params=(f"tare.section_from:={section_from}",))
     if section_from == "counter":
         (expected,) = [dataclasses.asdict(r) for r in offline_reports("paper-8")]
@@ -181,7 +185,7 @@ def _day_params(n: int, seed: int) -> list[str]:
 def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
     n, seed = 50, 11
     _listen(listener)
-    _start_chain(procs, _day_params(n, seed))
+    _start_chain(procs, _day_params(n, seed), listener)
     wait_until(lambda: len(_reports(listener)) >= n, 180, f"{n} reports")
     time.sleep(1.0)  # a doubled report would come right after
     reports, truths = _reports(listener), _truths(listener)
@@ -211,7 +215,7 @@ def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listen
     _listen(listener)
     # 60 s gaps kept at 20x: 3 s of wall time between trains for the restart.
     _start_chain(procs, [*_day_params(n, 5), "skip_gaps:=false",
-                         "traffic.gap_s:=[60.0, 60.0]"])
+                         "traffic.gap_s:=[60.0, 60.0]"], listener)
     wait_until(lambda: len(_reports(listener)) >= 1, 120, "the first report")
     procs.kill("est")
     killed_at = time.monotonic()

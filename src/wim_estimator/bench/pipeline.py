@@ -94,6 +94,12 @@ class Tap:
                     value = next((int(kv.value) for kv in s.values if kv.key == key), value)
         return value
 
+    def start(self, chain: Chain) -> None:
+        """Start ``chain``, the simulator once this tap hears the estimator's reports."""
+        chain.start(["conditioning", "estimator"])
+        _wait(lambda: self.node.count_publishers(topics.PASSAGES.name) >= 1, 30)
+        chain.start(["sim"])
+
     def close(self) -> None:
         self.context.try_shutdown()
         self._thread.join(5)
@@ -128,7 +134,7 @@ def realtime_figures(trains: int, window_s: float, block_samples: int, domain_id
                   log_dir=Path(log_dir))
     tap = Tap(domain_id)
     try:
-        chain.start()
+        tap.start(chain)
         if not _wait(lambda: tap.got[topics.TRUTH.name], 120):
             raise RuntimeError(f"no train started; logs in {log_dir}")
         time.sleep(2.0)  # past start-up transients (imports, first basis load)
@@ -178,7 +184,7 @@ def fast_figures(domain_id: int, log_dir: str) -> dict:
     tap = Tap(domain_id)
     try:
         start = time.monotonic()
-        chain.start()
+        tap.start(chain)
         ok = _wait(lambda: tap.got[topics.PASSAGES.name], 120)
         end = time.monotonic()
     finally:
