@@ -1,4 +1,5 @@
-# Example parameters of the three WIM nodes (every parameter, with its default).
+# Example parameters of the three WIM nodes: every parameter, at its default except
+# filter.notch_hz (default: none).
 # Use: wim-pipeline paper-8 --once --params config/wim.yaml
 #  or: wim-estimator-node --ros-args --params-file config/wim.yaml
 # "/**/" matches the node in any namespace (two sites: -r __ns:=/site_a, /site_b).
@@ -33,7 +34,7 @@
     filter:
       lowpass_hz: 0.0          # 0: no low-pass; the estimator's basis applies the same
       lowpass_order: 4
-      notch_hz: [50.0]         # e.g. mains hum; remove the line for no notch
+      notch_hz: [50.0]         # example (the default is none): mains hum
       notch_q: 30.0
     tare:
       enabled: true
