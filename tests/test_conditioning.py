@@ -279,8 +279,9 @@ def test_section_occupancy_from_the_axle_counter():
     assert occ.clear(0, s)
     for i, t in enumerate((1.0, 1.1)):
         occ.add(AxleDetection(stamp_ns=round(t * s), head="entry", axle_index=i))
-    assert occ.clear(0, round(0.4 * s))  # before the first axle and its margin
-    assert not occ.clear(round(0.4 * s), round(0.6 * s))
+    assert occ.clear(0, round(0.4 * s))  # before the first axle
+    assert occ.clear(round(0.4 * s), round(0.6 * s))  # causal: no margin before it
+    assert not occ.clear(round(0.9 * s), round(1.05 * s))  # the block of the first axle
     assert not occ.clear(round(1.2 * s), round(1.3 * s))
     occ.add(AxleDetection(stamp_ns=round(2.0 * s), head="exit", axle_index=0))
     assert not occ.clear(round(2.1 * s), round(2.2 * s))  # one axle still inside

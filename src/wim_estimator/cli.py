@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from wim_estimator.alarms import G_MPS2
-from wim_estimator.conditioning import Conditioner, ConditioningConfig
+from wim_estimator.conditioning import Conditioner, ConditioningConfig, SectionOccupancy
 from wim_estimator.errors import EstimatorError
 from wim_estimator.estimate import (
     EstimatorConfig,
@@ -38,14 +38,20 @@ from wim_estimator.estimate import (
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import FilterSpec, PassageReport, TrainTruth
+from wim_msgs_py.records import AxleDetection, FilterSpec, PassageReport, TrainTruth
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 
 
 def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> list[Passage]:
-    """Replay a run in time order through the conditioning and the passage buffer."""
+    """Replay a run in time order through the conditioning and the passage buffer.
+
+    As the live nodes do by default: detections stamped before a block's end are fed
+    first, and the axle counter (``SectionOccupancy``) tells the tare when the section
+    is clear, so the loads equal the live pipeline's on the same data.
+    """
     cond = Conditioner(run.site, conditioning)
+    occupancy = SectionOccupancy(run.site)
     buf = PassageBuffer(run.site)
     events = sorted([*run.detections, *run.vehicle_reads], key=lambda e: e.stamp_ns)
     k = 0
@@ -53,15 +59,17 @@ def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> l
     for block in run.blocks if isinstance(run, BagRecords) else iter_blocks(run):
         while k < len(events) and events[k].stamp_ns < block.end_ns:
             e = events[k]
-            if hasattr(e, "axle_index"):
+            if isinstance(e, AxleDetection):
+                occupancy.add(e)
                 buf.add_detection(e)
             else:
                 buf.add_vehicle_read(e)
             k += 1
-        buf.add_block(cond.process(block))
+        clear = occupancy.clear(block.stamp_ns, block.end_ns)
+        buf.add_block(cond.process(block, section_clear=clear))
         out += buf.poll(block.end_ns)
     for e in events[k:]:
-        buf.add_detection(e) if hasattr(e, "axle_index") else buf.add_vehicle_read(e)
+        buf.add_detection(e) if isinstance(e, AxleDetection) else buf.add_vehicle_read(e)
     return out + buf.flush()
 
 
@@ -194,3 +202,7 @@ def _truth_of(sim: SimRun | BagRecords, rep: PassageReport, n_reports: int) -> T
     if isinstance(sim, BagRecords):
         return sim.truth_between(rep.start_ns, rep.end_ns)
     return sim.truth if n_reports == 1 else None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

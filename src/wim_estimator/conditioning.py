@@ -361,12 +361,18 @@ class Conditioner:
 class SectionOccupancy:
     """Whether an axle may be on the section, from the axle counter (the tare's caller word).
 
-    The section counts as occupied from ``margin_s`` before a train's first
-    entry detection (entry head: smallest x) to ``margin_s`` after the exit head
-    (largest x) has counted as many axles as the entry head; with a single head,
-    ``margin_s`` around each detection. An occupancy without any detection for
-    ``timeout_s`` (an exit detection that never came) ends ``margin_s`` after
-    its last detection, so the tare does not freeze for ever.
+    The section counts as occupied from a train's first entry detection (entry
+    head: smallest x, before the zone where an axle loads a channel, so no margin
+    is needed before it) to ``margin_s`` after the exit head (largest x) has
+    counted as many axles as the entry head; with a single head, ``margin_s``
+    around each detection. An occupancy without any detection for ``timeout_s``
+    (an exit detection that never came) ends ``margin_s`` after its last
+    detection, so the tare does not freeze for ever.
+
+    Causal in stream time with two heads: for a block ending at ``end_ns`` only
+    detections stamped before ``end_ns`` matter, so the live conditioning node
+    (detections arrive before the block that follows them) and ``wim-estimate``
+    (detections fed in stamp order before each block) decide alike.
     """
 
     def __init__(self, site: SiteInfo, *, margin_s: float = 0.5, timeout_s: float = 30.0
@@ -393,7 +399,7 @@ class SectionOccupancy:
             return
         if det.head == self.entry_head:
             if self._open_from is None:
-                self._open_from = det.stamp_ns - self.margin_ns
+                self._open_from = det.stamp_ns
                 self._n_in = self._n_out = 0
             self._n_in = max(self._n_in, det.axle_index + 1)
         elif det.head == self.exit_head and self._open_from is not None:

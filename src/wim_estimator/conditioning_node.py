@@ -29,18 +29,11 @@ from wim_estimator.conditioning import (
     Conditioner,
     ConditioningConfig,
     FilterSpec,
+    SectionOccupancy,
     calibration_from_mapping,
 )
 from wim_estimator.health import HealthLimits
-from wim_estimator.nodes_common import (
-    CONDITIONING_TOPIC,
-    Health,
-    Param,
-    SectionOccupancy,
-    declare_params,
-    filter_to_msg,
-    run_node,
-)
+from wim_estimator.nodes_common import Health, Param, declare_params, run_node
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import SiteInfo
@@ -128,9 +121,9 @@ class ConditioningNode(Node):
         self.out = self.create_publisher(topics.CONDITIONED_BLOCKS.msg_class(),
                                          topics.CONDITIONED_BLOCKS.name,
                                          topics.CONDITIONED_BLOCKS.qos_profile())
-        self.filter_pub = self.create_publisher(CONDITIONING_TOPIC.msg_class(),
-                                                CONDITIONING_TOPIC.name,
-                                                CONDITIONING_TOPIC.qos_profile())
+        self.filter_pub = self.create_publisher(topics.CONDITIONING.msg_class(),
+                                                topics.CONDITIONING.name,
+                                                topics.CONDITIONING.qos_profile())
         self.diag = self.create_publisher(topics.DIAGNOSTICS.msg_class(), topics.DIAGNOSTICS.name,
                                           topics.DIAGNOSTICS.qos_profile())
         # Detections first: when a detection and a block are both ready, the executor
@@ -156,7 +149,7 @@ class ConditioningNode(Node):
             return
         self.site, self.core = site, core
         self.occupancy = SectionOccupancy(site, margin_s=self.p["tare.margin_s"])
-        self.filter_pub.publish(filter_to_msg(core.filter_spec))
+        self.filter_pub.publish(convert.filter_to_msg(core.filter_spec))
         self.get_logger().info(f"site {site.site_id}: {len(site.channels)} channels at "
                                f"{site.sample_rate_hz:g} Hz, filter {core.filter_spec}")
         while self._pending:

@@ -36,14 +36,7 @@ from pathlib import Path
 from rclpy.node import Node
 
 from wim_estimator import alarms, estimate
-from wim_estimator.nodes_common import (
-    CONDITIONING_TOPIC,
-    Health,
-    Param,
-    declare_params,
-    filter_from_msg,
-    run_node,
-)
+from wim_estimator.nodes_common import Health, Param, declare_params, run_node
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
@@ -105,8 +98,8 @@ class EstimatorNode(Node):
                                           topics.DIAGNOSTICS.qos_profile())
         self.create_subscription(topics.SITE.msg_class(), topics.SITE.name, self._on_site,
                                  topics.SITE.qos_profile())
-        self.create_subscription(CONDITIONING_TOPIC.msg_class(), CONDITIONING_TOPIC.name,
-                                 self._on_filter, CONDITIONING_TOPIC.qos_profile())
+        self.create_subscription(topics.CONDITIONING.msg_class(), topics.CONDITIONING.name,
+                                 self._on_filter, topics.CONDITIONING.qos_profile())
         for t, kind in ((topics.AXLE_COUNTER, "detection"), (topics.TRAIN_INFO, "vehicle"),
                         (topics.CONDITIONED_BLOCKS, "block")):
             self.create_subscription(t.msg_class(), t.name,
@@ -136,7 +129,7 @@ class EstimatorNode(Node):
 
     def _on_filter(self, msg: object) -> None:
         try:
-            spec = filter_from_msg(msg)
+            spec = convert.filter_from_msg(msg)
         except RecordError as exc:
             self.health.reject("filter", str(exc))
             return

@@ -9,7 +9,6 @@ import numpy as np
 from conftest import wait_until
 from std_msgs.msg import String
 
-from wim_estimator.nodes_common import CONDITIONING_TOPIC, filter_from_msg
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import AxleDetection, ChannelInfo, SampleBlock, SiteInfo
 
@@ -119,14 +118,14 @@ def test_two_sites_share_one_domain_by_namespace(procs, listener):
 
 
 def test_params_file_sets_the_declared_filter(procs, listener):
-    listener.subscribe(CONDITIONING_TOPIC.name, CONDITIONING_TOPIC.msg_class(),
-                       CONDITIONING_TOPIC.qos_profile())
+    listener.subscribe(topics.CONDITIONING.name, topics.CONDITIONING.msg_class(),
+                       topics.CONDITIONING.qos_profile())
     _site_and_raw(listener)
     procs.start("cond", ["-m", "wim_estimator.conditioning_node", "--ros-args",
                          "--params-file", str(CONFIG / "wim.yaml"),
                          "-p", "filter.lowpass_hz:=100.0"])
-    wait_until(lambda: listener.got(CONDITIONING_TOPIC.name), 15, "the declared filter")
-    spec = filter_from_msg(listener.got(CONDITIONING_TOPIC.name)[-1])
+    wait_until(lambda: listener.got(topics.CONDITIONING.name), 15, "the declared filter")
+    spec = convert.filter_from_msg(listener.got(topics.CONDITIONING.name)[-1])
     assert spec.notch_hz == (50.0,)  # from the file
     assert spec.lowpass_hz == 100.0  # from -p, which overrides the file
     procs.signal("cond", signal.SIGTERM)

@@ -26,9 +26,8 @@ from rclpy.parameter import Parameter
 
 from wim_estimator import conditioning_node, estimator_node
 from wim_estimator.alarms import AlarmLimits
-from wim_estimator.conditioning import Conditioner
+from wim_estimator.conditioning import Conditioner, SectionOccupancy
 from wim_estimator.estimate import EstimatorConfig, estimate_passage
-from wim_estimator.nodes_common import SectionOccupancy
 from wim_estimator.passage import PassageBuffer
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import PassageReport, TrainTruth
@@ -52,10 +51,11 @@ def _defaults(params: tuple) -> dict:
     return {p.name: None if isinstance(p.default, Parameter.Type) else p.default for p in params}
 
 
-def offline_reports(scenario: str, block_samples: int = 100) -> list[PassageReport]:
+def offline_reports(scenario: str, block_samples: int = 100, *, section_from: str = "counter"
+                    ) -> list[PassageReport]:
     """The chain without DDS: the sim node's events, in its order, through the same cores
     with the nodes' default parameters (conditioning, section occupancy, passage buffer,
-    estimate)."""
+    estimate); ``section_from="levels"``: the tare decides from the block levels."""
     run = run_scenario(load_scenario(scenario))
     cond_p, est_p = _defaults(conditioning_node.PARAMS), _defaults(estimator_node.PARAMS)
     conditioner = Conditioner(run.site, conditioning_node.conditioning_config(cond_p, run.site))
@@ -71,7 +71,8 @@ def offline_reports(scenario: str, block_samples: int = 100) -> list[PassageRepo
         elif ev.kind == "vehicle":
             buffer.add_vehicle_read(ev.record)
         elif ev.kind == "block":
-            clear = occupancy.clear(ev.record.stamp_ns, ev.record.end_ns)
+            clear = (occupancy.clear(ev.record.stamp_ns, ev.record.end_ns)
+                     if section_from == "counter" else None)
             buffer.add_block(conditioner.process(ev.record, section_clear=clear))
         passages += buffer.poll()
     passages += buffer.flush()
@@ -146,15 +147,17 @@ def wim_estimate_reports(scenario: str, out_dir: Path) -> list[dict]:
 @pytest.mark.parametrize("section_from", ["counter", "levels"])
 def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listener, tmp_path,
                                                                    section_from):
-    """counter (the node's default): against the same cores fed in the same order;
-    levels (the tare rule wim-estimate uses): against the ``wim-estimate`` command."""
+    """counter (the node's default, and wim-estimate's rule): against the
+    ``wim-estimate`` command on the same run; levels: against the same cores fed in
+    the sim node's order."""
     _listen(listener)
     _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"], listener,
                  cond_params=(f"tare.section_from:={section_from}",))
     if section_from == "counter":
-        (expected,) = [dataclasses.asdict(r) for r in offline_reports("paper-8")]
-    else:
         (expected,) = wim_estimate_reports("paper-8", tmp_path / "run")
+    else:
+        (expected,) = [dataclasses.asdict(r)
+                       for r in offline_reports("paper-8", section_from="levels")]
     wait_until(lambda: _reports(listener), 120, "the paper-8 report")
     assert procs.wait("sim", 30) == 0
     (report,) = _reports(listener)
@@ -316,3 +319,22 @@ def test_two_sites_in_two_namespaces_share_one_domain(ros_env):
         assert json.loads(line)["schema"] == "wim/passage_report/1"
     loads = {ns: [a["load_n"] for a in json.loads(o[0])["axles"]] for ns, o in out.items()}
     assert loads["/site_a"] != loads["/site_b"]  # each site weighed its own train (seeds)
+
+
+def test_recorded_bag_estimates_offline_exactly_as_the_live_chain(ros_env, tmp_path):
+    """issue 5: ``wim-estimate BAG`` (no DDS) gives the live pipeline's loads on the bag
+    that ``wim-pipeline --record`` wrote of that very run."""
+    bag = tmp_path / "run-bag"
+    live = subprocess.run(
+        [sys.executable, "-m", "wim_estimator.pipeline", "paper-8", "--once", "--json",
+         "--record", str(bag), "--timeout", "120"],
+        env=ros_env, capture_output=True, text=True, timeout=180, check=True)
+    (report,) = [json.loads(line) for line in live.stdout.splitlines()]
+    offline = subprocess.run([sys.executable, "-m", "wim_estimator.cli", str(bag), "--json"],
+                             env=ros_env, capture_output=True, text=True, timeout=120,
+                             check=True)
+    (again,) = json.loads(offline.stdout)["passages"]
+    assert report["passage_id"] == again["passage_id"]
+    for got, want in zip(report["axles"], again["axles"], strict=True):
+        assert math.isclose(got["load_n"], want["load_n"], rel_tol=1e-9)
+        assert math.isclose(got["std_n"], want["std_n"], rel_tol=1e-9)
