@@ -1,7 +1,7 @@
 """`wim-pipeline`: the whole chain (simulator, conditioning, estimator) as separate processes.
 
     wim-pipeline SCENARIO [--once] [--json] [--realtime] [--params FILE]
-                 [--namespace NS] [--trains N] [--seed S] [--timeout S]
+                 [--namespace NS] [--trains N] [--seed S] [--timeout S] [--record BAG]
 
 Each node runs as its own process (``python -m <module> --ros-args ...``) in its own
 process group, killed with the launcher if the launcher dies (PR_SET_PDEATHSIG).
@@ -16,7 +16,9 @@ and exits 0 when every train's report has arrived; without it the simulator keep
 sending trains (a day of traffic of random compositions on the scenario's site)
 until Ctrl-C. With ``--namespace`` every topic of the site is in that namespace,
 ``/clock`` included (remapped to ``NS/clock``), so several sites, simulated or
-not, share one DDS domain.
+not, share one DDS domain. ``--record BAG`` also runs ``wim-record`` on every topic
+of the site, started before the simulator and stopped after the other nodes, so the
+bag holds the whole run from the latched site info to the last report.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ NODES = {
     "sim": "wim_sim.node",
     "conditioning": "wim_estimator.conditioning_node",
     "estimator": "wim_estimator.estimator_node",
+    "record": "wim_msgs_py.recorder",
 }
 STOP_GRACE_S = 5.0
 DISCOVERY_TIMEOUT_S = 30.0
@@ -66,22 +69,27 @@ class Chain:
 
     ros_args: list[str]
     node_args: dict[str, list[str]] = field(default_factory=dict)
+    cli_args: dict[str, list[str]] = field(default_factory=dict)
     env: dict[str, str] | None = None
     log_dir: Path | None = None
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def command(self, name: str) -> list[str]:
         extra = [a for kv in self.node_args.get(name, []) for a in ("-p", kv)]
-        return [sys.executable, "-m", NODES[name], "--ros-args", *self.ros_args, *extra]
+        return [sys.executable, "-m", NODES[name], *self.cli_args.get(name, []),
+                "--ros-args", *self.ros_args, *extra]
 
-    def start(self, names: Sequence[str] = tuple(NODES)) -> None:
+    def start(self, names: Sequence[str] = ("sim", "conditioning", "estimator")) -> None:
         for name in names:
             out = None
             if self.log_dir is not None:
                 out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed below)
+            # Without a log file the nodes write to the launcher's stderr: its stdout
+            # carries only the reports (--json lines).
             self.procs[name] = subprocess.Popen(
-                self.command(name), env=self.env, stdout=out, stderr=subprocess.STDOUT
-                if out else None, start_new_session=True, preexec_fn=_die_with_parent,
+                self.command(name), env=self.env, stdout=out or sys.stderr,
+                stderr=subprocess.STDOUT if out else None, start_new_session=True,
+                preexec_fn=_die_with_parent,
             )
             if out is not None:
                 out.close()
@@ -92,21 +100,34 @@ class Chain:
     def poll(self) -> dict[str, int | None]:
         return {name: p.poll() for name, p in self.procs.items()}
 
-    def stop(self, grace_s: float = STOP_GRACE_S) -> dict[str, int]:
-        """SIGINT every group, wait up to ``grace_s``, SIGKILL what is left; exit codes."""
-        for p in self.procs.values():
+    def stop(self, grace_s: float = STOP_GRACE_S, last: Sequence[str] = ("record",)
+             ) -> dict[str, int]:
+        """SIGINT every group, wait up to ``grace_s``, SIGKILL what is left; exit codes.
+
+        The processes named in ``last`` (the recorder) are stopped after the others
+        have exited, so they still record what the others sent on their way out.
+        """
+        first = {n: p for n, p in self.procs.items() if n not in last}
+        rest = {n: p for n, p in self.procs.items() if n in last}
+        codes = self._stop(first, grace_s)
+        codes.update(self._stop(rest, grace_s))
+        self.procs.clear()
+        return codes
+
+    @staticmethod
+    def _stop(procs: dict[str, subprocess.Popen], grace_s: float) -> dict[str, int]:
+        for p in procs.values():
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGINT)
         deadline = time.monotonic() + grace_s
         codes = {}
-        for name, p in self.procs.items():
+        for name, p in procs.items():
             try:
                 codes[name] = p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
                 codes[name] = p.wait()
-        self.procs.clear()
         return codes
 
 
@@ -156,6 +177,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--timeout", type=float, default=600.0,
                     help="--once: give up after S seconds")
     ap.add_argument("--verbose", action="store_true", help="the nodes log at info level")
+    ap.add_argument("--record", type=Path, metavar="BAG",
+                    help="also record every topic of the site into this new bag directory")
     return ap.parse_args(argv)
 
 
@@ -191,10 +214,13 @@ def truth_of(report: PassageReport, truths: Sequence[TrainTruth]) -> TrainTruth 
 def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
     """The per-node ``name:=value`` parameters of a ``wim-pipeline`` run."""
     trains = args.trains if args.once else 0
+    rec = 1 if args.record else 0  # the recorder is one more subscriber of each
     sim = [f"scenario:={args.scenario}", f"trains:={trains}",
            f"realtime:={str(args.realtime).lower()}", f"seed:={args.seed}",
-           "wait_for_subscribers.raw_blocks:=1", "wait_for_subscribers.axle_counter:=2",
-           "wait_for_subscribers.train_info:=1", "wait_for_subscribers.truth:=1"]
+           f"wait_for_subscribers.raw_blocks:={1 + rec}",
+           f"wait_for_subscribers.axle_counter:={2 + rec}",
+           f"wait_for_subscribers.train_info:={1 + rec}",
+           f"wait_for_subscribers.truth:={1 + rec}"]
     sim_time = [] if args.realtime else ["use_sim_time:=true"]
     return {"sim": sim, "conditioning": [*sim_time, "wait_for_subscribers:=1"],
             "estimator": sim_time}
@@ -213,7 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                      "-r", f"/clock:={args.namespace.rstrip('/')}/clock"]
     if args.params:
         ros_args += ["--params-file", str(args.params)]
-    chain = Chain(ros_args, node_arguments(args))
+    chain = Chain(ros_args, node_arguments(args),
+                  cli_args={"record": ["--all-wim", "--out", str(args.record)]})
     rclpy.init(args=[])
     node = rclpy.create_node("wim_pipeline", namespace=args.namespace or "")
     reports: list[PassageReport] = []
@@ -236,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         # The simulator last, once this launcher hears the estimator (a report sent
         # before that match would be lost; the simulator itself waits for the rest).
-        chain.start(["conditioning", "estimator"])
+        chain.start(["conditioning", "estimator", *(["record"] if args.record else [])])
         heard_by = time.monotonic() + DISCOVERY_TIMEOUT_S
         while node.count_publishers(topics.PASSAGES.name) < 1 and time.monotonic() < heard_by:
             rclpy.spin_once(node, timeout_sec=0.05)
