@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from wim_estimator.alarms import tonnes_to_n
+from wim_estimator.cli import format_report
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import PassageReport, TrainTruth
 
@@ -182,30 +182,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def _axle_table(report: PassageReport, truth: TrainTruth | None) -> str:
-    """The per-axle table of one report against its train's truth (t, %)."""
-    t_of = 1.0 / tonnes_to_n(1.0)
-    lines = [f"passage {report.passage_id}  train {truth.train_id if truth else '?'}  "
-             f"{report.speed_mps:.2f} m/s  mode {report.mode}  fit rms "
-             f"{report.fit_rms_n / 1e3:.2f} kN",
-             f"{'axle':>4} {'vehicle':>7} {'estimate t':>10} {'std t':>6} {'truth t':>8} "
-             f"{'error %':>8}"]
-    true_loads = [a.load_n for a in truth.axles] if truth else []
-    for a in report.axles:
-        true_n = true_loads[a.index] if a.index < len(true_loads) else None
-        err = f"{100 * (a.load_n - true_n) / true_n:8.2f}" if true_n else f"{'-':>8}"
-        shown = f"{true_n * t_of:8.2f}" if true_n else f"{'-':>8}"
-        lines.append(f"{a.index:4d} {a.vehicle_index:7d} {a.load_n * t_of:10.2f} "
-                     f"{a.std_n * t_of:6.2f} {shown} {err}")
-    total = sum(true_loads) if truth and len(true_loads) == len(report.axles) else None
-    err = f"{100 * (report.train.load_n - total) / total:8.2f}" if total else f"{'-':>8}"
-    lines.append(f"{'train':>12} {report.train.load_n * t_of:10.2f} "
-                 f"{report.train.std_n * t_of:6.2f} "
-                 f"{(total or 0) * t_of:8.2f} {err}")
-    lines += [f"  alarm {a.severity}: {a.message}" for a in report.alarms]
-    return "\n".join(lines)
-
-
 def truth_of(report: PassageReport, truths: Sequence[TrainTruth]) -> TrainTruth | None:
     """The train whose front passed x = 0 inside the report's window."""
     return next((t for t in truths if report.start_ns <= t.stamp_ns < report.end_ns), None)
@@ -252,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json:
             print(json.dumps(json.loads(msg.data)), flush=True)
         else:
-            print(_axle_table(report, truth_of(report, truths)) + "\n", flush=True)
+            print(format_report(report, truth_of(report, truths)) + "\n", flush=True)
 
     node.create_subscription(topics.TRUTH.msg_class(), topics.TRUTH.name,
                              lambda m: truths.append(convert.truth_from_msg(m)),

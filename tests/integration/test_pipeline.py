@@ -296,7 +296,7 @@ def test_wim_pipeline_prints_the_table_and_ctrl_c_leaves_no_orphans(ros_env, tmp
     reader.join(5)
     wait_until(lambda: not any(_alive(p) for p in nodes), 5, "every node process gone")
     text = "".join(lines)
-    assert "passage sim-paper-8-" in text and "truth t" in text
+    assert "passage sim-paper-8-" in text and "true t" in text
     assert "Traceback" not in text
 
 
