@@ -304,7 +304,7 @@ class Conditioner:
             fit the site; the stream state is unchanged and the block counted.
         """
         try:
-            raw = self._checked(block)
+            raw = block.data_for(self.channels, self.rate_hz)
         except RecordError as exc:
             self.monitor.reject(str(exc))
             raise
@@ -321,18 +321,6 @@ class Conditioner:
             y[self.monitor.in_error()] = np.nan
         return SampleBlock(stamp_ns=block.stamp_ns, rate_hz=block.rate_hz,
                            channels=self.channels, data=y)
-
-    def _checked(self, block: SampleBlock) -> np.ndarray:
-        if not math.isclose(block.rate_hz, self.rate_hz, rel_tol=1e-9):
-            raise RecordError(
-                "block.rate_hz", f"is {block.rate_hz} Hz, site rate {self.rate_hz} Hz"
-            )
-        if block.channels == self.channels:
-            return block.data
-        if sorted(block.channels) != sorted(self.channels):
-            raise RecordError("block.channels", f"{list(block.channels)} do not match the "
-                              f"site's {list(self.channels)}")
-        return block.data[[block.channels.index(n) for n in self.channels]]
 
     def _hold_last_finite(self, y: np.ndarray, finite: np.ndarray) -> np.ndarray:
         """``y`` with each non-finite sample replaced by the channel's last finite one."""

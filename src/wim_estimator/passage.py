@@ -307,7 +307,7 @@ class PassageBuffer:
             fit the site; the block is counted as rejected and nothing changes.
         """
         try:
-            data = self._checked_data(block)
+            data = block.data_for(self._names, self.rate_hz)
         except RecordError as exc:
             self._stats["blocks_rejected"] += 1
             self._stats["last_rejection"] = str(exc)
@@ -422,19 +422,6 @@ class PassageBuffer:
         return out
 
     # -------------------------------------------------------------- internals
-    def _checked_data(self, block: SampleBlock) -> np.ndarray:
-        if not math.isclose(block.rate_hz, self.rate_hz, rel_tol=1e-9):
-            raise RecordError(
-                "block.rate_hz", f"is {block.rate_hz} Hz, site rate {self.rate_hz} Hz"
-            )
-        if block.channels == self._names:
-            return block.data
-        if sorted(block.channels) != sorted(self._names):
-            raise RecordError("block.channels", f"{list(block.channels)} do not match the "
-                              f"site's {list(self._names)}")
-        order = [block.channels.index(n) for n in self._names]
-        return block.data[order]
-
     def _data_end_ns(self) -> int | None:
         """End of the latest samples received (ns)."""
         return self._stamp(self._next_k) if self._next_k is not None else None

@@ -162,6 +162,22 @@ class SampleBlock:
         """
         return round((self.stamp_ns - previous.end_ns) * self.rate_hz / 1e9)
 
+    def data_for(self, channels: tuple[str, ...], rate_hz: float) -> np.ndarray:
+        """``data`` with its rows in the order of ``channels`` (a view when the
+        order already fits), shape (len(channels), n_samples).
+
+        Raises ``RecordError`` when the rate is not ``rate_hz`` or the channel set is
+        not ``channels``: what a consumer of a site's blocks must refuse.
+        """
+        if not math.isclose(self.rate_hz, rate_hz, rel_tol=1e-9):
+            raise RecordError("block.rate_hz", f"is {self.rate_hz} Hz, site rate {rate_hz} Hz")
+        if self.channels == channels:
+            return self.data
+        if sorted(self.channels) != sorted(channels):
+            raise RecordError("block.channels", f"{list(self.channels)} do not match the "
+                              f"site's {list(channels)}")
+        return self.data[[self.channels.index(n) for n in channels]]
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SampleBlock):
             return NotImplemented
