@@ -33,9 +33,9 @@ from wim_estimator.conditioning import (
     calibration_from_mapping,
 )
 from wim_estimator.health import HealthLimits
-from wim_estimator.nodes_common import Health, Param, declare_params, run_node
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.nodes import Health, Param, declare_params, run_node
 from wim_msgs_py.records import SiteInfo
 
 PENDING_BLOCKS = 200

@@ -36,10 +36,10 @@ from pathlib import Path
 from rclpy.node import Node
 
 from wim_estimator import alarms, estimate
-from wim_estimator.nodes_common import Health, Param, declare_params, run_node
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.nodes import Health, Param, declare_params, run_node
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
 
 PENDING_INPUTS = 2000

@@ -30,13 +30,11 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from wim_msgs_py import convert, topics
-from wim_msgs_py.errors import WimError
+from wim_msgs_py.nodes import run_node
 from wim_msgs_py.records import AxleDetection, SampleBlock, TrainTruth, VehicleRead
 from wim_sim.run import SimRun, iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
@@ -308,23 +306,7 @@ def _descriptor(text: str) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-sim-node``; ROS arguments after ``--ros-args``."""
-    rclpy.init(args=list(sys.argv if argv is None else argv))
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SystemExit as done:
-        return int(done.code or 0)
-    except WimError as exc:  # a bad scenario or parameter: say which, exit 2
-        print(f"wim-sim-node: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimNode, argv)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """What every WIM node shares: parameters with descriptors, health counters, the
 ``/diagnostics`` status, and a ``main`` that shuts down cleanly on SIGINT/SIGTERM.
+Imports rclpy: the nodes use it, the cores never do.
 
 Node policy (all three nodes): a bad message never kills a node. It is logged
 (throttled), counted by reason, reported on ``/diagnostics``, and the node goes on.
@@ -90,7 +91,8 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -
 
     ``argv`` holds the ROS arguments (``--ros-args ...``); None means ``sys.argv``.
     A node that finishes by itself (e.g. the simulator at the end of its scenario)
-    calls ``rclpy.try_shutdown()``, which ends the spin.
+    calls ``rclpy.try_shutdown()``, which ends the spin, or raises ``SystemExit``
+    with its exit code.
     """
     rclpy.init(args=list(sys.argv if argv is None else argv))
     node = None
@@ -99,6 +101,8 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except SystemExit as done:
+        return int(done.code or 0)
     except WimError as exc:  # a bad parameter: say which, exit 2
         print(f"{sys.argv[0].rsplit('/', 1)[-1]}: {exc}", file=sys.stderr)
         return 2
