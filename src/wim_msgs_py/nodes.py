@@ -111,3 +111,26 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def init_stoppable(program: str, argv: Sequence[str], node_name: str
+                   ) -> tuple[Node, Callable[[], bool]]:
+    """``rclpy.init`` without rclpy's signal handlers, and a node.
+
+    SIGINT and SIGTERM only raise a flag, returned as ``stopped()``, that the caller's
+    own loop polls: a command such as ``wim-record`` or ``wim-replay`` must finish its
+    work (finalise a bag, print its report) before rclpy shuts down.
+    """
+    import signal
+
+    from rclpy.signals import SignalHandlerOptions
+
+    flag = {"stop": False}
+
+    def request_stop(_sig: int, _frame: object) -> None:
+        flag["stop"] = True
+
+    rclpy.init(args=[program, *argv], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    return rclpy.create_node(node_name), lambda: flag["stop"]

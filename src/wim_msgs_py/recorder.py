@@ -19,7 +19,6 @@ naming the file and keeps what was written (exit code 1).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -201,8 +200,9 @@ def _repair(argv: Sequence[str]) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-record``; returns the exit code."""
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
+
+    from wim_msgs_py.nodes import init_stoppable
 
     full = list(sys.argv[1:] if argv is None else argv)
     own = remove_ros_args(["wim-record", *full])[1:]
@@ -220,15 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wim-record: {exc}", file=sys.stderr)
         return 2
 
-    stop = {"now": False}
-
-    def request_stop(_sig: int, _frame: object) -> None:
-        stop["now"] = True
-
-    rclpy.init(args=["wim-record", *full], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    node = rclpy.create_node("wim_recorder")
+    node, stopped = init_stoppable("wim-record", full, "wim_recorder")
     if args.topics:
         wanted: list[str] | None = [node.resolve_topic_name(t) for t in args.topics]
     elif args.all:
@@ -257,7 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_end = None if args.duration is None else time.monotonic() + args.duration
     code = 0
     try:
-        while not stop["now"] and recorder.error is None:
+        while not stopped() and recorder.error is None:
             executor.spin_once(timeout_sec=0.1)
             if t_end is not None and time.monotonic() >= t_end:
                 break

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import statistics
 import sys
 import time
@@ -268,8 +267,9 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-replay``; returns the exit code."""
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
+
+    from wim_msgs_py.nodes import init_stoppable
 
     full = list(sys.argv[1:] if argv is None else argv)
     args = _parse(remove_ros_args(["wim-replay", *full])[1:])
@@ -280,15 +280,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     for problem in reader.problems:
         print(f"wim-replay: warning: {problem}; playing what is readable", file=sys.stderr)
-    stop = {"now": False}
-
-    def request_stop(_sig: int, _frame: object) -> None:
-        stop["now"] = True
-
-    rclpy.init(args=["wim-replay", *full], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    node = rclpy.create_node("wim_replay")
+    node, stopped = init_stoppable("wim-replay", full, "wim_replay")
     try:
         player = Player(node, reader, topics=args.topics, clock_hz=args.clock)
         if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
@@ -297,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"wim-replay: warning: not every topic has {args.wait_for_subscribers} "
                   f"subscriber(s) after {args.wait_timeout} s; playing anyway", file=sys.stderr)
         report = player.play(rate=args.rate, start_offset_s=args.start_offset, loop=args.loop,
-                             should_stop=lambda: stop["now"])
+                             should_stop=stopped)
         player.wait_all_acked(2.0)
     except (BagError, RecordError) as exc:
         print(f"wim-replay: {exc}", file=sys.stderr)
