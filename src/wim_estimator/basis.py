@@ -30,7 +30,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -46,6 +46,7 @@ BASIS_VERSION = "2"
 DEFAULT_SPEEDS_MPS = tuple(2.5 * k for k in range(1, 21))  # 2.5 ... 50 m/s
 DEFAULT_X_RANGE_M = (-7.0, 9.0)  # behind the channel (-) to past it (+, the lag side)
 DEFAULT_DX_M = 0.01
+T = TypeVar("T")
 
 
 @dataclass(frozen=True, eq=False)
@@ -420,27 +421,37 @@ def load_basis(path: Path) -> Basis:
         raise RecordError(str(path), f"not a readable basis file ({exc})") from exc
 
 
-_MEMO: dict[str, Basis] = {}  # this process's bases: one disk read per configuration
+_MEMO: dict[str, object] = {}  # this process's tables: one disk read per configuration
+
+
+def cached(path: Path, key: str, compute: Callable[[], T], load: Callable[[Path], T],
+           save: Callable[[T, Path], None]) -> T:
+    """A table keyed by ``key``: from memory, else from ``path``, else computed and stored.
+
+    ``load(path)`` must return an object with a ``key`` attribute (a stale or
+    damaged file is recomputed).
+    """
+    if key in _MEMO:
+        return _MEMO[key]  # type: ignore[return-value]
+    if path.exists():
+        try:
+            obj = load(path)
+            if obj.key == key:  # type: ignore[attr-defined]
+                _MEMO[key] = obj
+                return obj
+        except RecordError:
+            pass  # a damaged cache entry is recomputed
+    obj = compute()
+    save(obj, path)
+    _MEMO[key] = obj
+    return obj
 
 
 def get_basis(config: BasisConfig, *, cache: Path | None = None) -> Basis:
     """The basis for ``config``: from the disk cache when present, else computed and stored."""
     key = config.key()
     path = (cache or cache_dir()) / f"basis-{key}.npz"
-    if key in _MEMO:
-        return _MEMO[key]
-    if path.exists():
-        try:
-            basis = load_basis(path)
-            if basis.key == key:
-                _MEMO[key] = basis
-                return basis
-        except RecordError:
-            pass  # a damaged cache entry is recomputed
-    basis = compute_basis(config)
-    save_basis(basis, path)
-    _MEMO[key] = basis
-    return basis
+    return cached(path, key, lambda: compute_basis(config), load_basis, save_basis)
 
 
 # --- the computation from the nominal track ----------------------------------------------
@@ -509,28 +520,33 @@ def through_chain(shapes: np.ndarray, config: BasisConfig) -> np.ndarray:
     return out
 
 
-def compute_basis(config: BasisConfig) -> Basis:
-    """Simulate a unit load over the nominal track at every grid speed and tabulate."""
-
-    from wim_sim.track import track_preset
-
-    track = build_track(track_preset(config.track_preset))
-    chx = np.asarray(config.channel_x_m, dtype=np.float64)
+def tabulate(track: TrackModel, probe_x_m: np.ndarray, config: BasisConfig) -> np.ndarray:
+    """(n_v, n_p, n_x): what load cells at ``probe_x_m`` record of a unit load crossing
+    ``track``, at every grid speed, on `position_grid` relative to each probe."""
+    probes = np.asarray(probe_x_m, dtype=np.float64)
     lo, hi = config.x_range_m
     grid = position_grid(config)
     chain = sensor_chain(config)
-    values = np.empty((len(config.speeds_mps), chx.size, grid.size))
+    values = np.empty((len(config.speeds_mps), probes.size, grid.size))
     for iv, v in enumerate(config.speeds_mps):
         dt = fine_step_s(config, v)
-        x_load, resp = unit_response(track, v, chx, dt)
+        x_load, resp = unit_response(track, v, probes, dt)
         out = chain(resp, dt)
-        for j, xj in enumerate(chx):
+        for j, xj in enumerate(probes):
             values[iv, j] = np.interp(grid, x_load - xj, out[j], left=0.0, right=0.0)
         # the table ends where the response has died out: taper the last 2% to 0 so
         # the truncation is continuous (it is ~1e-4 of the peak there)
         taper = np.minimum(1.0, np.minimum(grid - lo, hi - grid) / (0.02 * (hi - lo)))
         values[iv] *= taper
-    return Basis(chx, lo, config.dx_m, np.array(config.speeds_mps), values, config.key())
+    return values
+
+
+def compute_basis(config: BasisConfig) -> Basis:
+    """Simulate a unit load over the nominal track at every grid speed and tabulate."""
+    chx = np.asarray(config.channel_x_m, dtype=np.float64)
+    values = tabulate(build_track(track_preset(config.track_preset)), chx, config)
+    return Basis(chx, config.x_range_m[0], config.dx_m, np.array(config.speeds_mps), values,
+                 config.key())
 
 
 def unit_response(
