@@ -5,7 +5,8 @@
 channels, drops the samples that are missing (NaN) on any of them, fits the
 axle motion to the counter (and RFID) data, gets the basis of that rail's
 configuration (disk cache, then memory), applies the site calibration when
-one matches, solves and assembles the report.
+one matches (else the sleeper-stiffness tables let ``best`` fit the site),
+solves and assembles the report.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from wim_estimator.calibration import (
 from wim_estimator.errors import ConfigError, SolverError
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
+from wim_estimator.sensitivity import SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
 
@@ -86,14 +88,27 @@ def basis_config(site: SiteInfo, idx: np.ndarray, config: EstimatorConfig, rail:
     )
 
 
-def rail_basis(bcfg: BasisConfig, config: EstimatorConfig) -> tuple[Basis, bool]:
-    """The basis of one rail and whether a site calibration was applied to it."""
+@dataclass(frozen=True)
+class RailModel:
+    """What one rail is solved with: its basis, the sleeper-stiffness tables
+    (uncalibrated ``best``), and whether a site calibration was applied."""
+
+    basis: Basis
+    sensitivity: SiteSensitivity | None
+    calibrated: bool
+
+
+def rail_model(bcfg: BasisConfig, config: EstimatorConfig) -> RailModel:
+    """The basis of one rail, calibrated when a site calibration matches, else with its
+    sensitivity tables when the ``best`` solver fits the site (both from the disk cache)."""
     basis = get_basis(bcfg, cache=config.cache_dir)
-    if config.mode == "best":
-        for cal in config.calibrations:
-            if cal.basis_key == basis.key:
-                return calibrated_basis(basis, cal, bcfg), True
-    return basis, False
+    if config.mode != "best":
+        return RailModel(basis, None, False)
+    for cal in config.calibrations:
+        if cal.basis_key == basis.key:
+            return RailModel(calibrated_basis(basis, cal, bcfg), None, True)
+    sens = get_sensitivity(bcfg, cache=config.cache_dir) if config.solver.site_fit else None
+    return RailModel(basis, sens, False)
 
 
 def estimate_passage(
@@ -127,10 +142,11 @@ def estimate_passage(
             raise SolverError(f"rail {rail}: fewer than 10 complete samples in the passage")
         if not keep.all():
             flags.append("samples_dropped")
-        basis, cal = rail_basis(basis_config(site, idx, cfg, rail), cfg)
-        calibrated.append(cal)
+        model = rail_model(basis_config(site, idx, cfg, rail), cfg)
+        calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
-        solutions[rail] = solve(y[:, keep], axles, speeds, basis, cfg.mode, cfg.solver)
+        solutions[rail] = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
+                                model.sensitivity)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
     if any(calibrated) and not all(calibrated):
         flags.append("partly_calibrated")

@@ -155,11 +155,12 @@ class EstimatorNode(Node):
         self._hand_over(waiting)
 
     def _warm_up(self, site: SiteInfo, config: estimate.EstimatorConfig) -> None:
-        """In the worker: load (or compute once and cache) the basis of every rail."""
+        """In the worker: load (or compute once and cache) the basis (and the sleeper
+        sensitivity tables) of every rail."""
         t0 = time.perf_counter()
         try:
             for rail, idx in estimate.rail_channels(site).items():
-                estimate.rail_basis(estimate.basis_config(site, idx, config, rail), config)
+                estimate.rail_model(estimate.basis_config(site, idx, config, rail), config)
         except Exception as exc:  # a bad site must not stop the node: reported
             self.health.reject("basis", f"{type(exc).__name__}: {exc}")
             return

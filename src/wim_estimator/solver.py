@@ -19,9 +19,15 @@ at every sample time (from the kinematics) and a :class:`~wim_estimator.basis.Ba
   matrix is built sparse and the normal equations, banded in axle order plus
   the offset (and kinematic) columns at the end, are factorised by a sparse
   LU without reordering, so time and memory grow linearly with the train;
-- a common scale of the loads from the channel sum while the axles are inside
-  the section (load conservation: the sum does not depend on the individual
-  sleeper stiffnesses, the per-channel shapes do);
+- the site's sleeper stiffnesses: with a `SiteSensitivity`, one Gauss-Newton
+  step fits the relative support stiffness of every sleeper near the section
+  jointly with the loads (on block means of the samples, which keep the
+  information of these band-limited signals at a tenth of the cost), then the
+  loads are solved again on the corrected basis; the stiffnesses' uncertainty
+  is added to the loads' covariance;
+- without one (fallback), a common scale of the loads from the channel sum
+  while the axles are inside the section (load conservation: the sum does not
+  depend on the individual sleeper stiffnesses, the per-channel shapes do);
 - a standard error per axle from the covariance scaled by the reduced chi^2,
   and fit-quality figures (weighted residual RMS, chi^2 per degree of freedom
   against the noise seen where no axle is near).
@@ -29,7 +35,7 @@ at every sample time (from the kinematics) and a :class:`~wim_estimator.basis.Ba
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -37,6 +43,7 @@ import scipy.sparse.linalg as spla
 
 from wim_estimator.basis import AxlePositions, Basis, Windows, as_positions
 from wim_estimator.errors import SolverError
+from wim_estimator.sensitivity import SiteSensitivity
 from wim_msgs_py.errors import RecordError
 
 MODES = ("paper", "best")
@@ -64,6 +71,13 @@ class SolverOptions:
         a calibrated basis, nor when a channel is dropped.
     conservation_margin : channels at each end of the section left out of that
         inside.
+    site_fit : fit the sleepers' support stiffnesses when a `SiteSensitivity` is
+        given (not with a calibrated basis, which knows them).
+    site_prior : standard deviation expected of each sleeper's relative
+        stiffness (Gaussian prior on 0: keeps a sleeper the data cannot see, e.g.
+        next to a dropped channel, at nominal).
+    site_margin_bays : sleepers fitted beyond each end of the section (bays).
+    site_block : samples per block mean of the stiffness fit.
     """
 
     huber_k: float = 2.5
@@ -76,6 +90,10 @@ class SolverOptions:
     offsets: bool = True
     conservation_scale: bool = True
     conservation_margin: int = 2
+    site_fit: bool = True
+    site_prior: float = 0.15
+    site_margin_bays: int = 2
+    site_block: int = 10
 
 
 @dataclass(frozen=True)
@@ -100,6 +118,9 @@ class Solution:
     load_scale : the load-conservation scale applied to the loads (1 when not
         applied).
     flags : reasons for low confidence (``channel_dropped:<j>``, ...).
+    site_sleeper_x_m, site_delta, site_std : (n_m,) the sleepers whose support
+        stiffness was fitted (m), the fitted relative change of each (ln Kt: +0.05
+        = 5 % stiffer than nominal) and its standard error; empty when not fitted.
     """
 
     loads_n: np.ndarray
@@ -116,6 +137,9 @@ class Solution:
     load_scale: float = 1.0
     iterations: int = 1
     flags: tuple[str, ...] = ()
+    site_sleeper_x_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    site_delta: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    site_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def solve(
@@ -125,6 +149,7 @@ def solve(
     basis: Basis,
     mode: str = "best",
     options: SolverOptions | None = None,
+    sensitivity: SiteSensitivity | None = None,
 ) -> Solution:
     """Estimate the axle loads of one passage.
 
@@ -136,6 +161,8 @@ def solve(
     axle_speed_mps : (n_axles,) speed of each axle over the section (m/s).
     basis : the influence basis (nominal or site-calibrated).
     mode : ``paper`` (seed eq. 10) or ``best``.
+    sensitivity : the basis's `SiteSensitivity` (same configuration): ``best``
+        then fits the site's sleeper stiffnesses (``SolverOptions.site_fit``).
     """
     y = np.asarray(samples, dtype=np.float64)
     pos = as_positions(axle_x_m)
@@ -143,7 +170,7 @@ def solve(
     _check(y, pos, v, basis, mode)
     if mode == "paper":
         return _solve_paper(y, pos, v, basis)
-    return _solve_best(y, pos, v, basis, options or SolverOptions())
+    return _solve_best(y, pos, v, basis, options or SolverOptions(), sensitivity)
 
 
 def _check(y: np.ndarray, pos: AxlePositions, v: np.ndarray, basis: Basis, mode: str) -> None:
@@ -243,54 +270,84 @@ def _robust_sigma(r: np.ndarray) -> np.ndarray:
 
 
 def _solve_best(
-    y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis, opt: SolverOptions
+    y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis, opt: SolverOptions,
+    sensitivity: SiteSensitivity | None,
 ) -> Solution:
     n_ch, n_s = y.shape
     n_ax = ax.n_axles
     x_ref = float(np.mean(basis.channel_x_m))
     state = _State(n_ch, n_s, n_ax, opt)
 
+    model = basis  # the nominal basis, then corrected for the site's sleepers
+
     def design(shift: float, eps: float) -> Windows:
-        return basis.windows(ax.adjusted(shift, 1.0 + eps, x_ref), v * (1.0 + eps))
+        return model.windows(ax.adjusted(shift, 1.0 + eps, x_ref), v * (1.0 + eps))
 
     # 1. unweighted fit: noise level and health of every channel, Huber weights
     win = design(0.0, 0.0)
     a, r, _, _ = state.fit(win, None, y)
     state.reweight(y, win, a, r)
-    # 2. Gauss-Newton on a common time offset (shift) and speed scale (eps), kept only
-    # when the data ask for it: a chi^2 drop far beyond the ~2 a 2-parameter fit gains
-    # on pure noise (otherwise it would only add variance)
     a, r, chi2, _ = state.fit(win, None, y)
-    kept = (state.lu, state.b)  # the g fits below overwrite them
-    shift = eps = 0.0
-    if opt.refine_kinematics:
+
+    def refine(a: np.ndarray, r: np.ndarray, chi2: float, win: Windows, shift: float,
+               eps: float) -> tuple[np.ndarray, np.ndarray, float, Windows, float, float]:
+        """Gauss-Newton on a common time offset (shift) and speed scale (eps) from the
+        given ones, kept only when the data ask for it: a chi^2 drop far beyond the ~2
+        a 2-parameter fit gains on pure noise (otherwise it would only add variance)."""
+        if not opt.refine_kinematics:
+            return a, r, chi2, win, shift, eps
+        kept = (state.lu, state.b)  # the g fits below overwrite them
         threshold = opt.refine_chi2_drop * max(chi2 / max(state.dof(), 1), 1.0)
-        s1 = e1 = 0.0
-        a1, win1 = a, win
+        s1, e1, a1, win1 = shift, eps, a, win
         for it in range(1, opt.max_gn + 1):
             g = [win1.combine(a1, slope=True), win1.combine(a1, slope=True, weight_x=x_ref)]
             a1, _, chi2_g, step = state.fit(win1, g, y)
             if it == 1 and chi2 - chi2_g < threshold:
-                break  # not significant: keep the counter's kinematics
+                break  # not significant: keep the kinematics given
             s1, e1 = s1 + float(step[0]), e1 + float(step[1])
             win1 = design(s1, e1)
             state.iterations += 1
             if abs(step[0]) < 1e-4 and abs(step[1]) < 1e-6:
                 break
-        if win1 is not win:
-            # 3. re-weight on the refined model and solve
-            a1, r1, _, _ = state.fit(win1, None, y)
-            state.reweight(y, win1, a1, r1)
-            a, r, chi2, _ = state.fit(win1, None, y)
-            shift, eps, win = s1, e1, win1
-        else:
+        if win1 is win:
             state.lu, state.b = kept
-    red = chi2 / max(state.dof() - (2 if shift or eps else 0), 1)
+            return a, r, chi2, win, shift, eps
+        # re-weight on the refined model and solve
+        a1, r1, _, _ = state.fit(win1, None, y)
+        state.reweight(y, win1, a1, r1)
+        a1, r1, chi2_1, _ = state.fit(win1, None, y)
+        return a1, r1, chi2_1, win1, s1, e1
+
+    # 2. the kinematics on the nominal basis (a counter that is off moves the axles by
+    # more than the site's shape errors, which a linear step would not follow)
+    a, r, chi2, win, shift, eps = refine(a, r, chi2, win, 0.0, 0.0)
+    # 3. the site's sleeper stiffnesses, fitted jointly with a further time offset and
+    # speed scale (which could otherwise have bent to the site's shape errors), then,
+    # when step 2 moved the axles, the kinematics again on the corrected basis
+    site = None
+    if opt.site_fit and sensitivity is not None and not basis.calibrated:
+        v_fit = v * (1.0 + eps)
+        kin = [win.combine(a, slope=True), win.combine(a, slope=True, weight_x=x_ref)]
+        site = _fit_site(y, state, win, v_fit, a, basis, sensitivity, kin)
+        spread = (0.95 * float(v_fit.min()), 1.05 * float(v_fit.max()))  # room for eps
+        model = sensitivity.corrected(basis, site.sleeper_x_m, site.delta, spread)
+        refined = bool(shift or eps)
+        if refined:  # in step 2: take the joint fit's correction of it, and converge
+            shift, eps = shift + site.kin_step[0], eps + site.kin_step[1]
+        win = design(shift, eps)
+        a, r, chi2, _ = state.fit(win, None, y)
+        if refined:
+            a, r, chi2, win, shift, eps = refine(a, r, chi2, win, shift, eps)
+    n_extra = (2 if shift or eps else 0) + (site.delta.size if site else 0)
+    red = chi2 / max(state.dof() - n_extra, 1)
     band, var_sum = _cov_band(state.lu, n_ax, state.n_par(0))
+    if site is not None:
+        band, var_sum = band + site.band_extra, var_sum + site.var_sum_extra
     band, var_sum = band * red, var_sum * red
     scale = 1.0
     # a calibrated basis knows the site's sensitivities: the scale would only add its noise
-    if opt.conservation_scale and not basis.calibrated and state.used.all():
+    if (site is None and opt.conservation_scale and not basis.calibrated
+            and state.used.all()):
         cs = conservation_scale(y - state.b[:, None], win, a, basis.channel_x_m,
                                 opt.conservation_margin)
         if cs is not None:
@@ -311,7 +368,122 @@ def _solve_best(
         load_scale=scale,
         iterations=state.iterations,
         flags=tuple(state.flags),
+        site_sleeper_x_m=site.sleeper_x_m if site else np.zeros(0),
+        site_delta=site.delta if site else np.zeros(0),
+        site_std=np.sqrt(np.maximum(site.var_delta * red, 0.0)) if site else np.zeros(0),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _SiteFit:
+    """Fitted sleeper stiffnesses and what their uncertainty adds to the loads' covariance."""
+
+    sleeper_x_m: np.ndarray
+    delta: np.ndarray
+    kin_step: tuple[float, float]  # the joint fit's (shift, eps) step
+    var_delta: np.ndarray  # (n_m,), before the reduced chi^2
+    band_extra: np.ndarray  # (n_ax, 2 COV_BAND + 1), idem
+    var_sum_extra: float
+
+
+def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.ndarray,
+              basis: Basis, sens: SiteSensitivity, kin: list[np.ndarray]) -> _SiteFit:
+    """One Gauss-Newton step on [loads | offsets | sleeper stiffnesses | kinematics]
+    from ``a``; ``kin`` are the (n_ch, n_s) derivatives of the model along a time
+    offset and a speed scale, fitted alongside but not applied (step 3 refines them).
+
+    The model of channel j is ``sum_i a_i (f*_j + sum_m delta_m D_mj)(x_i - x_j)``
+    plus its offset: linear in the loads, bilinear in (loads, delta); from loads
+    already within ~1 % one step converges (a second changed nothing measurable).
+    The step is solved on weighted block means of ``site_block`` samples: the
+    load columns are block means of the exact [f*], the delta columns are D
+    box-filtered over the block length and taken at the block centres, so the
+    cost of the n_m extra columns drops by the block size while the information
+    of these band-limited signals is kept.
+    """
+    opt = state.opt
+    q = max(1, opt.site_block)
+    n_ch, n_s = y.shape
+    n_b = -(-n_s // q)
+    sleepers = sens.sleepers_near(basis.channel_x_m, opt.site_margin_bays)
+    pair = sens.pairs(basis.channel_x_m, sleepers)  # (n_m, n_ch), -1: beyond reach
+    n_m = sleepers.size
+
+    def block_sum(arr: np.ndarray) -> np.ndarray:
+        padded = np.zeros((*arr.shape[:-1], n_b * q))
+        padded[..., : arr.shape[-1]] = arr
+        return padded.reshape(*arr.shape[:-1], n_b, q).sum(axis=-1)
+
+    w_blk = block_sum(state.w)
+    safe = np.where(w_blk > 0, w_blk, 1.0)
+    y_blk = block_sum(state.w * y) / safe
+    k0b = win.k0 // q
+    k1b = -(-win.k1 // q)
+    vals, g = [], np.zeros((n_m, n_ch, n_b))
+    chan = np.arange(n_ch)[None, :]
+    boxed: dict[tuple[int, int], np.ndarray] = {}
+    for i in range(win.n_axles):
+        k0, k1, b0, b1 = int(win.k0[i]), int(win.k1[i]), int(k0b[i]), int(k1b[i])
+        span = np.zeros((n_ch, (b1 - b0) * q))
+        span[:, k0 - b0 * q : k1 - b0 * q] = state.w[:, k0:k1] * win.values[i]
+        vals.append(span.reshape(n_ch, b1 - b0, q).sum(axis=-1) / safe[:, b0:b1])
+        # block centres of this axle and D averaged over a block's length of travel
+        xi = win.x_m[i]
+        if xi.size < 2:
+            continue
+        xs = np.zeros((b1 - b0) * q)
+        ns = np.zeros((b1 - b0) * q)
+        xs[k0 - b0 * q : k1 - b0 * q], ns[k0 - b0 * q : k1 - b0 * q] = xi, 1.0
+        xc = xs.reshape(-1, q).sum(axis=1) / np.maximum(ns.reshape(-1, q).sum(axis=1), 1.0)
+        n_box = max(1, round(q * float(np.median(np.abs(np.diff(xi)))) / sens.dx_m))
+        key = (round(float(v[i]) / 0.05), n_box)  # 5 cm/s apart: the same table
+        if key not in boxed:
+            boxed[key] = _box(sens.at_speed(float(v[i])), n_box)
+        table = boxed[key]
+        u = (xc[None, :] - basis.channel_x_m[:, None] - sens.x0_m) / sens.dx_m
+        i0 = np.floor(u).astype(np.int64)
+        inside = (i0 >= 0) & (i0 < table.shape[1] - 1)
+        i0 = np.clip(i0, 0, table.shape[1] - 2)
+        frac = u - i0
+        t0, t1 = table[:, i0], table[:, i0 + 1]  # (n_d, n_ch, nb)
+        d_val = np.where(inside, t0 + frac * (t1 - t0), 0.0)
+        d_val = np.concatenate([d_val, np.zeros((1, *d_val.shape[1:]))])  # row -1: zero
+        g[:, :, b0:b1] += a[i] * d_val[pair, chan, :]
+    win_b = Windows(n_ch, n_b, k0b, k1b, tuple(vals), tuple(vals), win.x_m)
+    blk = _State(n_ch, n_b, win.n_axles, opt)
+    blk.w, blk.used = w_blk, state.used
+    cols = [*g, *(block_sum(state.w * k) / safe for k in kin)]
+    prior = np.concatenate([np.full(n_m, opt.site_prior ** -2.0), np.zeros(len(kin))])
+    _, _, _, coef = blk.fit(win_b, cols, y_blk, g_prior=prior)
+    delta = coef[:n_m]
+    # the delta columns of the joint inverse: X_ad = J Cov(delta), X_dd = Cov(delta), so
+    # the loads' covariance gains J Cov(delta) J^T = X_ad X_dd^-1 X_ad^T
+    first = blk.n_par(0)
+    e = np.zeros((blk.n_par(len(cols)), n_m))
+    e[first + np.arange(n_m), np.arange(n_m)] = 1.0
+    x = blk.lu.solve(e)
+    x_ad, x_dd = x[: win.n_axles], x[first : first + n_m]
+    z = np.linalg.solve(x_dd, x_ad.T).T  # (n_ax, n_m)
+    K, n_ax = COV_BAND, win.n_axles
+    band = np.zeros((n_ax, 2 * K + 1))
+    for d in range(-K, K + 1):
+        i = np.arange(max(0, -d), min(n_ax, n_ax - d))
+        band[i, K + d] = np.einsum("im,im->i", z[i], x_ad[i + d])
+    col = x_ad.sum(axis=0)
+    return _SiteFit(sleepers, delta, (float(coef[n_m]), float(coef[n_m + 1])),
+                    np.diag(x_dd).copy(), band,
+                    float(col @ np.linalg.solve(x_dd, col)))
+
+
+def _box(table: np.ndarray, n: int) -> np.ndarray:
+    """(n_d, n_x) running mean over ``n`` grid points, centred (zero beyond the ends)."""
+    if n <= 1:
+        return table
+    c = np.concatenate([np.zeros((table.shape[0], 1)), np.cumsum(table, axis=1)], axis=1)
+    n_x = table.shape[1]
+    lo = np.clip(np.arange(n_x) - n // 2, 0, n_x)
+    hi = np.clip(lo + n, 0, n_x)
+    return (c[:, hi] - c[:, lo]) / n
 
 
 def conservation_scale(
@@ -401,13 +573,17 @@ class _State:
     def dof(self) -> int:
         return int(np.count_nonzero(self.w)) - self.n_par(0)
 
-    def fit(self, win: Windows, g: list[np.ndarray] | None, y: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        """Weighted LS on [f* | offsets | g]: (loads, residual, chi^2, g coefficients)."""
+    def fit(self, win: Windows, g: list[np.ndarray] | None, y: np.ndarray,
+            g_prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Weighted LS on [f* | offsets | g]: (loads, residual, chi^2, g coefficients).
+
+        ``g_prior`` (len(g),): precision of a Gaussian prior on 0 of each g coefficient.
+        """
         W, n_ax, n_ch = self.w, self.n_ax, self.n_ch
-        g = g or []
+        G = np.stack(g) if g else np.zeros((0, n_ch, self.n_s))  # (n_g, n_ch, n_s)
+        n_g = G.shape[0]
         n_e = n_ch if self.opt.offsets else 0
-        n = self.n_par(len(g))
+        n = self.n_par(n_g)
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         vals: list[np.ndarray] = []
@@ -415,6 +591,7 @@ class _State:
         k0, k1 = win.k0, win.k1
         ordered = bool(np.all(np.diff(k0) >= 0))
         e_cols = n_ax + np.arange(n_e)
+        g_cols = n_ax + n_e + np.arange(n_g)
         for i in range(n_ax):
             a0, a1 = k0[i], k1[i]
             WV = W[:, a0:a1] * win.values[i]
@@ -431,9 +608,9 @@ class _State:
             if n_e:
                 partners.extend(e_cols)
                 entries.extend(WV.sum(axis=1))
-            for m, gm in enumerate(g):
-                partners.append(n_ax + n_e + m)
-                entries.append(np.sum(WV * gm[:, a0:a1]))
+            if n_g:
+                partners.extend(g_cols)
+                entries.extend(np.einsum("jk,mjk->m", WV, G[:, :, a0:a1]))
             rows.append(np.full(len(partners), i))
             cols.append(np.array(partners))
             vals.append(np.array(entries))
@@ -442,15 +619,17 @@ class _State:
             prior = 0.0 if self.opt.offset_prior is None else self.opt.offset_prior ** -2.0
             tail[:n_e, :n_e] = np.diag(W.sum(axis=1) + prior)
             rhs[n_ax : n_ax + n_e] = np.sum(W * y, axis=1)
-        for m, gm in enumerate(g):
-            Wg = W * gm
-            rhs[n_ax + n_e + m] = np.sum(Wg * y)
+        if n_g:
+            WG = (W[None] * G).reshape(n_g, -1)
+            rhs[n_ax + n_e :] = WG @ y.reshape(-1)
             if n_e:
-                tail[:n_e, n_e + m] = tail[n_e + m, :n_e] = Wg.sum(axis=1)
-            for m2 in range(m, len(g)):
-                tail[n_e + m, n_e + m2] = tail[n_e + m2, n_e + m] = np.sum(Wg * g[m2])
+                tail[:n_e, n_e:] = WG.reshape(n_g, n_ch, -1).sum(axis=2).T
+                tail[n_e:, :n_e] = tail[:n_e, n_e:].T
+            tail[n_e:, n_e:] = WG @ G.reshape(n_g, -1).T
         if n_e and not self.used.all():
             tail[np.nonzero(~self.used)[0], np.nonzero(~self.used)[0]] += 1.0  # pin to 0
+        if g_prior is not None:
+            tail[n_e + np.arange(n_g), n_e + np.arange(n_g)] += g_prior
         r_ax, c_ax, v_ax = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
         off = c_ax != r_ax
         tr, tc = np.nonzero(tail)
@@ -468,8 +647,8 @@ class _State:
             self.b = theta[n_ax : n_ax + n_e]
             model += self.b[:, None]
         c = theta[n_ax + n_e :]
-        for cm, gm in zip(c, g, strict=True):
-            model += cm * gm
+        if n_g:
+            model += np.tensordot(c, G, axes=1)
         r = y - model
         return a, r.reshape(-1), float(np.sum(W * r * r)), c
 

@@ -1,0 +1,212 @@
+"""How the influence basis changes with the support stiffness of each sleeper near the section.
+
+Why: a real site's sleepers do not sit on the nominal support. Each one's
+ballast (or pad) stiffness Kt is off by several per cent (the benchmark: 5-10 %,
+seed 4.2). A stiffer sleeper takes more of an axle's load and its neighbours
+less: the shape each channel records changes, their sum (load conservation)
+hardly does. Loads fitted to the nominal shapes then err by about 1 % per axle
+and 0.5-1 % on the train mass, and no per-channel gain can say which.
+
+``D_mj(x, v) = d f*_j(x, v) / d ln Kt_m`` is the first-order change of channel j's
+influence function (seed eq. 9, after G(s) and the conditioning filter) with
+the log-stiffness of sleeper m. With it the solver fits, per passage, the
+relative stiffness delta_m of every sleeper from two bays before the first
+channel to two bays after the last, together with the loads
+(`wim_estimator.solver`, ``SolverOptions.site_fit``): the model of channel j
+becomes ``f*_j + sum_m delta_m D_mj``.
+
+Why one simulation is enough: the nominal track is uniform, so ``D_mj`` depends
+only on the sleeper offset ``d = (x_j - x_m) / a`` (a: sleeper spacing) and the
+load's position relative to channel j. Perturbing one sleeper in the middle of
+the modelled rail by 1 % and recording the load cells of the sleepers 0, +-1,
+..., +-``reach`` bays from it gives every table (tests check the invariance
+to 1e-8 and the first-order accuracy against a fully re-simulated track).
+Beyond 6 bays the change is below 1e-3 of the nearest channel's peak.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wim_estimator.basis import (
+    Basis,
+    BasisConfig,
+    cache_dir,
+    cached,
+    tabulate,
+)
+from wim_msgs_py.errors import RecordError
+from wim_sim.track import TrackScales, build_track, track_preset
+
+SENSITIVITY_VERSION = "1"
+DEFAULT_REACH = 6  # bays: |d| <= 6, the change is < 1e-3 of the peak beyond
+FD_STEP = 0.01  # relative step of the finite difference (first-order error ~1 %)
+
+
+@dataclass(frozen=True, eq=False)
+class SiteSensitivity:
+    """Tables ``D_d(x, v)`` of the change of a channel's f* per unit of ln Kt of the
+    sleeper ``d`` bays before it (same position and speed grid as the basis).
+
+    Attributes
+    ----------
+    spacing_m : sleeper spacing a of the nominal track (m).
+    reach : the tables cover offsets d = -reach ... reach (bays).
+    x0_m, dx_m : position grid of the load relative to the channel (m).
+    speed_mps : (n_v,) speed grid (m/s).
+    values : (2 reach + 1, n_v, n_x) per unit of ln Kt (channel unit per N).
+    sleeper_x_m : (n_sl,) every modelled sleeper's position, site frame (m).
+    key : hash of the configuration (the basis key and the method).
+    """
+
+    spacing_m: float
+    reach: int
+    x0_m: float
+    dx_m: float
+    speed_mps: np.ndarray
+    values: np.ndarray
+    sleeper_x_m: np.ndarray
+    key: str = ""
+
+    def __post_init__(self) -> None:
+        vals = np.asarray(self.values, dtype=np.float64)
+        spd = np.atleast_1d(np.asarray(self.speed_mps, dtype=np.float64))
+        if vals.ndim != 3 or vals.shape[:2] != (2 * self.reach + 1, spd.size):
+            raise RecordError("sensitivity.values",
+                              f"must be (2 reach + 1, n_speeds, n_x), got {vals.shape}")
+        if not self.spacing_m > 0:
+            raise RecordError("sensitivity.spacing_m", "must be > 0")
+        object.__setattr__(self, "values", vals)
+        object.__setattr__(self, "speed_mps", spd)
+        object.__setattr__(self, "sleeper_x_m", np.asarray(self.sleeper_x_m, dtype=np.float64))
+
+    def fits(self, basis: Basis) -> bool:
+        """True when the tables share ``basis``'s position and speed grids."""
+        return (np.isclose(self.x0_m, basis.x0_m) and np.isclose(self.dx_m, basis.dx_m)
+                and self.values.shape[2] == basis.values.shape[2]
+                and np.array_equal(self.speed_mps, basis.speed_mps))
+
+    def sleepers_near(self, channel_x_m: np.ndarray, margin_bays: int) -> np.ndarray:
+        """(n_m,) modelled sleepers from ``margin_bays`` before the first channel to as
+        many after the last (m): the stiffnesses the solver fits."""
+        chx = np.asarray(channel_x_m, dtype=np.float64)
+        tol = 1e-6 + margin_bays * self.spacing_m
+        x = self.sleeper_x_m
+        return x[(x >= chx.min() - tol) & (x <= chx.max() + tol)]
+
+    def pairs(self, channel_x_m: np.ndarray, sleeper_x_m: np.ndarray) -> np.ndarray:
+        """(n_m, n_ch) index into ``values`` of D for (sleeper m, channel j), -1 beyond reach.
+
+        Raises RecordError when a channel or sleeper is not on the sleeper grid.
+        """
+        chx = np.asarray(channel_x_m, dtype=np.float64)
+        slx = np.asarray(sleeper_x_m, dtype=np.float64)
+        d_real = (chx[None, :] - slx[:, None]) / self.spacing_m
+        d = np.rint(d_real).astype(np.int64)
+        if np.any(np.abs(d_real - d) > 1e-4):
+            raise RecordError("sensitivity.channel_x_m",
+                              f"channels must sit on the sleeper grid (spacing {self.spacing_m} m)")
+        return np.where(np.abs(d) <= self.reach, d + self.reach, -1)
+
+    def at_speed(self, speed_mps: float) -> np.ndarray:
+        """(2 reach + 1, n_x) tables linearly interpolated in speed (clamped to the grid)."""
+        spd = self.speed_mps
+        if spd.size == 1 or speed_mps <= spd[0]:
+            return self.values[:, 0]
+        if speed_mps >= spd[-1]:
+            return self.values[:, -1]
+        i = int(np.searchsorted(spd, speed_mps)) - 1
+        w = (speed_mps - spd[i]) / (spd[i + 1] - spd[i])
+        return (1.0 - w) * self.values[:, i] + w * self.values[:, i + 1]
+
+    def corrected(self, basis: Basis, sleeper_x_m: np.ndarray, delta: np.ndarray,
+                  speed_range_mps: tuple[float, float] | None = None) -> Basis:
+        """``basis`` with every channel's f* moved by ``sum_m delta_m D_mj``.
+
+        Parameters
+        ----------
+        sleeper_x_m : (n_m,) the sleepers of ``delta`` (m).
+        delta : (n_m,) relative stiffness change of each (ln Kt, ~ fraction).
+        speed_range_mps : keep only the grid speeds needed for this range (the
+            solver's passages: a few slices instead of the whole table).
+        """
+        if not self.fits(basis):
+            raise RecordError("sensitivity", "tables do not match the basis grid")
+        pair = self.pairs(basis.channel_x_m, sleeper_x_m)
+        dlt = np.asarray(delta, dtype=np.float64)
+        coef = np.zeros((basis.n_channels, self.values.shape[0]))  # (n_ch, n_d)
+        for m, j in zip(*np.nonzero(pair >= 0), strict=True):
+            coef[j, pair[m, j]] += dlt[m]
+        lo, hi = 0, basis.speed_mps.size
+        if speed_range_mps is not None:
+            spd = basis.speed_mps
+            lo = max(0, int(np.searchsorted(spd, speed_range_mps[0], side="right")) - 1)
+            hi = min(spd.size, int(np.searchsorted(spd, speed_range_mps[1])) + 1)
+        values = basis.values[lo:hi] + np.einsum("jd,dvx->vjx", coef, self.values[:, lo:hi])
+        return Basis(basis.channel_x_m, basis.x0_m, basis.dx_m, basis.speed_mps[lo:hi],
+                     values, basis.key)
+
+
+def sensitivity_key(config: BasisConfig, reach: int = DEFAULT_REACH) -> str:
+    doc = {"basis": config.key(), "version": SENSITIVITY_VERSION, "reach": reach,
+           "step": FD_STEP, "parameter": "kt"}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def compute_sensitivity(config: BasisConfig, reach: int = DEFAULT_REACH) -> SiteSensitivity:
+    """Tabulate ``D_d`` by a finite difference of one sleeper's Kt on the nominal track.
+
+    Kt is the support stiffness under the sleeper (the ballast in a two-layer
+    support); the load cell of a perturbed sleeper sees both its own change and
+    the redistribution, exactly as on a real site.
+    """
+    params = track_preset(config.track_preset)
+    nominal = build_track(params)
+    xs = nominal.sleeper_x_m
+    steps = np.diff(xs)
+    if steps.size == 0 or np.ptp(steps) > 1e-9:
+        raise RecordError("sensitivity.track", "needs a uniform sleeper spacing")
+    c = xs.size // 2
+    if c - reach < 0 or c + reach >= xs.size:
+        raise RecordError("sensitivity.reach", f"{reach} bays exceed the modelled rail")
+    probes = xs[c - reach : c + reach + 1]  # channel d bays after the perturbed sleeper
+    kt = np.ones(params.n_sleepers)
+    kt[c] = 1.0 + FD_STEP
+    stiff = build_track(params, scales=TrackScales(kt=kt))
+    diff = (tabulate(stiff, probes, config) - tabulate(nominal, probes, config))
+    values = np.transpose(diff / np.log1p(FD_STEP), (1, 0, 2))
+    return SiteSensitivity(float(steps[0]), reach, config.x_range_m[0], config.dx_m,
+                           np.array(config.speeds_mps), values, xs, sensitivity_key(config, reach))
+
+
+def save_sensitivity(sens: SiteSensitivity, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, grid=np.array([sens.spacing_m, sens.reach, sens.x0_m, sens.dx_m]),
+             speed_mps=sens.speed_mps, values=sens.values, sleeper_x_m=sens.sleeper_x_m,
+             key=np.array(sens.key))
+    os.replace(tmp, path)  # atomic: two processes never read half a file
+
+
+def load_sensitivity(path: Path) -> SiteSensitivity:
+    try:
+        with np.load(path) as z:
+            a, reach, x0, dx = (float(v) for v in z["grid"])
+            return SiteSensitivity(a, int(reach), x0, dx, z["speed_mps"], z["values"],
+                                   z["sleeper_x_m"], str(z["key"]))
+    except (OSError, KeyError, ValueError) as exc:
+        raise RecordError(str(path), f"not a readable sensitivity file ({exc})") from exc
+
+
+def get_sensitivity(config: BasisConfig, *, cache: Path | None = None) -> SiteSensitivity:
+    """The sensitivity tables for ``config``: disk cache, else computed (~2 basis times)."""
+    key = sensitivity_key(config)
+    path = (cache or cache_dir()) / f"sensitivity-{key}.npz"
+    return cached(path, key, lambda: compute_sensitivity(config), load_sensitivity,
+                  save_sensitivity)
