@@ -23,6 +23,12 @@ Calibrated mode: per site, 5 reference passages of a DIFFERENT train (two
 loaded Shimmns and one empty, 12 axles) at 10, 15, 20, 25, 30 m/s with their own
 noise seeds, then `best` with the corrected basis.
 
+Floor: `best` on sites that ARE the nominal track (no perturbation), same
+noise, bias, bandwidth and counter: what the noise alone leaves. The
+uncalibrated goals are judged against it (it is the least-squares bound for
+this noise; only an estimator exploiting the uniform noise's hard bounds could
+go below it, and real load cells do not have them).
+
 Errors are relative to the static axle load, in percent (axle = 2 x the left
 wheel: balanced loads). The ideal twin: nominal track, infinite bandwidth, no
 noise, bias or counter jitter. Figure 18: the largest axle error over
@@ -56,7 +62,8 @@ from wim_estimator.basis import (
 )
 from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.solver import solve
+from wim_estimator.sensitivity import get_sensitivity
+from wim_estimator.solver import SolverOptions, group_std, solve
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_sim.detectors import axle_counter
 from wim_sim.sensors import LoadCellSpec, apply_bandwidth, disturb
@@ -71,6 +78,7 @@ MAP_BANDWIDTHS_HZ = (20.0, 40.0, 60.0, 80.0, 100.0)
 CAL_SPEEDS_MPS = (10.0, 15.0, 20.0, 25.0, 30.0)
 INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
 MODES = ("paper", "best", "calibrated")
+KNOWN_SITE = SolverOptions(site_fit=False, conservation_scale=False)
 
 
 @dataclass(frozen=True)
@@ -222,6 +230,7 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
     site_seed, cond, modes = args
     config = basis_config(cond.bandwidth_hz, cond.zeta)
     basis = get_basis(config)
+    sens = get_sensitivity(config)
     train = paper8()
     sim = simulate_passage(train, cond, site_seed, np.random.default_rng([site_seed, 1]))
     ax, sp = axle_positions(sim, train)
@@ -230,8 +239,10 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
         if mode == "calibrated":
             b = calibrate(site_seed, cond, basis, config)
             sol = solve(sim.samples, ax, sp, b, "best")
+        elif mode == "floor":  # the site is known to be the nominal track: nothing to fit
+            sol = solve(sim.samples, ax, sp, basis, "best", KNOWN_SITE)
         else:
-            sol = solve(sim.samples, ax, sp, basis, mode)
+            sol = solve(sim.samples, ax, sp, basis, mode, sensitivity=sens)
         out[mode] = _errors(sol.loads_n, train)
     return out
 
@@ -250,7 +261,8 @@ def run_robustness(args: tuple[int, str, tuple[float, ...]]) -> float:
     site_seed, case, speeds = args
     cond = Conditions()
     bw = 22.0 if case == "bandwidth_error_10pct" else 20.0
-    basis = get_basis(basis_config(bw, speeds_mps=speeds))
+    config = basis_config(bw, speeds_mps=speeds)
+    basis, sens = get_basis(config), get_sensitivity(config)
     train = paper8()
     rng = np.random.default_rng([site_seed, 1])
     sim = simulate_passage(train, cond, site_seed, rng)
@@ -262,14 +274,15 @@ def run_robustness(args: tuple[int, str, tuple[float, ...]]) -> float:
     if case == "speed_error_2pct":  # right at the entry head, 2 % fast from there on
         ax = ax.adjusted(0.0, 1.02, HEADS_X_M["entry"])
         sp = 1.02 * sp
-    sol = solve(samples, ax, sp, basis, "best")
+    sol = solve(samples, ax, sp, basis, "best", sensitivity=sens)
     return float(max(_errors(sol.loads_n, train)["axle"]))
 
 
 def robustness(runs: int, workers: int, speeds: tuple[float, ...] = DEFAULT_SPEEDS_MPS
                ) -> dict[str, dict[str, float]]:
     """Per case: mean and max over sites of the per-train max axle error (%)."""
-    get_basis(basis_config(22.0, speeds_mps=speeds))
+    get_basis(basis_config(22.0, speeds_mps=speeds))  # computed once, cached for workers
+    get_sensitivity(basis_config(22.0, speeds_mps=speeds))
     items = [(seed, case, speeds) for case in ROBUSTNESS for seed in range(1, runs + 1)]
     errs = _pool_map(run_robustness, items, workers)
     out = {}
@@ -291,27 +304,85 @@ def _pool_map(func: object, items: list, workers: int) -> list:
 # --- the three parts --------------------------------------------------------------------
 
 
+def _summary(results: list[dict], mode: str, ideal_max_pct: float) -> dict[str, object]:
+    axle = np.array([r[mode]["axle"] for r in results])  # (runs, n_axles)
+    wagon = np.array([r[mode]["wagon"] for r in results])
+    train = np.array([r[mode]["train"] for r in results])
+    return {
+        "runs": len(results),
+        "axle_error_pct_median": float(np.median(axle)),
+        "axle_error_pct_mean": float(np.mean(axle)),
+        "train_max_axle_error_pct_p95": float(np.percentile(axle.max(axis=1), 95)),
+        "axle_error_pct_max": float(axle.max()),
+        "ideal_axle_error_pct_max": ideal_max_pct,
+        "wagon_mass_error_pct_max": float(wagon.max()),
+        "train_mass_error_pct_max": float(train.max()),
+        "train_mass_error_pct_rms": float(np.sqrt(np.mean(train ** 2))),
+        "per_axle_mean_pct": axle.mean(axis=0).tolist(),
+        "per_axle_max_pct": axle.max(axis=0).tolist(),
+    }
+
+
 def table3(runs: int, workers: int) -> dict[str, dict[str, object]]:
+    """Table 3 for every mode, and ``floor``: `best` where the site IS the nominal track
+    (same noise, bias, bandwidth and counter): what the noise alone leaves, the
+    bound no estimator of this family gets below on the perturbed sites."""
     items = [(seed, Conditions(), MODES) for seed in range(1, runs + 1)]
-    results = _pool_map(run_site, items, workers)
+    floor_items = [(seed, PERFECT, ("floor",)) for seed in range(1, runs + 1)]
+    results = _pool_map(run_site, items + floor_items, workers)
     ideal = run_site((0, IDEAL, MODES))
-    out = {}
-    for mode in MODES:
-        axle = np.array([r[mode]["axle"] for r in results])  # (runs, 8)
-        wagon = np.array([r[mode]["wagon"] for r in results])
-        train = np.array([r[mode]["train"] for r in results])
-        out[mode] = {
-            "runs": runs,
-            "axle_error_pct_median": float(np.median(axle)),
-            "axle_error_pct_mean": float(np.mean(axle)),
-            "train_max_axle_error_pct_p95": float(np.percentile(axle.max(axis=1), 95)),
-            "axle_error_pct_max": float(axle.max()),
-            "ideal_axle_error_pct_max": float(np.max(ideal[mode]["axle"])),
-            "wagon_mass_error_pct_max": float(wagon.max()),
-            "train_mass_error_pct_max": float(train.max()),
-            "per_axle_mean_pct": axle.mean(axis=0).tolist(),
-            "per_axle_max_pct": axle.max(axis=0).tolist(),
-        }
+    out = {mode: _summary(results[:runs], mode, float(np.max(ideal[mode]["axle"])))
+           for mode in MODES}
+    out["floor"] = _summary(results[runs:], "floor", float(np.max(ideal["best"]["axle"])))
+    out["floor"]["expected"] = floor_expectation(runs)
+    return out
+
+
+PERFECT = replace(Conditions(), perturb=None)
+
+
+def floor_expectation(runs: int, draws: int = 4000) -> dict[str, dict[str, float]]:
+    """What a ``runs``-site benchmark can show at best: the statistics of Table 3 drawn
+    from the known-site solver's own covariance (Gaussian errors, which the sum of
+    ~10^4 uniform noise samples behind every load is), ``draws`` times.
+
+    Per statistic: the median and the 5-95 % range of its value over benchmarks of
+    ``runs`` sites, and the share of them meeting the goal.
+    """
+    train = paper8()
+    sim = simulate_passage(train, PERFECT, 1, np.random.default_rng([1, 1]))
+    ax, sp = axle_positions(sim, train)
+    sol = solve(sim.samples, ax, sp, get_basis(basis_config(20.0)), "best", KNOWN_SITE)
+    K = (sol.cov_band.shape[1] - 1) // 2
+    n = train.axle_n.size
+    cov = np.zeros((n, n))
+    for d in range(-K, K + 1):
+        i = np.arange(max(0, -d), min(n, n - d))
+        cov[i, i + d] = sol.cov_band[i, K + d]
+    scale = 2.0 / train.axle_n * 100.0  # wheel N -> % of the axle load
+    rng = np.random.default_rng(0)
+    err = rng.multivariate_normal(np.zeros(n), cov, (draws, runs)) * scale  # (draws, runs, n)
+    axle_w = 2.0 * train.wheel_n
+    wagons = [train.vehicle == k for k in range(int(train.vehicle.max()) + 1)]
+    wagon = np.stack([np.abs((err[..., m] / 100.0 * axle_w[m]).sum(-1)) / axle_w[m].sum()
+                      for m in wagons], axis=-1) * 100.0
+    trn = np.abs((err / 100.0 * axle_w).sum(-1)) / axle_w.sum() * 100.0
+    stats = {
+        "train_max_axle_error_pct_p95": (np.percentile(np.abs(err).max(-1), 95, axis=1), 1.2),
+        "wagon_mass_error_pct_max": (wagon.max(axis=(1, 2)), 0.5),
+        "train_mass_error_pct_max": (trn.max(axis=1), 0.2),
+    }
+    out: dict[str, dict[str, float]] = {
+        "axle_std_pct": {"min": float((sol.std_n * scale).min()),
+                         "max": float((sol.std_n * scale).max())},
+        "train_std_pct": {"value": float(sol.train_std_n * 2.0 / train.axle_n.sum() * 100)},
+        "wagon_std_pct": {"max": max(group_std(sol.cov_band, np.nonzero(m)[0]) * 2.0
+                                     / train.axle_n[m].sum() * 100.0 for m in wagons)},
+    }
+    for key, (vals, goal) in stats.items():
+        lo, med, hi = np.percentile(vals, [5, 50, 95])
+        out[key] = {"median": float(med), "p5": float(lo), "p95": float(hi), "goal": goal,
+                    "share_meeting_goal": float(np.mean(vals <= goal))}
     return out
 
 
@@ -319,6 +390,7 @@ def speed_map(map_runs: int, workers: int, modes: Sequence[str] = ("paper", "bes
               ) -> dict[str, dict[str, object]]:
     for bw in MAP_BANDWIDTHS_HZ:
         get_basis(basis_config(bw))  # computed once here, read from the cache by workers
+        get_sensitivity(basis_config(bw))
     items = [(seed, Conditions(speed_mps=v, bandwidth_hz=bw), tuple(modes))
              for v in MAP_SPEEDS_MPS for bw in MAP_BANDWIDTHS_HZ
              for seed in range(1, map_runs + 1)]
@@ -350,21 +422,21 @@ def repeated_train(n_wagons: int) -> TrainDef:
 
 def speed_figures(n_axles_list: Sequence[int] = (8, 40, 100, 400)) -> list[dict[str, float]]:
     """Solve time and peak traced memory of `best` for trains of growing length."""
-    basis = get_basis(basis_config(20.0))
+    basis, sens = get_basis(basis_config(20.0)), get_sensitivity(basis_config(20.0))
     cond = Conditions()
     out = []
     for n in n_axles_list:
         train = repeated_train(n // 4)
         sim = simulate_passage(train, cond, 1, np.random.default_rng(5))
         ax, sp = axle_positions(sim, train)
-        solve(sim.samples, ax, sp, basis, "best")  # warm-up (imports, caches)
+        solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)  # warm-up (imports, caches)
         reps = 5 if n <= 40 else 1
         t0 = time.perf_counter()
         for _ in range(reps):
-            solve(sim.samples, ax, sp, basis, "best")
+            solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)
         dt = (time.perf_counter() - t0) / reps
         tracemalloc.start()
-        solve(sim.samples, ax, sp, basis, "best")
+        solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         out.append({"n_axles": n, "n_samples": int(sim.samples.shape[1]),
@@ -414,16 +486,27 @@ def print_report(res: dict[str, object]) -> None:
     t3 = res["table3"]
     print(f"Table 3 conditions (paper-8, 20 m/s, 20 Hz, noise 5 %, bias 0.2 %, perturbation "
           f"5-10 %), {t3['paper']['runs']} sites; axle errors in % of the static load")
-    print(f"{'':24s}" + "".join(f"{m:>12s}" for m in MODES))
+    cols = (*MODES, "floor")
+    print(f"{'':24s}" + "".join(f"{m:>12s}" for m in cols))
     rows = [("axle error median", "axle_error_pct_median"),
             ("axle error mean", "axle_error_pct_mean"),
             ("per-train max, p95", "train_max_axle_error_pct_p95"),
             ("axle error max", "axle_error_pct_max"),
             ("ideal twin max", "ideal_axle_error_pct_max"),
             ("wagon mass max", "wagon_mass_error_pct_max"),
-            ("train mass max", "train_mass_error_pct_max")]
+            ("train mass max", "train_mass_error_pct_max"),
+            ("train mass rms", "train_mass_error_pct_rms")]
     for label, key in rows:
-        print(f"{label:24s}" + "".join(f"{t3[m][key]:12.3f}" for m in MODES))
+        print(f"{label:24s}" + "".join(f"{t3[m][key]:12.3f}" for m in cols))
+    print("(floor: best on sites that are the nominal track, same noise: the noise alone)")
+    exp = t3["floor"]["expected"]
+    print(f"floor expected from its covariance over {t3['floor']['runs']}-site benchmarks "
+          "(median, 5-95 % range, share meeting the goal):")
+    for key in ("train_max_axle_error_pct_p95", "wagon_mass_error_pct_max",
+                "train_mass_error_pct_max"):
+        e = exp[key]
+        print(f"  {key:32s} {e['median']:.3f} ({e['p5']:.3f}-{e['p95']:.3f}), "
+              f"goal {e['goal']}: {100 * e['share_meeting_goal']:.1f} %")
     print("per axle mean / max (%):")
     for i in range(len(t3["paper"]["per_axle_mean_pct"])):
         print(f"  axle {i + 1}" + "".join(
@@ -456,8 +539,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.runs < 1 or args.map_runs < 1:
         p.error("--runs and --map-runs must be >= 1")
-    get_basis(basis_config(20.0))
-    get_basis(basis_config(None))
+    for bw in (20.0, None):  # computed once here, read from the cache by workers
+        get_basis(basis_config(bw))
+        get_sensitivity(basis_config(bw))
     t0 = time.perf_counter()
     res: dict[str, object] = {"table3": table3(args.runs, args.workers)}
     if not args.no_map:
@@ -469,7 +553,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res["elapsed_s"] = time.perf_counter() - t0
     files = write_map(res["map"], args.out) if (args.out and "map" in res) else []
     if args.json:
-        doc = {mode: dict(res["table3"][mode]) for mode in MODES}
+        doc = {mode: dict(res["table3"][mode]) for mode in (*MODES, "floor")}
         for mode, m in res.get("map", {}).items():
             doc[mode]["map"] = m
         doc["speed"] = res.get("speed", [])
