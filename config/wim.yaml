@@ -51,6 +51,7 @@
 /**/wim_estimator:
   ros__parameters:
     mode: best                 # or "paper" (seed eq. 10)
+    site_fit: true             # best: fit the sleepers' support stiffnesses per passage
     passage:
       influence_m: 4.0
       margin_s: 0.25

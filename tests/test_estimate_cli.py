@@ -51,6 +51,21 @@ def test_json_output(run_dir, fast_config, monkeypatch, capsys):
     assert {"load_n", "std_n", "speed_mps", "stamp_ns", "flags"} <= set(rep["axles"][0])
 
 
+def test_site_fit_and_its_opt_out(run_dir, fast_config, monkeypatch, capsys):
+    """--no-site-fit reaches the solver: the train mass stays within its standard
+    error of the truth either way, but the two estimates are not the same."""
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    trains = []
+    for extra in ([], ["--no-site-fit"]):
+        assert cli.main([str(run_dir), "--json", *extra]) == 0
+        (rep,) = json.loads(capsys.readouterr().out)["passages"]
+        trains.append((rep["train"]["load_n"], rep["train"]["std_n"]))
+    truth = sum(a.load_n for a in read_run(run_dir).truth.axles)
+    for load, std in trains:
+        assert abs(load - truth) < 4.0 * std
+    assert trains[0][0] != trains[1][0]
+
+
 def test_table_output_has_truth_and_errors(run_dir, fast_config, monkeypatch, capsys):
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
     assert cli.main([str(run_dir), "--mode", "paper"]) == 0

@@ -36,6 +36,7 @@ from wim_estimator.estimate import (
     rail_channels,
 )
 from wim_estimator.passage import Passage, PassageBuffer
+from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, FilterSpec, PassageReport, TrainTruth
@@ -110,6 +111,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("data", type=Path, nargs="+",
                    help="directory written by `wim-sim run`, or a bag (directory or .mcap)")
     p.add_argument("--mode", choices=("paper", "best"), default="best")
+    p.add_argument("--no-site-fit", action="store_true",
+                   help="best: keep the nominal sleeper stiffnesses (load-conservation scale)")
     p.add_argument("--calibration", type=Path, action="append", default=[],
                    help="site calibration file (repeatable, one per rail)")
     p.add_argument("--lowpass", type=float, default=None,
@@ -169,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         spec = FilterSpec(lowpass_hz=args.lowpass)
         conditioning = ConditioningConfig(filter=spec)
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
-                                 calibrations=load_calibrations(args.calibration))
+                                 calibrations=load_calibrations(args.calibration),
+                                 solver=SolverOptions(site_fit=not args.no_site_fit))
         if args.make_calibration is not None:
             for path in make_calibration(args.data, args.make_calibration, config, conditioning):
                 print(f"wrote {path}")

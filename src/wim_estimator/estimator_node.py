@@ -37,6 +37,7 @@ from rclpy.node import Node
 
 from wim_estimator import alarms, estimate
 from wim_estimator.passage import Passage, PassageBuffer
+from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.nodes import Health, Param, declare_params, run_node
@@ -46,6 +47,7 @@ PENDING_INPUTS = 2000
 
 PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'"),
+    Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
     Param("passage.influence_m", 4.0, "an axle loads a channel up to this far beyond it (m)"),
     Param("passage.margin_s", 0.25, "time after the last axle leaves the zone (s)"),
     Param("passage.pre_roll_s", 0.5, "samples kept before the first axle enters (s)"),
@@ -144,6 +146,7 @@ class EstimatorNode(Node):
         try:
             config = estimate.EstimatorConfig(
                 mode=self.p["mode"], filter_spec=self.filter, alarms=self.limits,
+                solver=SolverOptions(site_fit=bool(self.p["site_fit"])),
                 cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None)
         except RecordError as exc:
             self.health.reject("config", str(exc))
