@@ -395,67 +395,22 @@ def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.n
     The model of channel j is ``sum_i a_i (f*_j + sum_m delta_m D_mj)(x_i - x_j)``
     plus its offset: linear in the loads, bilinear in (loads, delta); from loads
     already within ~1 % one step converges (a second changed nothing measurable).
-    The step is solved on weighted block means of ``site_block`` samples: the
-    load columns are block means of the exact [f*], the delta columns are D
-    box-filtered over the block length and taken at the block centres, so the
-    cost of the n_m extra columns drops by the block size while the information
-    of these band-limited signals is kept.
+    The step is solved on weighted block means of ``site_block`` samples (see
+    `_Blocks`), so the n_m extra columns cost a tenth while the information of
+    these band-limited signals is kept.
     """
     opt = state.opt
-    q = max(1, opt.site_block)
-    n_ch, n_s = y.shape
-    n_b = -(-n_s // q)
     sleepers = sens.sleepers_near(basis.channel_x_m, opt.site_margin_bays)
-    pair = sens.pairs(basis.channel_x_m, sleepers)  # (n_m, n_ch), -1: beyond reach
     n_m = sleepers.size
-
-    def block_sum(arr: np.ndarray) -> np.ndarray:
-        padded = np.zeros((*arr.shape[:-1], n_b * q))
-        padded[..., : arr.shape[-1]] = arr
-        return padded.reshape(*arr.shape[:-1], n_b, q).sum(axis=-1)
-
-    w_blk = block_sum(state.w)
-    safe = np.where(w_blk > 0, w_blk, 1.0)
-    y_blk = block_sum(state.w * y) / safe
-    k0b = win.k0 // q
-    k1b = -(-win.k1 // q)
-    vals, g = [], np.zeros((n_m, n_ch, n_b))
-    chan = np.arange(n_ch)[None, :]
-    boxed: dict[tuple[int, int], np.ndarray] = {}
-    for i in range(win.n_axles):
-        k0, k1, b0, b1 = int(win.k0[i]), int(win.k1[i]), int(k0b[i]), int(k1b[i])
-        span = np.zeros((n_ch, (b1 - b0) * q))
-        span[:, k0 - b0 * q : k1 - b0 * q] = state.w[:, k0:k1] * win.values[i]
-        vals.append(span.reshape(n_ch, b1 - b0, q).sum(axis=-1) / safe[:, b0:b1])
-        # block centres of this axle and D averaged over a block's length of travel
-        xi = win.x_m[i]
-        if xi.size < 2:
-            continue
-        xs = np.zeros((b1 - b0) * q)
-        ns = np.zeros((b1 - b0) * q)
-        xs[k0 - b0 * q : k1 - b0 * q], ns[k0 - b0 * q : k1 - b0 * q] = xi, 1.0
-        xc = xs.reshape(-1, q).sum(axis=1) / np.maximum(ns.reshape(-1, q).sum(axis=1), 1.0)
-        n_box = max(1, round(q * float(np.median(np.abs(np.diff(xi)))) / sens.dx_m))
-        key = (round(float(v[i]) / 0.05), n_box)  # 5 cm/s apart: the same table
-        if key not in boxed:
-            boxed[key] = _box(sens.at_speed(float(v[i])), n_box)
-        table = boxed[key]
-        u = (xc[None, :] - basis.channel_x_m[:, None] - sens.x0_m) / sens.dx_m
-        i0 = np.floor(u).astype(np.int64)
-        inside = (i0 >= 0) & (i0 < table.shape[1] - 1)
-        i0 = np.clip(i0, 0, table.shape[1] - 2)
-        frac = u - i0
-        t0, t1 = table[:, i0], table[:, i0 + 1]  # (n_d, n_ch, nb)
-        d_val = np.where(inside, t0 + frac * (t1 - t0), 0.0)
-        d_val = np.concatenate([d_val, np.zeros((1, *d_val.shape[1:]))])  # row -1: zero
-        g[:, :, b0:b1] += a[i] * d_val[pair, chan, :]
-    win_b = Windows(n_ch, n_b, k0b, k1b, tuple(vals), tuple(vals), win.x_m)
-    blk = _State(n_ch, n_b, win.n_axles, opt)
-    blk.w, blk.used = w_blk, state.used
-    cols = [*g, *(block_sum(state.w * k) / safe for k in kin)]
+    blocks = _Blocks(max(1, opt.site_block), y.shape[1], state.w)
+    win_b = blocks.windows(win)
+    g = _delta_columns(win_b, v, a, basis.channel_x_m, sens,
+                       sens.pairs(basis.channel_x_m, sleepers), blocks.q)
+    cols = [*g, *(blocks.mean(k) for k in kin)]
     prior = np.concatenate([np.full(n_m, opt.site_prior ** -2.0), np.zeros(len(kin))])
-    _, _, _, coef = blk.fit(win_b, cols, y_blk, g_prior=prior)
-    delta = coef[:n_m]
+    blk = _State(y.shape[0], blocks.n_b, win.n_axles, opt)
+    blk.w, blk.used = blocks.w, state.used
+    _, _, _, coef = blk.fit(win_b, cols, blocks.mean(y), g_prior=prior)
     # the delta columns of the joint inverse: X_ad = J Cov(delta), X_dd = Cov(delta), so
     # the loads' covariance gains J Cov(delta) J^T = X_ad X_dd^-1 X_ad^T
     first = blk.n_par(0)
@@ -470,9 +425,84 @@ def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.n
         i = np.arange(max(0, -d), min(n_ax, n_ax - d))
         band[i, K + d] = np.einsum("im,im->i", z[i], x_ad[i + d])
     col = x_ad.sum(axis=0)
-    return _SiteFit(sleepers, delta, (float(coef[n_m]), float(coef[n_m + 1])),
-                    np.diag(x_dd).copy(), band,
-                    float(col @ np.linalg.solve(x_dd, col)))
+    return _SiteFit(sleepers, coef[:n_m], (float(coef[n_m]), float(coef[n_m + 1])),
+                    np.diag(x_dd).copy(), band, float(col @ np.linalg.solve(x_dd, col)))
+
+
+class _Blocks:
+    """Weighted means over blocks of ``q`` samples (the last one may be shorter).
+
+    Block b of channel j holds sum_k w_jk y_jk / sum_k w_jk over its samples and the
+    weight sum_k w_jk: for white noise that is the information of the q samples
+    on anything that varies little within a block.
+    """
+
+    def __init__(self, q: int, n_s: int, w: np.ndarray) -> None:
+        self.q, self.n_b = q, -(-n_s // q)
+        self.w_samples = w
+        self.w = self._sum(w)
+        self._safe = np.where(self.w > 0, self.w, 1.0)
+
+    def _sum(self, arr: np.ndarray, start: int = 0, n_b: int | None = None) -> np.ndarray:
+        """Block sums of ``arr`` (..., n) whose first sample is sample ``start``."""
+        n_b = self.n_b if n_b is None else n_b
+        padded = np.zeros((*arr.shape[:-1], n_b * self.q))
+        off = start - (start // self.q) * self.q
+        padded[..., off : off + arr.shape[-1]] = arr
+        return padded.reshape(*arr.shape[:-1], n_b, self.q).sum(axis=-1)
+
+    def mean(self, arr: np.ndarray) -> np.ndarray:
+        """(n_ch, n_b) weighted block means of an (n_ch, n_s) array."""
+        return self._sum(self.w_samples * arr) / self._safe
+
+    def windows(self, win: Windows) -> Windows:
+        """``win`` on the blocks: weighted block means of each axle's [f*] and d[f*]/dx,
+        and its mean position over each block."""
+        k0b, k1b = win.k0 // self.q, -(-win.k1 // self.q)
+        vals, slopes, xs = [], [], []
+        for i in range(win.n_axles):
+            k0, b0, n_b = int(win.k0[i]), int(k0b[i]), int(k1b[i] - k0b[i])
+            w = self.w_samples[:, k0 : int(win.k1[i])]
+            safe = self._safe[:, b0 : b0 + n_b]
+            vals.append(self._sum(w * win.values[i], k0, n_b) / safe)
+            slopes.append(self._sum(w * win.slopes[i], k0, n_b) / safe)
+            count = self._sum(np.ones(win.x_m[i].size), k0, n_b)
+            xs.append(self._sum(win.x_m[i], k0, n_b) / np.maximum(count, 1.0))
+        return Windows(win.n_channels, self.n_b, k0b, k1b, tuple(vals), tuple(slopes),
+                       tuple(xs))
+
+
+def _delta_columns(win_b: Windows, v: np.ndarray, a: np.ndarray, channel_x_m: np.ndarray,
+                   sens: SiteSensitivity, pair: np.ndarray, q: int) -> np.ndarray:
+    """(n_m, n_ch, n_b): sum_i a_i D_mj(x_i - x_j) on the blocks of ``win_b``.
+
+    D is box-filtered over the travel of one block (the mean of a block, not the
+    value at its centre) and evaluated at each block's mean position.
+    ``pair`` (n_m, n_ch) indexes the tables (-1: beyond reach, zero).
+    """
+    n_m, n_ch = pair.shape
+    out = np.zeros((n_m, n_ch, win_b.n_samples))
+    chan = np.arange(n_ch)[None, :]
+    boxed: dict[tuple[int, int], np.ndarray] = {}
+    for i in range(win_b.n_axles):
+        xc = win_b.x_m[i]
+        if xc.size < 2:
+            continue
+        step = float(np.median(np.abs(np.diff(xc)))) / q  # travel per sample (m)
+        n_box = max(1, round(q * step / sens.dx_m))
+        key = (round(float(v[i]) / 0.05), n_box)  # 5 cm/s apart: the same table
+        if key not in boxed:
+            boxed[key] = _box(sens.at_speed(float(v[i])), n_box)
+        table = boxed[key]
+        u = (xc[None, :] - channel_x_m[:, None] - sens.x0_m) / sens.dx_m
+        i0 = np.floor(u).astype(np.int64)
+        inside = (i0 >= 0) & (i0 < table.shape[1] - 1)
+        i0 = np.clip(i0, 0, table.shape[1] - 2)
+        t0, t1 = table[:, i0], table[:, i0 + 1]  # (n_d, n_ch, n_blocks of the axle)
+        d_val = np.where(inside, t0 + (u - i0) * (t1 - t0), 0.0)
+        d_val = np.concatenate([d_val, np.zeros((1, *d_val.shape[1:]))])  # row -1: zero
+        out[:, :, win_b.k0[i] : win_b.k1[i]] += a[i] * d_val[pair, chan, :]
+    return out
 
 
 def _box(table: np.ndarray, n: int) -> np.ndarray:
