@@ -24,6 +24,7 @@ even when the data stop (``poll_with_clock``).
 from __future__ import annotations
 
 import heapq
+import inspect
 import itertools
 import sys
 import threading
@@ -36,6 +37,7 @@ from pathlib import Path
 from rclpy.node import Node
 
 from wim_estimator import alarms, estimate
+from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
@@ -44,22 +46,32 @@ from wim_msgs_py.nodes import Health, Param, declare_params, run_node
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
 
 PENDING_INPUTS = 2000
+# the core's defaults, so the node's cannot drift from them
+_PASSAGE = {k: v.default for k, v in inspect.signature(PassageBuffer).parameters.items()
+            if v.kind is inspect.Parameter.KEYWORD_ONLY}
+_LIMITS = alarms.AlarmLimits()
 
 PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'"),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
-    Param("passage.influence_m", 4.0, "an axle loads a channel up to this far beyond it (m)"),
-    Param("passage.margin_s", 0.25, "time after the last axle leaves the zone (s)"),
-    Param("passage.pre_roll_s", 0.5, "samples kept before the first axle enters (s)"),
-    Param("passage.timeout_s", 10.0, "an open passage with no detection this long closes (s)"),
-    Param("passage.data_wait_s", 2.0, "wait this long past the end for missing blocks (s)"),
-    Param("alarms.axle_load_t", 22.5, "axle load limit (t)"),
-    Param("alarms.wagon_gross_t", 90.0, "vehicle gross load limit (t)"),
-    Param("alarms.bogie_ratio", 3.0, "bogie-to-bogie load ratio limit"),
-    Param("alarms.axle_ratio", 1.5, "axle-to-axle ratio limit within a bogie"),
-    Param("alarms.lateral_ratio", 1.25, "wheel-to-wheel ratio limit on an axle"),
-    Param("alarms.warn_fraction", 0.95, "warn at this fraction of a limit"),
-    Param("alarms.uncertainty_k", 0.0, "error only when value - k*std > limit"),
+    Param("passage.influence_m", _PASSAGE["influence_m"],
+          "an axle loads a channel up to this far beyond it (m)"),
+    Param("passage.margin_s", _PASSAGE["margin_s"],
+          "time after the last axle leaves the zone (s)"),
+    Param("passage.pre_roll_s", _PASSAGE["pre_roll_s"],
+          "samples kept before the first axle enters (s)"),
+    Param("passage.timeout_s", _PASSAGE["timeout_s"],
+          "an open passage with no detection this long closes (s)"),
+    Param("passage.data_wait_s", _PASSAGE["data_wait_s"],
+          "wait this long past the end for missing blocks (s)"),
+    Param("alarms.axle_load_t", _LIMITS.axle_load_n / tonnes_to_n(1.0), "axle load limit (t)"),
+    Param("alarms.wagon_gross_t", _LIMITS.wagon_gross_n / tonnes_to_n(1.0),
+          "vehicle gross load limit (t)"),
+    Param("alarms.bogie_ratio", _LIMITS.bogie_ratio, "bogie-to-bogie load ratio limit"),
+    Param("alarms.axle_ratio", _LIMITS.axle_ratio, "axle-to-axle ratio limit within a bogie"),
+    Param("alarms.lateral_ratio", _LIMITS.lateral_ratio, "wheel-to-wheel ratio limit on an axle"),
+    Param("alarms.warn_fraction", _LIMITS.warn_fraction, "warn at this fraction of a limit"),
+    Param("alarms.uncertainty_k", _LIMITS.uncertainty_k, "error only when value - k*std > limit"),
     Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
     Param("hold_s", 0.5, "detections/reads wait for the blocks of their time at most this "
           "long on the node's clock once blocks stop (s)"),
