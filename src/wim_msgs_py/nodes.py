@@ -134,3 +134,41 @@ def init_stoppable(program: str, argv: Sequence[str], node_name: str
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
     return rclpy.create_node(node_name), lambda: flag["stop"]
+
+
+class BackgroundNode:
+    """An rclpy node in a context of its own on ``domain_id``, spun by a daemon thread:
+    what a benchmark or a test uses to listen to (or talk to) a graph of processes.
+
+    ``error`` holds an exception the spin raised while the context was still up
+    (a bug in a callback); ``close()`` shuts the context down and joins the thread.
+    """
+
+    def __init__(self, name: str, domain_id: int) -> None:
+        import threading
+
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.error: Exception | None = None
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # shutting down, or a bug worth seeing
+                if self.context.ok():
+                    self.error = exc
+                return
+
+    def close(self) -> None:
+        self.context.try_shutdown()
+        self._thread.join(5)
+        self.node.destroy_node()

@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from wim_estimator.pipeline import quiet_domain_id
+from wim_msgs_py.nodes import BackgroundNode
 
 PYTHON = sys.executable
 _DOMAINS = itertools.count()
@@ -111,7 +112,7 @@ class Processes:
             self.stop(name)
 
 
-class Listener:
+class Listener(BackgroundNode):
     """A test-side rclpy node on the test's domain, spinning in a thread.
 
     ``subscribe(topic, type, qos)`` collects every message (with its arrival time,
@@ -119,30 +120,10 @@ class Listener:
     """
 
     def __init__(self, domain_id: int) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("test_listener", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.messages: dict[str, list] = defaultdict(list)
         self.arrivals: dict[str, list[float]] = defaultdict(list)
         self._lock = threading.Lock()
-        self.error: Exception | None = None
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception as exc:  # shutting down, or a bug worth seeing
-                if self.context.ok():
-                    self.error = exc
-                return
+        super().__init__("test_listener", domain_id)
 
     def subscribe(self, topic: str, msg_type: type, qos: object) -> None:
         def _on(msg: object) -> None:
@@ -167,11 +148,6 @@ class Listener:
     def wait_for_subscribers(self, topic: str, count: int, timeout_s: float = 20.0) -> None:
         wait_until(lambda: self.node.count_subscribers(topic) >= count, timeout_s,
                    f"{count} subscriber(s) on {topic}")
-
-    def close(self) -> None:
-        self.context.try_shutdown()
-        self._thread.join(5)
-        self.node.destroy_node()
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -26,13 +26,13 @@ import json
 import os
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
+from wim_msgs_py.nodes import BackgroundNode
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
 
@@ -48,17 +48,11 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICKS_S
 
 
-class Tap:
+class Tap(BackgroundNode):
     """An rclpy node of the benchmark that records reports, truths and diagnostics."""
 
     def __init__(self, domain_id: int) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("wim_bench_tap", context=self.context)
+        super().__init__("wim_bench_tap", domain_id)
         self.got: dict[str, list[tuple[int, float, object]]] = {}
         for t in (topics.PASSAGES, topics.TRUTH, topics.DIAGNOSTICS):
             self.got[t.name] = []
@@ -67,17 +61,6 @@ class Tap:
                 lambda m, name=t.name: self.got[name].append((time.time_ns(),
                                                               time.monotonic(), m)),
                 t.qos_profile())
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # shutting down
-                return
 
     def values(self, status_suffix: str, key: str) -> list[str]:
         """Every distinct value of ``key`` in /diagnostics statuses whose name ends so."""
@@ -99,10 +82,6 @@ class Tap:
         chain.start(["conditioning", "estimator"])
         _wait(lambda: self.node.count_publishers(topics.PASSAGES.name) >= 1, 30)
         chain.start(["sim"])
-
-    def close(self) -> None:
-        self.context.try_shutdown()
-        self._thread.join(5)
 
 
 def _env(domain_id: int, log_dir: str) -> dict[str, str]:
