@@ -10,7 +10,13 @@ import pytest
 from wim_estimator import basis as basis_mod
 from wim_estimator.basis import Basis, RigidAxles, get_basis, tabulate
 from wim_estimator.bench import accuracy as acc
-from wim_estimator.sensitivity import FD_STEP, get_sensitivity, load_sensitivity
+from wim_estimator.sensitivity import (
+    FD_STEP,
+    SiteLearning,
+    SiteStiffness,
+    get_sensitivity,
+    load_sensitivity,
+)
 from wim_estimator.solver import SolverOptions, solve
 from wim_msgs_py.errors import RecordError
 from wim_sim.track import TrackScales, build_track, track_preset
@@ -142,3 +148,47 @@ def test_channels_off_the_sleeper_grid_are_refused(nominal):
     _, sens = nominal
     with pytest.raises(RecordError, match=r"sensitivity\.channel_x_m"):
         sens.pairs(CH_X + 0.1, sens.sleepers_near(CH_X, 2))
+
+
+def test_learning_sharpens_the_stiffnesses_over_passages(nominal):
+    """Each passage starts from the last one's posterior: on one site the instrumented
+    sleepers' standard errors fall roughly as 1/sqrt(passages) and the estimates
+    converge on the truth; a prior of another basis is ignored."""
+    basis, sens = nominal
+    sleepers = sens.sleepers_near(CH_X, 2)
+    scale, delta = kt_pattern(sleepers, 8)
+    true = site_basis(scale)
+    inner = (sleepers >= CH_X[0] - 1e-9) & (sleepers <= CH_X[-1] + 1e-9)
+    learning = SiteLearning(drift=0.0)
+    std, err = [], []
+    for k in range(6):
+        y, ax, speeds, _ = synth_passage(true, 20 + k, 5e3)
+        sol = solve(y, ax, speeds, basis, "best", sensitivity=sens,
+                    site_prior=learning.prior("left"))
+        learning.update("left", sol.site)
+        std.append(sol.site_std[inner].mean())
+        err.append(np.sqrt(np.mean((sol.site_delta - delta)[inner] ** 2)))
+    assert sol.site.passages == 6
+    assert 1.6 < std[0] / std[-1] < 3.2  # sqrt(6) = 2.45
+    assert err[-1] < 0.6 * err[0]
+    other = SiteStiffness("another-basis", sleepers, delta, np.eye(sleepers.size) * 1e-6, 9)
+    sol = solve(y, ax, speeds, basis, "best", sensitivity=sens, site_prior=other)
+    assert sol.site.passages == 1
+
+
+def test_learning_drifts_saves_and_refuses_a_damaged_file(tmp_path, nominal):
+    _, sens = nominal
+    sleepers = sens.sleepers_near(CH_X, 2)
+    cov = np.diag(np.full(sleepers.size, 1e-4))
+    learning = SiteLearning(drift=0.01)
+    learning.update("left", SiteStiffness("k", sleepers, np.full(sleepers.size, 0.03), cov, 4))
+    np.testing.assert_allclose(learning.prior("left").cov, cov + 1e-4 * np.eye(sleepers.size))
+    assert learning.prior("right") is None
+    path = tmp_path / "site.json"
+    learning.save(path)
+    again = SiteLearning.load(path)
+    assert again.drift == 0.01 and again.rails["left"].passages == 4
+    np.testing.assert_array_equal(again.rails["left"].cov, cov)
+    path.write_text('{"drift": 0.01, "rails": {"left": {"delta": []}}}')
+    with pytest.raises(RecordError, match=r"site\.json"):
+        SiteLearning.load(path)

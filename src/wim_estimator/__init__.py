@@ -3,7 +3,8 @@
 The faces: signal conditioning (``Conditioner``), passage buffering
 (``PassageBuffer``), axle kinematics (``fit_kinematics``), the influence basis
 [f*] of seed eq. 9 (``get_basis``) and its change with each sleeper's support
-stiffness (``get_sensitivity``), the solvers (``solve``: ``paper`` = seed
+stiffness (``get_sensitivity``, learnt from train to train by ``SiteLearning``),
+the solvers (``solve``: ``paper`` = seed
 eq. 10, ``best``), site calibration, results and alarms
 (``estimate_passage`` -> ``PassageReport``). No rclpy import: the ROS nodes
 are separate modules.
@@ -34,7 +35,7 @@ from wim_estimator.health import ChannelHealthMonitor, HealthLimits
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_estimator.passage import BufferStats, Passage, PassageBuffer, passage_kinematics
 from wim_estimator.results import build_report
-from wim_estimator.sensitivity import SiteSensitivity, get_sensitivity
+from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, SiteStiffness, get_sensitivity
 from wim_estimator.solver import Solution, SolverOptions, solve
 
 __all__ = [
@@ -59,7 +60,9 @@ __all__ = [
     "RigidAxles",
     "SectionOccupancy",
     "SiteCalibration",
+    "SiteLearning",
     "SiteSensitivity",
+    "SiteStiffness",
     "Solution",
     "SolverError",
     "SolverOptions",

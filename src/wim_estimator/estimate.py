@@ -28,7 +28,7 @@ from wim_estimator.calibration import (
 from wim_estimator.errors import ConfigError, SolverError
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
-from wim_estimator.sensitivity import SiteSensitivity, get_sensitivity
+from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
 
@@ -112,9 +112,15 @@ def rail_model(bcfg: BasisConfig, config: EstimatorConfig) -> RailModel:
 
 
 def estimate_passage(
-    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None
+    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
+    learning: SiteLearning | None = None,
 ) -> PassageReport:
     """Estimate every axle of one passage.
+
+    With ``learning``, each rail's site fit starts from the sleeper stiffnesses
+    the earlier passages found, and a passage whose fit is sound (fit quality
+    within ``config.confidence.max_quality``, no channel dropped) hands its own
+    on (`SiteLearning`).
 
     Raises
     ------
@@ -145,8 +151,12 @@ def estimate_passage(
         model = rail_model(basis_config(site, idx, cfg, rail), cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
-        solutions[rail] = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
-                                model.sensitivity)
+        prior = learning.prior(rail) if learning is not None else None
+        sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
+                    model.sensitivity, prior)
+        if learning is not None:
+            learn_from(learning, rail, sol, cfg.confidence.max_quality)
+        solutions[rail] = sol
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
     if any(calibrated) and not all(calibrated):
         flags.append("partly_calibrated")
@@ -155,6 +165,15 @@ def estimate_passage(
                        flags=tuple(flags))
     return build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
                         alarm_limits=cfg.alarms)
+
+
+def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:
+    """Hand a passage's fitted stiffnesses on when its fit is sound: every channel used
+    and the fit quality within ``max_quality`` (a wild passage must not teach the site)."""
+    if sol.site is None or not sol.channel_used.all() or sol.quality > max_quality:
+        return False
+    learning.update(rail, sol.site)
+    return True
 
 
 def reference_passage(passage: Passage, site: SiteInfo, rail: str,

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -210,3 +211,104 @@ def get_sensitivity(config: BasisConfig, *, cache: Path | None = None) -> SiteSe
     path = (cache or cache_dir()) / f"sensitivity-{key}.npz"
     return cached(path, key, lambda: compute_sensitivity(config), load_sensitivity,
                   save_sensitivity)
+
+
+@dataclass(frozen=True, eq=False)
+class SiteStiffness:
+    """What the passages so far say of a site's sleeper stiffnesses: the posterior of
+    the site fit, carried to the next passage as its prior.
+
+    Attributes
+    ----------
+    basis_key : key of the (nominal) basis it belongs to; another layout ignores it.
+    sleeper_x_m : (n_m,) the sleepers (m).
+    delta : (n_m,) relative stiffness change of each (ln Kt vs nominal).
+    cov : (n_m, n_m) its covariance.
+    passages : how many passages it has learnt from.
+    """
+
+    basis_key: str
+    sleeper_x_m: np.ndarray
+    delta: np.ndarray
+    cov: np.ndarray
+    passages: int = 0
+
+    def __post_init__(self) -> None:
+        x = np.asarray(self.sleeper_x_m, dtype=np.float64).reshape(-1)
+        d = np.asarray(self.delta, dtype=np.float64).reshape(-1)
+        c = np.asarray(self.cov, dtype=np.float64)
+        if d.shape != x.shape or c.shape != (x.size, x.size):
+            raise RecordError("site_stiffness", f"needs delta ({x.size},) and cov "
+                              f"({x.size}, {x.size}), got {d.shape} and {c.shape}")
+        if not (np.all(np.isfinite(d)) and np.all(np.isfinite(c))
+                and np.all(np.diag(c) > 0)):
+            raise RecordError("site_stiffness.cov", "must be finite with a positive diagonal")
+        object.__setattr__(self, "sleeper_x_m", x)
+        object.__setattr__(self, "delta", d)
+        object.__setattr__(self, "cov", c)
+
+    def matches(self, basis_key: str, sleeper_x_m: np.ndarray) -> bool:
+        x = np.asarray(sleeper_x_m, dtype=np.float64)
+        return (self.basis_key == basis_key and x.shape == self.sleeper_x_m.shape
+                and bool(np.allclose(x, self.sleeper_x_m, atol=1e-6)))
+
+    def to_dict(self) -> dict[str, object]:
+        return {"basis_key": self.basis_key, "sleeper_x_m": self.sleeper_x_m.tolist(),
+                "delta": self.delta.tolist(), "cov": self.cov.tolist(),
+                "passages": self.passages}
+
+    @classmethod
+    def from_dict(cls, doc: dict, path: str = "site_stiffness") -> SiteStiffness:
+        try:
+            return cls(str(doc["basis_key"]), doc["sleeper_x_m"], doc["delta"], doc["cov"],
+                       int(doc["passages"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordError(path, f"not a site stiffness record ({exc})") from exc
+
+
+class SiteLearning:
+    """The site's sleeper stiffnesses learnt from traffic, one `SiteStiffness` per rail.
+
+    Each passage's site fit starts from what the earlier ones found (its prior)
+    and hands its posterior on, so the stiffnesses sharpen with every train
+    without any reference load; ``drift`` (relative stiffness per passage, a
+    random walk) keeps the estimate able to follow a site that changes (ballast
+    settling, a sleeper working loose) and bounds its confidence.
+    ``save``/``load`` keep it across restarts (JSON, written atomically).
+    """
+
+    def __init__(self, drift: float = 0.002) -> None:
+        if not (math.isfinite(drift) and drift >= 0):
+            raise RecordError("site_learning.drift", f"must be finite and >= 0, got {drift}")
+        self.drift = drift
+        self.rails: dict[str, SiteStiffness] = {}
+
+    def prior(self, rail: str) -> SiteStiffness | None:
+        """The prior of the next passage on ``rail`` (the posterior plus one step of drift)."""
+        s = self.rails.get(rail)
+        if s is None:
+            return None
+        return SiteStiffness(s.basis_key, s.sleeper_x_m, s.delta,
+                             s.cov + self.drift ** 2 * np.eye(s.delta.size), s.passages)
+
+    def update(self, rail: str, posterior: SiteStiffness) -> None:
+        self.rails[rail] = posterior
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        doc = {"drift": self.drift, "rails": {r: s.to_dict() for r, s in self.rails.items()}}
+        tmp.write_text(json.dumps(doc))
+        os.replace(tmp, path)  # a crash mid-write leaves the previous file
+
+    @classmethod
+    def load(cls, path: str | Path) -> SiteLearning:
+        try:
+            doc = json.loads(Path(path).read_text())
+            out = cls(float(doc["drift"]))
+            for rail, s in doc["rails"].items():
+                out.rails[rail] = SiteStiffness.from_dict(s, f"{path}: rails.{rail}")
+        except (OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise RecordError(str(path), f"not a site-learning file ({exc})") from exc
+        return out

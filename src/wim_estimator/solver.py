@@ -43,7 +43,7 @@ import scipy.sparse.linalg as spla
 
 from wim_estimator.basis import AxlePositions, Basis, Windows, as_positions
 from wim_estimator.errors import SolverError
-from wim_estimator.sensitivity import SiteSensitivity
+from wim_estimator.sensitivity import SiteSensitivity, SiteStiffness
 from wim_msgs_py.errors import RecordError
 
 MODES = ("paper", "best")
@@ -121,6 +121,8 @@ class Solution:
     site_sleeper_x_m, site_delta, site_std : (n_m,) the sleepers whose support
         stiffness was fitted (m), the fitted relative change of each (ln Kt: +0.05
         = 5 % stiffer than nominal) and its standard error; empty when not fitted.
+    site : the same with its covariance, the prior of the next passage
+        (`SiteLearning`); None when not fitted.
     """
 
     loads_n: np.ndarray
@@ -140,6 +142,7 @@ class Solution:
     site_sleeper_x_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     site_delta: np.ndarray = field(default_factory=lambda: np.zeros(0))
     site_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    site: SiteStiffness | None = None
 
 
 def solve(
@@ -150,6 +153,7 @@ def solve(
     mode: str = "best",
     options: SolverOptions | None = None,
     sensitivity: SiteSensitivity | None = None,
+    site_prior: SiteStiffness | None = None,
 ) -> Solution:
     """Estimate the axle loads of one passage.
 
@@ -163,6 +167,8 @@ def solve(
     mode : ``paper`` (seed eq. 10) or ``best``.
     sensitivity : the basis's `SiteSensitivity` (same configuration): ``best``
         then fits the site's sleeper stiffnesses (``SolverOptions.site_fit``).
+    site_prior : what earlier passages found of them (`SiteLearning.prior`), used
+        instead of the nominal prior when it is of this basis and these sleepers.
     """
     y = np.asarray(samples, dtype=np.float64)
     pos = as_positions(axle_x_m)
@@ -170,7 +176,7 @@ def solve(
     _check(y, pos, v, basis, mode)
     if mode == "paper":
         return _solve_paper(y, pos, v, basis)
-    return _solve_best(y, pos, v, basis, options or SolverOptions(), sensitivity)
+    return _solve_best(y, pos, v, basis, options or SolverOptions(), sensitivity, site_prior)
 
 
 def _check(y: np.ndarray, pos: AxlePositions, v: np.ndarray, basis: Basis, mode: str) -> None:
@@ -271,7 +277,7 @@ def _robust_sigma(r: np.ndarray) -> np.ndarray:
 
 def _solve_best(
     y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis, opt: SolverOptions,
-    sensitivity: SiteSensitivity | None,
+    sensitivity: SiteSensitivity | None, site_prior: SiteStiffness | None,
 ) -> Solution:
     n_ch, n_s = y.shape
     n_ax = ax.n_axles
@@ -328,7 +334,8 @@ def _solve_best(
     if opt.site_fit and sensitivity is not None and not basis.calibrated:
         v_fit = v * (1.0 + eps)
         kin = [win.combine(a, slope=True), win.combine(a, slope=True, weight_x=x_ref)]
-        site = _fit_site(y, state, win, v_fit, a, basis, sensitivity, kin)
+        red0 = chi2 / max(state.dof(), 1)  # the weights' noise scale, for the prior's units
+        site = _fit_site(y, state, win, v_fit, a, basis, sensitivity, kin, site_prior, red0)
         spread = (0.95 * float(v_fit.min()), 1.05 * float(v_fit.max()))  # room for eps
         model = sensitivity.corrected(basis, site.sleeper_x_m, site.delta, spread)
         refined = bool(shift or eps)
@@ -370,7 +377,9 @@ def _solve_best(
         flags=tuple(state.flags),
         site_sleeper_x_m=site.sleeper_x_m if site else np.zeros(0),
         site_delta=site.delta if site else np.zeros(0),
-        site_std=np.sqrt(np.maximum(site.var_delta * red, 0.0)) if site else np.zeros(0),
+        site_std=np.sqrt(np.maximum(np.diag(site.cov_delta), 0.0)) if site else np.zeros(0),
+        site=(SiteStiffness(basis.key, site.sleeper_x_m, site.delta, site.cov_delta,
+                            site.passages) if site else None),
     )
 
 
@@ -381,13 +390,15 @@ class _SiteFit:
     sleeper_x_m: np.ndarray
     delta: np.ndarray
     kin_step: tuple[float, float]  # the joint fit's (shift, eps) step
-    var_delta: np.ndarray  # (n_m,), before the reduced chi^2
-    band_extra: np.ndarray  # (n_ax, 2 COV_BAND + 1), idem
-    var_sum_extra: float
+    cov_delta: np.ndarray  # (n_m, n_m)
+    band_extra: np.ndarray  # (n_ax, 2 COV_BAND + 1), before the reduced chi^2
+    var_sum_extra: float  # idem
+    passages: int  # the prior's, plus this one
 
 
 def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.ndarray,
-              basis: Basis, sens: SiteSensitivity, kin: list[np.ndarray]) -> _SiteFit:
+              basis: Basis, sens: SiteSensitivity, kin: list[np.ndarray],
+              prior: SiteStiffness | None, red: float) -> _SiteFit:
     """One Gauss-Newton step on [loads | offsets | sleeper stiffnesses | kinematics]
     from ``a``; ``kin`` are the (n_ch, n_s) derivatives of the model along a time
     offset and a speed scale, fitted alongside but not applied (step 3 refines them).
@@ -397,7 +408,12 @@ def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.n
     already within ~1 % one step converges (a second changed nothing measurable).
     The step is solved on weighted block means of ``site_block`` samples (see
     `_Blocks`), so the n_m extra columns cost a tenth while the information of
-    these band-limited signals is kept.
+    these band-limited signals is kept. The stiffnesses' prior is ``prior`` when it
+    belongs to this basis and these sleepers, else 0 +- ``site_prior`` each; ``red``
+    (reduced chi^2 of the weighted fit so far) puts it in the weights' units, so that
+    the posterior is not over-confident when the weights' noise level is off (as it
+    is for uniform noise, whose MAD-based sigma is 28 % high), which would compound
+    from passage to passage.
     """
     opt = state.opt
     sleepers = sens.sleepers_near(basis.channel_x_m, opt.site_margin_bays)
@@ -407,10 +423,17 @@ def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.n
     g = _delta_columns(win_b, v, a, basis.channel_x_m, sens,
                        sens.pairs(basis.channel_x_m, sleepers), blocks.q)
     cols = [*g, *(blocks.mean(k) for k in kin)]
-    prior = np.concatenate([np.full(n_m, opt.site_prior ** -2.0), np.zeros(len(kin))])
+    precision = np.zeros((len(cols), len(cols)))  # the kinematics: no prior
+    mean = np.zeros(len(cols))
+    learnt = prior is not None and prior.matches(basis.key, sleepers)
+    if learnt:
+        precision[:n_m, :n_m] = np.linalg.inv(prior.cov) * red
+        mean[:n_m] = prior.delta
+    else:
+        precision[:n_m, :n_m] = np.eye(n_m) * opt.site_prior ** -2.0 * red
     blk = _State(y.shape[0], blocks.n_b, win.n_axles, opt)
     blk.w, blk.used = blocks.w, state.used
-    _, _, _, coef = blk.fit(win_b, cols, blocks.mean(y), g_prior=prior)
+    _, _, _, coef = blk.fit(win_b, cols, blocks.mean(y), g_prior=(precision, mean))
     # the delta columns of the joint inverse: X_ad = J Cov(delta), X_dd = Cov(delta), so
     # the loads' covariance gains J Cov(delta) J^T = X_ad X_dd^-1 X_ad^T
     first = blk.n_par(0)
@@ -426,7 +449,8 @@ def _fit_site(y: np.ndarray, state: _State, win: Windows, v: np.ndarray, a: np.n
         band[i, K + d] = np.einsum("im,im->i", z[i], x_ad[i + d])
     col = x_ad.sum(axis=0)
     return _SiteFit(sleepers, coef[:n_m], (float(coef[n_m]), float(coef[n_m + 1])),
-                    np.diag(x_dd).copy(), band, float(col @ np.linalg.solve(x_dd, col)))
+                    x_dd * red, band, float(col @ np.linalg.solve(x_dd, col)),
+                    (prior.passages if learnt else 0) + 1)
 
 
 class _Blocks:
@@ -604,10 +628,12 @@ class _State:
         return int(np.count_nonzero(self.w)) - self.n_par(0)
 
     def fit(self, win: Windows, g: list[np.ndarray] | None, y: np.ndarray,
-            g_prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+            g_prior: tuple[np.ndarray, np.ndarray] | None = None
+            ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """Weighted LS on [f* | offsets | g]: (loads, residual, chi^2, g coefficients).
 
-        ``g_prior`` (len(g),): precision of a Gaussian prior on 0 of each g coefficient.
+        ``g_prior`` (precision (n_g, n_g), mean (n_g,)): a Gaussian prior on the g
+        coefficients.
         """
         W, n_ax, n_ch = self.w, self.n_ax, self.n_ch
         G = np.stack(g) if g else np.zeros((0, n_ch, self.n_s))  # (n_g, n_ch, n_s)
@@ -659,7 +685,8 @@ class _State:
         if n_e and not self.used.all():
             tail[np.nonzero(~self.used)[0], np.nonzero(~self.used)[0]] += 1.0  # pin to 0
         if g_prior is not None:
-            tail[n_e + np.arange(n_g), n_e + np.arange(n_g)] += g_prior
+            tail[n_e:, n_e:] += g_prior[0]
+            rhs[n_ax + n_e :] += g_prior[0] @ g_prior[1]
         r_ax, c_ax, v_ax = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
         off = c_ax != r_ax
         tr, tc = np.nonzero(tail)
