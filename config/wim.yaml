@@ -52,6 +52,8 @@
   ros__parameters:
     mode: best                 # or "paper" (seed eq. 10)
     site_fit: true             # best: fit the sleepers' support stiffnesses per passage
+    site_learning: true        # best: start each site fit from what earlier trains found
+    site_state_file: ""        # keep the learnt stiffnesses in this JSON file ("": memory)
     passage:
       influence_m: 4.0
       margin_s: 0.25

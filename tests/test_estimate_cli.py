@@ -66,6 +66,22 @@ def test_site_fit_and_its_opt_out(run_dir, fast_config, monkeypatch, capsys):
     assert trains[0][0] != trains[1][0]
 
 
+def test_site_state_is_learnt_and_kept_across_runs(run_dir, fast_config, monkeypatch,
+                                                  capsys, tmp_path):
+    """--site-state: the second invocation starts from what the first one learnt."""
+    from wim_estimator.sensitivity import SiteLearning
+
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    state = tmp_path / "site.json"
+    for passages in (1, 2):
+        assert cli.main([str(run_dir), "--json", "--site-state", str(state)]) == 0
+        capsys.readouterr()
+        assert SiteLearning.load(state).rails["left"].passages == passages
+    state.write_text("{broken")
+    assert cli.main([str(run_dir), "--site-state", str(state)]) == 2
+    assert "site.json" in capsys.readouterr().err
+
+
 def test_table_output_has_truth_and_errors(run_dir, fast_config, monkeypatch, capsys):
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
     assert cli.main([str(run_dir), "--mode", "paper"]) == 0

@@ -36,6 +36,7 @@ from wim_estimator.estimate import (
     rail_channels,
 )
 from wim_estimator.passage import Passage, PassageBuffer
+from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
@@ -113,6 +114,11 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--mode", choices=("paper", "best"), default="best")
     p.add_argument("--no-site-fit", action="store_true",
                    help="best: keep the nominal sleeper stiffnesses (load-conservation scale)")
+    p.add_argument("--no-site-learning", action="store_true",
+                   help="best: fit each passage's sleeper stiffnesses afresh, not from the "
+                        "earlier passages' (as the estimator node's site_learning)")
+    p.add_argument("--site-state", type=Path, default=None, metavar="FILE",
+                   help="start from the stiffnesses learnt in FILE (if it exists), save there")
     p.add_argument("--calibration", type=Path, action="append", default=[],
                    help="site calibration file (repeatable, one per rail)")
     p.add_argument("--lowpass", type=float, default=None,
@@ -133,11 +139,13 @@ def read_data(data: Path) -> SimRun | BagRecords:
     return records
 
 
-def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig
-        ) -> tuple[SimRun | BagRecords, list[PassageReport]]:
-    """Read a run and estimate each of its passages."""
+def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig,
+        learning: SiteLearning | None = None) -> tuple[SimRun | BagRecords, list[PassageReport]]:
+    """Read a run and estimate each of its passages in order (learning the site's
+    sleeper stiffnesses from one to the next with ``learning``)."""
     sim = read_data(data)
-    return sim, [estimate_passage(p, sim.site, config) for p in passages_of(sim, conditioning)]
+    return sim, [estimate_passage(p, sim.site, config, learning)
+                 for p in passages_of(sim, conditioning)]
 
 
 def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
@@ -178,7 +186,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             for path in make_calibration(args.data, args.make_calibration, config, conditioning):
                 print(f"wrote {path}")
             return 0
-        results = [run(d, config, conditioning) for d in args.data]
+        learning = None
+        if not args.no_site_learning:
+            state = args.site_state
+            learning = (SiteLearning.load(state) if state and state.exists()
+                        else SiteLearning())
+        results = [run(d, config, conditioning, learning) for d in args.data]
+        if learning is not None and args.site_state:
+            learning.save(args.site_state)
     except RecordError as exc:
         print(f"wim-estimate: bad input: {exc}", file=sys.stderr)
         return 2

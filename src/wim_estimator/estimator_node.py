@@ -39,6 +39,7 @@ from rclpy.node import Node
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.passage import Passage, PassageBuffer
+from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
@@ -54,6 +55,9 @@ _LIMITS = alarms.AlarmLimits()
 PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'"),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
+    Param("site_learning", True, "best: start each site fit from what earlier trains found"),
+    Param("site_state_file", "", "keep the learnt stiffnesses in this JSON file "
+          "('' : in memory only)"),
     Param("passage.influence_m", _PASSAGE["influence_m"],
           "an axle loads a channel up to this far beyond it (m)"),
     Param("passage.margin_s", _PASSAGE["margin_s"],
@@ -95,6 +99,7 @@ class EstimatorNode(Node):
         self.filter: FilterSpec | None = None
         self.buffer: PassageBuffer | None = None
         self.config: estimate.EstimatorConfig | None = None
+        self.learning = self._load_learning() if self.p["site_learning"] else None
         self._pending: deque[tuple[str, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
         self._lock = threading.Lock()
@@ -256,19 +261,21 @@ class EstimatorNode(Node):
                 self._unconfigured.append(passage)
                 continue
             self.health.count("passages_closed")
-            self._pool.submit(self._estimate, passage, self.site, self.config)
+            self._pool.submit(self._estimate, passage, self.site, self.config, self.learning)
 
     # ------------------------------------------------------------ outputs
-    def _estimate(self, passage: Passage, site: SiteInfo,
-                  config: estimate.EstimatorConfig) -> None:
+    def _estimate(self, passage: Passage, site: SiteInfo, config: estimate.EstimatorConfig,
+                  learning: SiteLearning | None) -> None:
         """In the worker: solve, publish the report and its alarms (never raises)."""
         t0 = time.perf_counter()
         try:
-            report: PassageReport = estimate.estimate_passage(passage, site, config)
+            report: PassageReport = estimate.estimate_passage(passage, site, config, learning)
         except Exception as exc:  # one bad passage must not stop the node
             self.health.reject("passage", f"{passage.passage_id}: {type(exc).__name__}: {exc}")
             return
         solve_s = time.perf_counter() - t0
+        if learning is not None:
+            self._keep_learning(learning)
         self.pub.publish(convert.report_to_msg(report))
         self.alarm_pub.publish(convert.alarms_to_msg(report.alarms, site_id=site.site_id,
                                                      stamp_ns=report.end_ns))
@@ -279,6 +286,30 @@ class EstimatorNode(Node):
             self.health.values["last_passage"] = report.passage_id
         self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
                                f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
+
+    def _load_learning(self) -> SiteLearning:
+        """What earlier runs learnt of the site (``site_state_file``), else a fresh start."""
+        path = self.p["site_state_file"]
+        if not path or not Path(path).exists():
+            return SiteLearning()
+        try:
+            learning = SiteLearning.load(path)
+        except RecordError as exc:  # a damaged file must not stop the node: start afresh
+            self.health.reject("site_state", str(exc))
+            return SiteLearning()
+        self.get_logger().info(f"site stiffnesses from {path}: {sorted(learning.rails)}")
+        return learning
+
+    def _keep_learning(self, learning: SiteLearning) -> None:
+        """In the worker, after a passage: report what is learnt and save it when asked."""
+        with self._lock:
+            self.health.values["site_passages_learnt"] = str(
+                max((s.passages for s in learning.rails.values()), default=0))
+        if self.p["site_state_file"]:
+            try:
+                learning.save(self.p["site_state_file"])
+            except OSError as exc:  # a full disk costs the file, not the estimates
+                self.health.reject("site_state", f"{type(exc).__name__}: {exc}")
 
     def _publish_diagnostics(self) -> None:
         site_id = self.site.site_id if self.site else "?"

@@ -29,6 +29,7 @@ from wim_estimator.alarms import AlarmLimits
 from wim_estimator.conditioning import Conditioner, SectionOccupancy
 from wim_estimator.estimate import EstimatorConfig, estimate_passage
 from wim_estimator.passage import PassageBuffer
+from wim_estimator.sensitivity import SiteLearning
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import PassageReport, TrainTruth
 from wim_sim.io import write_run
@@ -76,7 +77,8 @@ def offline_reports(scenario: str, block_samples: int = 100, *, section_from: st
             buffer.add_block(conditioner.process(ev.record, section_clear=clear))
         passages += buffer.poll()
     passages += buffer.flush()
-    return [estimate_passage(p, run.site, config) for p in passages]
+    learning = SiteLearning() if est_p["site_learning"] else None  # the node's, in order
+    return [estimate_passage(p, run.site, config, learning) for p in passages]
 
 
 def _listen(listener: Listener) -> None:
