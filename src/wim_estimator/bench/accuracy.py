@@ -21,7 +21,9 @@ sum of delayed (a) forces; the dynamic vehicle (e) is exercised by
 
 Calibrated mode: per site, 5 reference passages of a DIFFERENT train (two
 loaded Shimmns and one empty, 12 axles) at 10, 15, 20, 25, 30 m/s with their own
-noise seeds, then `best` with the corrected basis.
+noise seeds, then `best` with the corrected basis. Learned mode: the same 5
+passages as traffic (loads unknown): `best` learns the sleeper stiffnesses from
+them (`SiteLearning`, as the estimator node does), then weighs the train.
 
 Floor: `best` on sites that ARE the nominal track (no perturbation), same
 noise, bias, bandwidth and counter: what the noise alone leaves. The
@@ -61,8 +63,10 @@ from wim_estimator.basis import (
     unit_response,
 )
 from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
+from wim_estimator.estimate import learn_from
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.sensitivity import get_sensitivity
+from wim_estimator.results import ConfidenceLimits
+from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import SolverOptions, group_std, solve
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_sim.detectors import axle_counter
@@ -77,7 +81,7 @@ MAP_SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)
 MAP_BANDWIDTHS_HZ = (20.0, 40.0, 60.0, 80.0, 100.0)
 CAL_SPEEDS_MPS = (10.0, 15.0, 20.0, 25.0, 30.0)
 INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
-MODES = ("paper", "best", "calibrated")
+MODES = ("paper", "best", "calibrated", "learned")
 KNOWN_SITE = SolverOptions(site_fit=False, conservation_scale=False)
 
 
@@ -213,16 +217,37 @@ def _errors(est_wheel_n: np.ndarray, train: TrainDef) -> dict[str, object]:
             "train": abs((axle.sum() / train.axle_n.sum() - 1) * 100)}
 
 
-def calibrate(site_seed: int, cond: Conditions, basis: Basis, config: BasisConfig) -> Basis:
-    """The site's calibrated basis from reference passages of the calibration train."""
+def reference_runs(site_seed: int, cond: Conditions
+                   ) -> list[tuple[SimPassage, RigidAxles, np.ndarray]]:
+    """The calibration train over the site at `CAL_SPEEDS_MPS`, each with its own noise:
+    (passage, axle positions, speeds)."""
     ref_train = calibration_train()
-    refs = []
+    out = []
     for k, v in enumerate(CAL_SPEEDS_MPS):
         rng = np.random.default_rng([site_seed, 2, k])
         sim = simulate_passage(ref_train, replace(cond, speed_mps=v), site_seed, rng)
-        ax, sp = axle_positions(sim, ref_train)
-        refs.append(ReferencePassage(sim.samples, ax, sp, ref_train.wheel_n))
+        out.append((sim, *axle_positions(sim, ref_train)))
+    return out
+
+
+def calibrate(site_seed: int, cond: Conditions, basis: Basis, config: BasisConfig) -> Basis:
+    """The site's calibrated basis from those passages, their loads known."""
+    loads = calibration_train().wheel_n
+    refs = [ReferencePassage(sim.samples, ax, sp, loads)
+            for sim, ax, sp in reference_runs(site_seed, cond)]
     return calibrated_basis(basis, fit_calibration(refs, basis, config), config)
+
+
+def learn_site(site_seed: int, cond: Conditions, basis: Basis, sens: SiteSensitivity
+               ) -> SiteLearning:
+    """What `best` learns of the site's stiffnesses from the same passages as traffic,
+    their loads unknown (`SiteLearning`, as the estimator node does)."""
+    learning = SiteLearning()
+    for sim, ax, sp in reference_runs(site_seed, cond):
+        sol = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens,
+                    site_prior=learning.prior("left"))
+        learn_from(learning, "left", sol, ConfidenceLimits().max_quality)
+    return learning
 
 
 def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[str, object]]:
@@ -239,6 +264,9 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
         if mode == "calibrated":
             b = calibrate(site_seed, cond, basis, config)
             sol = solve(sim.samples, ax, sp, b, "best")
+        elif mode == "learned":
+            prior = learn_site(site_seed, cond, basis, sens).prior("left")
+            sol = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens, site_prior=prior)
         elif mode == "floor":  # the site is known to be the nominal track: nothing to fit
             sol = solve(sim.samples, ax, sp, basis, "best", KNOWN_SITE)
         else:
