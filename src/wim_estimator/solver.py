@@ -24,7 +24,8 @@ at every sample time (from the kinematics) and a :class:`~wim_estimator.basis.Ba
   jointly with the loads (on block means of the samples, which keep the
   information of these band-limited signals at a tenth of the cost), then the
   loads are solved again on the corrected basis; the stiffnesses' uncertainty
-  is added to the loads' covariance;
+  is added to the loads' covariance; their prior is nominal, or what earlier
+  passages learnt (`SiteLearning`);
 - without one (fallback), a common scale of the loads from the channel sum
   while the axles are inside the section (load conservation: the sum does not
   depend on the individual sleeper stiffnesses, the per-channel shapes do);
