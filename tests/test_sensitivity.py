@@ -16,6 +16,7 @@ from wim_estimator.sensitivity import (
     SiteStiffness,
     get_sensitivity,
     load_sensitivity,
+    stiffness_status,
 )
 from wim_estimator.solver import SolverOptions, solve
 from wim_msgs_py.errors import RecordError
@@ -192,3 +193,15 @@ def test_learning_drifts_saves_and_refuses_a_damaged_file(tmp_path, nominal):
     path.write_text('{"drift": 0.01, "rails": {"left": {"delta": []}}}')
     with pytest.raises(RecordError, match=r"site\.json"):
         SiteLearning.load(path)
+
+
+def test_stiffness_status_warns_of_a_support_far_from_nominal():
+    x = np.array([-0.6, 0.0, 0.6])
+    ok = stiffness_status("wim/a/estimator/site_left",
+                          SiteStiffness("k", x, np.log([1.02, 0.97, 1.05]), np.eye(3) * 1e-4, 3))
+    assert ok.level == "ok" and dict(ok.values)["kt_pct@x=+0.60m"] == "+5.0 ± 1.0"
+    void = SiteStiffness("k", x, np.log([1.02, 0.6, 1.0]), np.eye(3) * 1e-4, 3)
+    st = stiffness_status("wim/a/estimator/site_left", void)
+    assert st.level == "warn" and "x = +0.00 m" in st.message and "-40 %" in st.message
+    vague = SiteStiffness("k", x, np.log([1.02, 0.6, 1.0]), np.eye(3) * 0.04, 3)
+    assert stiffness_status("n", vague).level == "ok"  # not beyond 3 standard errors

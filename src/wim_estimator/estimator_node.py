@@ -39,12 +39,12 @@ from rclpy.node import Node
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.passage import Passage, PassageBuffer
-from wim_estimator.sensitivity import SiteLearning
+from wim_estimator.sensitivity import SiteLearning, stiffness_status
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.nodes import Health, Param, declare_params, run_node
-from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
+from wim_msgs_py.records import FilterSpec, HealthStatus, PassageReport, SiteInfo
 
 PENDING_INPUTS = 2000
 # the core's defaults, so the node's cannot drift from them
@@ -100,6 +100,7 @@ class EstimatorNode(Node):
         self.buffer: PassageBuffer | None = None
         self.config: estimate.EstimatorConfig | None = None
         self.learning = self._load_learning() if self.p["site_learning"] else None
+        self._site_statuses: list[HealthStatus] = []  # of the learnt stiffnesses
         self._pending: deque[tuple[str, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
         self._lock = threading.Lock()
@@ -302,7 +303,11 @@ class EstimatorNode(Node):
 
     def _keep_learning(self, learning: SiteLearning) -> None:
         """In the worker, after a passage: report what is learnt and save it when asked."""
+        site_id = self.site.site_id if self.site else "?"
+        statuses = [stiffness_status(f"wim/{site_id}/estimator/site_{rail}", s)
+                    for rail, s in sorted(learning.rails.items())]
         with self._lock:
+            self._site_statuses = statuses
             self.health.values["site_passages_learnt"] = str(
                 max((s.passages for s in learning.rails.values()), default=0))
         if self.p["site_state_file"]:
@@ -326,7 +331,8 @@ class EstimatorNode(Node):
         with self._lock:
             own = self.health.status(f"wim/{site_id}/estimator", self.get_fully_qualified_name(),
                                      level, message)
-        self.diag.publish(convert.health_to_msg([own], self.get_clock().now().nanoseconds))
+            statuses = [own, *self._site_statuses]
+        self.diag.publish(convert.health_to_msg(statuses, self.get_clock().now().nanoseconds))
 
     def destroy_node(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

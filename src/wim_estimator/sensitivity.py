@@ -43,6 +43,7 @@ from wim_estimator.basis import (
     tabulate,
 )
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import HealthStatus
 from wim_sim.track import TrackScales, build_track, track_preset
 
 SENSITIVITY_VERSION = "1"
@@ -312,3 +313,28 @@ class SiteLearning:
         except (OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
             raise RecordError(str(path), f"not a site-learning file ({exc})") from exc
         return out
+
+
+def stiffness_status(name: str, stiffness: SiteStiffness, warn_change: float = 0.25
+                     ) -> HealthStatus:
+    """The learnt stiffnesses of one rail as a ``/diagnostics`` status (track health).
+
+    One value per sleeper, key ``kt_pct@x=<x>m``, value ``<change> ± <std>`` in %
+    of the nominal support stiffness. WARN when a sleeper is off by more than
+    ``warn_change`` (relative) and by more than 3 standard errors: a support far
+    from nominal (a void under the sleeper, a failing pad) and beyond the first
+    order the fit assumes.
+    """
+    std = np.sqrt(np.diag(stiffness.cov))
+    change = np.expm1(stiffness.delta)  # ln Kt -> relative change
+    values = [("passages", str(stiffness.passages))]
+    values += [(f"kt_pct@x={x:+.2f}m", f"{100 * c:+.1f} ± {100 * s:.1f}")
+               for x, c, s in zip(stiffness.sleeper_x_m, change, std, strict=True)]
+    off = np.nonzero((np.abs(change) > warn_change) & (np.abs(stiffness.delta) > 3 * std))[0]
+    if off.size:
+        worst = off[np.argmax(np.abs(change[off]))]
+        message = (f"sleeper at x = {stiffness.sleeper_x_m[worst]:+.2f} m: support "
+                   f"{100 * change[worst]:+.0f} % against nominal")
+        return HealthStatus(name, "warn", message, values=tuple(values))
+    return HealthStatus(name, "ok", f"sleeper stiffnesses from {stiffness.passages} passage(s)",
+                        values=tuple(values))

@@ -171,6 +171,14 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
         assert math.isclose(got.std_n, want["std_n"], rel_tol=1e-9)
     assert math.isclose(report.train.load_n, expected["train"]["load_n"], rel_tol=1e-9)
 
+    def site_status() -> list:  # the stiffnesses the estimator learnt, on /diagnostics
+        return [s for m in listener.got(topics.DIAGNOSTICS.name)
+                for s in convert.health_from_msg(m) if s.name.endswith("estimator/site_left")]
+
+    wait_until(site_status, 10, "the learnt sleeper stiffnesses on /diagnostics")
+    values = dict(site_status()[-1].values)
+    assert values["passages"] == "1" and sum(k.startswith("kt_pct@x=") for k in values) == 14
+
     wait_until(lambda: listener.got(topics.ALARMS.name), 10, "the alarms of the passage")
     got = {(a.kind, a.subject) for m in listener.got(topics.ALARMS.name)
            for a in convert.alarms_from_msg(m)}
