@@ -1,6 +1,7 @@
 """`wim-bench accuracy`: the seed's Table 3 and Figure 18, for the paper, best and calibrated modes.
 
     wim-bench accuracy [--runs N] [--map-runs K] [--json] [--out DIR] [--no-map] [--no-speed]
+                       [--no-robustness] [--no-traffic]
 
 Conditions (Table 3, wim-domain.md): train paper-8 at 20 m/s, 10 load cells on
 the left rail, 20 Hz second-order G(s) (zeta 0.7), 1 kHz, 100 kN range, noise
@@ -321,6 +322,57 @@ def robustness(runs: int, workers: int, speeds: tuple[float, ...] = DEFAULT_SPEE
     return out
 
 
+TRAFFIC_TRAINS, TRAFFIC_WARM = 20, 5
+
+
+def run_traffic(site_seed: int) -> list[tuple[float, ...]]:
+    """A day at one site: ``TRAFFIC_TRAINS`` trains of 1-3 Shimmns, each loaded or empty,
+    at 12-25 m/s, weighed by `best` alone and by `best` learning the site from train to
+    train. Per train: (train mass error % single, learned, their reported std %, the
+    largest axle error % single, learned)."""
+    config = basis_config(20.0)
+    basis, sens = get_basis(config), get_sensitivity(config)
+    rng = np.random.default_rng([site_seed, 7])
+    learning = SiteLearning()
+    out = []
+    for k in range(TRAFFIC_TRAINS):
+        train = TrainDef.of(Train(tuple(
+            shimmns(str(rng.choice(["loaded", "empty"])), f"v{i}")
+            for i in range(int(rng.integers(1, 4))))))
+        cond = replace(Conditions(), speed_mps=float(rng.uniform(12.0, 25.0)))
+        sim = simulate_passage(train, cond, site_seed, np.random.default_rng([site_seed, 9, k]))
+        ax, sp = axle_positions(sim, train)
+        single = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)
+        learned = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens,
+                        site_prior=learning.prior("left"))
+        learn_from(learning, "left", learned, ConfidenceLimits().max_quality)
+        total = float(train.wheel_n.sum())
+        out.append(tuple(float(x) for x in (
+            (single.loads_n.sum() / total - 1) * 100, (learned.loads_n.sum() / total - 1) * 100,
+            single.train_std_n / total * 100, learned.train_std_n / total * 100,
+            np.abs(single.loads_n / train.wheel_n - 1).max() * 100,
+            np.abs(learned.loads_n / train.wheel_n - 1).max() * 100)))
+    return out
+
+
+def traffic_learning(sites: int, workers: int) -> dict[str, object]:
+    """Single-passage `best` against learning over a day of traffic, from the
+    (``TRAFFIC_WARM`` + 1)-th train of each site on."""
+    get_sensitivity(basis_config(20.0))
+    per_site = _pool_map(run_traffic, list(range(101, 101 + sites)), workers)
+    r = np.array([row for rows in per_site for row in rows[TRAFFIC_WARM:]])
+    out: dict[str, object] = {"sites": sites, "trains_per_site": TRAFFIC_TRAINS,
+                              "trains_skipped": TRAFFIC_WARM}
+    for j, name in enumerate(("single", "learned")):
+        out[name] = {
+            "train_mass_error_pct_rms": float(np.sqrt(np.mean(r[:, j] ** 2))),
+            "train_mass_error_over_std_rms": float(np.sqrt(np.mean((r[:, j] / r[:, 2 + j]) ** 2))),
+            "train_max_axle_error_pct_mean": float(r[:, 4 + j].mean()),
+            "train_max_axle_error_pct_p95": float(np.percentile(r[:, 4 + j], 95)),
+        }
+    return out
+
+
 def _pool_map(func: object, items: list, workers: int) -> list:
     if workers <= 1 or len(items) <= 1:
         return [func(i) for i in items]
@@ -545,6 +597,16 @@ def print_report(res: dict[str, object]) -> None:
         print("  v \\ bw " + "".join(f"{b:8g}" for b in m["bandwidths_hz"]))
         for v, row in zip(m["speeds_mps"], m["max_axle_error_pct"], strict=True):
             print(f"  {v:6g} " + "".join(f"{e:8.2f}" for e in row))
+    if "traffic" in res:
+        t = res["traffic"]
+        print(f"a day of traffic ({t['sites']} sites x {t['trains_per_site']} trains of 1-3 "
+              f"Shimmns, loaded or empty, 12-25 m/s), from train {t['trains_skipped'] + 1} on:")
+        for name in ("single", "learned"):
+            m = t[name]
+            print(f"  {name:8s} train mass rms {m['train_mass_error_pct_rms']:.3f} %, "
+                  f"error/std rms {m['train_mass_error_over_std_rms']:.2f}, per-train max axle "
+                  f"mean {m['train_max_axle_error_pct_mean']:.3f} %, "
+                  f"p95 {m['train_max_axle_error_pct_p95']:.3f} %")
     for case, r in res.get("robustness", {}).items():
         print(f"robustness {case:24s} per-train max axle error over {r['runs']} sites: "
               f"mean {r['train_max_axle_error_pct_mean']:.2f} %, "
@@ -563,6 +625,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-map", action="store_true", help="skip Figure 18")
     p.add_argument("--no-speed", action="store_true", help="skip the solve-time figures")
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness cases")
+    p.add_argument("--no-traffic", action="store_true",
+                   help="skip the day of traffic (learning the site from train to train)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.runs < 1 or args.map_runs < 1:
@@ -576,6 +640,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         res["map"] = speed_map(args.map_runs, args.workers)
     if not args.no_robustness:
         res["robustness"] = robustness(min(args.runs, 20), args.workers)
+    if not args.no_traffic:
+        res["traffic"] = traffic_learning(10, args.workers)
     if not args.no_speed:
         res["speed"] = speed_figures()
     res["elapsed_s"] = time.perf_counter() - t0
@@ -586,6 +652,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             doc[mode]["map"] = m
         doc["speed"] = res.get("speed", [])
         doc["robustness"] = res.get("robustness", {})
+        doc["traffic_learning"] = res.get("traffic", {})
         doc["vehicle_model"] = "a (superposition of one unit-load response)"
         doc["elapsed_s"] = res["elapsed_s"]
         print(json.dumps(doc, indent=1))
