@@ -302,7 +302,7 @@ class EstimatorNode(Node):
         return learning
 
     def _keep_learning(self, learning: SiteLearning) -> None:
-        """In the worker, after a passage: report what is learnt and save it when asked."""
+        """In the worker, after a passage: publish what is learnt, save it when asked."""
         site_id = self.site.site_id if self.site else "?"
         statuses = [stiffness_status(f"wim/{site_id}/estimator/site_{rail}", s)
                     for rail, s in sorted(learning.rails.items())]
@@ -310,6 +310,8 @@ class EstimatorNode(Node):
             self._site_statuses = statuses
             self.health.values["site_passages_learnt"] = str(
                 max((s.passages for s in learning.rails.values()), default=0))
+        # now, not at the next period: with /clock the period may never come (bag ended)
+        self.diag.publish(convert.health_to_msg(statuses, self.get_clock().now().nanoseconds))
         if self.p["site_state_file"]:
             try:
                 learning.save(self.p["site_state_file"])
