@@ -105,14 +105,7 @@ class Basis:
 
     def at_speed(self, speed_mps: float) -> np.ndarray:
         """(n_ch, n_x) table linearly interpolated in speed (clamped to the grid)."""
-        table, spd = self.values, self.speed_mps
-        if spd.size == 1 or speed_mps <= spd[0]:
-            return table[0]
-        if speed_mps >= spd[-1]:
-            return table[-1]
-        i = int(np.searchsorted(spd, speed_mps)) - 1
-        w = (speed_mps - spd[i]) / (spd[i + 1] - spd[i])
-        return (1.0 - w) * table[i] + w * table[i + 1]
+        return interp_in_speed(self.speed_mps, self.values, speed_mps)
 
     def evaluate(self, x_rel_m: np.ndarray, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
         """f*_j(x_rel, v) and its x-derivative for every channel: (n_ch, n) -> two (n_ch, n).
@@ -176,6 +169,18 @@ class Basis:
         """The same grid with other values (by default a site-calibrated correction)."""
         return Basis(self.channel_x_m, self.x0_m, self.dx_m, self.speed_mps, values, key,
                      calibrated)
+
+
+def interp_in_speed(speed_mps: np.ndarray, tables: np.ndarray, speed: float) -> np.ndarray:
+    """``tables[k]`` is at grid speed ``speed_mps[k]`` (increasing): the table at
+    ``speed``, linearly interpolated, clamped to the grid's ends."""
+    if speed_mps.size == 1 or speed <= speed_mps[0]:
+        return tables[0]
+    if speed >= speed_mps[-1]:
+        return tables[-1]
+    i = int(np.searchsorted(speed_mps, speed)) - 1
+    w = (speed - speed_mps[i]) / (speed_mps[i + 1] - speed_mps[i])
+    return (1.0 - w) * tables[i] + w * tables[i + 1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -399,16 +404,15 @@ def cache_dir() -> Path:
 
 
 def save_basis(basis: Basis, path: Path) -> None:
+    save_npz(path, channel_x_m=basis.channel_x_m, grid=np.array([basis.x0_m, basis.dx_m]),
+             speed_mps=basis.speed_mps, values=basis.values, key=np.array(basis.key))
+
+
+def save_npz(path: Path, **arrays: np.ndarray) -> None:
+    """``np.savez`` to ``path`` through a temporary file and a rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(
-        tmp,
-        channel_x_m=basis.channel_x_m,
-        grid=np.array([basis.x0_m, basis.dx_m]),
-        speed_mps=basis.speed_mps,
-        values=basis.values,
-        key=np.array(basis.key),
-    )
+    np.savez(tmp, **arrays)
     os.replace(tmp, path)  # atomic: two processes never read half a file
 
 

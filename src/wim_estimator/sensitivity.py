@@ -40,6 +40,8 @@ from wim_estimator.basis import (
     BasisConfig,
     cache_dir,
     cached,
+    interp_in_speed,
+    save_npz,
     tabulate,
 )
 from wim_msgs_py.errors import RecordError
@@ -118,14 +120,7 @@ class SiteSensitivity:
 
     def at_speed(self, speed_mps: float) -> np.ndarray:
         """(2 reach + 1, n_x) tables linearly interpolated in speed (clamped to the grid)."""
-        spd = self.speed_mps
-        if spd.size == 1 or speed_mps <= spd[0]:
-            return self.values[:, 0]
-        if speed_mps >= spd[-1]:
-            return self.values[:, -1]
-        i = int(np.searchsorted(spd, speed_mps)) - 1
-        w = (speed_mps - spd[i]) / (spd[i + 1] - spd[i])
-        return (1.0 - w) * self.values[:, i] + w * self.values[:, i + 1]
+        return interp_in_speed(self.speed_mps, np.moveaxis(self.values, 1, 0), speed_mps)
 
     def corrected(self, basis: Basis, sleeper_x_m: np.ndarray, delta: np.ndarray,
                   speed_range_mps: tuple[float, float] | None = None) -> Basis:
@@ -188,12 +183,9 @@ def compute_sensitivity(config: BasisConfig, reach: int = DEFAULT_REACH) -> Site
 
 
 def save_sensitivity(sens: SiteSensitivity, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, grid=np.array([sens.spacing_m, sens.reach, sens.x0_m, sens.dx_m]),
+    save_npz(path, grid=np.array([sens.spacing_m, sens.reach, sens.x0_m, sens.dx_m]),
              speed_mps=sens.speed_mps, values=sens.values, sleeper_x_m=sens.sleeper_x_m,
              key=np.array(sens.key))
-    os.replace(tmp, path)  # atomic: two processes never read half a file
 
 
 def load_sensitivity(path: Path) -> SiteSensitivity:
