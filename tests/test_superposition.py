@@ -70,7 +70,7 @@ def test_unit_response_shapes_and_units(track):
     np.testing.assert_allclose(np.diff(unit.wheel_x_m[0]), 15.0e-3)
     assert unit.wheel_x_m[0, 0] < track.x_start_m <= unit.wheel_x_m[0, 1] + 1e-12
     assert unit.wheel_x_m[0, -1] > track.x_end_m
-    # per newton: the nearest sleeper carries ~40 % of the load (wim-domain.md, Zimmermann)
+    # per newton: the nearest sleeper carries ~40 % of the load (Zimmermann)
     assert 0.3 < unit.sleeper_force_n.max() < 0.5
     assert unit.sleeper_force_n[:, 0].max() == 0.0
 

@@ -3,10 +3,10 @@
     wim-bench accuracy [--runs N] [--map-runs K] [--json] [--out DIR] [--no-map] [--no-speed]
                        [--no-robustness] [--no-traffic]
 
-Conditions (Table 3, wim-domain.md): train paper-8 at 20 m/s, 10 load cells on
-the left rail, 20 Hz second-order G(s) (zeta 0.7), 1 kHz, 100 kN range, noise
-uniform in +-5 % of range, bias 0.2 % of range with random sign per channel,
-every beam and support element of the "true" track perturbed by 1 +- u,
+Conditions (Table 3, as docs/estimator.md defines the benchmark): train paper-8
+at 20 m/s, 10 load cells on the left rail, 20 Hz second-order G(s) (zeta 0.7),
+1 kHz, 100 kN range, noise uniform in +-5 % of range, bias 0.2 % of range with
+random sign per channel, every beam and support element of the "true" track perturbed by 1 +- u,
 u ~ U[5 %, 10 %], random sign; a different site (perturbation seed) and noise
 for every run. The estimator uses the NOMINAL track (its basis) and the axle
 positions fitted by `fit_kinematics` to simulated axle-counter detections

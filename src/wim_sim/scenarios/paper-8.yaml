@@ -1,4 +1,4 @@
-# The seed's benchmark (Table 3 conditions) as the project's wim-domain.md notes fix them:
+# The seed's benchmark (Table 3 conditions) as docs/estimator.md defines it:
 # two Shimmns wagons (axle loads 22, 22, 21, 21 | 9.5, 13, 16.5, 17 t) at 20 m/s over
 # 10 load cells (one rail) with a 20 Hz, zeta 0.7 second-order G(s), 100 kN range,
 # 1 kHz, uniform noise in +-5 % of range, bias 0.2 % of range with random sign per
