@@ -8,8 +8,8 @@ import pytest
 
 from wim_estimator import basis as basis_mod
 from wim_estimator.basis import BasisConfig, compute_basis, get_basis
+from wim_model.track import build_track, track_preset
 from wim_msgs_py.records import FilterSpec, SensorDynamics
-from wim_sim.track import build_track, track_preset
 
 SMALL = BasisConfig("paper", (0.0, 0.6), 1000.0, SensorDynamics(20.0, 0.7),
                     speeds_mps=(15.0, 25.0), dx_m=0.02)

@@ -40,8 +40,8 @@ def test_detections_agree_with_the_ground_truth(run_dir):
 
 
 def test_recorded_samples_stay_within_noise_and_bias_of_the_filtered_truth(run_dir):
+    from wim_model.sensor import apply_bandwidth
     from wim_msgs_py.records import SensorDynamics
-    from wim_sim.sensors import apply_bandwidth
 
     run = read_run(run_dir)
     filtered = apply_bandwidth(run.true_channels, 1e-3, SensorDynamics(20.0, 0.7))

@@ -8,7 +8,7 @@ from wim_sim.detectors import VehicleTag, axle_counter, reach_time_s, rfid_reads
 
 
 @dataclass(frozen=True)
-class Motion:  # the three fields the detectors read of wim_sim.simulate.Motion
+class Motion:  # the three fields the detectors read of wim_model.simulate.Motion
     speed_mps: float
     accel_mps2: float
     x_front0_m: float

@@ -6,9 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from wim_sim.simulate import Motion, Probes, simulate
-from wim_sim.track import build_track, track_preset
-from wim_sim.vehicles import G_MPS2, Train, WheelFlat, paper8_train, shimmns
+from wim_model.simulate import Motion, Probes, simulate
+from wim_model.track import build_track, track_preset
+from wim_model.vehicles import Train, WheelFlat, paper8_train, shimmns
+from wim_msgs_py.records import G_MPS2
 
 CELLS = Probes(sleeper_x_m=(0.0, 1.2, 2.4, 3.6, 5.4))
 
@@ -166,7 +167,7 @@ def test_track_continuation_makes_the_ends_as_stiff_as_the_interior(track):
     continuation equals the interior deflection under the same load over a sleeper."""
     import scipy.sparse.linalg as spla
 
-    from wim_sim.contact import RailInterface
+    from wim_model.contact import RailInterface
 
     rail = RailInterface(track)
     lu = spla.splu((track.K + rail.end_stiffness()).tocsc())

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.signal import find_peaks
 
-from wim_sim.simulate import DT_FLATS_S, Motion, Probes, simulate
-from wim_sim.track import build_track, track_preset
-from wim_sim.vehicles import Train, WheelFlat, shimmns
+from wim_model.simulate import DT_FLATS_S, Motion, Probes, simulate
+from wim_model.track import build_track, track_preset
+from wim_model.vehicles import Train, WheelFlat, shimmns
 
 CELLS = Probes(sleeper_x_m=(0.0, 1.8, 3.6, 5.4))
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.signal import welch
 
+from wim_model.irregularity import PSDS, Profile, psd_function, random_profile
 from wim_msgs_py.errors import RecordError
-from wim_sim.irregularity import PSDS, Profile, psd_function, random_profile
 
 BAND_M = (1.0, 100.0)
 

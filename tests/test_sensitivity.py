@@ -19,8 +19,8 @@ from wim_estimator.sensitivity import (
     stiffness_status,
 )
 from wim_estimator.solver import SolverOptions, solve
+from wim_model.track import TrackScales, build_track, track_preset
 from wim_msgs_py.errors import RecordError
-from wim_sim.track import TrackScales, build_track, track_preset
 
 SPEEDS = (17.5, 20.0, 22.5)
 CONFIG = acc.basis_config(20.0, speeds_mps=SPEEDS)

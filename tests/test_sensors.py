@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy import integrate
 
+from wim_model.sensor import apply_bandwidth
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import SensorDynamics
-from wim_sim.sensors import LoadCellSpec, StrainGaugeSpec, apply_bandwidth, measure
+from wim_sim.sensors import LoadCellSpec, StrainGaugeSpec, measure
 
 DYN = SensorDynamics(bandwidth_hz=20.0, zeta=0.7)
 

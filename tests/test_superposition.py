@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from wim_sim.dynamics import Scheme, integrate_moving_forces
-from wim_sim.simulate import Motion, Probes, moving_unit_load_response, simulate, superpose
-from wim_sim.track import build_track, track_preset
-from wim_sim.vehicles import paper8_train
+from wim_model.dynamics import Scheme, integrate_moving_forces
+from wim_model.simulate import Motion, Probes, moving_unit_load_response, simulate, superpose
+from wim_model.track import build_track, track_preset
+from wim_model.vehicles import paper8_train
 
 PROBES = Probes(sleeper_x_m=(0.0, 1.8, 5.4), bending_x_m=(2.7,), shear_x_m=(3.0,))
 

@@ -10,9 +10,8 @@ import pytest
 import scipy.linalg
 import scipy.sparse.linalg as spla
 
-from wim_msgs_py.errors import RecordError
-from wim_sim import beam
-from wim_sim.track import (
+from wim_model import beam
+from wim_model.track import (
     RailParams,
     SupportParams,
     TrackParams,
@@ -21,6 +20,7 @@ from wim_sim.track import (
     free_rail_frequencies_hz,
     track_preset,
 )
+from wim_msgs_py.errors import RecordError
 
 Q_N = 100e3
 

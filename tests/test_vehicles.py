@@ -6,9 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from wim_msgs_py.errors import RecordError
-from wim_sim.dynamics import vehicle_system
-from wim_sim.vehicles import (
+from wim_model.dynamics import vehicle_system
+from wim_model.vehicles import (
     G_MPS2,
     Train,
     WheelFlat,
@@ -16,6 +15,7 @@ from wim_sim.vehicles import (
     passenger_coach,
     shimmns,
 )
+from wim_msgs_py.errors import RecordError
 
 
 def _static_contact_forces(train, model, side, rng):

@@ -32,11 +32,9 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 from wim_estimator.errors import ConfigError
-from wim_msgs_py.records import SEVERITIES, Alarm
+from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm
 
-__all__ = ["G_MPS2", "AlarmLimits", "evaluate", "tonnes_to_n", "worst_severity"]
-
-G_MPS2 = 9.80665
+__all__ = ["AlarmLimits", "evaluate", "tonnes_to_n", "worst_severity"]
 
 
 def tonnes_to_n(mass_t: float) -> float:

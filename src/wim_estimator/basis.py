@@ -3,7 +3,7 @@
 ``f*_j(x, v)`` is what channel j records (after the sensor's G(s) and the
 conditioning filter) when a unit force moving at speed v is at ``x`` metres past
 the channel (``x = x_load - x_j``). It is computed from the NOMINAL track model
-(``wim_sim.track.build_track(track_preset(name))``, unperturbed) with the
+(``wim_model.track.build_track(track_preset(name))``, unperturbed) with the
 simulator's own moving-load solver and sensor model (DESIGN principle 5).
 
 Why a speed grid: damping, the sleeper mass and above all G(s) make the
@@ -36,11 +36,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from wim_estimator.conditioning import apply_filter_spec
+from wim_model.sensor import apply_bandwidth
+from wim_model.simulate import Probes, moving_unit_load_response
+from wim_model.track import TrackModel, build_track, track_preset
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, SensorDynamics
-from wim_sim.sensors import apply_bandwidth
-from wim_sim.simulate import Probes, moving_unit_load_response
-from wim_sim.track import TrackModel, build_track, track_preset
 
 BASIS_VERSION = "2"
 DEFAULT_SPEEDS_MPS = tuple(2.5 * k for k in range(1, 21))  # 2.5 ... 50 m/s

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from wim_estimator.alarms import G_MPS2
 from wim_estimator.conditioning import Conditioner, ConditioningConfig, SectionOccupancy
 from wim_estimator.errors import EstimatorError
 from wim_estimator.estimate import (
@@ -40,7 +39,7 @@ from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import AxleDetection, FilterSpec, PassageReport, TrainTruth
+from wim_msgs_py.records import G_MPS2, AxleDetection, FilterSpec, PassageReport, TrainTruth
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 

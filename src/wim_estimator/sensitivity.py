@@ -44,9 +44,9 @@ from wim_estimator.basis import (
     save_npz,
     tabulate,
 )
+from wim_model.track import TrackScales, build_track, track_preset
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import HealthStatus
-from wim_sim.track import TrackScales, build_track, track_preset
 
 SENSITIVITY_VERSION = "1"
 DEFAULT_REACH = 6  # bays: |d| <= 6, the change is < 1e-3 of the peak beyond

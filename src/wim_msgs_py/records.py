@@ -21,6 +21,7 @@ import numpy as np
 from wim_msgs_py.errors import RecordError
 
 RAILS = ("left", "right")
+G_MPS2 = 9.80665  # standard gravity: mass (kg) = load (N) / G_MPS2
 CHANNEL_KINDS = ("load_cell", "bending_strain", "shear_strain")
 SEVERITIES = ("ok", "warn", "error")
 
@@ -286,7 +287,7 @@ class AxleResult:
     @property
     def load_t(self) -> float:
         """Axle load expressed as a mass in tonnes (g = 9.80665 m/s^2)."""
-        return self.load_n / (9.80665 * 1000.0)
+        return self.load_n / (G_MPS2 * 1000.0)
 
 
 @dataclass(frozen=True)
@@ -306,7 +307,7 @@ class GroupResult:
 
     @property
     def mass_kg(self) -> float:
-        return self.load_n / 9.80665
+        return self.load_n / G_MPS2
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ DEFAULT_JITTER_S = 1e-4
 
 
 class MotionLike(Protocol):
-    """What the detectors read of ``wim_sim.simulate.Motion``."""
+    """What the detectors read of ``wim_model.simulate.Motion``."""
 
     speed_mps: float
     accel_mps2: float

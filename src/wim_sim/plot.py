@@ -87,7 +87,7 @@ def static_share(track: object, load_x_m: float, n: int) -> np.ndarray:
 
     Parameters
     ----------
-    track : a ``wim_sim.track.TrackModel``.
+    track : a ``wim_model.track.TrackModel``.
     load_x_m : position of the load (m).
     n : how many sleepers, nearest first.
 
@@ -104,7 +104,7 @@ def moving_share(track: object, speed_mps: float, x_m: float, n: int) -> np.ndar
     """Cumulative share (1) carried by the nearest 1..n sleepers of a unit load moving at
     ``speed_mps`` (model (a), the simulator's ``moving_unit_load_response``), at the
     moment the load is over the sleeper at ``x_m``; shape (n,)."""
-    from wim_sim.simulate import Probes, moving_unit_load_response
+    from wim_model.simulate import Probes, moving_unit_load_response
 
     sx = np.asarray(track.sleeper_x_m)
     near = sx[np.argsort(np.abs(sx - x_m), kind="stable")[:n]]
@@ -121,7 +121,7 @@ def plot_share(run: SimRun, path: Path, n: int = 10) -> Path:
     Static solve of the nominal track (load over a sleeper, at mid-bay) and a unit
     load moving at 5, 10, 20 m/s and at the run's speed, over the middle cell.
     """
-    from wim_sim.track import build_track, track_preset
+    from wim_model.track import build_track, track_preset
 
     track = build_track(track_preset(run.site.track_preset))
     a = float(np.diff(track.sleeper_x_m[:2])[0])

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from wim_model.vehicles import Train
 from wim_msgs_py.records import (
     CHANNEL_KINDS,
     RAILS,
@@ -32,7 +33,6 @@ from wim_msgs_py.records import (
 )
 from wim_sim import detectors, sensors
 from wim_sim.scenario import Scenario, build_train
-from wim_sim.vehicles import Train
 
 Progress = Callable[[float], None]  # fraction done, 0..1
 
@@ -196,7 +196,7 @@ def _int_seed(seq: np.random.SeedSequence) -> int:
 
 def _track(scenario: Scenario, seed: np.random.SeedSequence, rail: str) -> object:
     """The "true" line under one rail: each rail has its own perturbation draw."""
-    from wim_sim.track import build_track, track_preset
+    from wim_model.track import build_track, track_preset
 
     spec = scenario.track
     params = replace(track_preset(spec.preset), n_instrumented=scenario.sensors.n_sleepers)
@@ -244,7 +244,7 @@ def channels(scenario: Scenario, sleeper_x_m: np.ndarray) -> tuple[ChannelInfo, 
 
 def motion_of(scenario: Scenario) -> object:
     """The ``Motion`` of the scenario (front buffer placed by ``lead_in_m`` if not given)."""
-    from wim_sim.simulate import Motion
+    from wim_model.simulate import Motion
 
     m = scenario.motion
     x0 = m.x_front0_m
@@ -272,7 +272,7 @@ def end_time_s(
 def _profile(scenario: Scenario, seed: np.random.SeedSequence, track: object, rail: str) -> object:
     if scenario.irregularity.psd is None:
         return None
-    from wim_sim.irregularity import random_profile
+    from wim_model.irregularity import random_profile
 
     irr = scenario.irregularity
     base = irr.seed if irr.seed is not None else _int_seed(seed)
@@ -302,7 +302,7 @@ def _simulate_rails(
     report: Progress,
 ) -> _Physics:
     """One ``simulate`` per instrumented rail; the channels' true histories."""
-    from wim_sim.simulate import Probes, simulate
+    from wim_model.simulate import Probes, simulate
 
     rails = scenario.sensors.rails
     rows: dict[str, np.ndarray] = {}

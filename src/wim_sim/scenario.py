@@ -21,15 +21,15 @@ from typing import Any
 
 import yaml
 
+from wim_model.dynamics import MODELS
+from wim_model.irregularity import PSDS
+from wim_model.track import BEAM_TYPES
+from wim_model.vehicles import Train, Vehicle, WheelFlat, paper8_train
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import RAILS, SensorDynamics
+from wim_msgs_py.records import G_MPS2, RAILS, SensorDynamics
 from wim_sim.errors import ScenarioError
-from wim_sim.irregularity import PSDS
 from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
-from wim_sim.track import BEAM_TYPES
-from wim_sim.vehicles import G_MPS2, Train, Vehicle, WheelFlat, paper8_train
 
-MODELS = ("a", "b", "c", "d", "e")
 LAYOUTS = ("one-rail", "two-rail")
 VEHICLE_TYPES = ("shimmns", "passenger_coach")
 SHIMMNS_LOADS = ("empty", "loaded")
@@ -40,7 +40,7 @@ DEFAULT_START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z
 
 @dataclass(frozen=True)
 class TrackSpec:
-    """Track: ``preset`` of ``wim_sim.track``; ``perturb`` (lo, hi) fraction or None."""
+    """Track: ``preset`` of ``wim_model.track``; ``perturb`` (lo, hi) fraction or None."""
 
     preset: str = "paper"
     perturb: tuple[float, float] | None = None
@@ -153,7 +153,7 @@ class RfidSpec:
 
 @dataclass(frozen=True)
 class SimSpec:
-    """Time step (None = ``auto``: ``wim_sim.simulate``'s per-model defaults) and how far
+    """Time step (None = ``auto``: ``wim_model.simulate``'s per-model defaults) and how far
     past the section and the detectors the run goes (m)."""
 
     dt_s: float | None = None
@@ -565,7 +565,7 @@ def parse_scenario(data: object, name: str = "scenario") -> Scenario:
 
 def build_vehicle(spec: VehicleSpec) -> Vehicle:
     """The catalogue vehicle of one scenario entry (loads t -> N, flat angles deg -> rad)."""
-    from wim_sim.vehicles import passenger_coach, shimmns
+    from wim_model.vehicles import passenger_coach, shimmns
 
     flats: list[WheelFlat | None] = [None] * 4
     for f in spec.flats:

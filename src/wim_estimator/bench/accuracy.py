@@ -69,11 +69,12 @@ from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import SolverOptions, group_std, solve
+from wim_model.sensor import apply_bandwidth
+from wim_model.track import build_track, track_preset
+from wim_model.vehicles import Train, paper8_train, shimmns
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_sim.detectors import axle_counter
-from wim_sim.sensors import LoadCellSpec, apply_bandwidth, disturb
-from wim_sim.track import build_track, track_preset
-from wim_sim.vehicles import Train, paper8_train, shimmns
+from wim_sim.sensors import LoadCellSpec, disturb
 
 CHANNEL_X_M = tuple(0.6 * k for k in range(10))
 HEADS_X_M = {"entry": -10.0, "exit": 15.4}

@@ -7,10 +7,10 @@ mass riding rigidly on the rail; (c) quarter vehicle, primary suspension, rigid 
 (d) (c) with a linearised Hertz contact spring; (e) planar vehicle: body and two bogies
 in bounce and pitch, four wheelsets, primary and secondary suspension, contact springs.
 Rigid contact (b, c) is an exact bilateral constraint (Lagrange multiplier); contact in
-(d), (e) is unilateral (`wim_sim.contact`). One wheel per axle runs on the simulated rail
+(d), (e) is unilateral (`wim_model.contact`). One wheel per axle runs on the simulated rail
 ``side`` with that rail's share of the axle load. A train may start and end off the model:
 model (a) loads off it have no effect; in models (b)-(e) wheels off it roll on a static
-continuation of the nominal track (`wim_sim.contact.RailInterface`), so vehicles roll on
+continuation of the nominal track (`wim_model.contact.RailInterface`), so vehicles roll on
 and off without a step. Cost of (b)-(e) per step grows with n_wheels^2..3 (the contact
 system): meant for trains of a few vehicles; long trains use model (a).
 
@@ -31,9 +31,8 @@ from typing import Protocol
 import numpy as np
 import scipy.sparse as sp
 
-from wim_msgs_py.errors import RecordError
-from wim_sim.contact import wheel_irregularity_m
-from wim_sim.dynamics import (
+from wim_model.contact import wheel_irregularity_m
+from wim_model.dynamics import (
     MODELS,
     RHO_INF_DEFAULT,
     Scheme,
@@ -41,8 +40,10 @@ from wim_sim.dynamics import (
     integrate_moving_forces,
     vehicle_system,
 )
-from wim_sim.track import TrackModel
-from wim_sim.vehicles import SIDES, Train
+from wim_model.track import TrackModel
+from wim_model.vehicles import Train
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import RAILS
 
 # Default steps (s), from convergence runs (paper-8 at 20 m/s, paper track): the peak
 # load-cell force changes by < 0.01 % from 1 ms to 0.5 ms in models a and e (the smooth
@@ -277,7 +278,7 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
 
     Parameters
     ----------
-    track : the line (`wim_sim.track.build_track`). train : vehicles from the front.
+    track : the line (`wim_model.track.build_track`). train : vehicles from the front.
     motion : the front buffer's motion. model : ``a`` .. ``e`` (module docstring).
     probes : load cells and strain gauges to record.
     dt_s : time step = output step (s); None = `DT_DEFAULT_S` per model, `DT_FLATS_S`
@@ -300,8 +301,8 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     """
     if model not in MODELS:
         raise RecordError("model", f"must be one of {MODELS}, got {model!r}")
-    if side not in SIDES:
-        raise RecordError("side", f"must be one of {SIDES}, got {side!r}")
+    if side not in RAILS:
+        raise RecordError("side", f"must be one of {RAILS}, got {side!r}")
     dt = _default_dt(train, model, side) if dt_s is None else float(dt_s)
     scheme = Scheme(dt, rho_inf)
     n_steps = _n_steps(track, train, motion, dt, t_end_s)

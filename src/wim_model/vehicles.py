@@ -10,9 +10,9 @@ Conventions
     elements of the half vehicle on that rail are used (see `Vehicle`).
 
 Wheel flat geometry (rounded flat)
-    A flat of length L on a wheel of radius R has depth d = L^2 / (16 R)
-    (``wim-domain.md``). Its radius defect at rolling arc position s from the flat
-    centre is
+    A flat of length L on a wheel of radius R has depth d = L^2 / (16 R) (Wu and
+    Thompson, J. Sound Vib. 251, 2002). Its radius defect at rolling arc position s from
+    the flat centre is
 
         dr(s) = d/2 * (1 + cos(2 pi s / L))   for |s| < L/2,   0 elsewhere,
 
@@ -31,9 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
-
-G_MPS2 = 9.80665
-SIDES = ("left", "right")
+from wim_msgs_py.records import G_MPS2, RAILS
 
 
 def _positive(path: str, value: float) -> None:
@@ -67,8 +65,8 @@ class WheelFlat:
         _positive("flat.length_m", self.length_m)
         if not math.isfinite(self.angle_rad):
             raise RecordError("flat.angle_rad", f"must be finite, got {self.angle_rad!r}")
-        if self.side not in SIDES:
-            raise RecordError("flat.side", f"must be one of {SIDES}, got {self.side!r}")
+        if self.side not in RAILS:
+            raise RecordError("flat.side", f"must be one of {RAILS}, got {self.side!r}")
 
     def depth_m(self, radius_m: float) -> float:
         """Depth d = L^2 / (16 R) (m) on a wheel of radius ``radius_m``."""
@@ -190,7 +188,7 @@ class Vehicle:
         if side == "right":
             share = 1.0 - share
         elif side != "left":
-            raise RecordError("side", f"must be one of {SIDES}, got {side!r}")
+            raise RecordError("side", f"must be one of {RAILS}, got {side!r}")
         return np.asarray(self.axle_loads_n, dtype=float) * share
 
     def bogie_of_axle(self) -> np.ndarray:
@@ -362,9 +360,7 @@ def paper8_train() -> Train:
 
 
 __all__ = [
-    "G_MPS2",
     "PAPER8_AXLE_LOADS_T",
-    "SIDES",
     "Train",
     "Vehicle",
     "WheelFlat",

@@ -2,7 +2,7 @@
 
 Rail
     UIC 60 (60E1) rail as a beam of Hermite (Euler-Bernoulli) or interdependent
-    Timoshenko elements (`wim_sim.beam`), two DOFs per node: vertical displacement w
+    Timoshenko elements (`wim_model.beam`), two DOFs per node: vertical displacement w
     (m, positive DOWNWARD) and rotation theta (rad). Defaults are the seed's Table 2:
     E = 200 GPa (as the seed says; 210 GPa is the usual value), I = 3038 cm^4,
     A = 76.70 cm^2, 60.21 kg/m (EN 13674-1). Rayleigh damping of the RAIL elements
@@ -64,8 +64,8 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from wim_model import beam
 from wim_msgs_py.errors import RecordError
-from wim_sim import beam
 
 BEAM_TYPES = ("euler_bernoulli", "timoshenko")
 _X_TOL_M = 1e-6  # tolerance when matching a requested sleeper position to a modelled one

@@ -3,11 +3,11 @@
 Contact law (models b-e), per wheel j, displacements positive DOWNWARD:
     compression  delta_j = z_j - w_j - r(x_j) - dr_j(t)
     z_j wheel centre, w_j rail under the wheel, r the rail profile (dip positive),
-    dr_j the wheel-flat radius defect (`wim_sim.vehicles`). Models (b), (c): rigid,
+    dr_j the wheel-flat radius defect (`wim_model.vehicles`). Models (b), (c): rigid,
     bilateral (delta = 0, a Lagrange multiplier, the force may pull). Models (d), (e):
     linearised Hertz spring P_j = k_H delta_j if delta_j > 0 else 0 (a wheel can lift).
 Within a time step the forces solve the small linear system A P = g (A of size n_wheels,
-from `wim_sim.dynamics`) on the set of wheels in contact, found by active-set iteration.
+from `wim_model.dynamics`) on the set of wheels in contact, found by active-set iteration.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from wim_sim.track import TrackModel, TrackParams, build_track
-from wim_sim.vehicles import Train
+from wim_model.track import TrackModel, TrackParams, build_track
+from wim_model.vehicles import Train
 
 _CONTINUATION_USE_M = 12.0  # continuation positions are clamped to this distance (m)
 

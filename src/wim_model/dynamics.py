@@ -26,7 +26,7 @@ Coupling (models b-e)
     rows (wheel DOF minus the rail under it) — a Schur complement of size n_wheels, no
     refactorisation. A and its inverse are precomputed for blocks of steps (the wheel
     positions are known in advance); the unilateral law is solved by
-    `wim_sim.contact.solve_unilateral`.
+    `wim_model.contact.solve_unilateral`.
 """
 
 from __future__ import annotations
@@ -41,10 +41,11 @@ import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+from wim_model.contact import RailInterface, solve_unilateral
+from wim_model.track import TrackModel
+from wim_model.vehicles import Train, Vehicle
 from wim_msgs_py.errors import RecordError
-from wim_sim.contact import RailInterface, solve_unilateral
-from wim_sim.track import TrackModel
-from wim_sim.vehicles import G_MPS2, Train, Vehicle
+from wim_msgs_py.records import G_MPS2
 
 MODELS = ("a", "b", "c", "d", "e")
 # HHT spectral radius used by default: 0.9 (alpha_f = 0.053) damps only the highest

@@ -1,0 +1,16 @@
+"""The Examples in the public faces' docstrings run, and say what they show."""
+
+import doctest
+import importlib
+
+import pytest
+
+# Modules whose docstrings carry runnable Examples (add a module when you add one).
+MODULES = ["wim_model"]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_docstring_examples_run(name):
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0, f"{name} has no Example"
+    assert result.failed == 0
