@@ -123,6 +123,11 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--lowpass", type=float, default=None,
                    help="conditioning low-pass cut-off (Hz), default none")
     p.add_argument("--json", action="store_true", help="print the JSON reports")
+    p.add_argument("--csv", type=Path, metavar="DIR", default=None,
+                   help="write the tables (trains, vehicles, bogies, axles, wheels, alarms) "
+                        "as DIR/<table>.csv")
+    p.add_argument("--xlsx", type=Path, metavar="FILE", default=None,
+                   help="write the same tables as one Excel workbook, a sheet each")
     p.add_argument("--make-calibration", type=Path, metavar="FILE", default=None,
                    help="fit a site calibration from these reference runs and write it")
     return p.parse_args(list(argv))
@@ -205,6 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not any(reports for _, reports in results):
         print("wim-estimate: no complete passage in the data", file=sys.stderr)
         return 1
+    if args.csv is not None or args.xlsx is not None:
+        write_tables(results, args.csv, args.xlsx)
     if args.json:
         doc = [report_to_dict(r) for _, reports in results for r in reports]
         print(json.dumps({"passages": doc}, indent=1))
@@ -213,6 +220,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         for r in reports:
             print(format_report(r, _truth_of(sim, r, len(reports))))
     return 0
+
+
+def write_tables(results: Sequence[tuple[SimRun | BagRecords, list[PassageReport]]],
+                 csv_dir: Path | None, xlsx: Path | None) -> None:
+    """The reports of every run as CSV files and/or a workbook (`wim_estimator.export`)."""
+    from wim_estimator.export import report_tables, write_csv, write_xlsx
+
+    types = {r.vehicle_id: r.vehicle_type for sim, _ in results for r in sim.vehicle_reads}
+    tables = report_tables([r for _, reports in results for r in reports], types)
+    if csv_dir is not None:
+        write_csv(tables, csv_dir)
+    if xlsx is not None:
+        write_xlsx(tables, xlsx)
 
 
 def _truth_of(sim: SimRun | BagRecords, rep: PassageReport, n_reports: int) -> TrainTruth | None:
