@@ -1,5 +1,6 @@
 """The README as a new user follows it: every command block marked
-``<!-- test-commands -->`` runs as written, from a copy of the clone's layout."""
+``<!-- test-commands -->`` runs as written, from a copy of the clone's layout; and
+nothing in the project points outside the repository."""
 
 from __future__ import annotations
 
@@ -40,3 +41,19 @@ def test_readme_block_runs(index, tmp_path):
                           capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, f"block {index} failed:\n{block}\n{done.stdout}\n{done.stderr}"
 
+
+
+def test_nothing_points_outside_the_repository():
+    # spelt in pieces so that this file does not match itself
+    pattern = re.compile("|".join(["\\.\\./" + "shared", "wim-" + "domain", "/work/" + "shared"]))
+    tracked = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                             capture_output=True, text=True, check=True).stdout.split()
+    hits = []
+    for name in tracked:
+        f = ROOT / name
+        if f.suffix in (".mcap", ".png", ".npz", ".xlsx") or not f.is_file():
+            continue
+        text = f.read_text(errors="replace")
+        hits += [f"{name}:{n}" for n, line in enumerate(text.splitlines(), 1)
+                 if pattern.search(line)]
+    assert not hits, f"paths outside the repository: {hits}"

@@ -27,9 +27,8 @@ from typing import Any
 
 import pandas as pd
 
-from wim_msgs_py.records import PassageReport
+from wim_msgs_py.records import G_MPS2, PassageReport
 
-G_MPS2 = 9.80665
 TABLES = ("trains", "vehicles", "bogies", "axles", "wheels", "alarms")
 # the columns every table starts with
 IDENTITY = ("date", "time_utc", "passage", "train_id", "site_id")

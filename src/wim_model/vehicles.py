@@ -262,9 +262,9 @@ class Train:
 
 # --- catalogue ---------------------------------------------------------------------------
 
-# Shimmns-type coil wagon on Y25 bogies. Published (wim-domain.md): 12.04 m over buffers,
+# Shimmns-type coil wagon on Y25 bogies. Published figures: 12.04 m over buffers,
 # bogie wheelbase 1.80 m, wheels 920 mm, complete bogie ~4.75 t, tare 22-23 t (22.5 t
-# used), gross <= 90 t, bogie centres 7.00 m (not published; wim-domain.md's choice).
+# used), gross <= 90 t, bogie centres 7.00 m (not published; our choice).
 # Our assumptions (typical of freight stock, not a data sheet): wheelset with axle boxes
 # 1.40 t, so a bogie frame with bolster is 4.75 - 2 x 1.40 = 1.95 t, pitch radius of
 # gyration 0.75 m; Y25 bi-flex primary springs per axle box 0.6 MN/m (tare, outer coils)
@@ -352,7 +352,7 @@ PAPER8_AXLE_LOADS_T = ((22.0, 22.0, 21.0, 21.0), (9.5, 13.0, 16.5, 17.0))
 
 
 def paper8_train() -> Train:
-    """The benchmark train ``paper-8`` of wim-domain.md: two Shimmns wagons, static axle
+    """The benchmark train ``paper-8`` (docs/estimator.md): two Shimmns wagons, static axle
     loads (t) 22, 22, 21, 21 | 9.5, 13, 16.5, 17 (wagon 2 off-centre), balanced rails."""
     return Train(tuple(
         shimmns(tuple(t * 1000.0 * G_MPS2 for t in loads), vehicle_id=f"wagon-{i + 1}")
