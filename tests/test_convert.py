@@ -171,7 +171,7 @@ def test_detection_round_trip_through_cdr():
 
 
 def test_alarms_round_trip_through_cdr_and_read_as_diagnostics():
-    alarms = (alarm(), alarm("lateral_imbalance", "warn", 1.31), alarm("low_confidence", "ok"),
+    alarms = (alarm(), alarm("lateral_imbalance", "warn", 1.31), alarm("axle_imbalance", "ok"),
               alarm("wheel_flat", "error", math.nan))
     msg = cdr(cv.alarms_to_msg(alarms, site_id="km_12_3", stamp_ns=STAMP_NS))
     st = msg.status[0]

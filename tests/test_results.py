@@ -17,7 +17,7 @@ KIN = AxleKinematics(t0_ns=10**9, x0_m=-30.0, v0_mps=20.0, accel_mps2=0.0,
 META = PassageMeta("p1", "site", 0, 5 * 10**9, "best")
 
 
-def solution(wheel_t, std_n=300.0, rho=0.0, flags=()):
+def solution(wheel_t, std_n=300.0, rho=0.0, dropped=()):
     n = len(wheel_t)
     band = np.zeros((n, 2 * COV_BAND + 1))
     band[:, COV_BAND] = std_n**2
@@ -27,8 +27,8 @@ def solution(wheel_t, std_n=300.0, rho=0.0, flags=()):
     return Solution(
         loads_n=np.array([tonnes_to_n(t) for t in wheel_t]), std_n=np.full(n, std_n),
         cov_band=band, train_std_n=float(np.sqrt(var_sum)), offsets=np.zeros(10),
-        noise=np.ones(10), channel_used=np.ones(10, bool), fit_rms=100.0, quality=1.0,
-        flags=tuple(flags))
+        noise=np.ones(10), channel_used=~np.isin(np.arange(10), dropped), fit_rms=100.0,
+        quality=1.0, flags=tuple(f"channel_dropped:{j}" for j in dropped))
 
 
 WHEEL_T = [11.0, 11.0, 10.5, 10.5, 4.75, 6.5, 8.25, 8.5]
@@ -67,7 +67,7 @@ def test_two_rails_sum_wheels_and_report_them():
 
 def test_flags_and_alarms():
     heavy = [12.0, 12.0, 10.5, 10.5, 4.75, 6.5, 8.25, 8.5]  # 24 t axles
-    rep = build_report(META, {"left": solution(heavy, std_n=3e3, flags=("channel_dropped:4",))},
+    rep = build_report(META, {"left": solution(heavy, std_n=3e3, dropped=(4,))},
                        KIN, LAYOUT)
     assert "channel_dropped:left:4" in rep.flags
     assert "high_std" in rep.axles[4].flags  # 6 kN on a 93 kN axle

@@ -33,6 +33,7 @@ from typing import Protocol
 
 from wim_estimator.errors import ConfigError
 from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm
+from wim_msgs_py.vocabulary import AlarmKind
 
 __all__ = ["AlarmLimits", "evaluate", "tonnes_to_n", "worst_severity"]
 
@@ -142,29 +143,29 @@ def evaluate(report: ReportLike, limits: AlarmLimits | None = None) -> tuple[Ala
     by_index = {a.index: a for a in report.axles}
 
     for a in report.axles:
-        out += _check("axle_overload", f"axle {a.index}", a.load_n, a.std_n,
+        out += _check(AlarmKind.AXLE_OVERLOAD, f"axle {a.index}", a.load_n, a.std_n,
                       lim.axle_load_n, "N", lim, pid)
         if a.left_n is not None and a.right_n is not None:
             w_std = a.std_n / math.sqrt(2.0)
             ratio, std = _ratio([a.left_n, a.right_n], [w_std, w_std])
-            out += _check("lateral_imbalance", f"axle {a.index}", ratio, std,
+            out += _check(AlarmKind.LATERAL_IMBALANCE, f"axle {a.index}", ratio, std,
                           lim.lateral_ratio, "1", lim, pid)
 
     for b in report.bogies:
         members = [by_index[i] for i in b.axles if i in by_index]
         if len(members) >= 2:
             ratio, std = _ratio([m.load_n for m in members], [m.std_n for m in members])
-            out += _check("axle_imbalance", f"bogie {b.index}", ratio, std,
+            out += _check(AlarmKind.AXLE_IMBALANCE, f"bogie {b.index}", ratio, std,
                           lim.axle_ratio, "1", lim, pid)
 
     for v in report.vehicles:
         subject = f"vehicle {v.vehicle_id or v.index}"
-        out += _check("wagon_overload", subject, v.load_n, v.std_n,
+        out += _check(AlarmKind.WAGON_OVERLOAD, subject, v.load_n, v.std_n,
                       lim.wagon_gross_n, "N", lim, pid)
         own = [b for b in report.bogies if b.axles and set(b.axles) <= set(v.axles)]
         if len(own) >= 2:
             ratio, std = _ratio([b.load_n for b in own], [b.std_n for b in own])
-            out += _check("longitudinal_imbalance", subject, ratio, std,
+            out += _check(AlarmKind.LONGITUDINAL_IMBALANCE, subject, ratio, std,
                           lim.bogie_ratio, "1", lim, pid)
     return tuple(out)
 

@@ -31,6 +31,7 @@ from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
+from wim_msgs_py.vocabulary import PassageFlag
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,7 @@ def estimate_passage(
         if keep.sum() < 10:
             raise SolverError(f"rail {rail}: fewer than 10 complete samples in the passage")
         if not keep.all():
-            flags.append("samples_dropped")
+            flags.append(PassageFlag.SAMPLES_DROPPED)
         model = rail_model(basis_config(site, idx, cfg, rail), cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
@@ -159,7 +160,7 @@ def estimate_passage(
         solutions[rail] = sol
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
     if any(calibrated) and not all(calibrated):
-        flags.append("partly_calibrated")
+        flags.append(PassageFlag.PARTLY_CALIBRATED)
     meta = PassageMeta(passage_id=passage.passage_id, site_id=site.site_id,
                        start_ns=passage.start_ns, end_ns=passage.end_ns, mode=mode,
                        flags=tuple(flags))

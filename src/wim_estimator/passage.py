@@ -51,20 +51,21 @@ from wim_estimator.errors import ConfigError, KinematicsError
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, SampleBlock, SiteInfo, VehicleRead
+from wim_msgs_py.vocabulary import PassageFlag
 
 __all__ = ["BufferStats", "Passage", "PassageBuffer", "passage_kinematics"]
 
-# Passage flags.
-TIMEOUT = "timeout"
-AXLE_COUNT_MISMATCH = "axle_count_mismatch"
-RFID_AXLE_COUNT_MISMATCH = "rfid_axle_count_mismatch"
-RFID_INCOMPLETE = "rfid_incomplete"
-SAMPLES_MISSING = "samples_missing"
-MAX_DURATION = "max_duration"
-FLUSHED = "flushed"
-NO_EXIT_HEAD = "no_exit_head"
-PARTIAL_TRAIN = "partial_train"
-CLOCK_JUMP = "clock_jump"
+# Passage flags (the contract's vocabulary).
+TIMEOUT = PassageFlag.TIMEOUT
+AXLE_COUNT_MISMATCH = PassageFlag.AXLE_COUNT_MISMATCH
+RFID_AXLE_COUNT_MISMATCH = PassageFlag.RFID_AXLE_COUNT_MISMATCH
+RFID_INCOMPLETE = PassageFlag.RFID_INCOMPLETE
+SAMPLES_MISSING = PassageFlag.SAMPLES_MISSING
+MAX_DURATION = PassageFlag.MAX_DURATION
+FLUSHED = PassageFlag.FLUSHED
+NO_EXIT_HEAD = PassageFlag.NO_EXIT_HEAD
+PARTIAL_TRAIN = PassageFlag.PARTIAL_TRAIN
+CLOCK_JUMP = PassageFlag.CLOCK_JUMP
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,6 +28,7 @@ from wim_estimator.alarms import AlarmLimits, evaluate
 from wim_estimator.kinematics import BOGIE_GAP_M, AxleKinematics, TrainLayout
 from wim_estimator.solver import COV_BAND, Solution, group_std
 from wim_msgs_py.records import AxleResult, GroupResult, PassageReport
+from wim_msgs_py.vocabulary import AxleFlag, PassageFlag, channel_dropped, parse_channel_dropped
 
 
 @dataclass(frozen=True)
@@ -97,17 +98,17 @@ def build_report(
     speed = kin.axle_speeds_mps(x_mid) * scale
     flags: list[str] = list(meta.flags)
     if not both:
-        flags.append("one_rail")
+        flags.append(PassageFlag.ONE_RAIL)
     for r in rails:
-        flags += [f.replace("channel_dropped:", f"channel_dropped:{r}:")
-                  for f in solutions[r].flags]
+        flags += [channel_dropped(r, j) for j in np.nonzero(~solutions[r].channel_used)[0]]
     qs = [solutions[r].quality for r in rails if np.isfinite(solutions[r].quality)]
     quality = max(qs) if qs else float("nan")
     if quality > lim.max_quality:
-        flags.append("poor_fit")
+        flags.append(PassageFlag.POOR_FIT)
     if abs(scale - 1.0) > lim.speed_refine_tol:
-        flags.append("speed_refined")
-    common = tuple(f for f in flags if f.startswith("channel_dropped") or f == "poor_fit")
+        flags.append(PassageFlag.SPEED_REFINED)
+    common = tuple(f for f in flags
+                   if f == AxleFlag.POOR_FIT or parse_channel_dropped(f) is not None)
     vehicle_of = (np.asarray(layout.vehicle_of_axle) if layout is not None
                   and layout.n_axles == n else np.zeros(n, dtype=int))
     bogie_of = _bogies_of(kin, layout)
@@ -115,9 +116,9 @@ def build_report(
     for i in range(n):
         own = list(common)
         if load[i] <= 0:
-            own.append("non_positive_load")
+            own.append(AxleFlag.NON_POSITIVE_LOAD)
         elif std[i] > lim.max_rel_std * load[i]:
-            own.append("high_std")
+            own.append(AxleFlag.HIGH_STD)
         stamp = kin.t0_ns + round(float(t_mid[i]) * 1e9) if np.isfinite(t_mid[i]) else kin.t0_ns
         axles.append(AxleResult(
             index=i, vehicle_index=int(vehicle_of[i]), bogie_index=int(bogie_of[i]),
@@ -143,7 +144,7 @@ def build_report(
     vehicles = tuple(group("vehicle", k, vid, np.nonzero(vehicle_of == k)[0])
                      for k, vid in enumerate(ids))
     if not ids:
-        flags.append("no_vehicle_layout")
+        flags.append(PassageFlag.NO_VEHICLE_LAYOUT)
     train_var = sum(solutions[r].train_std_n ** 2 for r in rails) * factor**2
     train = GroupResult(kind="train", index=0, vehicle_id="", axles=tuple(range(n)),
                         load_n=float(load.sum()), std_n=float(np.sqrt(train_var)))

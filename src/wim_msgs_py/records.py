@@ -19,11 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.vocabulary import AlarmKind, ChannelKind, Rail, Severity
 
-RAILS = ("left", "right")
+RAILS = tuple(r.value for r in Rail)
 G_MPS2 = 9.80665  # standard gravity: mass (kg) = load (N) / G_MPS2
-CHANNEL_KINDS = ("load_cell", "bending_strain", "shear_strain")
-SEVERITIES = ("ok", "warn", "error")
+CHANNEL_KINDS = tuple(k.value for k in ChannelKind)
+SEVERITIES = tuple(s.value for s in Severity)
+ALARM_KINDS = tuple(k.value for k in AlarmKind)
 
 
 @dataclass(frozen=True)
@@ -243,9 +245,8 @@ class VehicleRead:
 class Alarm:
     """One alarm raised on a passage, with the numbers behind it.
 
-    ``kind`` is e.g. ``axle_overload``, ``wagon_overload``,
-    ``longitudinal_imbalance``, ``axle_imbalance``, ``lateral_imbalance``,
-    ``wheel_flat``, ``low_confidence``; ``subject`` names what it is about
+    ``kind`` is one of ``ALARM_KINDS`` (`wim_msgs_py.vocabulary.AlarmKind`);
+    ``severity`` one of ``SEVERITIES``; ``subject`` names what it is about
     (``axle 5``, ``vehicle 31 80 ...``); ``value`` and ``limit`` are in ``unit``.
     """
 
@@ -261,6 +262,8 @@ class Alarm:
     def __post_init__(self) -> None:
         if self.severity not in SEVERITIES:
             raise RecordError("alarm.severity", f"must be one of {SEVERITIES}")
+        if self.kind not in ALARM_KINDS:
+            raise RecordError("alarm.kind", f"must be one of {ALARM_KINDS}, got {self.kind!r}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,126 @@
+"""The words of the contract, in one place: flags, alarm kinds, severities, rails.
+
+Every value that a report, an alarm or a site description carries as a string
+from a fixed set is a member of one of these ``StrEnum``s (a member *is* its
+string: ``PassageFlag.ONE_RAIL == "one_rail"``, and ``json`` writes it as
+such). ``docs/interfaces.md`` lists every member in tables, and
+``tests/test_vocabulary.py`` checks the tables against this module, so the
+page and the code cannot drift apart.
+
+The one parametrised flag, ``channel_dropped:<rail>:<index>``, is built by
+`channel_dropped` and read back by `parse_channel_dropped`; nothing else edits
+flag text.
+
+Example
+-------
+>>> channel_dropped("left", 3)
+'channel_dropped:left:3'
+>>> parse_channel_dropped("channel_dropped:left:3")
+('left', 3)
+>>> PassageFlag("one_rail") is PassageFlag.ONE_RAIL
+True
+"""
+
+from __future__ import annotations
+
+import re
+from enum import StrEnum
+
+
+class Rail(StrEnum):
+    """A rail of the track, seen in the direction of travel."""
+
+    LEFT = "left"
+    RIGHT = "right"
+
+
+class ChannelKind(StrEnum):
+    """What a channel measures (``SiteInfo.channels[].kind``)."""
+
+    LOAD_CELL = "load_cell"  # rail-seat force, N, compression positive
+    BENDING_STRAIN = "bending_strain"  # rail-foot longitudinal strain, 1, tension positive
+    SHEAR_STRAIN = "shear_strain"  # web shear strain at the neutral axis, 1
+
+
+class Severity(StrEnum):
+    """The severity of an alarm, in increasing order."""
+
+    OK = "ok"
+    WARN = "warn"
+    ERROR = "error"
+
+
+class AlarmKind(StrEnum):
+    """What an alarm is about (``Alarm.kind``); limits in ``wim_estimator.alarms``."""
+
+    AXLE_OVERLOAD = "axle_overload"
+    WAGON_OVERLOAD = "wagon_overload"
+    LONGITUDINAL_IMBALANCE = "longitudinal_imbalance"
+    AXLE_IMBALANCE = "axle_imbalance"
+    LATERAL_IMBALANCE = "lateral_imbalance"
+    WHEEL_FLAT = "wheel_flat"  # reserved for the wheel-impact detection: not raised yet
+
+
+class PassageFlag(StrEnum):
+    """Why a passage's estimate may be less trustworthy (``PassageReport.flags``).
+
+    Besides these, a passage carries ``channel_dropped:<rail>:<index>``
+    (`channel_dropped`) for every load cell the solver left out.
+    """
+
+    # from the passage buffer (the train's data and counter/RFID bookkeeping)
+    TIMEOUT = "timeout"
+    AXLE_COUNT_MISMATCH = "axle_count_mismatch"
+    RFID_AXLE_COUNT_MISMATCH = "rfid_axle_count_mismatch"
+    RFID_INCOMPLETE = "rfid_incomplete"
+    SAMPLES_MISSING = "samples_missing"
+    MAX_DURATION = "max_duration"
+    FLUSHED = "flushed"
+    NO_EXIT_HEAD = "no_exit_head"
+    PARTIAL_TRAIN = "partial_train"
+    CLOCK_JUMP = "clock_jump"
+    # from the estimate
+    SAMPLES_DROPPED = "samples_dropped"
+    PARTLY_CALIBRATED = "partly_calibrated"
+    ONE_RAIL = "one_rail"
+    POOR_FIT = "poor_fit"
+    SPEED_REFINED = "speed_refined"
+    NO_VEHICLE_LAYOUT = "no_vehicle_layout"
+
+
+class AxleFlag(StrEnum):
+    """Why one axle's load may be less trustworthy (``AxleResult.flags``).
+
+    An axle also carries the passage's ``poor_fit`` and every
+    ``channel_dropped:<rail>:<index>`` (they concern all its axles).
+    """
+
+    HIGH_STD = "high_std"
+    NON_POSITIVE_LOAD = "non_positive_load"
+    POOR_FIT = "poor_fit"
+
+
+CHANNEL_DROPPED = "channel_dropped"
+_CHANNEL_DROPPED_RE = re.compile(rf"{CHANNEL_DROPPED}:({'|'.join(Rail)}):(0|[1-9][0-9]*)")
+
+
+def channel_dropped(rail: str, index: int) -> str:
+    """The flag of load cell ``index`` (0-based, in increasing x) of ``rail`` left out."""
+    return f"{CHANNEL_DROPPED}:{Rail(rail)}:{int(index)}"
+
+
+def parse_channel_dropped(flag: str) -> tuple[str, int] | None:
+    """(rail, index) of a ``channel_dropped:<rail>:<index>`` flag, else None."""
+    m = _CHANNEL_DROPPED_RE.fullmatch(flag)
+    return (m.group(1), int(m.group(2))) if m else None
+
+
+def is_known_flag(flag: str, vocabulary: type[StrEnum]) -> bool:
+    """True when ``flag`` is a member of ``vocabulary`` or a ``channel_dropped`` flag."""
+    return flag in vocabulary._value2member_map_ or parse_channel_dropped(flag) is not None
+
+
+__all__ = [
+    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "ChannelKind", "PassageFlag", "Rail", "Severity",
+    "channel_dropped", "is_known_flag", "parse_channel_dropped",
+]

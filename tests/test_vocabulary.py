@@ -1,0 +1,71 @@
+"""The vocabularies of the contract against the tables of docs/interfaces.md, and the
+estimator's output against the vocabularies."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from wim_msgs_py import vocabulary as vocab
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import Alarm
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "interfaces.md"
+
+
+def table_words(header: str) -> list[str]:
+    """First-column values (backticked) of the table whose header row starts with ``header``."""
+    lines = PAGE.read_text().splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith(f"| {header} |"))
+    words = []
+    for ln in lines[start + 2:]:
+        if not ln.startswith("|"):
+            break
+        m = re.match(r"\| `([^`]+)` \|", ln)
+        assert m, f"row without a backticked word: {ln}"
+        words.append(m.group(1))
+    return words
+
+
+DROPPED_ROW = "channel_dropped:<rail>:<index>"
+
+
+@pytest.mark.parametrize(("header", "enum"), [
+    ("passage flag", vocab.PassageFlag), ("axle flag", vocab.AxleFlag),
+    ("alarm kind", vocab.AlarmKind),
+])
+def test_the_page_lists_every_word_once(header, enum):
+    words = table_words(header)
+    assert len(words) == len(set(words))
+    assert set(words) - {DROPPED_ROW} == {m.value for m in enum}
+    if enum is not vocab.AlarmKind:
+        assert DROPPED_ROW in words
+
+
+def test_channel_dropped_round_trip_and_rejects_other_text():
+    assert vocab.parse_channel_dropped(vocab.channel_dropped("right", 12)) == ("right", 12)
+    for bad in ("channel_dropped:3", "channel_dropped:up:1", "channel_dropped:left:01",
+                "channel_dropped:left:"):
+        assert vocab.parse_channel_dropped(bad) is None
+    with pytest.raises(ValueError):
+        vocab.channel_dropped("middle", 1)
+
+
+def test_an_alarm_of_an_unknown_kind_is_rejected():
+    with pytest.raises(RecordError, match=r"alarm\.kind"):
+        Alarm("low_confidence", "warn", "axle 1", 1.0, 1.0, "1", "m")
+
+
+def test_the_estimator_raises_only_words_of_the_vocabulary():
+    """Flags written in the estimator's sources are members (a new one must be added there)."""
+    src = Path(__file__).resolve().parents[1] / "src" / "wim_estimator"
+    known = {m.value for e in (vocab.PassageFlag, vocab.AxleFlag) for m in e}
+    for name in ("passage.py", "results.py", "estimate.py"):
+        text = (src / name).read_text()
+        literal = re.findall(r"flags?\.(?:append|add)\(\"([a-z_]+)\"\)", text)
+        assert not literal, f"{name}: flags written as text {literal}"
+        used = re.findall(r"(?:PassageFlag|AxleFlag)\.([A-Z_]+)", text)
+        assert {getattr(vocab.PassageFlag, u, None) or getattr(vocab.AxleFlag, u)
+                for u in used} <= known
