@@ -1,0 +1,234 @@
+"""Journal entries and the table rows they project to (pure functions, no database).
+
+A journal entry is one record exactly as a site received it (the passage
+report's JSON text, an alarm, a health status, an RFID read) with the key that
+makes its insertion idempotent. ``project(entry)`` gives the rows of the
+query tables, the same for the site store and the central store.
+
+Reports are read with ``wim_msgs_py.jsoncodec.from_json`` (schema checked); a
+document that does not pass (a newer schema with more fields, or an older one)
+is read tolerantly from its JSON tree, so new fields never stop a report from
+being kept: its ``decoded`` column says ``tolerant``. A document without a
+usable ``passage_id``, ``site_id`` or start time is refused with the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.jsoncodec import from_json
+from wim_msgs_py.records import Alarm, HealthStatus, PassageReport, VehicleRead
+
+G_MPS2 = 9.80665
+MAX_DOCUMENT_CHARS = 8_000_000
+MAX_ID_CHARS = 200
+INT64_MAX = 2**63 - 1
+EntryKind = Literal["passage", "alarm", "health", "vehicle"]
+Row = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One journal entry: ``body`` is the document as received (JSON text)."""
+
+    site_id: str
+    kind: EntryKind
+    key: str
+    stamp_ns: int
+    body: str
+    seq: int = 0  # assigned by the site store; 0 before it is stored
+
+
+def _finite(value: Any) -> float | None:
+    """A float column's value: None for NaN, infinities and anything not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _ident(value: Any, field: str) -> str:
+    if not isinstance(value, str) or not value or len(value) > MAX_ID_CHARS:
+        raise RecordError(field, f"must be a non-empty string of at most {MAX_ID_CHARS} "
+                          f"characters, got {str(value)[:60]!r}")
+    return value
+
+
+def _stamp(value: Any, field: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= INT64_MAX:
+        raise RecordError(field, f"must be an integer ns stamp in [0, 2^63), got {value!r}")
+    return value
+
+
+def _parse(text: str, what: str) -> dict[str, Any]:
+    if len(text) > MAX_DOCUMENT_CHARS:
+        raise RecordError(what, f"document of {len(text)} characters exceeds "
+                          f"{MAX_DOCUMENT_CHARS}")
+    try:
+        doc = json.loads(text)
+    except RecursionError:
+        raise RecordError(what, "JSON nested too deep") from None
+    except ValueError as e:
+        raise RecordError(what, f"invalid JSON: {e}") from e
+    if not isinstance(doc, dict):
+        raise RecordError(what, f"must be a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def passage_entry(text: str) -> Entry:
+    """The journal entry of a passage report's JSON text (``RecordError`` if unusable)."""
+    doc = _parse(text, "passage_report")
+    pid = _ident(doc.get("passage_id"), "passage_report.passage_id")
+    site = _ident(doc.get("site_id"), "passage_report.site_id")
+    start = _stamp(doc.get("start_ns"), "passage_report.start_ns")
+    return Entry(site, "passage", pid, start, text)
+
+
+def alarm_entry(alarm: Alarm, site_id: str, stamp_ns: int) -> Entry:
+    body = json.dumps({**dataclasses.asdict(alarm), "stamp_ns": stamp_ns},
+                      allow_nan=True)
+    key = f"alarm:{alarm.passage_id}:{alarm.kind}:{alarm.subject}"
+    return Entry(site_id, "alarm", key, stamp_ns, body)
+
+
+def health_entry(status: HealthStatus, site_id: str, stamp_ns: int) -> Entry:
+    body = json.dumps({**dataclasses.asdict(status), "stamp_ns": stamp_ns})
+    return Entry(site_id, "health", f"health:{status.name}:{stamp_ns}", stamp_ns, body)
+
+
+def vehicle_entry(read: VehicleRead, site_id: str) -> Entry:
+    body = json.dumps({"vehicle_id": read.vehicle_id, "vehicle_type": read.vehicle_type,
+                       "stamp_ns": read.stamp_ns})
+    return Entry(site_id, "vehicle", f"vehicle:{read.vehicle_id}", read.stamp_ns, body)
+
+
+def project(entry: Entry) -> list[tuple[str, Row]]:
+    """The (table, row) pairs of one entry, in insertion order."""
+    if entry.kind == "passage":
+        return _passage_rows(entry)
+    doc = _parse(entry.body, entry.kind)
+    base = {"site_id": entry.site_id, "seq": entry.seq}
+    if entry.kind == "alarm":
+        return [("alarms", {**base, **_alarm_row(doc, entry.stamp_ns)})]
+    if entry.kind == "health":
+        return [("health", {
+            **base, "name": _ident(doc.get("name"), "health.name"), "stamp_ns": entry.stamp_ns,
+            "level": str(doc.get("level", "")), "message": str(doc.get("message", "")),
+            "hardware_id": str(doc.get("hardware_id", "")),
+            "values": json.dumps(doc.get("values", [])),
+        })]
+    return [("vehicle_types", {
+        **base, "vehicle_id": _ident(doc.get("vehicle_id"), "vehicle.vehicle_id"),
+        "vehicle_type": str(doc.get("vehicle_type", "")), "stamp_ns": entry.stamp_ns,
+    })]
+
+
+def _alarm_row(doc: dict[str, Any], stamp_ns: int) -> Row:
+    return {
+        "passage_id": str(doc.get("passage_id", "")), "kind": str(doc.get("kind", "")),
+        "subject": str(doc.get("subject", "")), "severity": str(doc.get("severity", "")),
+        "value": _finite(doc.get("value")), "limit_value": _finite(doc.get("limit")),
+        "unit": str(doc.get("unit", "")), "message": str(doc.get("message", "")),
+        "stamp_ns": stamp_ns,
+    }
+
+
+def _passage_rows(entry: Entry) -> list[tuple[str, Row]]:
+    try:
+        report = from_json(PassageReport, entry.body)
+        doc = dataclasses.asdict(report)
+        decoded = "strict"
+    except RecordError:
+        doc = _parse(entry.body, "passage_report")
+        decoded = "tolerant"
+    return _rows_of_tree(entry, doc, decoded)
+
+
+def _items(doc: dict[str, Any], key: str) -> list[dict[str, Any]]:
+    value = doc.get(key)
+    return [v for v in value if isinstance(v, dict)] if isinstance(value, (list, tuple)) else []
+
+
+def _int(value: Any, default: int = -1) -> int:
+    return value if isinstance(value, int) and not isinstance(value, bool) else default
+
+
+def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple[str, Row]]:
+    """Rows from a report's JSON tree (the strict record as a dict, or the raw document)."""
+    base = {"passage_id": entry.key, "site_id": entry.site_id, "seq": entry.seq}
+    axles = _items(doc, "axles")
+    vehicles = _items(doc, "vehicles")
+    bogies = _items(doc, "bogies")
+    train = doc.get("train") if isinstance(doc.get("train"), dict) else {}
+    end_ns = _int(doc.get("end_ns"), entry.stamp_ns)
+    train_load = _finite(train.get("load_n"))
+    rows: list[tuple[str, Row]] = [("passages", {
+        **base, "start_ns": entry.stamp_ns, "end_ns": end_ns,
+        "speed_mps": _finite(doc.get("speed_mps")),
+        "train_mass_kg": None if train_load is None else train_load / G_MPS2,
+        "n_axles": len(axles), "n_vehicles": len(vehicles),
+        "status": str(doc.get("status", "weighed")), "reason": str(doc.get("reason", "")),
+        "mode": str(doc.get("mode", "")), "decoded": decoded,
+    })]
+    vehicle_of_axle: dict[int, str] = {}
+    for v in vehicles:
+        for a in v.get("axles") or ():
+            vehicle_of_axle[_int(a)] = str(v.get("vehicle_id", ""))
+    by_index = {_int(a.get("index")): a for a in axles}
+    for a in axles:
+        index = _int(a.get("index"))
+        rows.append(("axles", {
+            **base, "axle_index": index, "vehicle_index": _int(a.get("vehicle_index")),
+            "vehicle_id": vehicle_of_axle.get(index, ""),
+            "load_n": _finite(a.get("load_n")), "std_n": _finite(a.get("std_n")),
+            "left_n": _finite(a.get("left_n")), "right_n": _finite(a.get("right_n")),
+            "speed_mps": _finite(a.get("speed_mps")),
+            "stamp_ns": _int(a.get("stamp_ns"), entry.stamp_ns),
+        }))
+    for v in vehicles:
+        members = [by_index[i] for i in (_int(i) for i in v.get("axles") or ()) if i in by_index]
+        mass = _finite(v.get("load_n"))
+        std = _finite(v.get("std_n"))
+        loads = [x for x in (_finite(a.get("load_n")) for a in members) if x is not None]
+        rows.append(("vehicles", {
+            **base, "vehicle_index": _int(v.get("index")),
+            "vehicle_id": str(v.get("vehicle_id", "")),
+            "vehicle_type": v.get("vehicle_type") if isinstance(v.get("vehicle_type"), str)
+            else None,
+            "mass_kg": None if mass is None else mass / G_MPS2,
+            "std_kg": None if std is None else std / G_MPS2,
+            "n_axles": len(members), "max_axle_n": max(loads, default=None),
+            "lateral_imbalance": _lateral(members),
+            "longitudinal_imbalance": _longitudinal(members, bogies),
+            "stamp_ns": _int(members[0].get("stamp_ns"), entry.stamp_ns) if members
+            else entry.stamp_ns,
+        }))
+    for al in _items(doc, "alarms"):
+        rows.append(("alarms", {**base, **_alarm_row(al, end_ns), "passage_id": entry.key}))
+    return rows
+
+
+def _lateral(axles: list[dict[str, Any]]) -> float | None:
+    """Largest |left − right| / (left + right) over the axles with both wheel loads."""
+    shares = []
+    for a in axles:
+        left, right = _finite(a.get("left_n")), _finite(a.get("right_n"))
+        if left is not None and right is not None and left + right > 0:
+            shares.append(abs(left - right) / (left + right))
+    return max(shares, default=None)
+
+
+def _longitudinal(axles: list[dict[str, Any]], bogies: list[dict[str, Any]]) -> float | None:
+    """|front − rear| / (front + rear) of a vehicle's first and last bogie loads (N)."""
+    members = {_int(a.get("index")) for a in axles}
+    loads = [_finite(b.get("load_n")) for b in bogies
+             if {_int(i) for i in b.get("axles") or ()} <= members and b.get("axles")]
+    loads = [x for x in loads if x is not None]
+    if len(loads) < 2 or loads[0] + loads[-1] <= 0:
+        return None
+    return abs(loads[0] - loads[-1]) / (loads[0] + loads[-1])

@@ -1,0 +1,91 @@
+"""wim-store-node over DDS: keeps reports, alarms, RFID reads and health; refuses bad
+and foreign messages, counts them on /diagnostics, and loses nothing to kill -9."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+
+from conftest import wait_until
+from std_msgs.msg import String
+
+from wim_fleet.traffic import make_fleet, site_traffic
+from wim_msgs_py import convert, topics
+from wim_msgs_py.jsoncodec import from_json
+from wim_msgs_py.records import HealthStatus, PassageReport
+
+TRAFFIC = site_traffic("site_s", 4, make_fleet(30, seed=2), seed=9, wagons_per_train=(2, 3))
+
+
+def _counter(listener, key: str) -> int:
+    values = [int(kv.value) for msg in listener.got(topics.DIAGNOSTICS.name) for s in msg.status
+              if s.name == "wim/site_s/store/node" for kv in s.values if kv.key == key]
+    return max(values, default=0)
+
+
+def _count(db, sql: str) -> int:
+    try:
+        with sqlite3.connect(db) as conn:
+            return int(conn.execute(sql).fetchone()[0])
+    except sqlite3.OperationalError:  # not created yet
+        return 0
+
+
+def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_path):
+    db = tmp_path / "site.db"
+    listener.subscribe(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
+                       topics.DIAGNOSTICS.qos_profile())
+    passages = listener.publisher(topics.PASSAGES.name, String, topics.PASSAGES.qos_profile())
+    alarms = listener.publisher(topics.ALARMS.name, topics.ALARMS.msg_class(),
+                                topics.ALARMS.qos_profile())
+    info = listener.publisher(topics.TRAIN_INFO.name, String, topics.TRAIN_INFO.qos_profile())
+    diag = listener.publisher(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
+                              topics.DIAGNOSTICS.qos_profile())
+    args = ["-m", "wim_fleet.store_node", "--ros-args", "-p", "site_id:=site_s",
+            "-p", f"database:={db}", "-p", "diagnostics_period_s:=0.2"]
+    procs.start("store", args)
+    listener.wait_for_subscribers(topics.PASSAGES.name, 1)
+    listener.wait_for_subscribers(topics.TRAIN_INFO.name, 1)
+    listener.wait_for_subscribers(topics.ALARMS.name, 1)
+    passages.publish(String(data="{not json"))
+    foreign = json.loads(TRAFFIC[0][0])
+    foreign["site_id"] = "site_x"
+    passages.publish(String(data=json.dumps(foreign)))
+    for doc, reads in TRAFFIC[:2]:
+        for read in reads:
+            info.publish(convert.vehicle_to_msg(read))
+        passages.publish(String(data=doc))
+    report = from_json(PassageReport, TRAFFIC[0][0])
+    extra = convert.alarms_to_msg(
+        [convert.alarm_from_status(convert.alarm_to_status(a, "site_s")) for a in report.alarms]
+        or [], site_id="site_s", stamp_ns=report.end_ns)
+    alarms.publish(extra)
+    diag.publish(convert.health_to_msg([HealthStatus("wim/site_s/conditioning/lc_0", "warn",
+                                                     "drift")], 5 * 10**9))
+    wait_until(lambda: _count(db, "SELECT count(*) FROM passages") == 2, 15, "two passages kept")
+    wait_until(lambda: _count(db, "SELECT count(*) FROM health WHERE name LIKE "
+                                  "'%conditioning/lc_0'") == 1, 10, "the health status kept")
+    wait_until(lambda: _counter(listener, "rejected.wrong_site") >= 1
+               and _counter(listener, "rejected.passage") >= 1, 10, "rejections counted")
+    n_reads = sum(len({r.vehicle_id for r in reads}) for _, reads in TRAFFIC[:2])
+    wait_until(lambda: _count(db, "SELECT count(*) FROM vehicle_types") == n_reads, 10,
+               "every RFID read kept")
+    procs.kill("store")  # kill -9: what was committed is there, the file is sound
+    with sqlite3.connect(db) as conn:
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        ids = {r[0] for r in conn.execute("SELECT passage_id FROM passages")}
+    assert ids == {json.loads(d)["passage_id"] for d, _ in TRAFFIC[:2]}
+    procs.start("store", args)
+
+    def all_four_kept() -> bool:
+        # The dead node's subscription may linger in the graph for a while: publish
+        # again until the new one has them (the inserts are idempotent).
+        for doc, _ in TRAFFIC:  # the first two again (duplicates) and two new ones
+            passages.publish(String(data=doc))
+        return _count(db, "SELECT count(*) FROM passages") == 4
+
+    wait_until(all_four_kept, 30, "four passages")
+    # Duplicates use up no sequence number: the sequence has no gap.
+    assert _count(db, "SELECT max(seq) FROM journal") == _count(db, "SELECT count(*) FROM journal")
+    assert procs.stop("store") == 0
+    assert "Traceback" not in procs.log("store")
