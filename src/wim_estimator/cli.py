@@ -20,7 +20,7 @@ import argparse
 import dataclasses
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +29,9 @@ from wim_estimator.conditioning import Conditioner, ConditioningConfig, SectionO
 from wim_estimator.errors import EstimatorError
 from wim_estimator.estimate import (
     EstimatorConfig,
+    PassageFit,
     calibrate_site,
-    estimate_passage,
+    fit_passage,
     load_calibrations,
     rail_channels,
 )
@@ -39,7 +40,14 @@ from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import G_MPS2, AxleDetection, FilterSpec, PassageReport, TrainTruth
+from wim_msgs_py.records import (
+    G_MPS2,
+    AxleDetection,
+    FilterSpec,
+    PassageReport,
+    SiteInfo,
+    TrainTruth,
+)
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 
@@ -128,6 +136,9 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                         "as DIR/<table>.csv")
     p.add_argument("--xlsx", type=Path, metavar="FILE", default=None,
                    help="write the same tables as one Excel workbook, a sheet each")
+    p.add_argument("--plot", type=Path, metavar="DIR", default=None,
+                   help="per passage, DIR/<passage>-signals.png (measured and fitted) and "
+                        "-loads.png (loads with error bars against the limits)")
     p.add_argument("--make-calibration", type=Path, metavar="FILE", default=None,
                    help="fit a site calibration from these reference runs and write it")
     return p.parse_args(list(argv))
@@ -144,12 +155,20 @@ def read_data(data: Path) -> SimRun | BagRecords:
 
 
 def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig,
-        learning: SiteLearning | None = None) -> tuple[SimRun | BagRecords, list[PassageReport]]:
+        learning: SiteLearning | None = None,
+        on_fit: Callable[[PassageFit, SiteInfo], object] | None = None,
+        ) -> tuple[SimRun | BagRecords, list[PassageReport]]:
     """Read a run and estimate each of its passages in order (learning the site's
-    sleeper stiffnesses from one to the next with ``learning``)."""
+    sleeper stiffnesses from one to the next with ``learning``); ``on_fit`` sees each
+    passage's fit (e.g. to plot it)."""
     sim = read_data(data)
-    return sim, [estimate_passage(p, sim.site, config, learning)
-                 for p in passages_of(sim, conditioning)]
+    reports = []
+    for p in passages_of(sim, conditioning):
+        fit = fit_passage(p, sim.site, config, learning)
+        if on_fit is not None:
+            on_fit(fit, sim.site)
+        reports.append(fit.report)
+    return sim, reports
 
 
 def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
@@ -195,7 +214,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             state = args.site_state
             learning = (SiteLearning.load(state) if state and state.exists()
                         else SiteLearning())
-        results = [run(d, config, conditioning, learning) for d in args.data]
+        on_fit = None
+        if args.plot is not None:
+            from wim_estimator.plots import plot_passage
+
+            def on_fit(fit: PassageFit, site: SiteInfo) -> None:
+                plot_passage(fit, site, args.plot, config.alarms)
+
+        results = [run(d, config, conditioning, learning, on_fit) for d in args.data]
         if learning is not None and args.site_state:
             learning.save(args.site_state)
     except RecordError as exc:

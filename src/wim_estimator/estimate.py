@@ -112,11 +112,42 @@ def rail_model(bcfg: BasisConfig, config: EstimatorConfig) -> RailModel:
     return RailModel(basis, sens, False)
 
 
+@dataclass(frozen=True, eq=False)
+class RailFit:
+    """What one rail's solve saw and fitted, for a plot of the fit.
+
+    channels : (n_ch,) indices into ``site.channels``; t_s : (n_s,) times of the samples
+    used (s from the report's ``start_ns``); samples : (n_ch, n_s) those samples (channel unit);
+    solution : the solve (``samples - solution.residual`` is the fitted signal).
+    """
+
+    channels: np.ndarray
+    t_s: np.ndarray
+    samples: np.ndarray
+    solution: Solution
+
+
+@dataclass(frozen=True, eq=False)
+class PassageFit:
+    """A passage's report and each rail's fit (`RailFit`)."""
+
+    report: PassageReport
+    rails: dict[str, RailFit]
+
+
 def estimate_passage(
     passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
     learning: SiteLearning | None = None,
 ) -> PassageReport:
-    """Estimate every axle of one passage.
+    """Estimate every axle of one passage (`fit_passage`, its report only)."""
+    return fit_passage(passage, site, config, learning).report
+
+
+def fit_passage(
+    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
+    learning: SiteLearning | None = None,
+) -> PassageFit:
+    """Estimate every axle of one passage; the report and what each rail fitted.
 
     With ``learning``, each rail's site fit starts from the sleeper stiffnesses
     the earlier passages found, and a passage whose fit is sound (fit quality
@@ -140,6 +171,7 @@ def estimate_passage(
         raise SolverError("an axle does not cross the section (the train stopped?)")
     x_ref = kin.x_ref_m(t)
     solutions: dict[str, Solution] = {}
+    fits: dict[str, RailFit] = {}
     calibrated: list[bool] = []
     flags: list[str] = list(passage.flags)
     for rail, idx in rail_channels(site).items():
@@ -158,14 +190,16 @@ def estimate_passage(
         if learning is not None:
             learn_from(learning, rail, sol, cfg.confidence.max_quality)
         solutions[rail] = sol
+        fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
     if any(calibrated) and not all(calibrated):
         flags.append(PassageFlag.PARTLY_CALIBRATED)
     meta = PassageMeta(passage_id=passage.passage_id, site_id=site.site_id,
                        start_ns=passage.start_ns, end_ns=passage.end_ns, mode=mode,
                        flags=tuple(flags))
-    return build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
-                        alarm_limits=cfg.alarms)
+    report = build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
+                          alarm_limits=cfg.alarms)
+    return PassageFit(report, fits)
 
 
 def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:

@@ -124,6 +124,8 @@ class Solution:
         = 5 % stiffer than nominal) and its standard error; empty when not fitted.
     site : the same with its covariance, the prior of the next passage
         (`SiteLearning`); None when not fitted.
+    residual : (n_ch, n_s) samples minus the fitted model (offsets included), of the
+        last fit (before a load-conservation scale); what a plot of the fit shows.
     """
 
     loads_n: np.ndarray
@@ -144,6 +146,7 @@ class Solution:
     site_delta: np.ndarray = field(default_factory=lambda: np.zeros(0))
     site_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
     site: SiteStiffness | None = None
+    residual: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 def solve(
@@ -265,6 +268,7 @@ def _solve_paper(y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis) 
         channel_used=np.ones(n_ch, dtype=bool),
         fit_rms=float(np.sqrt(s2)),
         quality=float("nan"),
+        residual=r.reshape(n_ch, n_s),
     )
 
 
@@ -381,6 +385,7 @@ def _solve_best(
         site_std=np.sqrt(np.maximum(np.diag(site.cov_delta), 0.0)) if site else np.zeros(0),
         site=(SiteStiffness(basis.key, site.sleeper_x_m, site.delta, site.cov_delta,
                             site.passages) if site else None),
+        residual=R,
     )
 
 

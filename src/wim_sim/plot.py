@@ -4,8 +4,15 @@
   recorded samples and the true (pre-sensor) force, axle passages marked.
 - ``share`` (seed Figure 15): the cumulative share of an axle load carried by the
   nearest 1..n sleepers, from a static solve of the nominal track (load over a
-  sleeper and at mid-bay) and from a unit load moving over the middle cell at
-  5, 10, 20 m/s and the run's speed (model (a), the simulator's superposition path).
+  sleeper and at mid-bay), and from a unit load moving over the chosen cell
+  (model (a), the simulator's superposition path) at the run's speed: the
+  sleeper forces, which hardly depend on speed (0.5 % of the load at 20 m/s:
+  the track is quasi-static there), and what the load cells read through the
+  run's G(s) at 5, 10, 20, 40 m/s and the run's speed, which does (the cells
+  lag the load: 5 % at 20 m/s, 11 % at 40 m/s for 20 Hz); a second panel shows
+  each sleeper's share against its distance from the load.
+
+Axles are numbered from 0, as in the estimator's tables; titles carry the speed.
 """
 
 from __future__ import annotations
@@ -31,21 +38,34 @@ def _pyplot():
 
 
 def default_channel(run: SimRun) -> str:
-    """The middle load cell of the first rail (the seed plots one inner sleeper)."""
-    cells = [c.name for c in run.site.channels if c.kind == "load_cell"]
+    """The middle load cell of the first instrumented rail (the seed plots one inner
+    sleeper), in increasing x."""
+    cells = [c for c in run.site.channels if c.kind == "load_cell"]
     if not cells:
         raise RecordError("channel", "the run has no load-cell channel")
-    return cells[(len(cells) - 1) // 2]
+    rail = sorted(cells, key=lambda c: c.rail != "left")[0].rail
+    on_rail = sorted((c for c in cells if c.rail == rail), key=lambda c: c.x_m)
+    return on_rail[(len(on_rail) - 1) // 2].name
 
 
-def plot_sleeper(run: SimRun, path: Path, channel: str | None = None) -> Path:
-    """Figure 17: force on one instrumented sleeper over time (kN)."""
+def run_speed_mps(run: SimRun) -> float:
+    """The scenario's speed (m/s)."""
+    return float(yaml.safe_load(run.scenario_yaml).get("motion", {}).get("speed_mps", 20.0))
+
+
+def _channel(run: SimRun, channel: str | None) -> int:
     names = run.site.channel_names
     channel = channel or default_channel(run)
     if channel not in names:
         raise RecordError("--channel", f"no channel {channel!r}; channels: {', '.join(names)}")
-    i = names.index(channel)
+    return names.index(channel)
+
+
+def plot_sleeper(run: SimRun, path: Path, channel: str | None = None) -> Path:
+    """Figure 17: force on one instrumented sleeper over time (kN)."""
+    i = _channel(run, channel)
     info = run.site.channels[i]
+    channel = info.name
     scale, unit = (1e-3, "kN") if info.kind == "load_cell" else (1e6, "µε")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4))
@@ -59,7 +79,7 @@ def plot_sleeper(run: SimRun, path: Path, channel: str | None = None) -> Path:
     for k, t in enumerate(passes):
         ax.axvline(t, color="C3", lw=0.5, alpha=0.6)
         ax.annotate(
-            str(k + 1),
+            str(k),
             (t, 1.0),
             xycoords=("data", "axes fraction"),
             fontsize=7,
@@ -70,7 +90,9 @@ def plot_sleeper(run: SimRun, path: Path, channel: str | None = None) -> Path:
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{info.kind.replace('_', ' ')} {channel} ({unit})")
     ax.set_title(
-        f"{run.site.site_id}: {channel} at x = {info.x_m:g} m (axle passages numbered)",
+        f"{run.site.site_id}, {run_speed_mps(run) * 3.6:.0f} km/h "
+        f"({run_speed_mps(run):g} m/s): {channel} at x = {info.x_m:g} m "
+        "(axle passages numbered from 0)",
         fontsize=9,
         pad=14,
     )
@@ -100,61 +122,80 @@ def static_share(track: object, load_x_m: float, n: int) -> np.ndarray:
     return np.cumsum(np.asarray(res.support_force_n)[order[:n]])
 
 
-def moving_share(track: object, speed_mps: float, x_m: float, n: int) -> np.ndarray:
-    """Cumulative share (1) carried by the nearest 1..n sleepers of a unit load moving at
-    ``speed_mps`` (model (a), the simulator's ``moving_unit_load_response``), at the
-    moment the load is over the sleeper at ``x_m``; shape (n,)."""
+def moving_forces(track: object, speed_mps: float, x_m: float, n: int,
+                  sensor: object | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Forces (1) on the nearest ``n`` sleepers of a unit load moving at ``speed_mps``
+    (model (a), the simulator's ``moving_unit_load_response``), at the moment the load is
+    over the sleeper at ``x_m``; with ``sensor`` (a ``SensorDynamics``), as the load cells
+    read them through G(s). Returns (sleeper x (m), force), both (n,), nearest first."""
+    from wim_model.sensor import apply_bandwidth
     from wim_model.simulate import Probes, moving_unit_load_response
 
     sx = np.asarray(track.sleeper_x_m)
     near = sx[np.argsort(np.abs(sx - x_m), kind="stable")[:n]]
+    dt_s = 0.01 / speed_mps
     resp = moving_unit_load_response(
-        track, speed_mps, Probes(sleeper_x_m=tuple(float(x) for x in near)), 0.01 / speed_mps
+        track, speed_mps, Probes(sleeper_x_m=tuple(float(x) for x in near)), dt_s
     )
+    force = np.asarray(resp.sleeper_force_n)
+    if sensor is not None:
+        force = apply_bandwidth(force, dt_s, sensor)
     k = int(np.argmin(np.abs(np.asarray(resp.wheel_x_m)[0] - x_m)))
-    return np.cumsum(np.asarray(resp.sleeper_force_n)[:, k])
+    return near, force[:, k]
 
 
-def plot_share(run: SimRun, path: Path, n: int = 10) -> Path:
-    """Figure 15: cumulative load share of the nearest 1..n sleepers.
+def moving_share(track: object, speed_mps: float, x_m: float, n: int,
+                 sensor: object | None = None) -> np.ndarray:
+    """Cumulative share (1) of the nearest 1..n sleepers (`moving_forces`); shape (n,)."""
+    return np.cumsum(moving_forces(track, speed_mps, x_m, n, sensor)[1])
 
-    Static solve of the nominal track (load over a sleeper, at mid-bay) and a unit
-    load moving at 5, 10, 20 m/s and at the run's speed, over the middle cell.
+
+def plot_share(run: SimRun, path: Path, n: int = 10, channel: str | None = None) -> Path:
+    """Figure 15: cumulative load share of the nearest 1..n sleepers around ``channel``'s
+    sleeper (default: the middle cell of the first rail), and each sleeper's share.
+
+    Static solve of the nominal track (load over the sleeper, at mid-bay); a unit load
+    moving at the run's speed (sleeper forces: the track is quasi-static at these
+    speeds); the same as the load cells read it through the run's G(s) at 5, 10, 20,
+    40 m/s and the run's speed (the cells lag: the share moves behind the load).
     """
     from wim_model.track import build_track, track_preset
 
     track = build_track(track_preset(run.site.track_preset))
     a = float(np.diff(track.sleeper_x_m[:2])[0])
-    cells = [c.x_m for c in run.site.channels if c.kind == "load_cell"]
-    x_mid = float(cells[(len(cells) - 1) // 2]) if cells else 0.0
-    speed = float(yaml.safe_load(run.scenario_yaml).get("motion", {}).get("speed_mps", 20.0))
+    x_mid = float(run.site.channels[_channel(run, channel)].x_m)
+    speed = run_speed_mps(run)
+    sensor = run.site.sensor
     k = np.arange(1, n + 1)
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(
-        k,
-        100 * static_share(track, x_mid, n),
-        "o",
-        ms=7,
-        mfc="none",
-        label="static, load over a sleeper",
-    )
+    fig, (ax, ay) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax.plot(k, 100 * static_share(track, x_mid, n), "o", ms=7, mfc="none",
+            label="static, load over the sleeper")
     ax.plot(k, 100 * static_share(track, x_mid + a / 2, n), "s-", label="static, load at mid-bay")
-    for v in sorted({5.0, 10.0, 20.0, speed} - {0.0}):
-        ax.plot(
-            k,
-            100 * moving_share(track, v, x_mid, n),
-            lw=0.9,
-            ls="--",
-            label=f"moving unit load, {v:g} m/s",
-        )
+    curves = [(f"sleeper forces, moving load {speed:g} m/s", speed, None, "-", "k")]
+    if sensor.bandwidth_hz is not None:
+        curves += [(f"load cells read, {v:g} m/s ({v * 3.6:.0f} km/h)", v, sensor, "--",
+                    f"C{2 + j}")
+                   for j, v in enumerate(sorted({5.0, 10.0, 20.0, 40.0, speed} - {0.0}))]
+    for label, v, sens, style, colour in curves:
+        near, force = moving_forces(track, v, x_mid, n, sens)
+        ax.plot(k, 100 * np.cumsum(force), ls=style, color=colour, lw=1.0, label=label)
+        order = np.argsort(near)
+        ay.plot((near[order] - x_mid) / a, 100 * force[order], ls=style, color=colour,
+                marker=".", lw=1.0)
     ax.axhline(100, color="k", lw=0.5)
     ax.set_xlabel("nearest sleepers n")
     ax.set_ylabel("cumulative share of the wheel load (%)")
     ax.set_xticks(k)
-    ax.set_title(f"load distribution on sleepers, track '{run.site.track_preset}'", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=7, loc="lower right")
+    ay.set_xlabel("sleeper, in bays from the load (+: ahead of it)")
+    ay.set_ylabel("share of the wheel load (%)")
+    ay.grid(alpha=0.3)
+    bw = "no G(s)" if sensor.bandwidth_hz is None else \
+        f"G(s) {sensor.bandwidth_hz:g} Hz, ζ {sensor.zeta:g}"
+    fig.suptitle(f"load distribution at x = {x_mid:g} m, track '{run.site.track_preset}', "
+                 f"run at {speed * 3.6:.0f} km/h ({speed:g} m/s), {bw}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -185,5 +226,5 @@ def plot_run(
     if "sleeper" in targets:
         written.append(plot_sleeper(run, targets["sleeper"], channel))
     if "share" in targets:
-        written.append(plot_share(run, targets["share"]))
+        written.append(plot_share(run, targets["share"], channel=channel))
     return written

@@ -537,6 +537,8 @@ def write_map(maps: dict[str, dict[str, object]], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, axes = plt.subplots(1, len(maps), figsize=(5.5 * len(maps), 4.2), squeeze=False)
+    # one colour scale for every panel, so that the modes compare by colour too
+    vmax = max(float(np.max(m["max_axle_error_pct"])) for m in maps.values())
     for ax, (mode, m) in zip(axes[0], maps.items(), strict=True):
         grid = np.array(m["max_axle_error_pct"])
         csv = out_dir / f"fig18_{mode}.csv"
@@ -545,8 +547,8 @@ def write_map(maps: dict[str, dict[str, object]], out_dir: Path) -> list[Path]:
                   for v, row in zip(m["speeds_mps"], grid, strict=True)]
         csv.write_text("\n".join(lines) + "\n")
         paths.append(csv)
-        im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis",
-                       extent=(m["bandwidths_hz"][0] - 10, m["bandwidths_hz"][-1] + 10,
+        im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", vmin=0.0,
+                       vmax=vmax, extent=(m["bandwidths_hz"][0] - 10, m["bandwidths_hz"][-1] + 10,
                                m["speeds_mps"][0] - 2.5, m["speeds_mps"][-1] + 2.5))
         for i, v in enumerate(m["speeds_mps"]):
             for j, b in enumerate(m["bandwidths_hz"]):
@@ -555,8 +557,8 @@ def write_map(maps: dict[str, dict[str, object]], out_dir: Path) -> list[Path]:
         ax.set_xlabel("load-cell bandwidth (Hz)")
         ax.set_ylabel("speed (m/s)")
         ax.set_title(f"{mode}: max axle error (%)")
-        fig.colorbar(im, ax=ax)
     fig.tight_layout()
+    fig.colorbar(im, ax=axes[0].tolist(), label="max axle error (%)")
     png = out_dir / "fig18.png"
     fig.savefig(png, dpi=110)
     plt.close(fig)
