@@ -1,7 +1,10 @@
 """`wim-bench accuracy`: the seed's Table 3 and Figure 18, for the paper, best and calibrated modes.
 
     wim-bench accuracy [--runs N] [--map-runs K] [--json] [--out DIR] [--no-map] [--no-speed]
-                       [--no-robustness] [--no-traffic]
+                       [--no-robustness] [--no-traffic] [--workers N] [--scheduler ADDRESS]
+
+The sites run as a Dask campaign (`wim_estimator.bench.campaign`): a local
+cluster of ``--workers`` processes, or an existing cluster at ``--scheduler``.
 
 Conditions (Table 3, as docs/estimator.md defines the benchmark): train paper-8
 at 20 m/s, 10 load cells on the left rail, 20 Hz second-order G(s) (zeta 0.7),
@@ -43,7 +46,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import os
 import sys
 import time
@@ -63,6 +65,7 @@ from wim_estimator.basis import (
     get_basis,
     unit_response,
 )
+from wim_estimator.bench.campaign import Campaign
 from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
 from wim_estimator.estimate import learn_from
 from wim_estimator.kinematics import fit_kinematics
@@ -308,13 +311,13 @@ def run_robustness(args: tuple[int, str, tuple[float, ...]]) -> float:
     return float(max(_errors(sol.loads_n, train)["axle"]))
 
 
-def robustness(runs: int, workers: int, speeds: tuple[float, ...] = DEFAULT_SPEEDS_MPS
+def robustness(runs: int, camp: Campaign, speeds: tuple[float, ...] = DEFAULT_SPEEDS_MPS
                ) -> dict[str, dict[str, float]]:
     """Per case: mean and max over sites of the per-train max axle error (%)."""
     get_basis(basis_config(22.0, speeds_mps=speeds))  # computed once, cached for workers
     get_sensitivity(basis_config(22.0, speeds_mps=speeds))
     items = [(seed, case, speeds) for case in ROBUSTNESS for seed in range(1, runs + 1)]
-    errs = _pool_map(run_robustness, items, workers)
+    errs = camp.map(run_robustness, items)
     out = {}
     for case in ROBUSTNESS:
         e = np.array([x for (_, c, _), x in zip(items, errs, strict=True) if c == case])
@@ -356,11 +359,11 @@ def run_traffic(site_seed: int) -> list[tuple[float, ...]]:
     return out
 
 
-def traffic_learning(sites: int, workers: int) -> dict[str, object]:
+def traffic_learning(sites: int, camp: Campaign) -> dict[str, object]:
     """Single-passage `best` against learning over a day of traffic, from the
     (``TRAFFIC_WARM`` + 1)-th train of each site on."""
     get_sensitivity(basis_config(20.0))
-    per_site = _pool_map(run_traffic, list(range(101, 101 + sites)), workers)
+    per_site = camp.map(run_traffic, list(range(101, 101 + sites)))
     r = np.array([row for rows in per_site for row in rows[TRAFFIC_WARM:]])
     out: dict[str, object] = {"sites": sites, "trains_per_site": TRAFFIC_TRAINS,
                               "trains_skipped": TRAFFIC_WARM}
@@ -372,14 +375,6 @@ def traffic_learning(sites: int, workers: int) -> dict[str, object]:
             "train_max_axle_error_pct_p95": float(np.percentile(r[:, 4 + j], 95)),
         }
     return out
-
-
-def _pool_map(func: object, items: list, workers: int) -> list:
-    if workers <= 1 or len(items) <= 1:
-        return [func(i) for i in items]
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(workers) as pool:
-        return pool.map(func, items, chunksize=1)
 
 
 # --- the three parts --------------------------------------------------------------------
@@ -404,13 +399,13 @@ def _summary(results: list[dict], mode: str, ideal_max_pct: float) -> dict[str, 
     }
 
 
-def table3(runs: int, workers: int) -> dict[str, dict[str, object]]:
+def table3(runs: int, camp: Campaign) -> dict[str, dict[str, object]]:
     """Table 3 for every mode, and ``floor``: `best` where the site IS the nominal track
     (same noise, bias, bandwidth and counter): what the noise alone leaves, the
     bound no estimator of this family gets below on the perturbed sites."""
     items = [(seed, Conditions(), MODES) for seed in range(1, runs + 1)]
     floor_items = [(seed, PERFECT, ("floor",)) for seed in range(1, runs + 1)]
-    results = _pool_map(run_site, items + floor_items, workers)
+    results = camp.map(run_site, items + floor_items)
     ideal = run_site((0, IDEAL, MODES))
     out = {mode: _summary(results[:runs], mode, float(np.max(ideal[mode]["axle"])))
            for mode in MODES}
@@ -467,7 +462,7 @@ def floor_expectation(runs: int, draws: int = 4000) -> dict[str, dict[str, float
     return out
 
 
-def speed_map(map_runs: int, workers: int, modes: Sequence[str] = ("paper", "best")
+def speed_map(map_runs: int, camp: Campaign, modes: Sequence[str] = ("paper", "best")
               ) -> dict[str, dict[str, object]]:
     for bw in MAP_BANDWIDTHS_HZ:
         get_basis(basis_config(bw))  # computed once here, read from the cache by workers
@@ -475,7 +470,7 @@ def speed_map(map_runs: int, workers: int, modes: Sequence[str] = ("paper", "bes
     items = [(seed, Conditions(speed_mps=v, bandwidth_hz=bw), tuple(modes))
              for v in MAP_SPEEDS_MPS for bw in MAP_BANDWIDTHS_HZ
              for seed in range(1, map_runs + 1)]
-    results = _pool_map(run_site, items, workers)
+    results = camp.map(run_site, items)
     out = {}
     for mode in modes:
         grid = np.zeros((len(MAP_SPEEDS_MPS), len(MAP_BANDWIDTHS_HZ)))
@@ -630,7 +625,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-robustness", action="store_true", help="skip the robustness cases")
     p.add_argument("--no-traffic", action="store_true",
                    help="skip the day of traffic (learning the site from train to train)")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="processes of the local Dask cluster (1: in this process)")
+    p.add_argument("--scheduler", default=None,
+                   help="address of an existing Dask scheduler (tcp://host:port)")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.runs < 1 or args.map_runs < 1:
         p.error("--runs and --map-runs must be >= 1")
@@ -638,13 +636,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         get_basis(basis_config(bw))
         get_sensitivity(basis_config(bw))
     t0 = time.perf_counter()
-    res: dict[str, object] = {"table3": table3(args.runs, args.workers)}
-    if not args.no_map:
-        res["map"] = speed_map(args.map_runs, args.workers)
-    if not args.no_robustness:
-        res["robustness"] = robustness(min(args.runs, 20), args.workers)
-    if not args.no_traffic:
-        res["traffic"] = traffic_learning(10, args.workers)
+    with Campaign(args.workers, args.scheduler) as camp:
+        res: dict[str, object] = {"table3": table3(args.runs, camp)}
+        if not args.no_map:
+            res["map"] = speed_map(args.map_runs, camp)
+        if not args.no_robustness:
+            res["robustness"] = robustness(min(args.runs, 20), camp)
+        if not args.no_traffic:
+            res["traffic"] = traffic_learning(10, camp)
     if not args.no_speed:
         res["speed"] = speed_figures()
     res["elapsed_s"] = time.perf_counter() - t0

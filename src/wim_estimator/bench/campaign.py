@@ -1,0 +1,109 @@
+"""Monte-Carlo campaigns on Dask distributed: a list of seeded cases, one result each.
+
+    run(func, items, workers=2)                  a local cluster of ``workers`` processes
+    run(func, items, scheduler="tcp://h:8786")   an existing cluster (``dask scheduler``
+                                                 and ``dask worker`` processes)
+    run(func, items, workers=1)                  in this process, no cluster (debugging)
+    with Campaign(workers, scheduler) as c:      one cluster for several maps
+        c.map(func, items)
+
+``func`` must be a module-level function (the workers import it by name) and
+``items`` its picklable arguments, each carrying its own seeds: a case's result
+depends on its item only, never on which worker ran it or in which order, so
+every way of running gives identical results (tests/test_campaign.py runs one
+campaign through a separate scheduler and two worker processes and compares).
+Results come back in the order of ``items``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class CampaignStats:
+    """What a campaign cost: wall time (s), CPU time of the cases summed over workers
+    (s, each case timed in its worker with ``time.process_time``), and the cases."""
+
+    wall_s: float
+    cpu_s: float
+    cases: int
+
+
+def _timed(func: Callable[[Any], Any], item: Any) -> tuple[Any, float]:
+    t0 = time.process_time()
+    out = func(item)
+    return out, time.process_time() - t0
+
+
+class Campaign:
+    """Where the cases run, open for several ``map`` calls (one cluster for a whole
+    benchmark); a context manager.
+
+    Parameters
+    ----------
+    workers : processes of the local cluster (one thread each); <= 1 runs in this
+        process. Ignored with ``scheduler``.
+    scheduler : address of an existing Dask scheduler (``tcp://host:port``), or None.
+    """
+
+    def __init__(self, workers: int = 2, scheduler: str | None = None) -> None:
+        self.workers, self.scheduler = workers, scheduler
+        self._client: Any = None
+        self._cluster: Any = None
+        self.wall_s = self.cpu_s = 0.0
+        self.cases = 0
+
+    def __enter__(self) -> Campaign:
+        if self.scheduler is not None or self.workers > 1:
+            from distributed import Client, LocalCluster
+
+            if self.scheduler is not None:
+                self._client = Client(self.scheduler, timeout="30s")
+            else:
+                self._cluster = LocalCluster(
+                    n_workers=self.workers, threads_per_worker=1, processes=True,
+                    dashboard_address=None, silence_logs=logging.ERROR)
+                self._client = Client(self._cluster)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    def map(self, func: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+        """Every ``func(item)`` in the order of ``items`` (``func`` module-level)."""
+        t0 = time.perf_counter()
+        items = list(items)
+        if self._client is None:
+            timed = [_timed(func, i) for i in items]
+        else:
+            # pure=False: equal items (repeated seeds on purpose) stay separate cases
+            timed = self._client.gather(
+                self._client.map(_timed, [func] * len(items), items, pure=False))
+        self.wall_s += time.perf_counter() - t0
+        self.cpu_s += sum(c for _, c in timed)
+        self.cases += len(items)
+        return [r for r, _ in timed]
+
+    @property
+    def stats(self) -> CampaignStats:
+        """What the ``map`` calls so far cost."""
+        return CampaignStats(self.wall_s, self.cpu_s, self.cases)
+
+
+def run(func: Callable[[Any], Any], items: Sequence[Any], *, workers: int = 2,
+        scheduler: str | None = None) -> tuple[list[Any], CampaignStats]:
+    """Every ``func(item)`` in the order of ``items``, and what it cost (`Campaign`)."""
+    with Campaign(workers, scheduler) as c:
+        return c.map(func, items), c.stats
+
+
+__all__ = ["Campaign", "CampaignStats", "run"]
