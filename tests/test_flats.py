@@ -69,3 +69,37 @@ def test_impacts_repeat_once_per_wheel_revolution(track):
 def test_travelling_force_ignores_flats(track):
     r = _run(track, 0.05, 15.0, model="a", run_m=3.0)
     assert np.all(r.contact_force_n == r.static_wheel_load_n[:, None])
+
+
+def test_step_plan_is_fine_where_asked_and_coarse_elsewhere():
+    from wim_model.dynamics import _step_plan
+
+    fine = np.zeros(1001, dtype=bool)
+    fine[[5, 437, 999]] = True
+    plan = _step_plan(fine.size, 10, fine)
+    assert plan[0] == 0 and plan[-1] == fine.size - 1 and np.all(np.diff(plan) > 0)
+    spans = np.diff(plan)
+    assert set(spans.tolist()) == {1, 10}
+    # every fine index is reached by a step of 1, and only their coarse intervals are split
+    assert np.all(np.isin(np.flatnonzero(fine), plan[1:][spans == 1]))
+    assert (spans == 1).sum() == 30 and plan.size == 1 + 30 + (100 - 3)
+
+
+def test_fine_step_only_at_strikes_matches_fine_step_everywhere(track):
+    """The default (0.1 ms during each strike, 1 ms elsewhere) against 0.1 ms throughout."""
+    probes = Probes(sleeper_x_m=(0.0, 1.8), shear_x_m=(0.3, 0.9, 1.5, 2.1), bending_x_m=(1.2,))
+    train = Train((shimmns("loaded", flats=(WheelFlat(0.05, 0.5), None, None,
+                                            WheelFlat(0.03, 2.0))),))
+    motion = Motion(20.0, 0.0, -2.0)
+    fast = simulate(track, train, motion, model="e", probes=probes, t_end_s=0.6)
+    ref = simulate(track, train, motion, model="e", probes=probes, t_end_s=0.6,
+                   dt_s=DT_FLATS_S)
+    np.testing.assert_array_equal(fast.t_s, ref.t_s)
+    for flat_wheel in (0, 3):
+        peak = fast.contact_force_n[flat_wheel].max()
+        peak_ref = ref.contact_force_n[flat_wheel].max()
+        assert peak > 1.3 * ref.static_wheel_load_n[flat_wheel]
+        assert peak == pytest.approx(peak_ref, rel=5e-3)
+    for name in ("sleeper_force_n", "shear_strain", "bending_strain"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        assert np.abs(a - b).max() < 0.01 * np.abs(b).max(), name

@@ -127,6 +127,35 @@ def wheel_irregularity_m(train: Train, side: str, wheel_x_m: np.ndarray,
     return s
 
 
+def flat_impact_steps(train: Train, side: str, wheel_x_m: np.ndarray, rolled_m: np.ndarray,
+                      speed_mps: np.ndarray, *, x_lo_m: float, x_hi_m: float,
+                      lead_s: float, tail_s: float) -> np.ndarray:
+    """(n_steps,) True at the steps where some wheel's flat on rail ``side`` strikes.
+
+    A strike lasts from ``lead_s`` before the flat's leading edge reaches the rail to
+    ``tail_s`` after its trailing edge leaves it (the contact ringing), and counts only
+    while the wheel is within [x_lo_m, x_hi_m] (m).
+
+    Parameters
+    ----------
+    wheel_x_m : (n_steps, n_wheels) wheel positions (m). rolled_m : (n_steps,) distance
+        rolled since t = 0 (m). speed_mps : (n_steps,) speed (m/s), turns the times into
+        distances.
+    """
+    out = np.zeros(rolled_m.shape, dtype=bool)
+    j = 0
+    for veh in train.vehicles:
+        for axle in range(veh.n_axles):
+            flat = veh.flat_of_axle(axle, side)
+            if flat is not None:
+                s = flat.offset_m(rolled_m, veh.wheel_radius_m)
+                half = 0.5 * flat.length_m
+                near = (wheel_x_m[:, j] >= x_lo_m) & (wheel_x_m[:, j] <= x_hi_m)
+                out |= near & (s > -half - speed_mps * lead_s) & (s < half + speed_mps * tail_s)
+            j += 1
+    return out
+
+
 def solve_unilateral(a_mat: np.ndarray, a_inv: np.ndarray, gap_m: np.ndarray,
                      compliance_m_per_n: np.ndarray) -> np.ndarray:
     """Contact forces P >= 0 (N) of A P = g on the wheels in contact.
@@ -161,4 +190,4 @@ def solve_unilateral(a_mat: np.ndarray, a_inv: np.ndarray, gap_m: np.ndarray,
     return np.where(active, np.maximum(p, 0.0), 0.0)
 
 
-__all__ = ["RailInterface", "solve_unilateral", "wheel_irregularity_m"]
+__all__ = ["RailInterface", "flat_impact_steps", "solve_unilateral", "wheel_irregularity_m"]

@@ -31,6 +31,7 @@ Coupling (models b-e)
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -313,28 +314,77 @@ class Histories:
 
 
 class _Recorder:
-    """Collects O @ [u; v] in blocks of steps (one sparse product per block)."""
+    """Collects O @ [u; v] in blocks of steps (one sparse product per block); with
+    ``derivative`` also its rate O @ [v; a] (for `_hermite_fill`)."""
 
-    def __init__(self, out_op: sp.csr_matrix, n_steps: int, n_dof: int) -> None:
+    def __init__(self, out_op: sp.csr_matrix, n_steps: int, n_dof: int,
+                 derivative: bool = False) -> None:
         self.op = out_op
         self.y = np.empty((out_op.shape[0], n_steps))
-        self.buf = np.empty((_BLOCK_STEPS, 2 * n_dof))
+        self.yd = np.empty((out_op.shape[0], n_steps)) if derivative else None
+        self.buf = np.empty((_BLOCK_STEPS, (3 if derivative else 2) * n_dof))
         self.n = n_dof
         self.k0 = 0
         self.j = 0
 
-    def add(self, u: np.ndarray, v: np.ndarray) -> None:
-        self.buf[self.j, :self.n] = u
-        self.buf[self.j, self.n:] = v
+    def add(self, u: np.ndarray, v: np.ndarray, a: np.ndarray | None = None) -> None:
+        n = self.n
+        self.buf[self.j, :n] = u
+        self.buf[self.j, n:2 * n] = v
+        if self.yd is not None:
+            self.buf[self.j, 2 * n:] = a
         self.j += 1
         if self.j == _BLOCK_STEPS:
             self.flush()
 
     def flush(self) -> None:
         if self.j:
-            self.y[:, self.k0:self.k0 + self.j] = (self.op @ self.buf[:self.j].T)
+            b = self.buf[:self.j]
+            self.y[:, self.k0:self.k0 + self.j] = self.op @ b[:, :2 * self.n].T
+            if self.yd is not None:
+                self.yd[:, self.k0:self.k0 + self.j] = self.op @ b[:, self.n:].T
             self.k0 += self.j
             self.j = 0
+
+
+def _step_plan(n_steps: int, coarse_steps: int, fine: np.ndarray | None) -> np.ndarray:
+    """Output-grid indices where the steps end: 0, ..., n_steps - 1 (increasing).
+
+    From an index that is a multiple of ``coarse_steps`` one coarse step spans
+    ``coarse_steps`` output steps when no index it covers is ``fine``; else one fine step.
+    """
+    if coarse_steps == 1 or fine is None or fine.all():
+        return np.arange(n_steps)
+    # whole coarse intervals [m c, (m + 1) c] with no fine index in (m c, (m + 1) c]
+    n_int = (n_steps - 1) // coarse_steps
+    busy = np.zeros(n_int, dtype=bool)
+    if n_int:
+        cover = fine[1:n_int * coarse_steps + 1].reshape(n_int, coarse_steps)
+        busy = cover.any(axis=1)
+    ends = [np.zeros(1, dtype=np.int64)]
+    for m, b in enumerate(busy):
+        k = m * coarse_steps
+        ends.append(np.arange(k + 1, k + coarse_steps + 1) if b else
+                    np.array([k + coarse_steps]))
+    ends.append(np.arange(n_int * coarse_steps + 1, n_steps))
+    return np.concatenate(ends)
+
+
+def _hermite_fill(plan: np.ndarray, n_steps: int, y: np.ndarray, yd: np.ndarray,
+                  dt_s: float) -> np.ndarray:
+    """(n_out, n_steps) outputs on the whole output grid from their values ``y`` and rates
+    ``yd`` (n_out, plan.size) at the ``plan`` indices: cubic Hermite in between (error
+    O(h^4) for a step h; the values at the plan indices are kept exactly)."""
+    if plan.size == n_steps:
+        return y
+    k = np.arange(n_steps)
+    i = np.clip(np.searchsorted(plan, k, side="right") - 1, 0, plan.size - 2)
+    span = (plan[i + 1] - plan[i]).astype(float)
+    s = (k - plan[i]) / span
+    h = span * dt_s
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1) * y[:, i] + ((s3 - 2 * s2 + s) * h) * yd[:, i]
+            + (3 * s2 - 2 * s3) * y[:, i + 1] + ((s3 - s2) * h) * yd[:, i + 1])
 
 
 def _progress_every(n_steps: int) -> int:
@@ -410,46 +460,58 @@ def _contact_matrices(G: np.ndarray, dofs: np.ndarray, wts: np.ndarray, g_extra:
 def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
                       wheel_x_m: np.ndarray, irregularity_m: np.ndarray,
                       static_wheel_load_n: np.ndarray, out_op: sp.csr_matrix, *,
+                      coarse_steps: int = 1, fine: np.ndarray | None = None,
                       progress: Callable[[float], None] | None = None) -> Histories:
     """Models (b)-(e): vehicle and track coupled through the wheel contacts.
 
     Parameters
     ----------
-    track : the line. scheme : time step and HHT parameter. vehicle : its equations.
+    track : the line. scheme : the output step and HHT parameter.
+    vehicle : its equations.
     wheel_x_m : (n_steps, n_wheels) wheel positions at t_k = k dt (m); off the model the
         wheel runs on the static continuation of the track (`RailInterface`).
     irregularity_m : (n_steps, n_wheels) r(x) + flat drop under each wheel (m).
     static_wheel_load_n : (n_wheels,) static wheel loads, the contact forces of the
         static start (exact: the vehicle models are statically determinate).
     out_op : (n_out, 2 n_dof) output rows on the track's [u; v].
+    coarse_steps, fine : variable stepping (`_step_plan`): away from the ``fine`` (n_steps,)
+        output steps, one step spans ``coarse_steps`` output steps; the outputs in between
+        are cubic Hermite interpolated from the outputs and their rates, the contact
+        forces linearly. 1 / None = every step at dt.
 
     Track and vehicles are stepped as ONE block-diagonal system x = [u; q] (one banded
     solve per step); the contact forces enter as -B^T P with the compression rows
     B x = z_j - w_j. Starts from the static equilibrium of vehicle and track at t = 0.
+    A change of step is exact for the scheme (it is one-step: the state [v; u; a] and the
+    last contact force carry over).
     """
     n_steps, n_w = wheel_x_m.shape
     n = track.n_dof
     rail = RailInterface(track)
     k_track = (track.K + rail.end_stiffness()).tocsc()
-    sysm = _Second(*(sp.block_diag([tm, sp.csr_matrix(vm)]).tocsr() for tm, vm in
-                     ((track.M, vehicle.M), (track.C, vehicle.C), (k_track, vehicle.K))),
-                   scheme)
-    n_all = sysm.n
-    G = sysm.inverse()
+    mats = [sp.block_diag([tm, sp.csr_matrix(vm)]).tocsr() for tm, vm in
+            ((track.M, vehicle.M), (track.C, vehicle.C), (k_track, vehicle.K))]
+    plan = _step_plan(n_steps, coarse_steps, fine)
+    spans = np.diff(plan)
+    systems = {1: _Second(*mats, scheme)}
+    if (spans > 1).any():
+        systems[coarse_steps] = _Second(*mats, Scheme(scheme.dt_s * coarse_steps,
+                                                      scheme.rho_inf))
+    greens = {h: sysm.inverse() for h, sysm in systems.items()}
+    n_all = systems[1].n
     comp = vehicle.compliance_m_per_n
     unilateral = vehicle.unilateral
-    c = sysm.q * sysm.bdt2
 
-    def rows(k0: int, k1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Compression rows B (DOFs, weights) and continuation receptance, steps k0..k1."""
-        rd, rw, g = rail.shape(wheel_x_m[k0:k1].ravel())
-        m = k1 - k0
+    def rows(ks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Compression rows B (DOFs, weights) and continuation receptance at steps ks."""
+        rd, rw, g = rail.shape(wheel_x_m[ks].ravel())
+        m = ks.size
         wheel = np.broadcast_to(n + vehicle.wheel_dof, (m, n_w))[..., None]
         return (np.concatenate([rd.reshape(m, n_w, 4), wheel], axis=2),
                 np.concatenate([-rw.reshape(m, n_w, 4), np.ones((m, n_w, 1))], axis=2),
                 g.reshape(m, n_w))
 
-    dofs_all, wts_all, g_all = rows(0, 1)
+    dofs_all, wts_all, g_all = rows(np.zeros(1, dtype=np.int64))
     f_g = np.concatenate([np.zeros(n), vehicle.f_n])
     # static start: P = Q (statically determinate vehicles)
     p = np.asarray(static_wheel_load_n, dtype=float).copy()
@@ -457,29 +519,37 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
                        minlength=n)
     u0 = spla.splu(k_track).solve(f_tr)
     w0 = -(wts_all[0, :, :4] * u0[dofs_all[0, :, :4]]).sum(axis=1) + g_all[0] * p
-    st = sysm.state(np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0] + comp * p)]))
+    st = systems[1].state(np.concatenate([u0, vehicle.static_state(w0 + irregularity_m[0]
+                                                                   + comp * p)]))
     f_c = -np.bincount(dofs_all[0].ravel(), (wts_all[0] * p[:, None]).ravel(),
                        minlength=n_all)  # -B^T P of the last step (HHT)
-    rec = _Recorder(out_op, n_steps, n)
-    rec.add(st[n_all:n_all + n], st[:n])
-    forces = np.empty((n_steps, n_w))
+    variable = plan.size < n_steps
+    rec = _Recorder(out_op, plan.size, n, derivative=variable)
+    rec.add(st[n_all:n_all + n], st[:n], st[2 * n_all:2 * n_all + n])
+    forces = np.empty((plan.size, n_w))
     forces[0] = p
-    every = _progress_every(n_steps)
+    every = _progress_every(plan.size)
     blk = max(1, min(_BLOCK_STEPS, int(4e6 // (25 * n_w * n_w))))
-    af, q = sysm.af, sysm.q
-    for k0 in range(1, n_steps, blk):
-        k1 = min(n_steps, k0 + blk)
-        dofs_all, wts_all, g_all = rows(k0, k1)
+    af = systems[1].af
+    # runs of equal steps, cut into blocks of at most blk steps
+    cuts = np.flatnonzero(np.diff(spans)) + 1
+    bounds = sorted({0, spans.size, *cuts.tolist(),
+                     *range(0, spans.size, blk)})
+    for i0, i1 in itertools.pairwise(bounds):
+        h = int(spans[i0])
+        sysm, G = systems[h], greens[h]
+        q, c = sysm.q, sysm.q * sysm.bdt2
+        ks = plan[i0 + 1:i1 + 1]
+        dofs_all, wts_all, g_all = rows(ks)
         a_blk, ainv_blk = _contact_matrices(G, dofs_all, wts_all, g_all, comp, c)
-        for k in range(k0, k1):
-            d = dofs_all[k - k0]
-            wk = wts_all[k - k0]
+        for j, k in enumerate(ks):
+            d = dofs_all[j]
+            wk = wts_all[j]
             rhs = sysm.R @ st + f_g
             if af:
                 rhs += af * f_c
             a_free = sysm.solve(rhs)
             gap = (wk * sysm.u_pred(st, a_free[d], d)).sum(axis=1) - irregularity_m[k]
-            j = k - k0
             p = (solve_unilateral(a_blk[j], ainv_blk[j], gap, comp) if unilateral
                  else ainv_blk[j] @ gap)
             bp = (wk * p[:, None]).ravel()
@@ -487,12 +557,16 @@ def integrate_coupled(track: TrackModel, scheme: Scheme, vehicle: VehicleSystem,
             st = sysm.advance(st, a_free - q * (bp @ G[d_flat]))
             if af:
                 f_c = -np.bincount(d_flat, bp, minlength=n_all)
-            forces[k] = p
-            rec.add(st[n_all:n_all + n], st[:n])
-            if progress is not None and k % every == 0:
-                progress(k / n_steps)
+            forces[i0 + 1 + j] = p
+            rec.add(st[n_all:n_all + n], st[:n], st[2 * n_all:2 * n_all + n])
+            if progress is not None and (i0 + 1 + j) % every == 0:
+                progress((i0 + 1 + j) / plan.size)
     rec.flush()
-    return Histories(rec.y, forces.T.copy())
+    if not variable:
+        return Histories(rec.y, forces.T.copy())
+    k_all = np.arange(n_steps)
+    contact = np.array([np.interp(k_all, plan, forces[:, w]) for w in range(n_w)])
+    return Histories(_hermite_fill(plan, n_steps, rec.y, rec.yd, scheme.dt_s), contact)
 
 
 __all__ = [

@@ -31,7 +31,7 @@ from typing import Protocol
 import numpy as np
 import scipy.sparse as sp
 
-from wim_model.contact import wheel_irregularity_m
+from wim_model.contact import flat_impact_steps, wheel_irregularity_m
 from wim_model.dynamics import (
     MODELS,
     RHO_INF_DEFAULT,
@@ -49,9 +49,18 @@ from wim_msgs_py.records import RAILS
 # load-cell force changes by < 0.01 % from 1 ms to 0.5 ms in models a and e (the smooth
 # passage is quasi-static: a sleeper's response lasts ~30 ms). A 50 mm flat's impact
 # (lasting L/v ~ 2.5 ms, exciting the ~1 kHz contact resonance) peaks 0.16 % (0.1 ms) and
-# 0.9 % (0.2 ms) above the 0.05 ms value; 0.1 ms is used when a wheel has a flat.
+# 0.9 % (0.2 ms) above the 0.05 ms value; 0.1 ms is used when a wheel has a flat, and
+# only where it is needed (`_IMPACT_*`): elsewhere the step is the model's default.
 DT_DEFAULT_S = {"a": 1e-3, "b": 1e-3, "c": 1e-3, "d": 1e-3, "e": 1e-3}
 DT_FLATS_S = 1e-4
+# The fine step covers each strike from 2 ms before the flat's leading edge meets the
+# rail (more than one coarse step) to 10 ms after its trailing edge leaves it (the
+# ~1 kHz contact ringing has decayed), while the wheel is within 3 m of the model: off
+# it the rail is static and its response reaches no probe (tests/test_flats.py compares
+# with the fine step everywhere).
+_IMPACT_LEAD_S = 2e-3
+_IMPACT_TAIL_S = 10e-3
+_IMPACT_ZONE_M = 3.0
 _UNIT_DX_MAX_M = 0.02  # travel per step of the unit-load response (interpolation grid)
 _EXIT_MARGIN_M = 1.0  # default end: last axle this far past the model end
 
@@ -281,8 +290,10 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     track : the line (`wim_model.track.build_track`). train : vehicles from the front.
     motion : the front buffer's motion. model : ``a`` .. ``e`` (module docstring).
     probes : load cells and strain gauges to record.
-    dt_s : time step = output step (s); None = `DT_DEFAULT_S` per model, `DT_FLATS_S`
-        when a wheel on this rail has a flat (models b-e).
+    dt_s : output step = fixed time step (s); None = `DT_DEFAULT_S` per model, and when a
+        wheel on this rail has a flat (models b-e) output step `DT_FLATS_S`, integrated
+        at that step during each strike near the model and at the default step elsewhere
+        (outputs in between cubic Hermite interpolated: `integrate_coupled`).
     t_end_s : duration (s); None = until the last axle is 1 m past the model end (or
         1 s after the train stops).
     profile : rail profile with vectorised ``r_m(x)`` (m, dip positive); None = smooth.
@@ -326,8 +337,16 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     veh = vehicle_system(train, model, side)
     s = wheel_irregularity_m(train, side, wheel_x, front - motion.x_front0_m,
                              None if profile is None else profile.r_m)
+    coarse, fine = 1, None
+    if dt_s is None and dt < DT_DEFAULT_S[model]:
+        coarse = round(DT_DEFAULT_S[model] / dt)
+        fine = flat_impact_steps(train, side, wheel_x, front - motion.x_front0_m,
+                                 np.gradient(front, dt),
+                                 x_lo_m=track.x_start_m - _IMPACT_ZONE_M,
+                                 x_hi_m=track.x_end_m + _IMPACT_ZONE_M,
+                                 lead_s=_IMPACT_LEAD_S, tail_s=_IMPACT_TAIL_S)
     hist = integrate_coupled(track, scheme, veh, wheel_x, s, static, out_op,
-                             progress=progress)
+                             coarse_steps=coarse, fine=fine, progress=progress)
     return _response(probes, t, hist.outputs, front, offsets, hist.contact_force_n, static)
 
 

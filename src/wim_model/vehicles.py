@@ -72,14 +72,19 @@ class WheelFlat:
         """Depth d = L^2 / (16 R) (m) on a wheel of radius ``radius_m``."""
         return self.length_m**2 / (16.0 * radius_m)
 
-    def drop_m(self, rolled_m: np.ndarray, radius_m: float) -> np.ndarray:
-        """Radius defect dr (m) at the contact after rolling ``rolled_m`` (any shape, m)
-        since t = 0 (the module docstring's formula)."""
+    def offset_m(self, rolled_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Arc s (m) from the flat centre to the contact after rolling ``rolled_m`` (any
+        shape, m) since t = 0, wrapped to [-pi R, pi R)."""
         if self.length_m >= 2.0 * math.pi * radius_m:
             raise RecordError("flat.length_m", "must be shorter than the wheel circumference")
         circ = 2.0 * math.pi * radius_m
         s = np.asarray(rolled_m, dtype=float) - radius_m * self.angle_rad
-        s = (s + 0.5 * circ) % circ - 0.5 * circ
+        return (s + 0.5 * circ) % circ - 0.5 * circ
+
+    def drop_m(self, rolled_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Radius defect dr (m) at the contact after rolling ``rolled_m`` (any shape, m)
+        since t = 0 (the module docstring's formula)."""
+        s = self.offset_m(rolled_m, radius_m)
         half = 0.5 * self.length_m
         shape = 0.5 * (1.0 + np.cos(math.pi * s / half))
         return np.where(np.abs(s) < half, self.depth_m(radius_m) * shape, 0.0)
