@@ -300,26 +300,6 @@ def test_a_simulated_paper8_passage_is_cut_and_placed():
     np.testing.assert_array_equal(p.data, sim.samples[:, k0:k0 + p.n_samples])
 
 
-def test_a_clock_that_goes_back_hands_over_what_is_pending_and_starts_afresh():
-    site = make_site()
-    train = Train(t_start_s=1.0)
-    buf = PassageBuffer(site)
-    dets = train.detections()
-    for k in range(0, 2500, 100):  # the stream stops in the middle of the train...
-        block = ramp_block(site, k, 100)
-        buf.add_block(block)
-        for d in dets:
-            if block.stamp_ns <= d.stamp_ns < block.end_ns:
-                buf.add_detection(d)
-        assert buf.poll(block.end_ns) == []
-    out, _, _ = run(site, [train], 8.0, buf=buf)  # ...and the simulator restarts at t = 0
-    assert len(out) == 2
-    assert out[0].flags == ("axle_count_mismatch", "clock_jump")
-    assert out[1].flags == () and out[1].n_axles_counted("exit") == 8
-    check_ramp(site, out[1])
-    assert buf.stats.clock_jumps == 1
-
-
 def test_a_repeated_block_is_dropped_as_a_duplicate():
     site = make_site()
     buf = PassageBuffer(site)

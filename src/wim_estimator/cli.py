@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import heapq
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -37,6 +38,7 @@ from wim_estimator.estimate import (
 )
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
+from wim_estimator.sequencer import StreamSequencer, stream_time_ns
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
@@ -45,6 +47,7 @@ from wim_msgs_py.records import (
     AxleDetection,
     FilterSpec,
     PassageReport,
+    SampleBlock,
     SiteInfo,
     TrainTruth,
 )
@@ -53,32 +56,39 @@ from wim_sim.run import SimRun, iter_blocks
 
 
 def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> list[Passage]:
-    """Replay a run in time order through the conditioning and the passage buffer.
+    """Replay a run through the stream sequencer, the conditioning and the passage buffer.
 
-    As the live nodes do by default: detections stamped before a block's end are fed
-    first, and the axle counter (``SectionOccupancy``) tells the tare when the section
-    is clear, so the loads equal the live pipeline's on the same data.
+    As the live nodes do: the inputs go through one `StreamSequencer` (detections
+    and reads fed just before the block that passes their stamp), and the axle
+    counter (``SectionOccupancy``) tells the tare when the section is clear, so the
+    loads equal the live pipeline's on the same data. An input the sequencer
+    refuses (stamped far outside the stream) is left out, as the node leaves it.
     """
     cond = Conditioner(run.site, conditioning)
     occupancy = SectionOccupancy(run.site)
     buf = PassageBuffer(run.site)
-    events = sorted([*run.detections, *run.vehicle_reads], key=lambda e: e.stamp_ns)
-    k = 0
+    seq = StreamSequencer()
+    blocks = run.blocks if isinstance(run, BagRecords) else iter_blocks(run)
+    events = sorted([*run.detections, *run.vehicle_reads], key=stream_time_ns)
     out: list[Passage] = []
-    for block in run.blocks if isinstance(run, BagRecords) else iter_blocks(run):
-        while k < len(events) and events[k].stamp_ns < block.end_ns:
-            e = events[k]
-            if isinstance(e, AxleDetection):
-                occupancy.add(e)
-                buf.add_detection(e)
-            else:
-                buf.add_vehicle_read(e)
-            k += 1
-        clear = occupancy.clear(block.stamp_ns, block.end_ns)
-        buf.add_block(cond.process(block, section_clear=clear))
-        out += buf.poll(block.end_ns)
-    for e in events[k:]:
-        buf.add_detection(e) if isinstance(e, AxleDetection) else buf.add_vehicle_read(e)
+    # in stream time; at equal times the block first, as a live block ends before
+    # the detection stamped at its end
+    for record in heapq.merge(blocks, events, key=stream_time_ns):
+        try:
+            items = seq.push(record)
+        except RecordError:
+            continue
+        for item in items:
+            if isinstance(item, AxleDetection):
+                occupancy.add(item)
+            elif isinstance(item, SampleBlock):
+                clear = occupancy.clear(item.stamp_ns, item.end_ns)
+                item = cond.process(item, section_clear=clear)
+            buf.add(item)
+            if isinstance(item, SampleBlock):
+                out += buf.poll(item.end_ns)
+    for item in seq.flush():
+        buf.add(item)
     return out + buf.flush()
 
 

@@ -22,7 +22,6 @@ import time
 from collections import deque
 from collections.abc import Sequence
 
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from wim_estimator.conditioning import (
@@ -35,7 +34,7 @@ from wim_estimator.conditioning import (
 from wim_estimator.health import HealthLimits
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.nodes import Health, Param, declare_params, run_node
+from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
 from wim_msgs_py.records import SiteInfo
 
 PENDING_BLOCKS = 200
@@ -100,7 +99,7 @@ def conditioning_config(values: dict, site: SiteInfo) -> ConditioningConfig:
     )
 
 
-class ConditioningNode(Node):
+class ConditioningNode(GuardedNode):
     """Conditions the raw blocks of one site; see the module docstring."""
 
     def __init__(self) -> None:
@@ -110,7 +109,6 @@ class ConditioningNode(Node):
         if self.p["tare.section_from"] not in ("counter", "levels"):
             raise RecordError("tare.section_from", f"must be 'counter' or 'levels', got "
                               f"{self.p['tare.section_from']!r}")
-        self.health = Health(self)
         self.site: SiteInfo | None = None
         self.core: Conditioner | None = None
         self.occupancy: SectionOccupancy | None = None

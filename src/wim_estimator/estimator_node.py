@@ -13,38 +13,37 @@ Basis: as soon as the site (``wim/site``) and the conditioning's filter
 disk cache, computing and caching it the first time (start-up, not lazily at the
 first train); passages that finish before it is ready wait in the worker's queue.
 
-Inputs reach the buffer in stream-time order (detections and reads are held until
-the blocks of their time have come), so what a passage holds does not depend on
-transport timing. The buffer is polled on every input and, once blocks have
-stopped for ``idle_s``, on the node's clock (the simulator's ``/clock`` with
-``use_sim_time``, or the wall clock for live stamps), so the last train closes
-even when the data stop (``poll_with_clock``).
+Inputs reach the buffer in stream-time order through a
+`wim_estimator.sequencer.StreamSequencer` (detections and reads held until the
+blocks of their time have come; stale, future and duplicated inputs refused;
+a block with a jumped stamp believed only when the next continues it), so what a
+passage holds does not depend on transport timing. The buffer is polled on every
+input and, once blocks have stopped for ``idle_s``, on the node's clock (the
+simulator's ``/clock`` with ``use_sim_time``, or the wall clock for live stamps),
+so the last train closes even when the data stop (``poll_with_clock``).
 """
 
 from __future__ import annotations
 
-import heapq
 import inspect
-import itertools
 import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-
-from rclpy.node import Node
 
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
+from wim_estimator.sequencer import StreamInput, StreamItem, StreamSequencer
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.nodes import Health, Param, declare_params, run_node
-from wim_msgs_py.records import FilterSpec, HealthStatus, PassageReport, SiteInfo
+from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
+from wim_msgs_py.records import FilterSpec, HealthStatus, PassageReport, SampleBlock, SiteInfo
 
 PENDING_INPUTS = 2000
 # the core's defaults, so the node's cannot drift from them
@@ -86,13 +85,25 @@ PARAMS = (
 )
 
 
-class EstimatorNode(Node):
+Decoder = Callable[[object, SiteInfo], StreamInput]
+
+# the inputs: topic, name in the counters, decoder (RecordError when it does not fit the site)
+INPUTS: tuple[tuple[topics.Topic, str, Decoder], ...] = (
+    (topics.AXLE_COUNTER, "detection",
+     lambda msg, site: convert.detection_from_msg(msg, heads=site.counter_heads_x_m.keys())),
+    (topics.TRAIN_INFO, "vehicle", lambda msg, _site: convert.vehicle_from_msg(msg)),
+    (topics.CONDITIONED_BLOCKS, "block",
+     lambda msg, site: convert.block_from_msg(msg, channels=site.channel_names,
+                                              rate_hz=site.sample_rate_hz)),
+)
+
+
+class EstimatorNode(GuardedNode):
     """Weighs every train of one site; see the module docstring."""
 
     def __init__(self) -> None:
         super().__init__("wim_estimator")
         self.p = declare_params(self, PARAMS)
-        self.health = Health(self)
         self.limits = alarms.AlarmLimits.from_mapping(
             {k.split(".", 1)[1]: v for k, v in self.p.items() if k.startswith("alarms.")})
         self.site: SiteInfo | None = None
@@ -101,13 +112,11 @@ class EstimatorNode(Node):
         self.config: estimate.EstimatorConfig | None = None
         self.learning = self._load_learning() if self.p["site_learning"] else None
         self._site_statuses: list[HealthStatus] = []  # of the learnt stiffnesses
-        self._pending: deque[tuple[str, object]] = deque(maxlen=PENDING_INPUTS)
+        self._pending: deque[tuple[str, Decoder, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
         self._lock = threading.Lock()
         self._basis_ready = False
-        self._held: list[tuple[int, int, str, object]] = []  # heap by stamp
-        self._order = itertools.count()
-        self._blocks_end_ns: int | None = None
+        self.sequencer = StreamSequencer()
         self._last_block_wall = time.monotonic()
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
@@ -120,11 +129,11 @@ class EstimatorNode(Node):
                                  topics.SITE.qos_profile())
         self.create_subscription(topics.CONDITIONING.msg_class(), topics.CONDITIONING.name,
                                  self._on_filter, topics.CONDITIONING.qos_profile())
-        for t, kind in ((topics.AXLE_COUNTER, "detection"), (topics.TRAIN_INFO, "vehicle"),
-                        (topics.CONDITIONED_BLOCKS, "block")):
-            self.create_subscription(t.msg_class(), t.name,
-                                     lambda msg, kind=kind: self._on_input(kind, msg),
-                                     t.qos_profile())
+        for t, kind, decode in INPUTS:
+            self.create_subscription(
+                t.msg_class(), t.name,
+                lambda msg, kind=kind, decode=decode: self._on_input(kind, decode, msg),
+                t.qos_profile())
         if self.p["poll_with_clock"]:
             self.create_timer(self.p["poll_period_s"], self._poll_clock)
         self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
@@ -190,58 +199,33 @@ class EstimatorNode(Node):
         self.get_logger().info(f"basis ready in {time.perf_counter() - t0:.2f} s")
 
     # ------------------------------------------------------------- inputs
-    def _on_input(self, kind: str, msg: object) -> None:
-        if self.buffer is None:
+    def _on_input(self, kind: str, decode: Decoder, msg: object) -> None:
+        """One input message (``kind`` names it in the counters): decoded, judged and
+        ordered by the sequencer, then fed to the passage buffer."""
+        if self.buffer is None or self.site is None:
             if len(self._pending) == self._pending.maxlen:
                 self.health.reject("no_site", f"{kind} dropped: no site description yet")
-            self._pending.append((kind, msg))
+            self._pending.append((kind, decode, msg))
             return
-        site = self.site
         try:
-            if kind == "block":
-                record = convert.block_from_msg(msg, channels=site.channel_names,
-                                                rate_hz=site.sample_rate_hz)
-            elif kind == "detection":
-                record = convert.detection_from_msg(msg, heads=site.counter_heads_x_m.keys())
-            else:
-                record = convert.vehicle_from_msg(msg)
+            record = decode(msg, self.site)
+            self.health.count(f"{kind}s_in")
+            items = self.sequencer.push(record)
         except RecordError as exc:
             self.health.reject(kind, str(exc))
             return
-        self.health.count(f"{kind}s_in")
-        if kind == "block":
-            self._release(record.end_ns)
-            self._feed(kind, record)
-            self._blocks_end_ns = max(self._blocks_end_ns or 0, record.end_ns)
+        if isinstance(record, SampleBlock):
             self._last_block_wall = time.monotonic()
-        else:
-            heapq.heappush(self._held, (record.stamp_ns, next(self._order), kind, record))
-            if self._blocks_end_ns is not None and record.stamp_ns < self._blocks_end_ns:
-                self._release(self._blocks_end_ns)  # late: the blocks have passed its time
+        self._feed(items)
+
+    def _feed(self, items: list[StreamItem]) -> None:
+        assert self.buffer is not None
+        for item in items:
+            try:
+                self.buffer.add(item)
+            except RecordError as exc:
+                self.health.reject(type(item).__name__, str(exc))
         self._hand_over(self.buffer.poll())
-
-    def _release(self, before_ns: int) -> None:
-        """Feed the held detections and reads stamped before ``before_ns``, by stamp.
-
-        The buffer then sees every input in stream-time order (a block at the time of
-        its last sample, the others at their stamps), whatever the transport did: the
-        conditioned blocks come one hop later than the detections, and the detections
-        a passage holds must not depend on that.
-        """
-        while self._held and self._held[0][0] < before_ns:
-            _, _, kind, record = heapq.heappop(self._held)
-            self._feed(kind, record)
-
-    def _feed(self, kind: str, record: object) -> None:
-        try:
-            if kind == "block":
-                self.buffer.add_block(record)
-            elif kind == "detection":
-                self.buffer.add_detection(record)
-            else:
-                self.buffer.add_vehicle_read(record)
-        except RecordError as exc:
-            self.health.reject(kind, str(exc))
 
     def _poll_clock(self) -> None:
         """With no block for ``idle_s`` (wall): release held inputs and poll on the clock.
@@ -253,7 +237,7 @@ class EstimatorNode(Node):
         idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
         if self.buffer is not None and idle:
             now = self.get_clock().now().nanoseconds
-            self._release(now - round(self.p["hold_s"] * 1e9))
+            self._feed(self.sequencer.release_until(now - round(self.p["hold_s"] * 1e9)))
             self._hand_over(self.buffer.poll(now))
 
     def _hand_over(self, passages: list[Passage]) -> None:
@@ -330,6 +314,8 @@ class EstimatorNode(Node):
         if self.buffer is not None:
             self.health.values.update(
                 {f"buffer.{k}": str(v) for k, v in vars(self.buffer.stats).items()})
+            self.health.values.update(
+                {f"sequencer.{k}": str(v) for k, v in vars(self.sequencer.stats).items()})
         with self._lock:
             own = self.health.status(f"wim/{site_id}/estimator", self.get_fully_qualified_name(),
                                      level, message)

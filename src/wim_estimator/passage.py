@@ -28,8 +28,9 @@ Samples live on a grid of the site rate anchored at the first block; a block
 whose stamp does not continue the previous one leaves a gap (flag
 ``samples_missing``, samples NaN) unless a late block fills it before the
 passage is handed over; a block repeating samples already held is a duplicate
-(dropped) or, from far enough back, a clock that went back (flag
-``clock_jump``, the history restarts). Memory is bounded: blocks older than
+(dropped). Whether the stream's clock went back is for the stream sequencer to
+judge (`wim_estimator.sequencer`): its `StreamRestart` hands over what is pending
+(flag ``clock_jump``) and the history restarts. Memory is bounded: blocks older than
 what any open passage or the pre-roll history needs are dropped, and no
 passage is longer than ``max_passage_s`` (flag ``max_duration``).
 
@@ -43,12 +44,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from wim_estimator.errors import ConfigError, KinematicsError
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
+from wim_estimator.sequencer import StreamItem, StreamRestart
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, SampleBlock, SiteInfo, VehicleRead
 from wim_msgs_py.vocabulary import PassageFlag
@@ -166,17 +169,26 @@ def passage_kinematics(passage: Passage, site: SiteInfo, *, accel: bool | None =
     KinematicsError
         when the detections do not determine the motion.
     """
-    layout = passage.layout()
     dets = passage.all_detections()
-    n_counted = max((d.axle_index for d in dets), default=-1) + 1
-    offsets = layout.offsets_m if layout is not None and layout.n_axles == n_counted else None
-    hint = (float(np.median([r.speed_mps for r in passage.vehicle_reads]))
-            if passage.vehicle_reads else None)
     xs = [c.x_m for c in site.channels]
     return fit_kinematics(
-        dets, site.counter_heads_x_m, axle_offsets_m=offsets, t0_ns=passage.t0_ns,
-        section_x_m=0.5 * (min(xs) + max(xs)), accel=accel, speed_hint_mps=hint,
+        dets, site.counter_heads_x_m, axle_offsets_m=rfid_offsets(passage.layout(), dets),
+        t0_ns=passage.t0_ns, section_x_m=0.5 * (min(xs) + max(xs)), accel=accel,
+        speed_hint_mps=speed_hint(passage.vehicle_reads),
     )
+
+
+def rfid_offsets(layout: TrainLayout | None, dets: Sequence[AxleDetection]
+                 ) -> tuple[float, ...] | None:
+    """The RFID axle offsets (m) when the reads list exactly the axles the counter
+    numbered (the one rule of "the RFID layout is this train's"), else None."""
+    n_counted = max((d.axle_index for d in dets), default=-1) + 1
+    return layout.offsets_m if layout is not None and layout.n_axles == n_counted else None
+
+
+def speed_hint(reads: Sequence[VehicleRead]) -> float | None:
+    """The RFID speed (m/s, median of the reads), the hint of a single-head fit."""
+    return float(np.median([r.speed_mps for r in reads])) if reads else None
 
 
 @dataclass
@@ -218,12 +230,6 @@ class PassageBuffer:
     data_wait_s : after the decided end, how long to wait for blocks still
         missing before handing the passage over anyway (s); also how late a
         detection may arrive after the samples of its time.
-    clock_jump_s : a block that repeats samples already held and starts this
-        much before the latest samples (or a detection or read stamped this
-        much plus ``data_wait_s`` before the latest input) means the stream's
-        clock went back (a replay or simulator restarted): what is pending is
-        handed over (flag ``clock_jump``) and the history forgotten. A block
-        repeating samples less far back is a duplicate, dropped (counted).
     """
 
     def __init__(
@@ -237,15 +243,13 @@ class PassageBuffer:
         max_passage_s: float = 600.0,
         min_speed_mps: float = 1.0,
         data_wait_s: float = 2.0,
-        clock_jump_s: float = 1.0,
     ) -> None:
         for name, value in (("influence_m", influence_m), ("margin_s", margin_s),
                             ("pre_roll_s", pre_roll_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and >= 0, got {value}")
         for name, value in (("timeout_s", timeout_s), ("max_passage_s", max_passage_s),
-                            ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s),
-                            ("clock_jump_s", clock_jump_s)):
+                            ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and > 0, got {value}")
         if not site.counter_heads_x_m:
@@ -259,7 +263,6 @@ class PassageBuffer:
         self.timeout_s = float(timeout_s)
         self.max_passage_s = float(max_passage_s)
         self.data_wait_s = float(data_wait_s)
-        self.clock_jump_s = float(clock_jump_s)
         heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
         self.entry_head, self.exit_head = heads[0][0], heads[-1][0]
         xs = [c.x_m for c in site.channels]
@@ -296,6 +299,18 @@ class PassageBuffer:
         """Samples per channel held in the history (memory use, for diagnostics)."""
         return sum(b[1].shape[1] for b in self._blocks)
 
+    def add(self, item: StreamItem) -> None:
+        """Take one item of the sequenced stream (`wim_estimator.sequencer`)."""
+        match item:
+            case SampleBlock():
+                self.add_block(item)
+            case AxleDetection():
+                self.add_detection(item)
+            case VehicleRead():
+                self.add_vehicle_read(item)
+            case StreamRestart():
+                self.restart()
+
     def add_block(self, block: SampleBlock) -> None:
         """Store a block of samples.
 
@@ -315,12 +330,8 @@ class PassageBuffer:
             raise
         n = data.shape[1]
         if self._grid0_ns is not None and self._repeats_held(self._index(block.stamp_ns), n):
-            data_end = self._data_end_ns()
-            assert data_end is not None
-            if block.stamp_ns >= data_end - round(self.clock_jump_s * 1e9):
-                self._stats["blocks_duplicate"] += 1
-                return
-            self._restart_stream()
+            self._stats["blocks_duplicate"] += 1
+            return
         if self._grid0_ns is None:
             self._grid0_ns = block.stamp_ns
         k0 = self._index(block.stamp_ns)
@@ -353,7 +364,6 @@ class PassageBuffer:
             self._stats["last_rejection"] = f"detection.head: unknown head {det.head!r}"
             raise RecordError("detection.head", f"unknown head {det.head!r}, site has "
                               f"{sorted(self.site.counter_heads_x_m)}")
-        self._check_clock(det.stamp_ns)
         self._see(det.stamp_ns)
         if det.head == self.entry_head:
             target = self._entry_target(det)
@@ -381,7 +391,6 @@ class PassageBuffer:
         entry detections, to half the head spacing. Reads that no train
         claims within ``timeout_s`` are dropped (counted).
         """
-        self._check_clock(read.stamp_ns)
         self._see(read.stamp_ns)
         if len(self._reads) == self._reads.maxlen:
             self._stats["reads_dropped"] += 1
@@ -427,19 +436,14 @@ class PassageBuffer:
         """End of the latest samples received (ns)."""
         return self._stamp(self._next_k) if self._next_k is not None else None
 
-    def _check_clock(self, stamp_ns: int) -> None:
-        """Restart on a detection or read from before the latest input by far."""
-        back_ns = round((self.clock_jump_s + self.data_wait_s) * 1e9)
-        if self._latest_ns is not None and stamp_ns < self._latest_ns - back_ns:
-            self._restart_stream()
-
     def _repeats_held(self, k0: int, n: int) -> bool:
         """Whether grid samples [k0, k0 + n) overlap samples already held."""
         return self._next_k is not None and k0 < self._next_k and any(
             k0 < kb + b.shape[1] and kb < k0 + n for kb, b in self._blocks)
 
-    def _restart_stream(self) -> None:
-        """The clock went back: hand over what is pending, forget the history."""
+    def restart(self) -> None:
+        """The clock went back: hand over what is pending (at the next poll, flag
+        ``clock_jump``), forget the history."""
         if self._open is not None:
             p, self._open = self._open, None
             self._finish(p, self._latest_ns, {CLOCK_JUMP})
@@ -577,16 +581,13 @@ class PassageBuffer:
     def _predicted_end_ns(self, p: _Open) -> int:
         """When the last axle leaves the zone plus the margin; last detection plus
         the margin when the motion cannot be fitted."""
-        layout = self._layout(p)
         dets = [d for ds in p.dets.values() for d in ds.values()]
-        n = max((d.axle_index for d in dets), default=-1) + 1
-        offsets = layout.offsets_m if layout is not None and layout.n_axles >= n else None
-        reads = self._reads_for(p)
-        hint = float(np.median([r.speed_mps for r in reads])) if reads else None
         margin = round(self.margin_s * 1e9)
         try:
-            kin = fit_kinematics(dets, self.site.counter_heads_x_m, axle_offsets_m=offsets,
-                                 t0_ns=p.first_entry_ns, speed_hint_mps=hint)
+            kin = fit_kinematics(dets, self.site.counter_heads_x_m,
+                                 axle_offsets_m=rfid_offsets(self._layout(p), dets),
+                                 t0_ns=p.first_entry_ns,
+                                 speed_hint_mps=speed_hint(self._reads_for(p)))
         except KinematicsError:
             return p.last_det_ns + margin
         t_out = float(np.max(kin.time_at_s(self.zone_end_m)))

@@ -2,8 +2,9 @@
 ``/diagnostics`` status, and a ``main`` that shuts down cleanly on SIGINT/SIGTERM.
 Imports rclpy: the nodes use it, the cores never do.
 
-Node policy (all three nodes): a bad message never kills a node. It is logged
-(throttled), counted by reason, reported on ``/diagnostics``, and the node goes on.
+Node policy (all three nodes, `GuardedNode`): a bad message never kills a node. It
+is logged (throttled), counted by reason, reported on ``/diagnostics``, and the node
+goes on; an exception no callback expected is handled the same way, by `guard`.
 """
 
 from __future__ import annotations
@@ -83,6 +84,51 @@ class Health:
             values.append(("last_rejection", self.last_problem))
         return HealthStatus(name=name, level=level, message=message, hardware_id=hardware_id,
                             values=tuple(values))
+
+
+def guard(health: Health, where: str, callback: Callable[..., Any]) -> Callable[..., None]:
+    """``callback`` that never raises: an exception is logged, counted under
+    ``rejected.<where>.<exception type>`` and reported by ``health`` on /diagnostics,
+    and the node goes on (the node policy, in one place: `GuardedNode` applies it to
+    every subscription and timer). ``SystemExit`` and ``KeyboardInterrupt`` pass: a
+    node finishing by itself, or stopped."""
+
+    def guarded(*args: Any) -> None:
+        try:
+            callback(*args)
+        except ExternalShutdownException:
+            raise
+        except Exception as exc:  # any message, any bug: counted, never fatal
+            health.reject(f"{where}.{type(exc).__name__}", _describe(exc))
+
+    return guarded
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc)
+    return text if len(text) <= 300 else f"{text[:300]}... ({len(text)} characters)"
+
+
+class GuardedNode(Node):
+    """A `Node` whose every subscription and timer callback runs under `guard`, with
+    its `Health` as ``self.health``: whatever a message or a bug raises in a callback,
+    the node logs it, counts it, reports it on /diagnostics and goes on (a latched bad
+    ``wim/site`` cannot kill it at every restart)."""
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.health = Health(self)
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., Any],
+                            *args: Any, **kwargs: Any) -> Any:
+        return super().create_subscription(
+            msg_type, topic, guard(self.health, f"callback:{topic}", callback), *args, **kwargs)
+
+    def create_timer(self, timer_period_sec: float, callback: Callable[..., Any],
+                     *args: Any, **kwargs: Any) -> Any:
+        name = getattr(callback, "__name__", "timer").lstrip("_")
+        return super().create_timer(
+            timer_period_sec, guard(self.health, f"callback:{name}", callback), *args, **kwargs)
 
 
 def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -> int:
