@@ -116,8 +116,8 @@ class GuardedNode(Node):
     ``wim/site`` cannot kill it at every restart)."""
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
+        self.health = Health(self)  # first: Node.__init__ subscribes to /clock already
         super().__init__(node_name, **kwargs)
-        self.health = Health(self)
 
     def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., Any],
                             *args: Any, **kwargs: Any) -> Any:
