@@ -5,10 +5,10 @@ report's JSON text, an alarm, a health status, an RFID read) with the key that
 makes its insertion idempotent. ``project(entry)`` gives the rows of the
 query tables, the same for the site store and the central store.
 
-Reports are read with ``wim_msgs_py.jsoncodec.from_json`` (schema checked); a
-document that does not pass (a newer schema with more fields, or an older one)
-is read tolerantly from its JSON tree, so new fields never stop a report from
-being kept: its ``decoded`` column says ``tolerant``. A document without a
+Reports are checked with ``wim_msgs_py.jsoncodec.from_json``; the columns are
+read from the JSON tree, tolerantly, so a document that does not pass (a newer
+schema with more fields, or an older one) is kept all the same: its
+``decoded`` column says ``tolerant`` (``strict`` when it passed). A document without a
 usable ``passage_id``, ``site_id`` or start time is refused with the field.
 """
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import typing
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -29,6 +30,7 @@ MAX_DOCUMENT_CHARS = 8_000_000
 MAX_ID_CHARS = 200
 INT64_MAX = 2**63 - 1
 EntryKind = Literal["passage", "alarm", "health", "vehicle"]
+ENTRY_KINDS: tuple[str, ...] = typing.get_args(EntryKind)
 Row = dict[str, Any]
 
 
@@ -107,10 +109,16 @@ def vehicle_entry(read: VehicleRead, site_id: str) -> Entry:
     return Entry(site_id, "vehicle", f"vehicle:{read.vehicle_id}", read.stamp_ns, body)
 
 
-def project(entry: Entry) -> list[tuple[str, Row]]:
-    """The (table, row) pairs of one entry, in insertion order."""
+def project(entry: Entry, check_schema: bool = True) -> list[tuple[str, Row]]:
+    """The (table, row) pairs of one entry, in insertion order.
+
+    ``check_schema``: decode a passage report with the strict codec too (``decoded``
+    is then ``strict`` or ``tolerant``, else ``unchecked``). The rows come from the
+    JSON tree either way; the central skips the check the site already made (it
+    costs 5 ms a report, ten times the rest of the projection).
+    """
     if entry.kind == "passage":
-        return _passage_rows(entry)
+        return _passage_rows(entry, check_schema)
     doc = _parse(entry.body, entry.kind)
     base = {"site_id": entry.site_id, "seq": entry.seq}
     if entry.kind == "alarm":
@@ -138,14 +146,15 @@ def _alarm_row(doc: dict[str, Any], stamp_ns: int) -> Row:
     }
 
 
-def _passage_rows(entry: Entry) -> list[tuple[str, Row]]:
-    try:
-        report = from_json(PassageReport, entry.body)
-        doc = dataclasses.asdict(report)
-        decoded = "strict"
-    except RecordError:
-        doc = _parse(entry.body, "passage_report")
-        decoded = "tolerant"
+def _passage_rows(entry: Entry, check_schema: bool) -> list[tuple[str, Row]]:
+    doc = _parse(entry.body, "passage_report")
+    decoded = "unchecked"
+    if check_schema:
+        try:
+            from_json(PassageReport, entry.body)
+            decoded = "strict"
+        except RecordError:
+            decoded = "tolerant"
     return _rows_of_tree(entry, doc, decoded)
 
 

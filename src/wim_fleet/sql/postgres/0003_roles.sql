@@ -20,6 +20,7 @@ GRANT SELECT ON journal, passages, axles, vehicles, vehicle_types, alarms, healt
     TO wim_dashboard;
 GRANT INSERT ON journal, passages, axles, vehicles, vehicle_types, alarms, health
     TO wim_site_writer;
+-- (SELECT wim_current_site()): evaluated once per statement, not once per row.
 ALTER TABLE journal ENABLE ROW LEVEL SECURITY;
 ALTER TABLE passages ENABLE ROW LEVEL SECURITY;
 ALTER TABLE axles ENABLE ROW LEVEL SECURITY;
@@ -28,19 +29,19 @@ ALTER TABLE vehicle_types ENABLE ROW LEVEL SECURITY;
 ALTER TABLE alarms ENABLE ROW LEVEL SECURITY;
 ALTER TABLE health ENABLE ROW LEVEL SECURITY;
 CREATE POLICY own_site ON journal FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON passages FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON axles FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON vehicles FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON vehicle_types FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON alarms FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY own_site ON health FOR INSERT TO wim_site_writer
-    WITH CHECK (site_id = wim_current_site());
+    WITH CHECK (site_id = (SELECT wim_current_site()));
 CREATE POLICY read_all ON journal FOR SELECT TO wim_dashboard USING (true);
 CREATE POLICY read_all ON passages FOR SELECT TO wim_dashboard USING (true);
 CREATE POLICY read_all ON axles FOR SELECT TO wim_dashboard USING (true);

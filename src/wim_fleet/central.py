@@ -1,0 +1,131 @@
+"""The central store: PostgreSQL, the same journal and projections as a site's
+SQLite store, with a role per site that may only INSERT rows of its own site
+(row-level security) and a read-only ``wim_dashboard`` role.
+
+The ingest writes each site's entries as that site's role (``SET LOCAL ROLE``
+inside the transaction), so the database itself refuses a row filed under
+another site, whatever the code above it does.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import psycopg
+from psycopg import sql
+
+from wim_fleet.rows import Entry, project
+from wim_fleet.schema import (
+    CREATE_MIGRATIONS,
+    insert_statement,
+    pending,
+    record_params,
+    record_statement,
+)
+
+_JOURNAL_COLUMNS = ("site_id", "seq", "kind", "key", "stamp_ns", "body")
+DASHBOARD_ROLE = "wim_dashboard"
+
+
+def site_role(site_id: str) -> str:
+    """The PostgreSQL role of a site."""
+    return f"wim_site_{site_id}"
+
+
+def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]],
+                 types: dict[str, str]) -> None:
+    """INSERT ... SELECT FROM unnest(one array per column) ON CONFLICT DO NOTHING: one
+    statement and one parameter per column for the whole batch (a statement per row,
+    or a VALUES list, costs more in the client than the server spends; COPY cannot
+    skip duplicates)."""
+    columns = tuple(batch[0])
+    arrays = sql.SQL(", ").join(
+        sql.SQL("%s::{}[]").format(sql.SQL(types[c])) for c in columns)
+    statement = sql.SQL("INSERT INTO {} ({}) SELECT * FROM unnest({}) ON CONFLICT DO NOTHING"
+                        ).format(sql.Identifier(table),
+                                 sql.SQL(", ").join(map(sql.Identifier, columns)), arrays)
+    cur.execute(statement, [[row[c] for row in batch] for c in columns])
+
+
+def migrate_postgres(conn: psycopg.Connection) -> list[int]:
+    """Apply the pending migrations, each in its own transaction; the versions applied."""
+    with conn.transaction():
+        conn.execute(CREATE_MIGRATIONS)
+    applied = {r[0] for r in conn.execute("SELECT version FROM schema_migrations")}
+    done = []
+    for version, name, text in pending(applied, "postgres"):
+        with conn.transaction():
+            conn.execute(text)  # a whole file: no parameters, so several statements pass
+            conn.execute(record_statement("postgres"), record_params(version, name))
+        done.append(version)
+    return done
+
+
+class CentralStore:
+    """The central database at ``dsn`` (a role that owns the schema). One thread at a
+    time: inside ``ingest`` the connection holds a site's role."""
+
+    def __init__(self, dsn: str) -> None:
+        self.conn = psycopg.connect(dsn, autocommit=True)
+        migrate_postgres(self.conn)
+        self._types: dict[str, dict[str, str]] = defaultdict(dict)
+        for table, column, data_type in self.conn.execute(
+                "SELECT table_name, column_name, data_type FROM information_schema.columns "
+                "WHERE table_schema = 'public'"):
+            self._types[table][column] = data_type
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def add_site(self, site_id: str, password: str) -> None:
+        """Create (or re-key) the login role of ``site_id``: INSERT only, own rows only."""
+        role = sql.Identifier(site_role(site_id))
+        with self.conn.transaction():
+            exists = self.conn.execute("SELECT 1 FROM pg_roles WHERE rolname = %s",
+                                       (site_role(site_id),)).fetchone()
+            verb = sql.SQL("ALTER") if exists else sql.SQL("CREATE")
+            self.conn.execute(sql.SQL("{} ROLE {} LOGIN PASSWORD {}").format(
+                verb, role, sql.Literal(password)))
+            self.conn.execute(sql.SQL("GRANT wim_site_writer TO {}").format(role))
+            self.conn.execute(sql.SQL("GRANT {} TO CURRENT_USER").format(role))
+            self.conn.execute("INSERT INTO site_roles (role_name, site_id) VALUES (%s, %s) "
+                              "ON CONFLICT DO NOTHING", (site_role(site_id), site_id))
+
+    def set_dashboard_password(self, password: str) -> None:
+        self.conn.execute(sql.SQL("ALTER ROLE {} LOGIN PASSWORD {}").format(
+            sql.Identifier(DASHBOARD_ROLE), sql.Literal(password)))
+
+    def ingest(self, site_id: str, entries: Sequence[Entry]) -> int:
+        """Write ``entries`` of ``site_id`` (sequence numbers set by the site) in one
+        transaction as the site's role; entries already there are skipped. The number new."""
+        if not entries:
+            return 0
+        rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        for e in entries:
+            rows["journal"].append({c: getattr(e, c) for c in _JOURNAL_COLUMNS})
+        with self.conn.transaction(), self.conn.cursor() as cur:
+            cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
+            # The journal first, row by row: which entries are new decides what to project.
+            new = []
+            for e, row in zip(entries, rows.pop("journal"), strict=True):
+                cur.execute(insert_statement("journal", _JOURNAL_COLUMNS, "postgres"), row)
+                if cur.rowcount:
+                    new.append(e)
+            for e in new:
+                for table, row in project(replace(e, site_id=site_id), check_schema=False):
+                    rows[table].append(row)
+            for table, batch in rows.items():
+                _insert_rows(cur, table, batch, self._types[table])
+        return len(new)
+
+    def cursor(self, site_id: str) -> int:
+        """The last sequence of ``site_id`` held here (0 if none): the site resends the rest."""
+        row = self.conn.execute("SELECT max(seq) FROM journal WHERE site_id = %s",
+                                (site_id,)).fetchone()
+        return int(row[0] or 0)
+
+    def sites(self) -> list[str]:
+        return [r[0] for r in self.conn.execute("SELECT site_id FROM site_roles ORDER BY 1")]

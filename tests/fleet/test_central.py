@@ -1,0 +1,136 @@
+"""The central store in a real PostgreSQL: roles that can only do what they must,
+idempotent ingest, and the shared queries giving the same answers on SQLite and
+PostgreSQL, checked against sums over the reports themselves."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import psycopg
+import pytest
+
+from wim_fleet import queries
+from wim_fleet.central import CentralStore, site_role
+from wim_fleet.queries import Db
+from wim_fleet.rows import G_MPS2, passage_entry, vehicle_entry
+from wim_fleet.sitestore import SiteStore
+from wim_fleet.traffic import make_fleet, site_traffic
+
+FLEET = make_fleet(40, seed=7)
+TRAFFIC = {s: site_traffic(s, 12, FLEET, seed=i, wagons_per_train=(3, 8))
+           for i, s in enumerate(("site_a", "site_b"))}
+
+
+def _entries(site: str) -> list:
+    out = []
+    for doc, reads in TRAFFIC[site]:
+        out += [vehicle_entry(r, site) for r in reads]
+        out.append(passage_entry(doc))
+    return out
+
+
+@pytest.fixture
+def both(fresh_db, tmp_path):
+    """The same traffic in a central (through ingest) and in one SQLite store per site."""
+    central = CentralStore(fresh_db)
+    sqlite_stores = {}
+    for site in TRAFFIC:
+        central.add_site(site, f"pw-{site}")
+        store = SiteStore(tmp_path / f"{site}.db", site)
+        store.add_many(_entries(site))
+        entries = store.entries_after(0, 10_000)
+        assert central.ingest(site, entries) == len(entries)
+        assert central.ingest(site, entries[:5]) == 0  # again: nothing doubled
+        sqlite_stores[site] = store
+    yield central, sqlite_stores
+    central.close()
+
+
+def test_roles_can_do_only_what_they_must(both, pg, fresh_db):
+    central, _ = both
+    central.set_dashboard_password("dash")
+    dbname = fresh_db.split("dbname=")[1].split()[0]
+    entry = replace(passage_entry(TRAFFIC["site_b"][0][0]), seq=999)
+    with pytest.raises(psycopg.errors.InsufficientPrivilege):
+        central.ingest("site_a", [entry])  # site_b's report filed by site_a's role
+    refused = 0
+    with psycopg.connect(pg.dsn(site_role("site_a"), "pw-site_a", dbname)) as conn:
+        for statement in ("SELECT count(*) FROM passages", "DELETE FROM axles",
+                          "UPDATE passages SET status = 'x'", "DROP TABLE alarms",
+                          "INSERT INTO health VALUES ('site_b', 'n', 1, 1, 'ok', '', '', '[]')"):
+            try:
+                conn.execute(statement)
+            except psycopg.errors.InsufficientPrivilege:
+                refused += 1
+            conn.rollback()
+        conn.execute("INSERT INTO health VALUES ('site_a', 'n', 1, 1, 'ok', '', '', '[]')")
+    assert refused == 5
+    with psycopg.connect(pg.dsn("wim_dashboard", "dash", dbname)) as conn:
+        assert conn.execute("SELECT count(*) FROM passages").fetchone()[0] == 24
+        with pytest.raises(psycopg.errors.InsufficientPrivilege):
+            conn.execute("INSERT INTO health VALUES ('site_a', 'm', 1, 1, 'ok', '', '', '[]')")
+    with pytest.raises(psycopg.OperationalError):
+        psycopg.connect(pg.dsn(site_role("site_a"), "wrong", dbname))
+    applied = [r[0] for r in central.conn.execute("SELECT version FROM schema_migrations")]
+    assert applied == [1, 2, 3]
+
+
+def _same(a: queries.Table, b: queries.Table) -> None:
+    assert a.columns == b.columns
+    assert len(a.rows) == len(b.rows)
+    for ra, rb in zip(a.rows, b.rows, strict=True):
+        for x, y in zip(ra, rb, strict=True):
+            assert x == pytest.approx(y, rel=1e-9) if isinstance(x, float) else x == y
+
+
+def test_queries_agree_on_both_dialects_and_with_the_reports(both):
+    central, stores = both
+    pgdb = Db(central.conn)
+    docs = {s: [json.loads(d) for d, _ in t] for s, t in TRAFFIC.items()}
+    # Tonnage per site: against the sum of axle loads in the documents.
+    ton = {r["site_id"]: r for r in queries.tonnage(pgdb, period_ns=10**18).dicts()}
+    for site, ds in docs.items():
+        tonnes = sum(a["load_n"] for d in ds for a in d["axles"]) / G_MPS2 / 1000
+        assert ton[site]["tonnes"] == pytest.approx(tonnes, rel=1e-9)
+        assert ton[site]["trains"] == len(ds)
+        _same(queries.tonnage(Db(stores[site].conn), 86400 * 10**9),
+              queries.tonnage(pgdb, 86400 * 10**9, site_id=site))
+    # A wagon's history across sites: its passages in the documents, newest first.
+    passes = [(d["site_id"], d["start_ns"], v["vehicle_id"],
+               sum(d["axles"][i]["load_n"] for i in v["axles"]))
+              for ds in docs.values() for d in ds for v in d["vehicles"]]
+    wagon = max({p[2] for p in passes}, key=lambda w: sum(p[2] == w for p in passes))
+    seen = sorted((p[0], p[3]) for p in passes if p[2] == wagon)
+    hist = queries.vehicle_history(pgdb, wagon).dicts()
+    assert len(seen) >= 3 and {h["site_id"] for h in hist} == {"site_a", "site_b"}
+    got = sorted((h["site_id"], h["mass_t"] * 1000 * G_MPS2) for h in hist)
+    assert [g[0] for g in got] == [s[0] for s in seen]
+    assert [g[1] for g in got] == pytest.approx([s[1] for s in seen], rel=1e-12)
+    stamps = [h["stamp_ns"] for h in hist]
+    assert stamps == sorted(stamps, reverse=True)
+    wagon_type = next(w.vehicle_type for w in FLEET if w.vehicle_id == wagon)
+    assert all(h["vehicle_type"] == wagon_type for h in hist)
+    for site, store in stores.items():
+        sdb = Db(store.conn)
+        _same(queries.vehicle_history(sdb, wagon),
+              queries.Table(*_only_site(queries.vehicle_history(pgdb, wagon), site)))
+        _same(queries.latest_trains(sdb, limit=5), queries.latest_trains(pgdb, site, limit=5))
+        pid = docs[site][0]["passage_id"]
+        for a, b in zip(vars(queries.train(sdb, pid)).values(),
+                        vars(queries.train(pgdb, pid)).values(), strict=True):
+            if "decoded" not in a.columns:  # the central skips the strict check
+                _same(a, b)
+    # Rankings: the overloaded wagons of the fleet are the ones ranked.
+    heavy = {w.vehicle_id for w in FLEET if w.mass_kg > 90e3}
+    seen_ids = {v["vehicle_id"] for ds in docs.values() for d in ds for v in d["vehicles"]}
+    ranked = queries.rankings_by_vehicle(pgdb).dicts()
+    assert {r["vehicle_id"] for r in ranked if r["overloaded"]} == heavy & seen_ids
+    by_type = queries.rankings_by_type(pgdb).dicts()
+    assert sum(r["passages"] for r in by_type) == sum(
+        len(d["vehicles"]) for ds in docs.values() for d in ds)
+
+
+def _only_site(table: queries.Table, site: str) -> tuple:
+    i = table.columns.index("site_id")
+    return table.columns, tuple(r for r in table.rows if r[i] == site)
