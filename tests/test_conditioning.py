@@ -301,3 +301,20 @@ def test_section_occupancy_with_one_head():
     occ.add(AxleDetection(stamp_ns=10**9, head="only", axle_index=0))
     assert not occ.clear(round(0.6e9), round(0.7e9))
     assert occ.clear(round(1.6e9), round(1.7e9))
+
+
+def test_samples_far_beyond_the_declared_range_are_masked_not_weighed():
+    rng = np.random.default_rng(3)
+    clean = 50.0 + rng.normal(0, 1.0, (10, 2000))
+    wild = clean.copy()
+    wild[4, 1000:1005] = 1e12  # five samples far over the 100 kN range
+    spec = ConditioningConfig(filter=FilterSpec(lowpass_hz=100.0))
+    a = run(Conditioner(SITE, spec), clean, [100] * 20)
+    b = run(Conditioner(SITE, spec), wild, [100] * 20)
+    assert np.isnan(b[4, 1000:1005]).all()
+    keep = ~np.isnan(b)
+    assert keep.sum() == b.size - 5
+    # held at the last good value through the filter: the rest barely moves (a 5-sample
+    # hold of noise, not a 1e12 step ringing through the filter and the tare)
+    assert np.nanmax(np.abs(b - a)) < 5.0
+    assert np.array_equal(a[:4], b[:4])

@@ -545,3 +545,12 @@ def test_our_messages_decode_with_rosbags_as_the_doc_says():
         "sensor_msgs/msg/TimeReference",
     )
     assert (det.header.frame_id, det.source, det.time_ref.nanosec) == ("exit", "4", 123456789)
+
+
+def test_a_block_longer_than_the_limit_is_refused_before_its_payload_is_read():
+    block = SampleBlock(stamp_ns=0, rate_hz=1000.0, channels=("a", "b"),
+                        data=np.zeros((2, 500)))
+    msg = cdr(cv.block_to_msg(block))
+    assert cv.block_from_msg(msg, rate_hz=1000.0, max_samples=500).n_samples == 500
+    with pytest.raises(RecordError, match=r"block\.width"):
+        cv.block_from_msg(msg, rate_hz=1000.0, max_samples=499)

@@ -12,8 +12,9 @@ order, per channel:
    is clear (no axle near), as an exponential average with time constant
    ``tare_tau_s`` (a running mean until that much clear time has been seen).
 
-Non-finite raw samples come out NaN; the filter is fed the last finite value
-instead, so one NaN does not poison its state. `apply_filter_spec` is the same
+Non-finite raw samples, and samples far beyond their channel's declared range
+(``over_range``), come out NaN; the filter is fed the last good value instead,
+so one NaN or one wild value does not poison its state. `apply_filter_spec` is the same
 filter from rest on a whole array: the estimator applies it to its basis.
 """
 
@@ -228,6 +229,10 @@ class ConditioningConfig:
     health : thresholds of the channel-health checks.
     mask_bad_channels : output NaN for a channel whose health is ``error``
         (stuck, dead, all non-finite), so the estimator drops it.
+    over_range : a raw sample beyond this many times its channel's declared
+        range (``ChannelInfo.range``, about the raw zero) cannot be a load: it
+        comes out NaN, as a non-finite one (the channel health reports it
+        saturated), and is not weighed.
     """
 
     filter: FilterSpec = field(default_factory=FilterSpec)
@@ -238,6 +243,11 @@ class ConditioningConfig:
     calibration: Mapping[str, ChannelCalibration] = field(default_factory=dict)
     health: HealthLimits = field(default_factory=HealthLimits)
     mask_bad_channels: bool = False
+    over_range: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.over_range) and self.over_range >= 1):
+            raise ConfigError("conditioning.over_range", f"must be >= 1, got {self.over_range}")
 
 
 class Conditioner:
@@ -268,6 +278,7 @@ class Conditioner:
                                     steady=self.config.steady_start)
         self._tare = TareTracker(n_ch, self.rate_hz, self.config.tare_tau_s)
         self._ranges = np.array([c.range for c in site.channels])
+        self._max_raw = self.config.over_range * self._ranges
         self._last_finite: np.ndarray | None = None
         prefix = f"wim/{site.site_id}/conditioning" if name_prefix is None else name_prefix
         self.monitor = ChannelHealthMonitor(site, self.config.health, name_prefix=prefix)
@@ -309,7 +320,8 @@ class Conditioner:
             self.monitor.reject(str(exc))
             raise
         self.monitor.update(block.stamp_ns, block.rate_hz, raw)
-        finite = np.isfinite(raw)
+        with np.errstate(invalid="ignore"):
+            finite = np.abs(raw - self.offset[:, None]) <= self._max_raw[:, None]  # NaN: False
         y = self.gain[:, None] * (raw - self.offset[:, None])
         y_fed = self._hold_last_finite(y, finite)
         y = self._filter.process(y_fed)

@@ -34,7 +34,14 @@ from wim_estimator.conditioning import (
 from wim_estimator.health import HealthLimits
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
+from wim_msgs_py.nodes import (
+    GuardedNode,
+    Param,
+    declare_params,
+    max_block_samples,
+    refuse_site_change,
+    run_node,
+)
 from wim_msgs_py.records import SiteInfo
 
 PENDING_BLOCKS = 200
@@ -140,6 +147,7 @@ class ConditioningNode(GuardedNode):
             site = convert.site_from_msg(msg)
             if site == self.site:
                 return
+            refuse_site_change(self.site, site)
             core = Conditioner(site, conditioning_config(self.p, site),
                                name_prefix=f"wim/{site.site_id}/conditioning")
         except RecordError as exc:  # ConfigError is a RecordError too
@@ -174,8 +182,9 @@ class ConditioningNode(GuardedNode):
     def _condition(self, msg: object) -> None:
         assert self.core is not None and self.occupancy is not None and self.site is not None
         try:
-            block = convert.block_from_msg(msg, channels=self.site.channel_names,
-                                           rate_hz=self.site.sample_rate_hz)
+            block = convert.block_from_msg(
+                msg, channels=self.site.channel_names, rate_hz=self.site.sample_rate_hz,
+                max_samples=max_block_samples(self.site.sample_rate_hz))
             clear = (self.occupancy.clear(block.stamp_ns, block.end_ns)
                      if self.p["tare.section_from"] == "counter" else None)
             out = self.core.process(block, section_clear=clear)

@@ -42,8 +42,24 @@ from wim_estimator.sequencer import StreamInput, StreamItem, StreamSequencer
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
-from wim_msgs_py.records import FilterSpec, HealthStatus, PassageReport, SampleBlock, SiteInfo
+from wim_msgs_py.nodes import (
+    GuardedNode,
+    Param,
+    SiteChangeError,
+    declare_params,
+    max_block_samples,
+    refuse_site_change,
+    run_node,
+)
+from wim_msgs_py.records import (
+    Alarm,
+    FilterSpec,
+    HealthStatus,
+    PassageReport,
+    SampleBlock,
+    SiteInfo,
+)
+from wim_msgs_py.vocabulary import AlarmKind, Severity
 
 PENDING_INPUTS = 2000
 # the core's defaults, so the node's cannot drift from them
@@ -93,8 +109,9 @@ INPUTS: tuple[tuple[topics.Topic, str, Decoder], ...] = (
      lambda msg, site: convert.detection_from_msg(msg, heads=site.counter_heads_x_m.keys())),
     (topics.TRAIN_INFO, "vehicle", lambda msg, _site: convert.vehicle_from_msg(msg)),
     (topics.CONDITIONED_BLOCKS, "block",
-     lambda msg, site: convert.block_from_msg(msg, channels=site.channel_names,
-                                              rate_hz=site.sample_rate_hz)),
+     lambda msg, site: convert.block_from_msg(
+         msg, channels=site.channel_names, rate_hz=site.sample_rate_hz,
+         max_samples=max_block_samples(site.sample_rate_hz))),
 )
 
 
@@ -144,9 +161,16 @@ class EstimatorNode(GuardedNode):
             site = convert.site_from_msg(msg)
             if site == self.site:
                 return
+            refuse_site_change(self.site, site)
             buffer = PassageBuffer(
                 site, **{k.split(".", 1)[1]: self.p[k] for k in self.p
                          if k.startswith("passage.")})
+        except SiteChangeError as exc:
+            self.health.reject("site", str(exc))
+            self._alarm(Alarm(kind=AlarmKind.SITE_CHANGED, severity=Severity.ERROR,
+                              subject=f"site {self.site.site_id if self.site else '?'}",
+                              value=0.0, limit=0.0, unit="1", message=str(exc)))
+            return
         except RecordError as exc:
             self.health.reject("site", str(exc))
             return
@@ -271,6 +295,12 @@ class EstimatorNode(GuardedNode):
             self.health.values["last_passage"] = report.passage_id
         self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
                                f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
+
+    def _alarm(self, alarm: Alarm) -> None:
+        """Publish one alarm that no passage carries (about the site or the stream)."""
+        self.alarm_pub.publish(convert.alarms_to_msg(
+            [alarm], site_id=self.site.site_id if self.site else "?",
+            stamp_ns=self.get_clock().now().nanoseconds))
 
     def _load_learning(self) -> SiteLearning:
         """What earlier runs learnt of the site (``site_state_file``), else a fresh start."""

@@ -20,10 +20,29 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from wim_msgs_py.errors import WimError
-from wim_msgs_py.records import HealthStatus
+from wim_msgs_py.errors import RecordError, WimError
+from wim_msgs_py.records import HealthStatus, SiteInfo
 
 LOG_THROTTLE_S = 5.0
+MAX_BLOCK_S = 10.0  # a live block holding more than this much time is refused (memory)
+
+
+class SiteChangeError(RecordError):
+    """A site description of another ``site_id`` than the one a node serves."""
+
+
+def refuse_site_change(current: SiteInfo | None, new: SiteInfo) -> None:
+    """A node serves one site: a description with another ``site_id`` mid-stream is
+    refused (``SiteChangeError``), not believed (it would re-cut the stream of a
+    site with another's channels and heads). Restart the node for another site."""
+    if current is not None and new.site_id != current.site_id:
+        raise SiteChangeError("site.site_id", f"changed from {current.site_id!r} to "
+                              f"{new.site_id!r} mid-stream: refused (restart for another site)")
+
+
+def max_block_samples(rate_hz: float) -> int:
+    """The most samples per channel a node accepts in one block at ``rate_hz``."""
+    return max(1, round(MAX_BLOCK_S * rate_hz))
 
 @dataclass(frozen=True)
 class Param:

@@ -233,9 +233,11 @@ class VehicleRead:
         object.__setattr__(self, "axle_offsets_m", offs)
         if not offs:
             raise RecordError(f"vehicle {self.vehicle_id}.axle_offsets_m", "is empty")
+        if not all(math.isfinite(o) for o in offs):
+            raise RecordError(f"vehicle {self.vehicle_id}.axle_offsets_m", "must be finite")
         if any(b <= a for a, b in itertools.pairwise(offs)):
             raise RecordError(f"vehicle {self.vehicle_id}.axle_offsets_m", "must increase")
-        if not (self.length_m > 0):
+        if not (math.isfinite(self.length_m) and self.length_m > 0):
             raise RecordError(f"vehicle {self.vehicle_id}.length_m", "must be > 0")
         if not math.isfinite(self.speed_mps):
             raise RecordError(f"vehicle {self.vehicle_id}.speed_mps", "must be finite")

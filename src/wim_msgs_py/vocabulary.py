@@ -59,6 +59,7 @@ class AlarmKind(StrEnum):
     AXLE_IMBALANCE = "axle_imbalance"
     LATERAL_IMBALANCE = "lateral_imbalance"
     WHEEL_FLAT = "wheel_flat"  # reserved for the wheel-impact detection: not raised yet
+    SITE_CHANGED = "site_changed"  # a wim/site of another site_id mid-stream, refused
 
 
 class PassageFlag(StrEnum):

@@ -93,6 +93,7 @@ def block_from_msg(
     channels: Sequence[str] | None = None,
     rate_hz: float | None = None,
     frame_id: str = SITE_FRAME,
+    max_samples: int | None = None,
 ) -> SampleBlock:
     """Validate a ``PointCloud2`` block and read it (a view of the buffer, one copy).
 
@@ -105,6 +106,8 @@ def block_from_msg(
         relative and the record then carries this value. Required for 1-sample
         blocks.
     frame_id : expected ``header.frame_id``.
+    max_samples : most samples per channel accepted (None: no limit); checked
+        before the payload is read, so a huge block costs nothing.
 
     Raises
     ------
@@ -117,6 +120,9 @@ def block_from_msg(
             "block.header.frame_id", f"must be {frame_id!r}, got {msg.header.frame_id!r}"
         )
     stamp_ns = stamp_from_msg(msg.header.stamp, "block.header.stamp")
+    if max_samples is not None and msg.width > max_samples:
+        raise RecordError("block.width", f"{msg.width} samples, more than the "
+                          f"{max_samples} a block may hold")
     names = _check_layout(msg)
     rows = np.frombuffer(msg.data, dtype=_WIRE).reshape(msg.width, len(names) + 1)
     block_rate_hz = _rate(rows[:, 0], rate_hz)

@@ -1,0 +1,125 @@
+"""The fault suite: each fault of the unattended-operation issue as a short test over DDS
+with the real node processes. A node never dies on a message, a bad latched site does
+not kill its restarts, inputs beyond their limits are refused and counted."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import wait_until
+from std_msgs.msg import String
+from test_nodes import SITE, _block, _counter
+
+from wim_msgs_py import convert, jsoncodec, topics
+from wim_msgs_py.records import SampleBlock, SiteInfo, VehicleRead
+
+EST = ["-m", "wim_estimator.estimator_node", "--ros-args", "-p", "diagnostics_period_s:=0.2"]
+COND = ["-m", "wim_estimator.conditioning_node", "--ros-args", "-p", "diagnostics_period_s:=0.2"]
+DEEP = "[" * 100_000 + "]" * 100_000  # a JSON document 100,000 deep
+
+
+def _rejected(listener, prefix: str, since: int = 0) -> int:
+    """Sum over the nodes of their rejection counters whose key starts with
+    ``rejected.<prefix>``, in the /diagnostics messages from the ``since``-th on."""
+    latest: dict[tuple[str, str], int] = {}
+    for msg in listener.got(topics.DIAGNOSTICS.name)[since:]:
+        for s in msg.status:
+            for kv in s.values:
+                if kv.key.startswith(f"rejected.{prefix}"):
+                    latest[(s.name, kv.key)] = int(kv.value)
+    return sum(latest.values())
+
+
+def _diagnostics(listener) -> None:
+    listener.subscribe(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
+                       topics.DIAGNOSTICS.qos_profile())
+
+
+def test_a_document_100000_deep_on_train_info_is_counted_and_the_estimator_goes_on(
+        procs, listener):
+    _diagnostics(listener)
+    site = listener.publisher(topics.SITE.name, topics.SITE.msg_class(), topics.SITE.qos_profile())
+    site.publish(convert.site_to_msg(SITE))
+    info = listener.publisher(topics.TRAIN_INFO.name, String, topics.TRAIN_INFO.qos_profile())
+    procs.start("est", EST)
+    listener.wait_for_subscribers(topics.TRAIN_INFO.name, 1)
+    info.publish(String(data=DEEP))
+    nan_read = jsoncodec.to_json(VehicleRead(0, "v", "Shimmns", 0, 12.0, (1.0, 2.0), 20.0))
+    info.publish(String(data=nan_read.replace("[1.0,2.0]", '["NaN"]')))  # schema-valid NaN
+    info.publish(String(data=nan_read.replace("[1.0,2.0]", "[1.0,2.0]")))  # a good one
+    wait_until(lambda: _rejected(listener, "vehicle") + _rejected(listener, "callback") >= 2,
+               20, "the deep and the NaN documents counted")
+    wait_until(lambda: _counter(listener, topics.DIAGNOSTICS.name, "vehicles_in") >= 1, 10,
+               "the good read after them")
+    assert procs.poll_alive("est")
+    assert procs.stop("est") == 0
+
+
+def test_a_latched_bad_site_kills_neither_node_nor_their_restarts(procs, listener):
+    _diagnostics(listener)
+    site = listener.publisher(topics.SITE.name, topics.SITE.msg_class(), topics.SITE.qos_profile())
+    listener.subscribe(topics.CONDITIONING.name, topics.CONDITIONING.msg_class(),
+                       topics.CONDITIONING.qos_profile())
+    site.publish(String(data=DEEP))  # latched: every node that starts gets it
+    for _ in range(2):
+        since = len(listener.got(topics.DIAGNOSTICS.name))
+        procs.start("est", EST)
+        procs.start("cond", COND)
+        wait_until(lambda n=since: _rejected(listener, "callback:wim/site", n) >= 2, 30,
+                   "both nodes counting the bad site")
+        assert procs.poll_alive("est") and procs.poll_alive("cond")
+        procs.kill("est")
+        procs.kill("cond")
+    since = len(listener.got(topics.DIAGNOSTICS.name))
+    procs.start("cond", COND)
+    wait_until(lambda: _rejected(listener, "callback:wim/site", since) >= 1, 30,
+               "the third start counting it")
+    site.publish(convert.site_to_msg(SITE))  # and a good site is taken at once
+    wait_until(lambda: len(listener.got(topics.CONDITIONING.name)) >= 1, 20,
+               "the conditioning declaring its filter for the good site")
+    assert procs.stop("cond") == 0
+
+
+def test_a_site_that_changes_its_id_mid_stream_is_refused_and_alarmed(procs, listener):
+    _diagnostics(listener)
+    listener.subscribe(topics.ALARMS.name, topics.ALARMS.msg_class(), topics.ALARMS.qos_profile())
+    site = listener.publisher(topics.SITE.name, topics.SITE.msg_class(), topics.SITE.qos_profile())
+    site.publish(convert.site_to_msg(SITE))
+    procs.start("est", EST)
+    listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 1)
+    listener.wait_for_publishers(topics.ALARMS.name, 1)
+    wait_until(lambda: any(kv.key == "basis_ready" for m in listener.got(topics.DIAGNOSTICS.name)
+                           for s in m.status for kv in s.values), 20, "the site taken")
+    other = SiteInfo(site_id="another-site", channels=SITE.channels,
+                     sample_rate_hz=SITE.sample_rate_hz, counter_heads_x_m=SITE.counter_heads_x_m)
+    site.publish(convert.site_to_msg(other))
+    wait_until(lambda: listener.got(topics.ALARMS.name), 20, "the site_changed alarm")
+    alarms = convert.alarms_from_msg(listener.got(topics.ALARMS.name)[0])
+    assert [(a.kind, a.severity) for a in alarms] == [("site_changed", "error")]
+    assert "another-site" in alarms[0].message
+    wait_until(lambda: _rejected(listener, "site") >= 1, 10, "the refusal counted")
+    assert procs.stop("est") == 0
+
+
+def test_a_block_longer_than_ten_seconds_is_refused_by_both_nodes(procs, listener):
+    _diagnostics(listener)
+    site = listener.publisher(topics.SITE.name, topics.SITE.msg_class(), topics.SITE.qos_profile())
+    site.publish(convert.site_to_msg(SITE))
+    raw = listener.publisher(topics.RAW_BLOCKS.name, topics.RAW_BLOCKS.msg_class(),
+                             topics.RAW_BLOCKS.qos_profile())
+    conditioned = listener.publisher(topics.CONDITIONED_BLOCKS.name,
+                                     topics.CONDITIONED_BLOCKS.msg_class(),
+                                     topics.CONDITIONED_BLOCKS.qos_profile())
+    procs.start("cond", COND)
+    procs.start("est", EST)
+    listener.wait_for_subscribers(topics.RAW_BLOCKS.name, 1)
+    listener.wait_for_subscribers(topics.CONDITIONED_BLOCKS.name, 1)
+    huge = convert.block_to_msg(SampleBlock(10**9, 1000.0, SITE.channel_names,
+                                            np.zeros((3, 10_001))))
+    raw.publish(huge)
+    conditioned.publish(huge)
+    wait_until(lambda: _rejected(listener, "block") >= 2, 20, "both refusals counted")
+    raw.publish(_block(2 * 10**9))  # and the stream goes on
+    wait_until(lambda: _counter(listener, topics.DIAGNOSTICS.name, "blocks_out") >= 1, 20,
+               "the next block conditioned")
+    assert procs.poll_alive("est") and procs.poll_alive("cond")
+    procs.stop_all()
