@@ -9,6 +9,7 @@ which the CLI prints or writes as CSV and the dashboard draws.
 
 from __future__ import annotations
 
+import datetime as dt
 import sqlite3
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +19,14 @@ from wim_fleet.rows import G_MPS2
 from wim_fleet.schema import Dialect, for_dialect
 
 NS_PER_DAY = 86_400 * 10**9
+
+
+def iso_utc(stamp_ns: int | None) -> str:
+    """An ns stamp as ISO 8601 UTC to the second (``""`` for None)."""
+    if stamp_ns is None:
+        return ""
+    return dt.datetime.fromtimestamp(stamp_ns / 1e9, dt.timezone.utc).isoformat(
+        timespec="seconds").replace("+00:00", "Z")
 
 
 @dataclass(frozen=True)
