@@ -54,7 +54,8 @@ PARAMS = (
     Param("tare.enabled", True, "track and subtract the zero while the section is clear"),
     Param("tare.tau_s", 30.0, "time constant of the tare average (s of clear section)"),
     Param("tare.section_from", "counter", "who says the section is clear: 'counter' (the "
-          "axle counter) or 'levels' (the block's own levels, as wim-estimate does)"),
+          "axle counter) or 'levels' (the block's own levels, as wim-estimate does)",
+          choices=("counter", "levels")),
     Param("tare.margin_s", 0.5, "section taken as occupied this long after the counter's "
           "last detection of a train (s)"),
     Param("calibration.gains", Parameter.Type.DOUBLE_ARRAY,
@@ -222,7 +223,7 @@ class ConditioningNode(GuardedNode):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-conditioning-node``; ROS arguments after ``--ros-args``."""
-    return run_node(ConditioningNode, argv)
+    return run_node(ConditioningNode, argv, PARAMS, __doc__.split("\n\n")[0])
 
 
 if __name__ == "__main__":

@@ -68,7 +68,7 @@ _PASSAGE = {k: v.default for k, v in inspect.signature(PassageBuffer).parameters
 _LIMITS = alarms.AlarmLimits()
 
 PARAMS = (
-    Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'"),
+    Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'", choices=("paper", "best")),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
     Param("site_learning", True, "best: start each site fit from what earlier trains found"),
     Param("site_state_file", "", "keep the learnt stiffnesses in this JSON file "
@@ -359,7 +359,7 @@ class EstimatorNode(GuardedNode):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-estimator-node``; ROS arguments after ``--ros-args``."""
-    return run_node(EstimatorNode, argv)
+    return run_node(EstimatorNode, argv, PARAMS, __doc__.split("\n\n")[0])
 
 
 if __name__ == "__main__":

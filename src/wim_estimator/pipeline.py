@@ -33,10 +33,13 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from wim_estimator.cli import format_report
 from wim_msgs_py import convert, topics
@@ -49,6 +52,7 @@ NODES = {
     "record": "wim_msgs_py.recorder",
 }
 STOP_GRACE_S = 5.0
+TAIL_LINES = 15  # a failed node's last lines, shown with the failure
 DISCOVERY_TIMEOUT_S = 30.0
 _PR_SET_PDEATHSIG = 1
 
@@ -73,6 +77,7 @@ class Chain:
     env: dict[str, str] | None = None
     log_dir: Path | None = None
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    tails: dict[str, deque[str]] = field(default_factory=dict)
 
     def command(self, name: str) -> list[str]:
         extra = [a for kv in self.node_args.get(name, []) for a in ("-p", kv)]
@@ -84,15 +89,27 @@ class Chain:
             out = None
             if self.log_dir is not None:
                 out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 (closed below)
-            # Without a log file the nodes write to the launcher's stderr: its stdout
-            # carries only the reports (--json lines).
+            # Without a log file the nodes' output goes on to the launcher's stderr (its
+            # stdout carries only the reports, --json lines), its last lines kept.
             self.procs[name] = subprocess.Popen(
-                self.command(name), env=self.env, stdout=out or sys.stderr,
-                stderr=subprocess.STDOUT if out else None, start_new_session=True,
+                self.command(name), env=self.env, stdout=out or subprocess.PIPE,
+                stderr=subprocess.STDOUT, start_new_session=True,
                 preexec_fn=_die_with_parent,
             )
             if out is not None:
                 out.close()
+            else:
+                self.tails[name] = deque(maxlen=TAIL_LINES)
+                threading.Thread(target=_forward, args=(self.procs[name].stdout,
+                                                        self.tails[name]), daemon=True).start()
+
+    def last_lines(self, name: str) -> list[str]:
+        """The last lines a node wrote (its log file's, with ``log_dir``)."""
+        if self.log_dir is not None:
+            path = self.log_dir / f"{name}.log"
+            text = path.read_text(errors="replace") if path.exists() else ""
+            return text.splitlines()[-TAIL_LINES:]
+        return list(self.tails.get(name, ()))
 
     def pids(self) -> dict[str, int]:
         return {name: p.pid for name, p in self.procs.items()}
@@ -129,6 +146,31 @@ class Chain:
                     os.killpg(p.pid, signal.SIGKILL)
                 codes[name] = p.wait()
         return codes
+
+
+def _forward(stream: IO[bytes], tail: deque[str]) -> None:
+    """Copy a node's output to our stderr line by line, keeping the last ones."""
+    for raw in iter(stream.readline, b""):
+        line = raw.decode(errors="replace").rstrip("\n")
+        tail.append(line)
+        print(line, file=sys.stderr, flush=True)
+    stream.close()
+
+
+def failed_nodes(state: dict[str, int | None], finished_ok: Sequence[str] = ("sim",)
+                 ) -> dict[str, int]:
+    """The nodes that have ended and should not have: any exit but the simulator's 0
+    (it ends by itself after its last train)."""
+    return {n: c for n, c in state.items()
+            if c is not None and not (c == 0 and n in finished_ok)}
+
+
+def report_failure(chain: Chain, failed: dict[str, int]) -> None:
+    for name, code in failed.items():
+        print(f"wim-pipeline: node {name} ({NODES[name]}) exited with {code}; its last lines:",
+              file=sys.stderr)
+        for line in chain.last_lines(name) or ["(nothing)"]:
+            print(f"  {name}| {line}", file=sys.stderr)
 
 
 def domain_is_quiet(domain_id: int, listen_s: float = 0.5) -> bool:
@@ -208,6 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from wim_msgs_py.nodes import params_file_problem
+
     ros_args = [] if args.verbose else ["--log-level", "warn"]
     if args.namespace:
         # /clock is absolute by convention; each site's simulated time is its own.
@@ -215,6 +259,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                      "-r", f"/clock:={args.namespace.rstrip('/')}/clock"]
     if args.params:
         ros_args += ["--params-file", str(args.params)]
+        problem = params_file_problem(ros_args)
+        if problem:
+            print(f"wim-pipeline: --params: {problem}", file=sys.stderr)
+            return 2
     chain = Chain(ros_args, node_arguments(args),
                   cli_args={"record": ["--all-wim", "--out", str(args.record)]})
     rclpy.init(args=[])
@@ -241,16 +289,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         # before that match would be lost; the simulator itself waits for the rest).
         chain.start(["conditioning", "estimator", *(["record"] if args.record else [])])
         heard_by = time.monotonic() + DISCOVERY_TIMEOUT_S
-        while node.count_publishers(topics.PASSAGES.name) < 1 and time.monotonic() < heard_by:
+        failed: dict[str, int] = {}
+        while (node.count_publishers(topics.PASSAGES.name) < 1
+               and time.monotonic() < heard_by and not failed):
             rclpy.spin_once(node, timeout_sec=0.05)
-        chain.start(["sim"])
+            failed = failed_nodes(chain.poll())
+        if not failed:
+            chain.start(["sim"])
         deadline = time.monotonic() + (args.timeout if args.once else math.inf)
         sim_done_at = None
         while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.1)
-            state = chain.poll()
-            if any(c not in (None, 0) for c in state.values()):
-                print(f"wim-pipeline: a node failed: {state}", file=sys.stderr)
+            if not failed:
+                rclpy.spin_once(node, timeout_sec=0.1)
+                state = chain.poll()
+                failed = failed_nodes(state)
+            if failed:
+                time.sleep(0.2)  # the forwarding threads read the node's last words
+                report_failure(chain, failed)
                 code = 1
                 break
             if state["sim"] == 0:

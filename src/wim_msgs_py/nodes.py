@@ -44,31 +44,138 @@ def max_block_samples(rate_hz: float) -> int:
     """The most samples per channel a node accepts in one block at ``rate_hz``."""
     return max(1, round(MAX_BLOCK_S * rate_hz))
 
+# Parameters every rclpy node has, which no node of ours declares itself.
+ROS_OWN_PARAMS = frozenset({"use_sim_time", "start_type_description_service"})
+# Units shown in --help from a parameter's name when the declaration gives none.
+_SUFFIX_UNITS = (("_hz", "Hz"), ("_mps", "m/s"), ("_s", "s"), ("_m", "m"), ("_t", "t"),
+                 ("_n", "N"))
+
+
 @dataclass(frozen=True)
 class Param:
     """One ROS parameter of a node: name, default (fixes the type) and what it means.
 
     ``default`` may be a ``Parameter.Type`` (e.g. ``DOUBLE_ARRAY``): a typed
     parameter without a value, None unless set (ROS has no typed empty array).
+    ``unit`` is shown in ``--help`` (default: from the name's suffix, ``_s`` -> s);
+    ``choices`` and ``minimum`` are checked at start-up.
     """
 
     name: str
     default: Any
     description: str
     read_only: bool = True
+    unit: str = ""
+    choices: tuple[Any, ...] = ()
+    minimum: float | None = None
+
+    @property
+    def type_name(self) -> str:
+        """The ROS type of the parameter (``double``, ``string[]``, ...)."""
+        from rclpy.parameter import Parameter
+
+        kind = (self.default if isinstance(self.default, Parameter.Type)
+                else Parameter.Type.from_parameter_value(self.default))
+        return {Parameter.Type.BOOL: "bool", Parameter.Type.INTEGER: "int",
+                Parameter.Type.DOUBLE: "double", Parameter.Type.STRING: "string",
+                Parameter.Type.BOOL_ARRAY: "bool[]", Parameter.Type.INTEGER_ARRAY: "int[]",
+                Parameter.Type.DOUBLE_ARRAY: "double[]",
+                Parameter.Type.STRING_ARRAY: "string[]"}.get(kind, kind.name.lower())
+
+    @property
+    def shown_unit(self) -> str:
+        if self.unit:
+            return self.unit
+        return next((u for suffix, u in _SUFFIX_UNITS if self.name.endswith(suffix)), "")
+
+    @property
+    def shown_default(self) -> str:
+        from rclpy.parameter import Parameter
+
+        if isinstance(self.default, Parameter.Type):
+            return "(unset)"
+        return repr(self.default) if isinstance(self.default, str) else str(self.default)
+
+
+class ParamError(RecordError):
+    """A parameter of a node that is unknown or has a bad type or value."""
+
+    def __init__(self, name: str, reason: str) -> None:
+        super().__init__(f"parameter {name}", reason)
+
+
+def params_help(program: str, summary: str, params: Sequence[Param]) -> str:
+    """``--help`` of a node: usage and every parameter with type, default and unit."""
+    rows = [(p.name, p.type_name, p.shown_default, p.shown_unit,
+             p.description + (f" (one of {', '.join(map(str, p.choices))})" if p.choices
+                              else "")) for p in params]
+    widths = [max(len(r[i]) for r in [("name", "type", "default", "unit", ""), *rows])
+              for i in range(4)]
+    head = ("name", "type", "default", "unit", "meaning")
+    lines = [f"usage: {program} [--help] [--ros-args [-p NAME:=VALUE ...] "
+             "[--params-file FILE] [-r FROM:=TO ...]]", "", summary, "",
+             "ROS parameters (-p NAME:=VALUE, or a --params-file):"]
+    for r in (head, *rows):
+        lines.append("  " + "  ".join(c.ljust(w) for c, w in zip(r[:4], widths, strict=True))
+                     + "  " + r[4])
+    return "\n".join(lines)
+
+
+def _coerced(param: Param, value: Any) -> Any:
+    """An integer given for a double (``-p speedup:=20``) as the double it means."""
+    from rclpy.parameter import Parameter
+
+    kind = (param.default if isinstance(param.default, Parameter.Type)
+            else Parameter.Type.from_parameter_value(param.default))
+    if kind == Parameter.Type.DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == Parameter.Type.DOUBLE_ARRAY and isinstance(value, (list, tuple)) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return value
 
 
 def declare_params(node: Node, params: Sequence[Param]) -> dict[str, Any]:
     """Declare ``params`` on ``node`` with descriptors; their values (overrides applied).
 
-    Read-only by default: the nodes read their parameters once at start-up.
+    Read-only by default: the nodes read their parameters once at start-up. Refused,
+    with `ParamError` naming the parameter: a key of ``-p`` or the params file that no
+    parameter has (with the nearest name), a value of the wrong type (an integer for
+    a double is taken as that double), a value outside ``choices`` or below ``minimum``.
     """
-    return {
-        p.name: node.declare_parameter(
-            p.name, p.default, ParameterDescriptor(description=p.description,
-                                                   read_only=p.read_only)).value
-        for p in params
-    }
+    import difflib
+
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.parameter import Parameter
+
+    names = [p.name for p in params]
+    # rclpy keeps the -p and --params-file values of this node here until declared
+    overrides: dict[str, Parameter] = node._parameter_overrides
+    for key in sorted(set(overrides) - set(names) - ROS_OWN_PARAMS):
+        near = difflib.get_close_matches(key, names, n=1)
+        raise ParamError(key, "unknown" + (f"; did you mean {near[0]}?" if near else
+                                           f"; known: {', '.join(names)}"))
+    values = {}
+    for p in params:
+        given = overrides.get(p.name)
+        if given is not None:
+            value = _coerced(p, given.value)
+            if value is not given.value:
+                overrides[p.name] = Parameter(p.name, value=value)
+        try:
+            values[p.name] = node.declare_parameter(
+                p.name, p.default, ParameterDescriptor(description=p.description,
+                                                       read_only=p.read_only)).value
+        except (InvalidParameterTypeException, InvalidParameterValueException):
+            raise ParamError(p.name, f"must be a {p.type_name}, got "
+                                     f"{overrides[p.name].value!r}") from None
+        value = values[p.name]
+        if p.choices and value not in p.choices:
+            raise ParamError(p.name, f"must be one of {', '.join(map(str, p.choices))}, "
+                                     f"got {value!r}")
+        if p.minimum is not None and value is not None and value < p.minimum:
+            raise ParamError(p.name, f"must be >= {p.minimum:g}, got {value!r}")
+    return values
 
 
 class Health:
@@ -150,16 +257,54 @@ class GuardedNode(Node):
             timer_period_sec, guard(self.health, f"callback:{name}", callback), *args, **kwargs)
 
 
-def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -> int:
-    """``rclpy.init``, build the node, spin; exit 0 on Ctrl-C/SIGTERM, without traceback,
-    2 with the reason for a bad parameter (``WimError`` while building the node).
+def params_file_problem(argv: Sequence[str]) -> str | None:
+    """Why a ``--params-file`` of the ROS arguments cannot be used (missing, unreadable,
+    not YAML), before rcl tries; None when every one is fine."""
+    import yaml
 
-    ``argv`` holds the ROS arguments (``--ros-args ...``); None means ``sys.argv``.
+    args = list(argv)
+    for i, a in enumerate(args):
+        if a != "--params-file":
+            continue
+        if i + 1 >= len(args):
+            return "--params-file: needs a FILE"
+        path = args[i + 1]
+        try:
+            with open(path, encoding="utf-8") as f:
+                doc = yaml.safe_load(f)
+        except OSError as exc:
+            return f"--params-file {path}: {exc.strerror or exc}"
+        except yaml.YAMLError as exc:
+            return f"--params-file {path}: not YAML: {str(exc).splitlines()[0]}"
+        if not isinstance(doc, dict):
+            return f"--params-file {path}: must map node names to ros__parameters"
+    return None
+
+
+def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None,
+             params: Sequence[Param] = (), summary: str = "") -> int:
+    """``rclpy.init``, build the node, spin; exit 0 on Ctrl-C/SIGTERM, without traceback,
+    2 with one line naming the parameter for a bad one (``WimError`` while building the
+    node) or for a ``--params-file`` that cannot be read.
+
+    ``argv`` holds the program name and the ROS arguments (``--ros-args ...``); None
+    means ``sys.argv``. ``-h``/``--help`` before ``--ros-args`` prints ``summary`` and
+    every parameter of ``params`` (`params_help`) and exits 0 without starting.
     A node that finishes by itself (e.g. the simulator at the end of its scenario)
     calls ``rclpy.try_shutdown()``, which ends the spin, or raises ``SystemExit``
     with its exit code.
     """
-    rclpy.init(args=list(sys.argv if argv is None else argv))
+    args = list(sys.argv if argv is None else argv)
+    program = args[0].rsplit("/", 1)[-1] if args else "node"
+    own = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    if "-h" in own or "--help" in own:
+        print(params_help(program, summary, params))
+        return 0
+    problem = params_file_problem(args)
+    if problem:
+        print(f"{program}: {problem}", file=sys.stderr)
+        return 2
+    rclpy.init(args=args)
     node = None
     try:
         node = make_node()
@@ -169,7 +314,7 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None) -
     except SystemExit as done:
         return int(done.code or 0)
     except WimError as exc:  # a bad parameter: say which, exit 2
-        print(f"{sys.argv[0].rsplit('/', 1)[-1]}: {exc}", file=sys.stderr)
+        print(f"{program}: {exc}", file=sys.stderr)
         return 2
     finally:
         if node is not None:

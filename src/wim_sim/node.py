@@ -34,7 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from wim_msgs_py import convert, topics
-from wim_msgs_py.nodes import run_node
+from wim_msgs_py.nodes import Param, declare_params, run_node
 from wim_msgs_py.records import AxleDetection, SampleBlock, TrainTruth, VehicleRead
 from wim_sim.run import SimRun, iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
@@ -48,28 +48,32 @@ MAX_EVENTS_PER_TICK = 50
 # Speed-up of the clock's tail when streaming flat out.
 FLAT_OUT_TAIL_SPEEDUP = 100.0
 
-PARAMS: tuple[tuple[str, Any, str], ...] = (
-    ("scenario", "paper-8", "shipped scenario name or YAML path"),
-    ("set", [""], "scenario overrides, 'dotted.path=value' (YAML scalar/list) each"),
-    ("seed", -1, "scenario seed (-1: the scenario's; traffic: the plan's seed)"),
-    ("block_samples", 100, "samples per published block (per channel)"),
-    ("realtime", False, "pace on the wall clock; false: publish /clock, run `speedup`x"),
-    ("speedup", 20.0, "simulated s per wall s when not realtime (0: as fast as possible)"),
-    ("skip_gaps", True, "not realtime: jump over the quiet time between trains"),
-    ("stamps_from_wall", True, "realtime: move stamps so that the first event is now"),
-    ("trains", 1, "trains to run; > 1 runs traffic.py's day of traffic; 0: endless"),
-    ("traffic.vehicles", [1, 4], "traffic: min, max vehicles per train"),
-    ("traffic.speed_mps", [10.0, 25.0], "traffic: min, max speed (m/s)"),
-    ("traffic.gap_s", [30.0, 300.0], "traffic: min, max quiet time between trains (s)"),
-    ("traffic.vehicle_types", ["shimmns", "passenger_coach"], "traffic: catalogue types"),
-    ("wait_for_subscribers.raw_blocks", 1, "subscribers of the raw blocks to wait for"),
-    ("wait_for_subscribers.axle_counter", 1, "subscribers of the axle counter to wait for"),
-    ("wait_for_subscribers.train_info", 0, "subscribers of the RFID reads to wait for"),
-    ("wait_for_subscribers.truth", 0, "subscribers of the ground truth to wait for"),
-    ("wait_for_subscribers.timeout_s", 30.0, "stream anyway after this long (s)"),
-    ("wait_for_subscribers.settle_s", 0.5, "then wait this long for the rest of the graph (s)"),
-    ("tail_s", 3.0, "simulated time the clock runs on after the last train (s)"),
-    ("exit_when_done", True, "exit 0 after the last train (else idle until shutdown)"),
+PARAMS: tuple[Param, ...] = (
+    Param("scenario", "paper-8", "shipped scenario name or YAML path"),
+    Param("set", [""], "scenario overrides, 'dotted.path=value' (YAML scalar/list) each"),
+    Param("seed", -1, "scenario seed (-1: the scenario's; traffic: the plan's seed)"),
+    Param("block_samples", 100, "samples per published block (per channel)", minimum=1),
+    Param("realtime", False, "pace on the wall clock; false: publish /clock, run `speedup`x"),
+    Param("speedup", 20.0, "simulated s per wall s when not realtime (0: as fast as possible)",
+          unit="1", minimum=0.0),
+    Param("skip_gaps", True, "not realtime: jump over the quiet time between trains"),
+    Param("stamps_from_wall", True, "realtime: move stamps so that the first event is now"),
+    Param("trains", 1, "trains to run; > 1 runs traffic.py's day of traffic; 0: endless",
+          minimum=0),
+    Param("traffic.vehicles", [1, 4], "traffic: min, max vehicles per train"),
+    Param("traffic.speed_mps", [10.0, 25.0], "traffic: min, max speed"),
+    Param("traffic.gap_s", [30.0, 300.0], "traffic: min, max quiet time between trains"),
+    Param("traffic.vehicle_types", ["shimmns", "passenger_coach"], "traffic: catalogue types"),
+    Param("wait_for_subscribers.raw_blocks", 1, "subscribers of the raw blocks to wait for"),
+    Param("wait_for_subscribers.axle_counter", 1, "subscribers of the axle counter to wait for"),
+    Param("wait_for_subscribers.train_info", 0, "subscribers of the RFID reads to wait for"),
+    Param("wait_for_subscribers.truth", 0, "subscribers of the ground truth to wait for"),
+    Param("wait_for_subscribers.timeout_s", 30.0, "stream anyway after this long",
+          minimum=0.0),
+    Param("wait_for_subscribers.settle_s", 0.5, "then wait this long for the rest of the graph",
+          minimum=0.0),
+    Param("tail_s", 3.0, "simulated time the clock runs on after the last train", minimum=0.0),
+    Param("exit_when_done", True, "exit 0 after the last train (else idle until shutdown)"),
 )
 
 
@@ -114,8 +118,7 @@ class SimNode(Node):
 
     def __init__(self) -> None:
         super().__init__("wim_sim")
-        self.p = {name: self.declare_parameter(name, default, _descriptor(text)).value
-                  for name, default, text in PARAMS}
+        self.p = declare_params(self, PARAMS)
         if self.get_parameter("use_sim_time").value:
             # This node is the clock: it must not wait for its own /clock.
             self.set_parameters([Parameter("use_sim_time", value=False)])
@@ -298,15 +301,9 @@ class SimNode(Node):
         super().destroy_node()
 
 
-def _descriptor(text: str) -> Any:
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    return ParameterDescriptor(description=text, read_only=True)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-sim-node``; ROS arguments after ``--ros-args``."""
-    return run_node(SimNode, argv)
+    return run_node(SimNode, argv, PARAMS, __doc__.split("\n\n")[0])
 
 
 if __name__ == "__main__":
