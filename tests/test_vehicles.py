@@ -100,3 +100,39 @@ def test_bad_input_names_the_field():
         WheelFlat(0.05, side="middle")
     with pytest.raises(RecordError, match=r"train\.vehicles"):
         Train((shimmns(vehicle_id="x"), shimmns(vehicle_id="x")))
+
+
+def test_locomotives_3_axle_bogies_start_and_stay_in_static_equilibrium():
+    """Model e with Bo'Bo' and Co'Co' bogies on a smooth rail: the contact forces are the
+    static loads at the start, and each bogie's load (statically determinate) stays
+    within 1 % while the vehicle rolls on and off the modelled track, as a Shimmns' does
+    (0.6 %). Within a 3-axle bogie (indeterminate) the axles share it by the rail's
+    local stiffness: ~2 % back and forth where the model meets its continuation."""
+    from wim_model import Motion, Probes, build_track, simulate, track_preset
+    from wim_model.vehicles import Train, locomotive_bobo, locomotive_coco
+
+    track = build_track(track_preset("paper"))
+    for loco in (locomotive_bobo(), locomotive_coco()):
+        train = Train((loco,))
+        resp = simulate(track, train, Motion(speed_mps=20.0, x_front0_m=-12.0), model="e",
+                        probes=Probes(sleeper_x_m=(2.4,)))
+        q = train.static_wheel_loads_n("left")[:, None]
+        np.testing.assert_allclose(resp.contact_force_n[:, 0:1], q, rtol=1e-9)
+        bogie = loco.bogie_of_axle()
+        for b in (0, 1):
+            p_b = resp.contact_force_n[bogie == b].sum(axis=0)
+            assert np.max(np.abs(p_b / q[bogie == b].sum() - 1.0)) < 0.01
+        assert loco.mass_kg == pytest.approx(86_000.0 if loco.n_axles == 4 else 126_000.0)
+
+
+def test_a_3_axle_bogie_needs_affine_static_loads():
+    from dataclasses import replace
+
+    from wim_model.dynamics import vehicle_system
+    from wim_model.vehicles import Train, locomotive_coco
+
+    loco = locomotive_coco()
+    q = list(loco.axle_loads_n)
+    q[1] *= 1.1  # the middle axle heavier: no level-rail equilibrium of a rigid frame
+    with pytest.raises(RecordError, match="affine"):
+        vehicle_system(Train((replace(loco, axle_loads_n=tuple(q)),)), "e", "left")

@@ -130,16 +130,20 @@ def _spring(k_mat: np.ndarray, c_mat: np.ndarray, b: np.ndarray, k: float, c: fl
 
 def _planar_vehicle(veh: Vehicle, side: str, path: str) -> tuple[np.ndarray, ...]:
     """Model (e) of one vehicle on one rail: DOFs [z_body, th_body, z_b1, th_b1, z_b2,
-    th_b2, z_w1..z_w4]; a body or bogie point at offset o moves z + (o - o_ref) th.
+    th_b2, z_w1..z_wn]; a body or bogie point at offset o moves z + (o - o_ref) th. Each
+    of the two bogies has 2 or 3 axles (Bo'Bo', Co'Co').
 
     Static loads are met exactly: every wheel's primary force is Q_j - m_w g; each bogie's
     secondary force S_k = sum of its primary forces - m_b g acts at the offset e_k from the
     bogie centre that balances the moment of unequal axle loads; the body's centre of
-    gravity lies where the S_k balance, its mass is sum S_k / g.
+    gravity lies where the S_k balance, its mass is sum S_k / g. A 3-axle bogie frame on
+    3 springs is statically indeterminate: on a level rail its primary forces are affine
+    in the axle position, so its static loads must be too (equal loads are).
     """
     bog = veh.bogie_of_axle()
-    if veh.n_axles != 4 or sorted(bog.tolist()) != [0, 0, 1, 1]:
-        raise RecordError(f"{path}.axle_offsets_m", "model e needs 2 bogies of 2 axles")
+    counts = sorted(int((bog == k).sum()) for k in (0, 1))
+    if counts[0] < 2 or counts[1] > 3 or sorted(bog.tolist()) != bog.tolist():
+        raise RecordError(f"{path}.axle_offsets_m", "model e needs 2 bogies of 2 or 3 axles")
     q_n = veh.wheel_loads_n(side)
     m_w, m_b = veh.unsprung_mass_kg / 2, veh.bogie_mass_kg / 2
     j_b = veh.bogie_pitch_inertia_kgm2 / 2
@@ -149,13 +153,19 @@ def _planar_vehicle(veh: Vehicle, side: str, path: str) -> tuple[np.ndarray, ...
     s_n = np.array([r_n[bog == k].sum() - m_b * G_MPS2 for k in (0, 1)])
     if np.any(r_n <= 0) or np.any(s_n <= 0):
         raise RecordError(f"{path}.axle_loads_n", "wheel loads too small for the model-e masses")
+    for k in (0, 1):
+        o, r = o_ax[bog == k], r_n[bog == k]
+        if o.size == 3 and np.ptp(r - np.polyval(np.polyfit(o, r, 1), o)) > 1e-9 * r.max():
+            raise RecordError(f"{path}.axle_loads_n",
+                              "a 3-axle bogie's loads must be affine in the axle position")
     e_m = np.array([(r_n[bog == k] * (o_ax[bog == k] - o_bg[k])).sum() / s_n[k] for k in (0, 1)])
     o_sec = o_bg + e_m
     o_cg = float((s_n * o_sec).sum() / s_n.sum())
     m_c = float(s_n.sum() / G_MPS2)
     j_c = veh.body_pitch_inertia_kgm2 * m_c / veh.body_mass_kg
-    n = 10
-    M = np.diag([m_c, j_c, m_b, j_b, m_b, j_b, m_w, m_w, m_w, m_w])
+    na = veh.n_axles
+    n = 6 + na
+    M = np.diag([m_c, j_c, m_b, j_b, m_b, j_b] + [m_w] * na)
     K = np.zeros((n, n))
     C = np.zeros((n, n))
     for k in (0, 1):
@@ -163,14 +173,14 @@ def _planar_vehicle(veh: Vehicle, side: str, path: str) -> tuple[np.ndarray, ...
         b[0], b[1] = 1.0, o_sec[k] - o_cg
         b[2 + 2 * k], b[3 + 2 * k] = -1.0, -e_m[k]
         _spring(K, C, b, veh.secondary_k_n_per_m, veh.secondary_c_ns_per_m)
-    for j in range(4):
+    for j in range(na):
         k = bog[j]
         b = np.zeros(n)
         b[2 + 2 * k], b[3 + 2 * k] = 1.0, o_ax[j] - o_bg[k]
         b[6 + j] = -1.0
         _spring(K, C, b, veh.primary_k_n_per_m, veh.primary_c_ns_per_m)
-    f = np.array([m_c * G_MPS2, 0.0, m_b * G_MPS2, 0.0, m_b * G_MPS2, 0.0] + [m_w * G_MPS2] * 4)
-    return M, C, K, f, np.arange(6, 10)
+    f = np.array([m_c * G_MPS2, 0.0, m_b * G_MPS2, 0.0, m_b * G_MPS2, 0.0] + [m_w * G_MPS2] * na)
+    return M, C, K, f, np.arange(6, n)
 
 
 def _wheel_models(veh: Vehicle, side: str, model: str, path: str) -> tuple[np.ndarray, ...]:

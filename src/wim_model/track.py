@@ -238,10 +238,12 @@ def track_preset(name: str) -> TrackParams:
     ``paper``: seed Table 2 (one layer, Euler-Bernoulli). ``paper-timoshenko``: the same
     with a Timoshenko rail (kappa = 0.34, G = 77 GPa). ``two-layer``: pad 200 MN/m,
     28 kN s/m; half a 355 kg B90 sleeper per rail seat; ballast 40 MN/m, 47 kN s/m.
+    ``paper-30``: ``paper`` with 30 instrumented sleepers (longer weighing zones).
     """
     presets = {
         "paper": TrackParams(),
         "paper-timoshenko": TrackParams(rail=RailParams(beam="timoshenko")),
+        "paper-30": TrackParams(n_instrumented=30),
         "two-layer": TrackParams(support=SupportParams(
             mi_kg=355.0 / 2, kt_n_per_m=40e6, ct_ns_per_m=47e3,
             kp_n_per_m=200e6, cp_ns_per_m=28e3)),

@@ -279,13 +279,46 @@ class Train:
 # side; car body pitch radius of gyration L/sqrt(12) of a 10.8 m body; Hertz 1.2e9 N/m.
 SHIMMNS_TARE_KG = 22_500.0
 SHIMMNS_GROSS_KG = 90_000.0
-_SHIMMNS_AXLES_M = (1.62, 3.42, 8.62, 10.42)
 
 
 def _body_inertia(loads_n: Sequence[float], n_axles: int, wheelset_kg: float,
                   frame_kg: float, body_length_m: float) -> float:
     body_kg = sum(loads_n) / G_MPS2 - n_axles * wheelset_kg - 2 * frame_kg
     return max(body_kg, 1.0) * body_length_m**2 / 12.0
+
+
+def _y25_wagon(vehicle_type: str, length_m: float, bogie_centres_m: tuple[float, float],
+               body_length_m: float, masses_kg: dict[str, float],
+               load: str | Sequence[float], vehicle_id: str,
+               left_share: float | Sequence[float],
+               flats: tuple[WheelFlat | None, ...]) -> Vehicle:
+    """A 4-axle wagon on two Y25 bogies (the Shimmns comment's values) with its geometry
+    and named load states (``masses_kg``: state -> gross mass) or 4 axle loads (N)."""
+    if isinstance(load, str):
+        if load not in masses_kg:
+            raise RecordError(f"{vehicle_type}.load", f"must be one of {sorted(masses_kg)} "
+                              f"or 4 axle loads, got {load!r}")
+        loads = (masses_kg[load] * G_MPS2 / 4.0,) * 4
+    else:
+        loads = tuple(float(q) for q in load)
+        if len(loads) != 4:
+            raise RecordError(f"{vehicle_type}.load", f"needs 4 axle loads, got {len(loads)}")
+    shares = ((float(left_share),) * 4 if isinstance(left_share, (int, float))
+              else tuple(float(s) for s in left_share))
+    wheelset, frame, half = 1400.0, 1950.0, 0.90  # half the 1.80 m wheelbase
+    loaded = sum(loads) / 4.0 >= 12_000.0 * G_MPS2
+    axles = tuple(round(c + d, 6) for c in bogie_centres_m for d in (-half, half))
+    return Vehicle(
+        vehicle_id=vehicle_id, vehicle_type=vehicle_type, length_m=length_m,
+        axle_offsets_m=axles, axle_loads_n=loads, left_share=shares,
+        wheel_radius_m=0.46, unsprung_mass_kg=wheelset,
+        primary_k_n_per_m=1.5e6 if loaded else 0.6e6, primary_c_ns_per_m=15e3,
+        body_pitch_inertia_kgm2=_body_inertia(loads, 4, wheelset, frame, body_length_m),
+        bogie_mass_kg=frame, bogie_pitch_inertia_kgm2=frame * 0.75**2,
+        bogie_centre_offsets_m=bogie_centres_m, bogie_wheelbase_m=2 * half,
+        secondary_k_n_per_m=200e6, secondary_c_ns_per_m=200e3,
+        contact_k_n_per_m=1.2e9, flats=flats,
+    )
 
 
 def shimmns(load: str | Sequence[float] = "loaded", vehicle_id: str = "shimmns",
@@ -295,37 +328,91 @@ def shimmns(load: str | Sequence[float] = "loaded", vehicle_id: str = "shimmns",
 
     Parameters
     ----------
-    load : ``empty`` (tare 22.5 t), ``loaded`` (gross 90 t), or the 4 static axle loads
-        in N one by one (off-centre loads: unequal axles, also within a bogie).
+    load : ``empty`` (tare 22.5 t), ``part`` (56.25 t, half the payload), ``loaded``
+        (gross 90 t), or the 4 static axle loads in N one by one (off-centre loads:
+        unequal axles, also within a bogie).
     vehicle_id : the RFID identity.
     left_share : fraction of each axle load on the left wheel (one value or 4).
     flats : per axle a `WheelFlat` or None (empty = no flats).
     """
-    if isinstance(load, str):
-        masses = {"empty": SHIMMNS_TARE_KG, "loaded": SHIMMNS_GROSS_KG}
-        if load not in masses:
-            raise RecordError("shimmns.load", f"must be 'empty', 'loaded' or 4 axle loads, "
-                              f"got {load!r}")
-        loads = (masses[load] * G_MPS2 / 4.0,) * 4
-    else:
-        loads = tuple(float(q) for q in load)
-        if len(loads) != 4:
-            raise RecordError("shimmns.load", f"needs 4 axle loads, got {len(loads)}")
-    shares = ((float(left_share),) * 4 if isinstance(left_share, (int, float))
-              else tuple(float(s) for s in left_share))
-    wheelset, frame = 1400.0, 1950.0
-    loaded = sum(loads) / 4.0 >= 12_000.0 * G_MPS2
+    masses = {"empty": SHIMMNS_TARE_KG, "loaded": SHIMMNS_GROSS_KG,
+              "part": 0.5 * (SHIMMNS_TARE_KG + SHIMMNS_GROSS_KG)}
+    return _y25_wagon("shimmns", 12.04, (2.52, 9.52), 10.8, masses, load, vehicle_id,
+                      left_share, flats)
+
+
+# Sgns-type container flat wagon on Y25 bogies (the second freight family; typical of
+# the type, not one data sheet): 19.64 m over buffers, bogie centres 14.20 m, tare
+# 19.5 t, gross 90 t; the Y25 values of the Shimmns comment; a flat frame's pitch radius
+# of gyration L/sqrt(12) of its 18.4 m length (a container load spread along it).
+SGNS_TARE_KG = 19_500.0
+SGNS_GROSS_KG = 90_000.0
+
+
+def sgns(load: str | Sequence[float] = "loaded", vehicle_id: str = "sgns",
+         left_share: float | Sequence[float] = 0.5,
+         flats: tuple[WheelFlat | None, ...] = ()) -> Vehicle:
+    """An Sgns-type container wagon on Y25 bogies (values: the comment above); ``load``
+    ``empty`` (19.5 t), ``part`` (54.75 t), ``loaded`` (90 t) or 4 axle loads (N)."""
+    masses = {"empty": SGNS_TARE_KG, "loaded": SGNS_GROSS_KG,
+              "part": 0.5 * (SGNS_TARE_KG + SGNS_GROSS_KG)}
+    s = 0.5 * (19.64 - 14.20)
+    return _y25_wagon("sgns", 19.64, (s, 19.64 - s), 18.4, masses, load, vehicle_id,
+                      left_share, flats)
+
+
+# Locomotives (the mixed traffic's known reference loads).
+# Bo'Bo' electric, geometry and mass as published for the Siemens ES64U2 ("Taurus"):
+# 19.28 m over buffers, bogie pivots 9.90 m apart, bogie wheelbase 3.00 m, wheels
+# 1150 mm, 86 t on 4 equal axles. Our assumptions (typical of modern locomotives with
+# frame-mounted motors, not a data sheet): wheelset with axle boxes and hollow shaft
+# 2.2 t, bogie frame with motors and gears 8.5 t (pitch radius of gyration 1.0 m),
+# primary 1.1 MN/m and 20 kN s/m per axle box, flexicoil secondary 0.9 MN/m and 35 kN s/m
+# per bogie and side (body bounce ~1.2 Hz, damping ~15 % of critical), body pitch
+# radius of gyration L/sqrt(12) of an 18.5 m body.
+# Co'Co' diesel, geometry and mass as published for the British Rail class 66 (EMD
+# JT42CWR): 21.35 m over buffers, 126 t on 6 equal axles, wheels 1067 mm; bogie centres
+# 13.30 m and axle spacing 2 x 2.00 m are our reading of its general arrangement, not a
+# data sheet. Assumed: nose-suspended motors put 3.4 t on each wheelset, bogie frame with
+# the motors' other halves 9.0 t (pitch radius of gyration 1.2 m), primary 1.6 MN/m and
+# 25 kN s/m per axle box, secondary 1.3 MN/m and 40 kN s/m per bogie and side, body pitch
+# radius of gyration L/sqrt(12) of a 20.5 m body.
+
+
+def _locomotive(vehicle_type: str, vehicle_id: str, mass_kg: float, length_m: float,
+                axle_offsets_m: tuple[float, ...], bogie_centres_m: tuple[float, float],
+                wheelbase_m: float, wheel_radius_m: float, wheelset_kg: float,
+                frame_kg: float, frame_gyration_m: float, primary: tuple[float, float],
+                secondary: tuple[float, float], body_length_m: float) -> Vehicle:
+    n = len(axle_offsets_m)
+    loads = (mass_kg * G_MPS2 / n,) * n
     return Vehicle(
-        vehicle_id=vehicle_id, vehicle_type="shimmns", length_m=12.04,
-        axle_offsets_m=_SHIMMNS_AXLES_M, axle_loads_n=loads, left_share=shares,
-        wheel_radius_m=0.46, unsprung_mass_kg=wheelset,
-        primary_k_n_per_m=1.5e6 if loaded else 0.6e6, primary_c_ns_per_m=15e3,
-        body_pitch_inertia_kgm2=_body_inertia(loads, 4, wheelset, frame, 10.8),
-        bogie_mass_kg=frame, bogie_pitch_inertia_kgm2=frame * 0.75**2,
-        bogie_centre_offsets_m=(2.52, 9.52), bogie_wheelbase_m=1.80,
-        secondary_k_n_per_m=200e6, secondary_c_ns_per_m=200e3,
-        contact_k_n_per_m=1.2e9, flats=flats,
+        vehicle_id=vehicle_id, vehicle_type=vehicle_type, length_m=length_m,
+        axle_offsets_m=axle_offsets_m, axle_loads_n=loads, left_share=(0.5,) * n,
+        wheel_radius_m=wheel_radius_m, unsprung_mass_kg=wheelset_kg,
+        primary_k_n_per_m=primary[0], primary_c_ns_per_m=primary[1],
+        body_pitch_inertia_kgm2=_body_inertia(loads, n, wheelset_kg, frame_kg, body_length_m),
+        bogie_mass_kg=frame_kg, bogie_pitch_inertia_kgm2=frame_kg * frame_gyration_m**2,
+        bogie_centre_offsets_m=bogie_centres_m, bogie_wheelbase_m=wheelbase_m,
+        secondary_k_n_per_m=secondary[0], secondary_c_ns_per_m=secondary[1],
     )
+
+
+def locomotive_bobo(vehicle_id: str = "bobo") -> Vehicle:
+    """A 4-axle Bo'Bo' electric locomotive, 86 t (values: the comment above)."""
+    c0, c1 = 0.5 * (19.28 - 9.90), 0.5 * (19.28 + 9.90)
+    return _locomotive("loco_bobo", vehicle_id, 86_000.0, 19.28,
+                       (c0 - 1.5, c0 + 1.5, c1 - 1.5, c1 + 1.5), (c0, c1), 3.00, 0.575,
+                       2200.0, 8500.0, 1.0, (1.1e6, 20e3), (0.9e6, 35e3), 18.5)
+
+
+def locomotive_coco(vehicle_id: str = "coco") -> Vehicle:
+    """A 6-axle Co'Co' diesel locomotive, 126 t (values: the comment above); the
+    ``bogie_wheelbase_m`` is first to last axle of a bogie (4.00 m)."""
+    c0, c1 = 0.5 * (21.35 - 13.30), 0.5 * (21.35 + 13.30)
+    axles = tuple(round(c + d, 6) for c in (c0, c1) for d in (-2.0, 0.0, 2.0))
+    return _locomotive("loco_coco", vehicle_id, 126_000.0, 21.35, axles, (c0, c1), 4.00,
+                       0.5335, 3400.0, 9000.0, 1.2, (1.6e6, 25e3), (1.3e6, 40e3), 20.5)
 
 
 # Passenger coach (UIC-Z1-like, typical values of the literature, not one data sheet):
@@ -369,7 +456,10 @@ __all__ = [
     "Train",
     "Vehicle",
     "WheelFlat",
+    "locomotive_bobo",
+    "locomotive_coco",
     "paper8_train",
     "passenger_coach",
+    "sgns",
     "shimmns",
 ]

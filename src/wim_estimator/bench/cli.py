@@ -2,6 +2,7 @@
 
     wim-bench speed [--json]       simulator real-time factors and memory (wim_sim.bench)
     wim-bench accuracy [--json]    estimator errors on the seed's benchmark
+    wim-bench field [--json]       estimator errors on bouncing model-(e) traffic, real rails
     wim-bench pipeline [--json]    ROS chain CPU, speed-up with /clock, latency
     wim-bench recorder [--json]    MCAP recorder throughput, replay timing
 """
@@ -16,6 +17,7 @@ from collections.abc import Callable, Sequence
 _COMMANDS = {
     "speed": "wim_sim.bench:main",
     "accuracy": "wim_estimator.bench.accuracy:main",
+    "field": "wim_estimator.bench.field:main",
     "pipeline": "wim_estimator.bench.pipeline:main",
     "recorder": "wim_msgs_py.bench:main",
 }

@@ -1,0 +1,435 @@
+"""`wim-bench field`: weighing real, bouncing trains (model e on real rail profiles).
+
+    wim-bench field [--sites N] [--speeds V,V,...] [--json] [--out DIR]
+                    [--workers N] [--scheduler ADDRESS]
+
+Traffic: every passage is a locomotive (Bo'Bo' 86 t or Co'Co' 126 t, the known
+reference loads) and 3 vehicles drawn from Shimmns and Sgns wagons (each loaded,
+part-loaded or empty) and passenger coaches; vehicle model (e), the planar
+vehicle on its primary and secondary suspension, coupled to the track through
+Hertz contact springs, integrated at 1 ms (`wim_model.simulate`).
+
+Sites (``--sites`` per rail class): the paper track with 30 instrumented
+sleepers, every beam and support element perturbed by 5-10 % (random sign); a
+rail profile drawn once per site from the FRA class 6 or class 5 vertical PSD
+(wavelengths 1-100 m), the same for every train over it. Each site sees one
+train at each speed of ``--speeds`` (5-40 m/s), in that order.
+
+Lead-in: the train starts at rest on its suspension (static equilibrium on the
+profile under it), which is not the steady random response it has on a real line.
+The slowest free decay of the catalogue's vehicles (eigenvalues of their
+suspension on fixed wheels, `slowest_decay_s`) has a time constant of 1.74 s
+(the Bo'Bo''s body bounce, 10 % of critical damping); the locomotive runs
+``LEAD_IN_DECAYS`` = 3 of them (5.2 s, i.e. 26 m at 5 m/s to 209 m at 40 m/s) on the
+profile before its first axle reaches the modelled track, so what is left of the
+start is below 5 % of the dynamic response (0.05 x a few % of the static load);
+every vehicle behind it has run longer.
+
+Load cells (both options on the same physics, their own noise): ``seed``, the
+seed's (20 Hz second-order G(s), zeta 0.7, 1 kHz, 100 kN range, noise uniform in
++-5 % of range, bias 0.2 % with random sign); ``real``, a real load cell's (the
+same G(s), Gaussian noise 0.05 % of range rms, bias 0.2 %, and a zero drift at a
+rate uniform in +-10 N/s per channel). Axle counter heads at -10 m and 15.4 m,
+0.1 ms jitter; the estimator knows the RFID offsets and types.
+
+Zones: the first 10 sleepers (the seed's); the first 20 and 30 of the same
+simulation as the site-design comparison, with the realistic load cells.
+
+Errors are relative to the STATIC loads (per axle, per wagon = every vehicle
+but the locomotive, per train), in %; ``coverage_2sigma`` is the share of axles
+whose static load lies within 2 reported standard errors of the estimate;
+``physics`` is the time mean of each axle's contact force while it is over the
+zone (first to last instrumented sleeper) against its static load: what an
+estimator that measures the zone's mean force perfectly would report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.bench.campaign import Campaign
+from wim_estimator.dynamic import DynamicLearning, static_loads
+from wim_estimator.kinematics import fit_kinematics
+from wim_estimator.sensitivity import get_sensitivity
+from wim_estimator.solver import solve
+from wim_model.dynamics import vehicle_system
+from wim_model.irregularity import Profile, random_profile
+from wim_model.sensor import apply_bandwidth
+from wim_model.simulate import Motion, Probes, simulate
+from wim_model.track import build_track, track_preset
+from wim_model.vehicles import (
+    Train,
+    Vehicle,
+    locomotive_bobo,
+    locomotive_coco,
+    passenger_coach,
+    sgns,
+    shimmns,
+)
+from wim_msgs_py.records import SensorDynamics
+from wim_sim.detectors import axle_counter
+from wim_sim.sensors import LoadCellSpec, disturb
+
+RATE_HZ = 1000.0
+DT_S = 1.0 / RATE_HZ
+N_SLEEPERS_MAX = 30
+TRACK = "paper-30"  # the paper track, 30 instrumented sleepers
+ZONES = (10, 20, 30)
+RAIL_CLASSES = ("fra-class-6", "fra-class-5")
+SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
+ZONE_LOAD_CELL = "real"  # the zone-length comparison: the realistic load cells
+LOAD_CELLS = ("seed", "real")
+ESTIMATORS = ("baseline", "best")
+HEADS_X_M = {"entry": -10.0, "exit": 15.4}
+INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
+LEAD_IN_DECAYS = 3.0
+RANGE_N = 100e3
+DRIFT_MAX_N_PER_S = 10.0
+SENSOR = SensorDynamics(20.0, 0.7)
+
+
+def slowest_decay_s(veh: Vehicle) -> float:
+    """Time constant (s) of the slowest free decay of ``veh``'s suspension, wheels held
+    (the eigenvalues of its model-e equations without the wheel DOFs)."""
+    vs = vehicle_system(Train((veh,)), "e", "left")
+    free = np.setdiff1d(np.arange(vs.M.shape[0]), vs.wheel_dof)
+    m, c, k = (a[np.ix_(free, free)] for a in (vs.M, vs.C, vs.K))
+    n = free.size
+    a = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(m, k), -np.linalg.solve(m, c)]])
+    return float(1.0 / np.min(-np.linalg.eigvals(a).real))
+
+
+CATALOGUE = (locomotive_bobo(), locomotive_coco(), shimmns("loaded"), shimmns("part"),
+             shimmns("empty"), sgns("loaded"), sgns("part"), sgns("empty"), passenger_coach())
+
+
+@lru_cache(maxsize=1)
+def lead_in_s() -> float:
+    """`LEAD_IN_DECAYS` times the slowest decay of the catalogue (s)."""
+    return LEAD_IN_DECAYS * max(slowest_decay_s(v) for v in CATALOGUE)
+
+
+def draw_train(rng: np.random.Generator) -> Train:
+    """A locomotive and 3 vehicles of the mixed traffic."""
+    loco = locomotive_bobo("loco") if rng.random() < 0.5 else locomotive_coco("loco")
+    vehicles: list[Vehicle] = [loco]
+    for k in range(3):
+        kind = rng.choice(["shimmns", "sgns", "coach"], p=[0.4, 0.35, 0.25])
+        load = str(rng.choice(["loaded", "part", "empty"]))
+        vid = f"v{k + 1}"
+        vehicles.append(shimmns(load, vid) if kind == "shimmns" else
+                        sgns(load, vid) if kind == "sgns" else passenger_coach(vid))
+    return Train(tuple(vehicles))
+
+
+def basis_config(n_sleepers: int) -> BasisConfig:
+    # the 10-sleeper zone keeps the seed benchmark's basis (and its disk cache)
+    return BasisConfig("paper" if n_sleepers <= 10 else TRACK,
+                       tuple(0.6 * k for k in range(n_sleepers)), RATE_HZ, SENSOR)
+
+
+@dataclass(frozen=True)
+class _Motion:
+    speed_mps: float
+    accel_mps2: float
+    x_front0_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class FieldPassage:
+    """One simulated passage, noise-free: load-cell outputs through G(s) of the 30
+    instrumented sleepers, the window's motion, the train and each axle's mean contact
+    force over each zone."""
+
+    true_n: np.ndarray  # (30, n_s) sampled outputs of G(s), from the window start
+    motion: _Motion  # front buffer at the window's t = 0
+    train: Train
+    zone_mean_n: dict[int, np.ndarray]  # zone -> (n_axles,) mean wheel force over it
+    zone_end: dict[int, int]  # zone -> samples of its window
+
+    def samples(self, recorded: np.ndarray, n_zone: int) -> np.ndarray:
+        """The zone's channels over its window, of ``recorded`` (30, n_s)."""
+        return recorded[:n_zone, :self.zone_end[n_zone]]
+
+
+def simulate_passage(rail_class: str, site_seed: int, speed_mps: float,
+                     train: Train) -> FieldPassage:
+    """Model (e) passage of ``train`` over site ``site_seed`` of ``rail_class``."""
+    track = build_track(track_preset(TRACK), perturb=(0.05, 0.10), seed=site_seed)
+    lead = lead_in_s() * speed_mps
+    x0 = track.x_start_m - lead
+    profile = _profile(rail_class, site_seed)
+    if x0 - train.length_m < PROFILE_X_M[0]:
+        raise ValueError(f"lead-in {lead:.0f} m: the profile starts at {PROFILE_X_M[0]} m")
+    cells = tuple(0.6 * k for k in range(N_SLEEPERS_MAX))
+    resp = simulate(track, train, Motion(speed_mps=speed_mps, x_front0_m=x0), model="e",
+                    probes=Probes(sleeper_x_m=cells), profile=profile, dt_s=DT_S)
+    out = apply_bandwidth(resp.sleeper_force_n, DT_S, SENSOR)
+    # PassageBuffer's window: from PRE_ROLL_S before the first axle is INFLUENCE_M ahead of
+    # the first channel to MARGIN_S after the last axle is INFLUENCE_M past the zone's last
+    offs = train.axle_offsets_m
+    t_a = (cells[0] - INFLUENCE_M + offs[0] - x0) / speed_mps - PRE_ROLL_S
+    k_a = round(t_a / DT_S)
+    ends = {n: min(out.shape[1], round(((cells[n - 1] + INFLUENCE_M + offs[-1] - x0)
+                                         / speed_mps + MARGIN_S) / DT_S)) - k_a
+            for n in ZONES}
+    x_w = resp.wheel_x_m
+    zone_mean = {}
+    for n in ZONES:
+        inside = (x_w >= cells[0]) & (x_w <= cells[n - 1])
+        zone_mean[n] = ((resp.contact_force_n * inside).sum(axis=1) / inside.sum(axis=1))
+    return FieldPassage(out[:, k_a:k_a + max(ends.values())],
+                        _Motion(speed_mps, 0.0, x0 + speed_mps * k_a * DT_S), train,
+                        zone_mean, ends)
+
+
+PROFILE_X_M = (-400.0, 60.0)  # the longest lead-in (40 m/s) and train, the whole zone
+
+
+@lru_cache(maxsize=4)
+def _profile(rail_class: str, site_seed: int) -> Profile:
+    """The site's rail profile, the same for every train over it."""
+    return random_profile(*PROFILE_X_M, seed=site_seed, psd=rail_class)
+
+
+def record(p: FieldPassage, load_cell: str, rng: np.random.Generator) -> np.ndarray:
+    """(30, n_s) what the load cells record of the passage (option ``load_cell``)."""
+    if load_cell == "seed":
+        spec = LoadCellSpec(dynamics=SENSOR, noise_pct=5.0, noise="uniform", bias_pct=0.2,
+                            sample_rate_hz=RATE_HZ, range_n=RANGE_N)
+        return disturb(p.true_n, spec, rng)
+    spec = LoadCellSpec(dynamics=SENSOR, noise_pct=0.05, noise="gaussian", bias_pct=0.2,
+                        sample_rate_hz=RATE_HZ, range_n=RANGE_N)
+    y = disturb(p.true_n, spec, rng)
+    rate = rng.uniform(-DRIFT_MAX_N_PER_S, DRIFT_MAX_N_PER_S, y.shape[0])
+    return y + rate[:, None] * (np.arange(y.shape[1]) * DT_S)[None, :]
+
+
+def _kinematics(p: FieldPassage, rng: np.random.Generator, n_zone: int, n_s: int
+                ) -> tuple[RigidAxles, np.ndarray]:
+    """Axle positions over ``n_s`` samples and speeds from the counter (RFID offsets)."""
+    offs = p.train.axle_offsets_m
+    dets = axle_counter(offs, p.motion, HEADS_X_M, jitter_s=1e-4, rng=rng)
+    kin = fit_kinematics(dets, HEADS_X_M, axle_offsets_m=offs, t0_ns=0,
+                         section_x_m=0.3 * (n_zone - 1))
+    t = np.arange(n_s) * DT_S
+    return RigidAxles(kin.x_ref_m(t), kin.offsets_m), kin.axle_speeds_mps(kin.section_x_m)
+
+
+# --- one site: every speed, load-cell option, zone and estimator ----------------------------
+
+
+def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]]:
+    """One site's day: a train at each speed, in order. Per passage and (load cell, zone,
+    estimator): the wheel-load estimates and reported standard errors (N), with the
+    static loads, the zone means of the contact forces and the vehicle of every axle."""
+    rail_class, site_seed, speeds = args
+    bases = {n: (get_basis(basis_config(n)), get_sensitivity(basis_config(n))) for n in ZONES}
+    learning = {(lc, n): DynamicLearning() for lc in LOAD_CELLS for n in ZONES}
+    out = []
+    for k, v in enumerate(speeds):
+        rng = np.random.default_rng([site_seed, k, 1])
+        train = draw_train(rng)
+        p = simulate_passage(rail_class, site_seed, v, train)
+        static = train.static_wheel_loads_n("left")
+        loco = np.array([train.vehicles[i].vehicle_type.startswith("loco")
+                         for i in train.vehicle_index])
+        rec: dict[str, object] = {
+            "rail_class": rail_class, "site": site_seed, "speed_mps": v,
+            "static_n": static, "vehicle": train.vehicle_index, "loco": loco,
+            "zone_mean_n": p.zone_mean_n, "est": {}}
+        for lc in LOAD_CELLS:
+            recorded = record(p, lc, np.random.default_rng([site_seed, k, 2, LOAD_CELLS.index(lc)]))
+            for n in (ZONES if lc == ZONE_LOAD_CELL else ZONES[:1]):
+                basis, sens = bases[n]
+                y = p.samples(recorded, n)
+                ax, sp = _kinematics(p, np.random.default_rng([site_seed, k, 3]), n, y.shape[1])
+                sol = solve(y, ax, sp, basis, "best", sensitivity=sens)
+                st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
+                                  np.arange(y.shape[1]) * DT_S)
+                std = learning[lc, n].std(st, sol.loads_n, v)
+                learning[lc, n].learn(st, sol.loads_n, v, static, loco)
+                rec["est"][lc, n] = {"baseline": (sol.loads_n, sol.std_n),
+                                     "best": (st.loads_n, std)}
+        out.append(rec)
+    return out
+
+
+# --- statistics -----------------------------------------------------------------------------
+
+
+def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
+            ) -> dict[str, np.ndarray]:
+    """Pooled errors (%) of ``estimator`` on (load cell, zone) ``key`` over ``recs``."""
+    axle, wagon, train, inside, phys = [], [], [], [], []
+    for r in recs:
+        q = r["static_n"]
+        est, std = r["est"][key][estimator]
+        axle.append((est / q - 1.0) * 100.0)
+        inside.append(np.abs(est - q) <= 2.0 * std)
+        phys.append((r["zone_mean_n"][key[1]] / q - 1.0) * 100.0)
+        veh = r["vehicle"]
+        for k in np.unique(veh[~r["loco"]]):
+            m = veh == k
+            wagon.append((est[m].sum() / q[m].sum() - 1.0) * 100.0)
+        train.append((est.sum() / q.sum() - 1.0) * 100.0)
+    return {"axle": np.abs(np.concatenate(axle)), "wagon": np.abs(np.array(wagon)),
+            "train": np.abs(np.array(train)), "inside": np.concatenate(inside),
+            "physics": np.abs(np.concatenate(phys))}
+
+
+def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
+    return {"axle_error_pct_p95": float(np.percentile(e["axle"], 95)),
+            "wagon_mass_error_pct_p95": float(np.percentile(e["wagon"], 95)),
+            "train_mass_error_pct_p95": float(np.percentile(e["train"], 95)),
+            "coverage_2sigma": float(np.mean(e["inside"])),
+            "physics_axle_error_pct_p95": float(np.percentile(e["physics"], 95)),
+            "axles": int(e["axle"].size), "wagons": int(e["wagon"].size)}
+
+
+def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[str, object]:
+    """The JSON document: per estimator and case (rail class x speed x load cell, 10
+    sleepers) the statistics, a summary and the zone-length comparison."""
+    doc: dict[str, object] = {}
+    for est in ESTIMATORS:
+        cases = {}
+        for rc in RAIL_CLASSES:
+            for v in speeds:
+                sel = [r for r in recs if r["rail_class"] == rc and r["speed_mps"] == v]
+                for lc in LOAD_CELLS:
+                    s = _stats(_errors(sel, (lc, 10), est))
+                    cases[f"{rc}/{v:g}/{lc}"] = {"rail_class": rc, "speed_mps": v,
+                                                 "load_cell": lc, "sites": len(sel), **s}
+        doc[est] = cases
+    ratio = {k: doc["best"][k]["wagon_mass_error_pct_p95"]
+             / doc["baseline"][k]["wagon_mass_error_pct_p95"] for k in doc["best"]}
+    fast = [k for k in ratio if doc["best"][k]["speed_mps"] >= 15.0]
+    cov = [c["coverage_2sigma"] for c in doc["best"].values()]
+    zones: dict[str, object] = {}
+    for n in ZONES:
+        zones[str(n)] = {
+            est: {rc: _stats(_errors(
+                [r for r in recs if r["rail_class"] == rc and r["speed_mps"] >= 15.0],
+                (ZONE_LOAD_CELL, n), est)) for rc in RAIL_CLASSES}
+            for est in ESTIMATORS}
+    doc["summary"] = {
+        "wagon_p95_ratio_max": max(ratio[k] for k in fast),
+        "wagon_p95_ratio_max_all_speeds": max(ratio.values()),
+        "wagon_p95_ratio_worst_case": max(ratio, key=ratio.get),
+        "coverage_2sigma_min": min(cov), "coverage_2sigma_max": max(cov),
+        "baseline_coverage_2sigma_min": min(c["coverage_2sigma"]
+                                            for c in doc["baseline"].values()),
+        "zones_speeds_ge_15": zones,
+    }
+    return doc
+
+
+def write_plot(doc: dict[str, object], speeds: Sequence[float], out_dir: Path) -> Path:
+    """Wagon-mass and axle p95 against speed, per rail class (10 sleepers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, metric, title in ((axes[0], "wagon_mass_error_pct_p95", "wagon mass, p95 (%)"),
+                              (axes[1], "axle_error_pct_p95", "axle load, p95 (%)")):
+        for rc, ls in zip(RAIL_CLASSES, ("-", "--"), strict=True):
+            for est, colour in zip(ESTIMATORS, ("tab:red", "tab:blue"), strict=True):
+                for lc, marker in zip(LOAD_CELLS, ("o", "s"), strict=True):
+                    vals = [doc[est][f"{rc}/{v:g}/{lc}"][metric] for v in speeds]
+                    ax.plot(speeds, vals, ls, color=colour, marker=marker, markersize=4,
+                            label=f"{est}, {rc.replace('fra-', 'FRA ')}, {lc} cells")
+        ax.set_xlabel("speed (m/s)")
+        ax.set_ylabel(title)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=6)
+    fig.suptitle("wim-bench field: model (e) traffic on FRA class 6 / 5 rails, 10 sleepers")
+    fig.tight_layout()
+    path = out_dir / "field-error-vs-speed.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
+    print("wim-bench field: 95th percentiles (%) of |error| against the static loads, "
+          "10 sleepers; coverage = share of axles within 2 reported sigma")
+    print(f"{'case':28s}{'physics':>9s}" + "".join(
+        f"{e + ' ' + m:>16s}" for e in ESTIMATORS for m in ("axle", "wagon", "train", "cov")))
+    for key in doc["baseline"]:
+        b = doc["baseline"][key]
+        print(f"{key:28s}{b['physics_axle_error_pct_p95']:9.2f}" + "".join(
+            f"{doc[e][key][m]:16.3f}" for e in ESTIMATORS
+            for m in ("axle_error_pct_p95", "wagon_mass_error_pct_p95",
+                      "train_mass_error_pct_p95", "coverage_2sigma")))
+    s = doc["summary"]
+    print(f"wagon p95 best / baseline, max over cases >= 15 m/s: {s['wagon_p95_ratio_max']:.3f} "
+          f"(all speeds {s['wagon_p95_ratio_max_all_speeds']:.3f}, worst "
+          f"{s['wagon_p95_ratio_worst_case']})")
+    print(f"coverage_2sigma of best: {s['coverage_2sigma_min']:.3f} - "
+          f"{s['coverage_2sigma_max']:.3f} (baseline min {s['baseline_coverage_2sigma_min']:.3f})")
+    print(f"zone length ({ZONE_LOAD_CELL} load cells, speeds >= 15 m/s pooled): "
+          "wagon p95 / axle p95 (%)")
+    for n, z in s["zones_speeds_ge_15"].items():
+        print(f"  {n:>2s} sleepers " + "  ".join(
+            f"{e} {k}: {z[e][k]['wagon_mass_error_pct_p95']:.2f} / "
+            f"{z[e][k]['axle_error_pct_p95']:.2f}" for e in ESTIMATORS for k in z[e]))
+    print(f"campaign {s['campaign_s']:.0f} s wall, {s['campaign_cpu_s']:.0f} CPU-s "
+          f"({s['sites_per_case']} sites per case, {s['workers']})")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="wim-bench field", description=__doc__.split("\n")[0])
+    p.add_argument("--sites", type=int, default=20, help="sites per rail class (>= 1)")
+    p.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS_MPS),
+                   help="comma-separated speeds (m/s), each site sees one train at each")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", type=Path, default=None, help="directory for the plot")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="processes of the local Dask cluster (1: in this process)")
+    p.add_argument("--scheduler", default=None,
+                   help="address of an existing Dask scheduler (tcp://host:port)")
+    args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        speeds = tuple(float(v) for v in args.speeds.split(","))
+    except ValueError:
+        p.error(f"--speeds: not a list of numbers: {args.speeds!r}")
+    if args.sites < 1 or not all(math.isfinite(v) and 1.0 <= v <= 45.0 for v in speeds):
+        p.error("--sites must be >= 1 and --speeds within 1-45 m/s")
+    for n in ZONES:  # computed once here, read from the disk cache by the workers
+        get_basis(basis_config(n))
+        get_sensitivity(basis_config(n))
+    items = [(rc, 1000 + s, speeds) for rc in RAIL_CLASSES for s in range(args.sites)]
+    t0 = time.perf_counter()
+    with Campaign(args.workers, args.scheduler) as camp:
+        recs = [r for site in camp.map(run_site, items) for r in site]
+        cpu = camp.stats.cpu_s
+    doc = summarise(recs, speeds)
+    doc["summary"].update({
+        "campaign_s": time.perf_counter() - t0, "campaign_cpu_s": cpu,
+        "sites_per_case": args.sites,
+        "workers": args.scheduler or f"{args.workers} local workers",
+        "lead_in_s": lead_in_s(), "vehicle_model": "e"})
+    if args.out:
+        write_plot(doc, speeds, args.out)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        print_report(doc, speeds)
+    return 0
