@@ -11,7 +11,7 @@ from wim_estimator.basis import BasisConfig, compute_basis, get_basis
 from wim_model.track import build_track, track_preset
 from wim_msgs_py.records import FilterSpec, SensorDynamics
 
-SMALL = BasisConfig("paper", (0.0, 0.6), 1000.0, SensorDynamics(20.0, 0.7),
+SMALL = BasisConfig(track_preset("paper"), (0.0, 0.6), 1000.0, SensorDynamics(20.0, 0.7),
                     speeds_mps=(15.0, 25.0), dx_m=0.02)
 
 
@@ -24,7 +24,8 @@ def test_slow_basis_equals_static_influence_lines():
     """At 1 m/s with infinite bandwidth the basis is the static rail-seat influence line
     (the Ct damping lean is ~Ct v beta / Kt ~ 0.7 % of the slope, ~0.1 % of the peak)."""
     chx = (0.0, 2.4, 5.4)
-    cfg = BasisConfig("paper", chx, 1000.0, SensorDynamics(None), speeds_mps=(1.0,), dx_m=0.01)
+    cfg = BasisConfig(track_preset("paper"), chx, 1000.0, SensorDynamics(None), speeds_mps=(1.0,),
+                      dx_m=0.01)
     b = compute_basis(cfg)
     track = build_track(track_preset("paper"))
     idx = track.sleeper_index(chx)
@@ -74,7 +75,7 @@ def test_damaged_cache_file_is_recomputed(tmp_path):
 
 def test_key_changes_with_every_input():
     variants = [
-        dataclasses.replace(SMALL, track_preset="two-layer"),
+        dataclasses.replace(SMALL, track=track_preset("two-layer")),
         dataclasses.replace(SMALL, channel_x_m=(0.0, 1.2)),
         dataclasses.replace(SMALL, sample_rate_hz=2000.0),
         dataclasses.replace(SMALL, sensor=SensorDynamics(20.0, 0.6)),

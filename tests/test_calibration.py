@@ -16,12 +16,13 @@ from wim_estimator.calibration import (
 )
 from wim_estimator.errors import CalibrationError
 from wim_estimator.solver import solve
+from wim_model.track import track_preset
 from wim_msgs_py.records import SensorDynamics
 
 BETA, A_M = 1.36, 0.6
 CH_X = np.arange(10) * 0.6
 CONFIG = BasisConfig(
-    track_preset="paper", channel_x_m=tuple(CH_X), sample_rate_hz=1000.0,
+    track=track_preset("paper"), channel_x_m=tuple(CH_X), sample_rate_hz=1000.0,
     sensor=SensorDynamics(20.0, 0.7), speeds_mps=(10.0, 20.0, 30.0), dx_m=0.02,
 )
 

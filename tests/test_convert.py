@@ -389,7 +389,7 @@ def test_text_that_is_no_json_object_is_rejected(text, reason):
 
 BAD_DOCS = [
     ("schema v2", vehicle, lambda d: d.update(schema="wim/vehicle_read/2"),
-     r"vehicle_read.schema: expected 'wim/vehicle_read/1', got 'wim/vehicle_read/2'"),
+     r"vehicle_read.schema: expected one of \['wim/vehicle_read/1'\], got 'wim/vehicle_read/2'"),
     ("no schema", site, lambda d: d.pop("schema"), r"site_info.schema: expected"),
     ("missing", vehicle, lambda d: d.pop("speed_mps"),
      r"vehicle_read: missing keys \['speed_mps'\]"),

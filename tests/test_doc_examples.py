@@ -6,7 +6,7 @@ import importlib
 import pytest
 
 # Modules whose docstrings carry runnable Examples (add a module when you add one).
-MODULES = ["wim_model", "wim_msgs_py.vocabulary"]
+MODULES = ["wim_model", "wim_model.track", "wim_msgs_py.vocabulary"]
 
 
 @pytest.mark.parametrize("name", MODULES)

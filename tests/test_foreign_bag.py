@@ -65,8 +65,9 @@ def truth_json(run: SimRun) -> str:
     })
 
 
-def foreign_bag(run: SimRun, path: Path) -> Path:
-    """The run as another library would write it following docs/interfaces.md."""
+def foreign_bag(run: SimRun, path: Path, site_text: str | None = None) -> Path:
+    """The run as another library would write it following docs/interfaces.md (its
+    site as ``site_text`` when given, else as a wim/site_info/1 document)."""
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     rate = run.site.sample_rate_hz
@@ -102,8 +103,11 @@ def foreign_bag(run: SimRun, path: Path) -> Path:
                "axle_offsets_m": list(v.axle_offsets_m), "speed_mps": v.speed_mps}
         msgs.append((v.stamp_ns + LATENCY_NS, "wim/train_info", "std_msgs/msg/String",
                      String(data=json.dumps(doc))))
-    msgs.append((run.start_ns, "wim/site", "std_msgs/msg/String", String(data=site_json(run))))
-    msgs.append((run.start_ns, "wim/truth", "std_msgs/msg/String", String(data=truth_json(run))))
+    msgs.append((run.start_ns, "wim/site", "std_msgs/msg/String",
+                 String(data=site_text or site_json(run))))
+    if run.truth is not None:
+        msgs.append((run.start_ns, "wim/truth", "std_msgs/msg/String",
+                     String(data=truth_json(run))))
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
         for _t, topic, msgtype, _m in msgs:
@@ -153,3 +157,99 @@ def test_foreign_bag_estimates_as_the_ideal_twin_does(ideal, bag):
     # ...and the same estimate: the passage window follows the block boundaries, so
     # blocks of 250 samples instead of 100 move the loads by a few 1e-4 at most.
     assert np.abs(got_n - ref_n).max() <= 5e-4 * true.max()
+
+
+# --- a site whose track is not one of our presets -------------------------------------
+#
+# UIC 54 (54E1) rail (EN 13674-1: I = 2346 cm^4, A = 69.77 cm^2, 54.77 kg/m, foot section
+# modulus 279.2 cm^3), E = 210 GPa, sleepers every 0.65 m on stiffer, lighter supports.
+# The data come from wim_model directly (no scenario, no wim_sim), the bag and its site
+# document are written by hand from docs/interfaces.md (wim/site_info/2 with "track").
+
+UIC54 = {"E_pa": 210e9, "I_m4": 2346e-8, "A_m2": 69.77e-4, "mass_per_m_kg": 54.77,
+         "G_pa": 81e9, "kappa": 0.34, "height_m": 0.159, "foot_distance_m": 2346 / 279.2 / 100,
+         "web_thickness_m": 0.016, "first_moment_m3": 2.0e-4, "beam": "euler_bernoulli",
+         "alpha_per_s": 20.0, "beta_s": 0.002}
+SUPPORT = {"mi_kg": 15.0, "kt_n_per_m": 80e6, "ct_ns_per_m": 200e3, "kp_n_per_m": None,
+           "cp_ns_per_m": None}
+SPACING_M = 0.65
+N_CELLS = 8
+RATE_HZ = 1000.0
+SPEED_MPS = 20.0
+X_FRONT0_M = -40.0
+HEADS_X_M = {"entry": -12.5, "exit": 17.9}
+RFID_X_M = -30.0
+
+
+def _custom_site_doc() -> dict:
+    return {
+        "schema": "wim/site_info/2", "site_id": "km_77",
+        "channels": [{"name": f"lc_l_{k:02d}", "x_m": k * SPACING_M, "rail": "left",
+                      "kind": "load_cell", "unit": "N", "range": 200e3}
+                     for k in range(N_CELLS)],
+        "sample_rate_hz": RATE_HZ, "sensor": {"bandwidth_hz": None, "zeta": 0.7},
+        "counter_heads_x_m": HEADS_X_M, "rfid_x_m": RFID_X_M, "track_preset": None,
+        "track": {"rail": UIC54, "support": SUPPORT, "sleeper_spacing_m": SPACING_M},
+    }
+
+
+def custom_track_recording():
+    """(site document, samples (n_cells, n), start_ns, detections, reads, true axle loads)
+    of the paper-8 train at constant speed over the UIC 54 track, model (a)."""
+    from types import SimpleNamespace
+
+    from wim_model import (
+        Motion,
+        Probes,
+        RailParams,
+        SupportParams,
+        TrackParams,
+        build_track,
+        paper8_train,
+        simulate,
+    )
+    from wim_msgs_py.records import AxleDetection, VehicleRead
+
+    params = TrackParams(rail=RailParams(**UIC54), support=SupportParams(**SUPPORT),
+                         sleeper_spacing_m=SPACING_M, n_instrumented=N_CELLS)
+    train = paper8_train()
+    offsets = train.axle_offsets_m
+    t_end = (max(HEADS_X_M.values()) - X_FRONT0_M + offsets[-1]) / SPEED_MPS + 1.0
+    fine = 10  # integrate at 0.1 ms, sample every 10th step
+    resp = simulate(build_track(params), train, Motion(SPEED_MPS, x_front0_m=X_FRONT0_M),
+                    model="a", probes=Probes(sleeper_x_m=tuple(SPACING_M * np.arange(N_CELLS))),
+                    dt_s=1.0 / (RATE_HZ * fine), t_end_s=t_end)
+    samples = resp.sleeper_force_n[:, ::fine]
+    start_ns = 1_765_000_000_000_000_000
+
+    def at_ns(x_front_m: float) -> int:
+        return start_ns + round((x_front_m - X_FRONT0_M) / SPEED_MPS * 1e9)
+
+    dets = tuple(sorted((AxleDetection(at_ns(x + o), head, i)
+                         for head, x in HEADS_X_M.items() for i, o in enumerate(offsets)),
+                        key=lambda d: d.stamp_ns))
+    fronts = train.vehicle_front_offsets_m
+    reads = tuple(VehicleRead(at_ns(RFID_X_M + fronts[k]), v.vehicle_id, v.vehicle_type, k,
+                              v.length_m, v.axle_offsets_m, SPEED_MPS)
+                  for k, v in enumerate(train.vehicles))
+    site = SimpleNamespace(channel_names=tuple(c["name"] for c in _custom_site_doc()["channels"]),
+                           sample_rate_hz=RATE_HZ)
+    rec = SimpleNamespace(site=site, samples=samples, start_ns=start_ns, detections=dets,
+                          vehicle_reads=reads, truth=None)
+    return rec, train.static_axle_loads_n
+
+
+def test_a_site_of_another_track_is_weighed_within_a_thousandth(tmp_path):
+    cli = pytest.importorskip("wim_estimator.cli")
+    from wim_estimator.conditioning import ConditioningConfig
+    from wim_estimator.estimate import EstimatorConfig
+
+    rec, true = custom_track_recording()
+    bag = foreign_bag(rec, tmp_path / "bag", site_text=json.dumps(_custom_site_doc()))
+    config = EstimatorConfig(speeds_mps=(17.5, 20.0, 22.5), cache_dir=tmp_path / "cache")
+    got, (rep,) = cli.run(bag, config, ConditioningConfig())
+    assert got.site.track is not None and got.site.track.sleeper_spacing_m == SPACING_M
+    assert got.site.track.rail.I_m4 == UIC54["I_m4"]
+    loads = np.array([a.load_n for a in rep.axles])
+    assert "one_rail" in rep.flags  # one instrumented rail: load_n is twice the wheel load
+    assert np.abs(loads / true - 1).max() < 1e-3

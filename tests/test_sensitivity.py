@@ -19,12 +19,12 @@ from wim_estimator.sensitivity import (
     stiffness_status,
 )
 from wim_estimator.solver import SolverOptions, solve
-from wim_model.track import TrackScales, build_track, track_preset
+from wim_model.track import TrackScales, build_track
 from wim_msgs_py.errors import RecordError
 
 SPEEDS = (17.5, 20.0, 22.5)
 CONFIG = acc.basis_config(20.0, speeds_mps=SPEEDS)
-PARAMS = track_preset(CONFIG.track_preset)
+PARAMS = CONFIG.track
 CH_X = np.asarray(CONFIG.channel_x_m)
 
 

@@ -3,7 +3,7 @@
 ``f*_j(x, v)`` is what channel j records (after the sensor's G(s) and the
 conditioning filter) when a unit force moving at speed v is at ``x`` metres past
 the channel (``x = x_load - x_j``). It is computed from the NOMINAL track model
-(``wim_model.track.build_track(track_preset(name))``, unperturbed) with the
+(``wim_model.track.build_track(TrackParams.for_site(site))``, unperturbed) with the
 simulator's own moving-load solver and sensor model (DESIGN principle 5).
 
 Why a speed grid: damping, the sleeper mass and above all G(s) make the
@@ -38,7 +38,7 @@ import scipy.sparse as sp
 from wim_estimator.conditioning import apply_filter_spec
 from wim_model.sensor import apply_bandwidth
 from wim_model.simulate import Probes, moving_unit_load_response
-from wim_model.track import TrackModel, build_track, track_preset
+from wim_model.track import TrackModel, TrackParams, build_track
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, SensorDynamics
 
@@ -344,11 +344,11 @@ def as_positions(axle_x_m: np.ndarray | AxlePositions) -> AxlePositions:
 class BasisConfig:
     """Everything the basis depends on; ``key()`` hashes it for the cache.
 
-    ``track_preset`` names the nominal ``wim_sim`` track; ``filter_spec`` is the
+    ``track`` is the site's nominal track (``TrackParams.for_site``); ``filter_spec`` is the
     conditioning's ``FilterSpec`` (or ``None``: the estimator sees raw samples).
     """
 
-    track_preset: str
+    track: TrackParams
     channel_x_m: tuple[float, ...]
     sample_rate_hz: float
     sensor: SensorDynamics
@@ -369,10 +369,9 @@ class BasisConfig:
             raise RecordError("basis.speeds_mps", "must be a non-empty list of speeds > 0")
 
     def key(self) -> str:
-        params = track_preset(self.track_preset)
-        doc = {
+        doc = {  # the track by its physical values: a preset and its values share a key
             "version": BASIS_VERSION,
-            "track": _jsonable(params),
+            "track": _jsonable(self.track),
             "channels": [round(x, 9) for x in self.channel_x_m],
             "rate": self.sample_rate_hz,
             "sensor": _jsonable(self.sensor),
@@ -548,7 +547,7 @@ def tabulate(track: TrackModel, probe_x_m: np.ndarray, config: BasisConfig) -> n
 def compute_basis(config: BasisConfig) -> Basis:
     """Simulate a unit load over the nominal track at every grid speed and tabulate."""
     chx = np.asarray(config.channel_x_m, dtype=np.float64)
-    values = tabulate(build_track(track_preset(config.track_preset)), chx, config)
+    values = tabulate(build_track(config.track), chx, config)
     return Basis(chx, config.x_range_m[0], config.dx_m, np.array(config.speeds_mps), values,
                  config.key())
 

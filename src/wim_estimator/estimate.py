@@ -30,6 +30,7 @@ from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
+from wim_model.track import TrackParams
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
 from wim_msgs_py.vocabulary import PassageFlag
 
@@ -79,7 +80,7 @@ def rail_channels(site: SiteInfo) -> dict[str, np.ndarray]:
 def basis_config(site: SiteInfo, idx: np.ndarray, config: EstimatorConfig, rail: str
                  ) -> BasisConfig:
     return BasisConfig(
-        track_preset=site.track_preset,
+        track=TrackParams.for_site(site),
         channel_x_m=tuple(float(site.channels[i].x_m) for i in idx),
         sample_rate_hz=site.sample_rate_hz,
         sensor=site.sensor,

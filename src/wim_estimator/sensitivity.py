@@ -44,7 +44,7 @@ from wim_estimator.basis import (
     save_npz,
     tabulate,
 )
-from wim_model.track import TrackScales, build_track, track_preset
+from wim_model.track import TrackScales, build_track
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import HealthStatus
 
@@ -163,7 +163,7 @@ def compute_sensitivity(config: BasisConfig, reach: int = DEFAULT_REACH) -> Site
     support); the load cell of a perturbed sleeper sees both its own change and
     the redistribution, exactly as on a real site.
     """
-    params = track_preset(config.track_preset)
+    params = config.track
     nominal = build_track(params)
     xs = nominal.sleeper_x_m
     steps = np.diff(xs)

@@ -66,107 +66,18 @@ import scipy.sparse.linalg as spla
 
 from wim_model import beam
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import (
+    BEAM_TYPES,
+    RailParams,
+    SiteInfo,
+    SupportParams,
+    TrackInfo,
+    check_nonneg,
+    check_on_sleepers,
+    check_positive,
+)
 
-BEAM_TYPES = ("euler_bernoulli", "timoshenko")
 _X_TOL_M = 1e-6  # tolerance when matching a requested sleeper position to a modelled one
-
-
-def _check_positive(path: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise RecordError(path, f"must be a finite number > 0, got {value!r}")
-
-
-def _check_nonneg(path: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise RecordError(path, f"must be a finite number >= 0, got {value!r}")
-
-
-@dataclass(frozen=True)
-class RailParams:
-    """Rail section and material (defaults: UIC 60 / 60E1, seed Table 2).
-
-    Attributes
-    ----------
-    E_pa : Young's modulus (Pa). I_m4 : second moment of area (m^4). A_m2 : area (m^2).
-    mass_per_m_kg : mass per length (kg/m). G_pa : shear modulus (Pa).
-    kappa : Timoshenko shear coefficient (1). height_m : rail height (m).
-    foot_distance_m : neutral axis to the bottom of the foot (m), for foot bending strain.
-    web_thickness_m : web thickness t (m). first_moment_m3 : first moment Q of the area on
-        one side of the neutral axis (m^3); web shear strain = V Q / (I t G).
-    beam : ``euler_bernoulli`` or ``timoshenko``.
-    alpha_per_s, beta_s : Rayleigh coefficients of the rail, [C] = alpha [M] + beta [K].
-    """
-
-    E_pa: float = 200e9
-    I_m4: float = 3038e-8
-    A_m2: float = 76.70e-4
-    mass_per_m_kg: float = 60.21
-    G_pa: float = 77e9
-    kappa: float = 0.34
-    height_m: float = 0.172
-    foot_distance_m: float = 0.0809
-    web_thickness_m: float = 0.0165
-    first_moment_m3: float = 2.4e-4
-    beam: str = "euler_bernoulli"
-    alpha_per_s: float = 30.0
-    beta_s: float = 0.003
-
-    def validate(self, path: str = "rail") -> None:
-        """Raise RecordError naming ``path.field`` for any unusable value."""
-        for name in ("E_pa", "I_m4", "A_m2", "mass_per_m_kg", "G_pa", "kappa", "height_m",
-                     "foot_distance_m", "web_thickness_m", "first_moment_m3"):
-            _check_positive(f"{path}.{name}", getattr(self, name))
-        for name in ("alpha_per_s", "beta_s"):
-            _check_nonneg(f"{path}.{name}", getattr(self, name))
-        if self.beam not in BEAM_TYPES:
-            raise RecordError(f"{path}.beam", f"must be one of {BEAM_TYPES}, got {self.beam!r}")
-
-    @property
-    def timoshenko(self) -> bool:
-        """True for the shear-deformable (Timoshenko) rail."""
-        return self.beam == "timoshenko"
-
-
-@dataclass(frozen=True)
-class SupportParams:
-    """One rail seat's support (per sleeper, per rail).
-
-    One layer (``kp_n_per_m`` None): sleeper mass ``mi_kg`` lumped at the rail node,
-    spring ``kt_n_per_m`` and damper ``ct_ns_per_m`` to the ground (seed Table 2).
-    Two layers: pad ``kp_n_per_m``, ``cp_ns_per_m`` between rail and sleeper mass
-    ``mi_kg`` (its own DOF); ``kt_n_per_m``, ``ct_ns_per_m`` are then the ballast.
-    """
-
-    mi_kg: float = 10.0
-    kt_n_per_m: float = 50e6
-    ct_ns_per_m: float = 250e3
-    kp_n_per_m: float | None = None
-    cp_ns_per_m: float | None = None
-
-    @property
-    def layers(self) -> int:
-        """1 (sleeper pinned to the rail) or 2 (pad, sleeper mass, ballast)."""
-        return 1 if self.kp_n_per_m is None else 2
-
-    @property
-    def static_stiffness_n_per_m(self) -> float:
-        """Vertical stiffness of one support from rail to ground (springs in series)."""
-        if self.kp_n_per_m is None:
-            return self.kt_n_per_m
-        return self.kp_n_per_m * self.kt_n_per_m / (self.kp_n_per_m + self.kt_n_per_m)
-
-    def validate(self, path: str = "support") -> None:
-        """Raise RecordError naming ``path.field`` for any unusable value."""
-        _check_nonneg(f"{path}.mi_kg", self.mi_kg)
-        _check_positive(f"{path}.kt_n_per_m", self.kt_n_per_m)
-        _check_nonneg(f"{path}.ct_ns_per_m", self.ct_ns_per_m)
-        if (self.kp_n_per_m is None) != (self.cp_ns_per_m is None):
-            raise RecordError(f"{path}.cp_ns_per_m",
-                              "kp_n_per_m and cp_ns_per_m must be given together (two layers)")
-        if self.kp_n_per_m is not None:
-            _check_positive(f"{path}.kp_n_per_m", self.kp_n_per_m)
-            _check_nonneg(f"{path}.cp_ns_per_m", self.cp_ns_per_m)
-            _check_positive(f"{path}.mi_kg", self.mi_kg)
 
 
 @dataclass(frozen=True)
@@ -196,16 +107,55 @@ class TrackParams:
         """Raise RecordError naming ``path.field`` for any unusable value."""
         self.rail.validate(f"{path}.rail")
         self.support.validate(f"{path}.support")
-        _check_positive(f"{path}.sleeper_spacing_m", self.sleeper_spacing_m)
+        check_positive(f"{path}.sleeper_spacing_m", self.sleeper_spacing_m)
         for name in ("elements_per_bay", "n_instrumented"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise RecordError(f"{path}.{name}", f"must be an integer >= 1, got {v!r}")
         if self.margin_m is not None:
-            _check_nonneg(f"{path}.margin_m", self.margin_m)
+            check_nonneg(f"{path}.margin_m", self.margin_m)
         if not (0 < self.end_influence < 1):
             raise RecordError(f"{path}.end_influence",
                               f"must be in (0, 1), got {self.end_influence!r}")
+
+    @classmethod
+    def from_info(cls, info: TrackInfo, n_instrumented: int = 10) -> TrackParams:
+        """The model of a site's physical track (default mesh and end margin)."""
+        return cls(rail=info.rail, support=info.support,
+                   sleeper_spacing_m=info.sleeper_spacing_m, n_instrumented=n_instrumented)
+
+    @property
+    def info(self) -> TrackInfo:
+        """The physical parameters as the site description carries them."""
+        return TrackInfo(rail=self.rail, support=self.support,
+                         sleeper_spacing_m=self.sleeper_spacing_m)
+
+    @classmethod
+    def for_site(cls, site: SiteInfo) -> TrackParams:
+        """The nominal track of ``site``: its ``track``, else its ``track_preset``, with
+        the instrumented section spanning every load cell.
+
+        Raises RecordError naming ``site.track_preset`` for an unknown preset and
+        ``site.channels[i].x_m`` for a load cell that is not on a sleeper.
+
+        Example
+        -------
+        >>> from wim_msgs_py.records import ChannelInfo, SiteInfo, TrackInfo
+        >>> site = SiteInfo("s", (ChannelInfo("a", 0.0), ChannelInfo("b", 3.25)), 1000.0,
+        ...                 track_preset=None, track=TrackInfo(sleeper_spacing_m=0.65))
+        >>> TrackParams.for_site(site).n_instrumented
+        6
+        """
+        if site.track is not None:
+            info = site.track
+        else:
+            try:
+                info = track_preset(site.track_preset).info
+            except RecordError as e:
+                raise RecordError("site.track_preset", e.reason) from None
+        check_on_sleepers(site.channels, info.sleeper_spacing_m)
+        xs = [c.x_m for c in site.channels if c.kind == "load_cell"] or [0.0]
+        return cls.from_info(info, round(max(xs) / info.sleeper_spacing_m) + 1)
 
     @property
     def winkler_beta_per_m(self) -> float:
@@ -666,7 +616,7 @@ def free_rail_frequencies_hz(length_m: float, rail: RailParams, n_elements: int,
     n_elements : beam elements. n_modes : number of flexible modes returned, (n_modes,).
     """
     rail.validate()
-    _check_positive("length_m", length_m)
+    check_positive("length_m", length_m)
     le = length_m / n_elements
     ei = np.full(n_elements, rail.E_pa * rail.I_m4)
     m = np.full(n_elements, rail.mass_per_m_kg)
@@ -684,7 +634,7 @@ def free_rail_frequencies_hz(length_m: float, rail: RailParams, n_elements: int,
 
 
 __all__ = [
-    "BEAM_TYPES", "ElementValues", "RailParams", "StaticResult", "SupportParams", "TrackModel",
-    "TrackParams", "TrackScales", "build_track", "free_rail_frequencies_hz",
+    "BEAM_TYPES", "ElementValues", "RailParams", "StaticResult", "SupportParams", "TrackInfo",
+    "TrackModel", "TrackParams", "TrackScales", "build_track", "free_rail_frequencies_hz",
     "perturbation_scales", "track_preset",
 ]

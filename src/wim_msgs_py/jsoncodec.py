@@ -1,6 +1,6 @@
 """Records <-> JSON documents with a schema id, exact and validated (no ROS).
 
-A document is one JSON object: ``"schema"`` first (e.g. ``wim/site_info/1``),
+A document is one JSON object: ``"schema"`` first (e.g. ``wim/site_info/2``),
 then every field of the record under its own name (units are in the names).
 Nested records are objects, tuples are arrays, ``dict[str, float]`` fields
 are objects, ``None`` is ``null``. Floats are written in the shortest form
@@ -8,10 +8,21 @@ that reads back to the same double; NaN and infinities, which JSON lacks, are
 the strings ``"NaN"``, ``"Infinity"``, ``"-Infinity"``. Integers (ns stamps)
 are exact 64-bit values.
 
-Reading is strict: the schema id must match, every key must be present and
-no other key may be, every value must have its field's type; the first
-violation raises ``RecordError`` naming the field path, e.g.
-``passage_report.axles[3].load_n``.
+Reading is strict: the schema id must be a documented version of the
+record's kind, every key must be present and no other key may be, every value
+must have its field's type; the first violation raises ``RecordError`` naming
+the field path, e.g. ``passage_report.axles[3].load_n``.
+
+Versions: a writer writes the newest version (``SCHEMAS``); a reader accepts
+every documented version, each older one being upgraded step by step
+(``UPGRADES``: old id -> the next id and the function that turns an old
+document into that version's) before it is validated as the newest. Bumping
+a kind is one line in ``SCHEMAS`` and one in ``UPGRADES``.
+
+Limits, checked before the document is believed: at most
+``MAX_DOCUMENT_CHARS`` characters and ``MAX_DEPTH`` levels of nesting (a
+deeper document is refused without being parsed, so no reader recurses on
+it); integers within 64 bits.
 """
 
 from __future__ import annotations
@@ -20,8 +31,10 @@ import dataclasses
 import functools
 import json
 import math
+import re
 import types
 import typing
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -29,14 +42,44 @@ import numpy as np
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth, VehicleRead
 
-SCHEMAS: dict[type, str] = {
+SCHEMAS: dict[type, str] = {  # the version every writer writes: the newest
     VehicleRead: "wim/vehicle_read/1",
-    SiteInfo: "wim/site_info/1",
+    SiteInfo: "wim/site_info/2",
     PassageReport: "wim/passage_report/1",
     TrainTruth: "wim/train_truth/1",
     FilterSpec: "wim/filter_spec/1",
 }
+MAX_DOCUMENT_CHARS = 8_000_000  # a 1000-axle report is ~0.4 MB
+MAX_DEPTH = 16  # the deepest document (a report's axles' flags) nests 3 levels
 _NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def _site_info_1_to_2(doc: dict) -> dict:
+    """site_info/1 named its track by preset only (``track_preset``, always given)."""
+    if "track" in doc:
+        raise RecordError("site_info.track", "is not a key of wim/site_info/1")
+    return {**doc, "track": None}
+
+
+# Every documented older version: -> (the next version, old document -> that version's).
+UPGRADES: dict[str, tuple[str, Callable[[dict], dict]]] = {
+    "wim/site_info/1": ("wim/site_info/2", _site_info_1_to_2),
+}
+
+
+def accepted_schemas(cls: type) -> tuple[str, ...]:
+    """Every schema id a reader of ``cls`` accepts, oldest first, the newest last."""
+    newest = schema_of(cls)
+    older = [old for old in UPGRADES if _upgrade_path(old)[-1] == newest]
+    return (*sorted(older, key=lambda old: -len(_upgrade_path(old))), newest)
+
+
+def _upgrade_path(schema: str) -> list[str]:
+    path = [schema]
+    while path[-1] in UPGRADES:
+        path.append(UPGRADES[path[-1]][0])
+    return path
 
 
 def schema_of(cls: type) -> str:
@@ -66,8 +109,17 @@ def to_json(record: Any) -> str:
 
 
 def from_json(cls: type, text: str) -> Any:
-    """Parse and validate a document of ``cls``'s schema into a ``cls`` record."""
+    """Parse and validate a document of one of ``cls``'s schema versions into a ``cls``
+    record (older versions upgraded to the newest)."""
     root = kind_of(cls)
+    if not isinstance(text, str):
+        raise RecordError(root, f"must be JSON text, got {type(text).__name__}")
+    if len(text) > MAX_DOCUMENT_CHARS:
+        raise RecordError(root, f"document of {len(text)} characters exceeds the limit "
+                                f"of {MAX_DOCUMENT_CHARS}")
+    depth = nesting_depth(text)
+    if depth > MAX_DEPTH:
+        raise RecordError(root, f"nests {depth} levels deep, more than the limit of {MAX_DEPTH}")
     try:
         doc = json.loads(text, parse_constant=_reject_constant)
     except (ValueError, RecordError) as e:
@@ -75,9 +127,30 @@ def from_json(cls: type, text: str) -> Any:
     if not isinstance(doc, dict):
         raise RecordError(root, f"must be a JSON object, got {type(doc).__name__}")
     schema = doc.pop("schema", None)
-    if schema != schema_of(cls):
-        raise RecordError(f"{root}.schema", f"expected {schema_of(cls)!r}, got {schema!r}")
+    accepted = accepted_schemas(cls)
+    if schema not in accepted:
+        raise RecordError(f"{root}.schema", f"expected one of {list(accepted)}, got {schema!r}")
+    while schema != accepted[-1]:
+        schema, upgrade = UPGRADES[schema]
+        doc = upgrade(doc)
     return _decode(cls, doc, root)
+
+
+_STRING_OR_BRACKET = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
+
+
+def nesting_depth(text: str) -> int:
+    """The deepest nesting of arrays and objects in JSON ``text`` (brackets inside
+    strings ignored), found without parsing, so without recursion."""
+    depth = deepest = 0
+    for m in _STRING_OR_BRACKET.finditer(text):
+        c = m.group()
+        if c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+    return deepest
 
 
 def _reject_constant(token: str) -> None:
@@ -122,6 +195,8 @@ def _decode(tp: Any, value: Any, path: str) -> Any:
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise RecordError(path, f"must be an integer, got {value!r}")
+        if not _INT64[0] <= value <= _INT64[1]:
+            raise RecordError(path, f"must fit in 64 bits, got {value}")
         return value
     if tp is str:
         return _expect(value, str, path)

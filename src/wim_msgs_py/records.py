@@ -19,13 +19,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.vocabulary import AlarmKind, ChannelKind, Rail, Severity
+from wim_msgs_py.vocabulary import AlarmKind, BeamType, ChannelKind, Rail, Severity
 
 RAILS = tuple(r.value for r in Rail)
+BEAM_TYPES = tuple(b.value for b in BeamType)
 G_MPS2 = 9.80665  # standard gravity: mass (kg) = load (N) / G_MPS2
 CHANNEL_KINDS = tuple(k.value for k in ChannelKind)
 SEVERITIES = tuple(s.value for s in Severity)
 ALARM_KINDS = tuple(k.value for k in AlarmKind)
+_UNITS = {ChannelKind.LOAD_CELL: "N", ChannelKind.BENDING_STRAIN: "1",
+          ChannelKind.SHEAR_STRAIN: "1"}
+# Sane bounds of a site description, checked before it is believed: a measuring
+# section is metres long, its acquisition at most a MHz.
+MAX_SITE_EXTENT_M = 10_000.0
+MAX_SAMPLE_RATE_HZ = 1e6
+MAX_CHANNELS = 4096
 
 
 @dataclass(frozen=True)
@@ -57,10 +65,15 @@ class ChannelInfo:
             raise RecordError(f"channel {self.name}.rail", f"must be one of {RAILS}")
         if self.kind not in CHANNEL_KINDS:
             raise RecordError(f"channel {self.name}.kind", f"must be one of {CHANNEL_KINDS}")
-        if not math.isfinite(self.x_m):
-            raise RecordError(f"channel {self.name}.x_m", "must be finite")
-        if not (self.range > 0):
-            raise RecordError(f"channel {self.name}.range", "must be > 0")
+        if not abs(self.x_m) <= MAX_SITE_EXTENT_M:
+            raise RecordError(f"channel {self.name}.x_m",
+                              f"must be finite, within +-{MAX_SITE_EXTENT_M:g} m, got {self.x_m}")
+        if not (math.isfinite(self.range) and self.range > 0):
+            raise RecordError(f"channel {self.name}.range", f"must be finite and > 0, got "
+                              f"{self.range}")
+        if self.unit != _UNITS[self.kind]:
+            raise RecordError(f"channel {self.name}.unit", f"must be {_UNITS[self.kind]!r} for "
+                              f"a {self.kind}, got {self.unit!r}")
 
 
 @dataclass(frozen=True)
@@ -76,10 +89,151 @@ class SensorDynamics:
     zeta: float = 0.7
 
     def __post_init__(self) -> None:
-        if self.bandwidth_hz is not None and not (self.bandwidth_hz > 0):
-            raise RecordError("bandwidth_hz", "must be > 0 or None (infinite)")
-        if not (self.zeta > 0):
-            raise RecordError("zeta", "must be > 0")
+        if self.bandwidth_hz is not None and not (
+                math.isfinite(self.bandwidth_hz) and self.bandwidth_hz > 0):
+            raise RecordError("sensor.bandwidth_hz", "must be finite and > 0, or None "
+                              f"(infinite), got {self.bandwidth_hz}")
+        if not (math.isfinite(self.zeta) and self.zeta > 0):
+            raise RecordError("sensor.zeta", f"must be finite and > 0, got {self.zeta}")
+
+
+def check_positive(path: str, value: float) -> None:
+    """Raise RecordError naming ``path`` unless ``value`` is a finite number > 0."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise RecordError(path, f"must be a finite number > 0, got {value!r}")
+
+
+def check_nonneg(path: str, value: float) -> None:
+    """Raise RecordError naming ``path`` unless ``value`` is a finite number >= 0."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise RecordError(path, f"must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RailParams:
+    """Rail section and material (defaults: UIC 60 / 60E1, seed Table 2).
+
+    Attributes
+    ----------
+    E_pa : Young's modulus (Pa). I_m4 : second moment of area (m^4). A_m2 : area (m^2).
+    mass_per_m_kg : mass per length (kg/m). G_pa : shear modulus (Pa).
+    kappa : Timoshenko shear coefficient (1). height_m : rail height (m).
+    foot_distance_m : neutral axis to the bottom of the foot (m), for foot bending strain.
+    web_thickness_m : web thickness t (m). first_moment_m3 : first moment Q of the area on
+        one side of the neutral axis (m^3); web shear strain = V Q / (I t G).
+    beam : ``euler_bernoulli`` or ``timoshenko``.
+    alpha_per_s, beta_s : Rayleigh coefficients of the rail, [C] = alpha [M] + beta [K].
+    """
+
+    E_pa: float = 200e9
+    I_m4: float = 3038e-8
+    A_m2: float = 76.70e-4
+    mass_per_m_kg: float = 60.21
+    G_pa: float = 77e9
+    kappa: float = 0.34
+    height_m: float = 0.172
+    foot_distance_m: float = 0.0809
+    web_thickness_m: float = 0.0165
+    first_moment_m3: float = 2.4e-4
+    beam: str = "euler_bernoulli"
+    alpha_per_s: float = 30.0
+    beta_s: float = 0.003
+
+    def validate(self, path: str = "rail") -> None:
+        """Raise RecordError naming ``path.field`` for any unusable value."""
+        for name in ("E_pa", "I_m4", "A_m2", "mass_per_m_kg", "G_pa", "kappa", "height_m",
+                     "foot_distance_m", "web_thickness_m", "first_moment_m3"):
+            check_positive(f"{path}.{name}", getattr(self, name))
+        for name in ("alpha_per_s", "beta_s"):
+            check_nonneg(f"{path}.{name}", getattr(self, name))
+        if self.beam not in BEAM_TYPES:
+            raise RecordError(f"{path}.beam", f"must be one of {BEAM_TYPES}, got {self.beam!r}")
+
+    @property
+    def timoshenko(self) -> bool:
+        """True for the shear-deformable (Timoshenko) rail."""
+        return self.beam == "timoshenko"
+
+
+@dataclass(frozen=True)
+class SupportParams:
+    """One rail seat's support (per sleeper, per rail).
+
+    One layer (``kp_n_per_m`` None): sleeper mass ``mi_kg`` lumped at the rail node,
+    spring ``kt_n_per_m`` and damper ``ct_ns_per_m`` to the ground (seed Table 2).
+    Two layers: pad ``kp_n_per_m``, ``cp_ns_per_m`` between rail and sleeper mass
+    ``mi_kg`` (its own DOF); ``kt_n_per_m``, ``ct_ns_per_m`` are then the ballast.
+    """
+
+    mi_kg: float = 10.0
+    kt_n_per_m: float = 50e6
+    ct_ns_per_m: float = 250e3
+    kp_n_per_m: float | None = None
+    cp_ns_per_m: float | None = None
+
+    @property
+    def layers(self) -> int:
+        """1 (sleeper pinned to the rail) or 2 (pad, sleeper mass, ballast)."""
+        return 1 if self.kp_n_per_m is None else 2
+
+    @property
+    def static_stiffness_n_per_m(self) -> float:
+        """Vertical stiffness of one support from rail to ground (springs in series)."""
+        if self.kp_n_per_m is None:
+            return self.kt_n_per_m
+        return self.kp_n_per_m * self.kt_n_per_m / (self.kp_n_per_m + self.kt_n_per_m)
+
+    def validate(self, path: str = "support") -> None:
+        """Raise RecordError naming ``path.field`` for any unusable value."""
+        check_nonneg(f"{path}.mi_kg", self.mi_kg)
+        check_positive(f"{path}.kt_n_per_m", self.kt_n_per_m)
+        check_nonneg(f"{path}.ct_ns_per_m", self.ct_ns_per_m)
+        if (self.kp_n_per_m is None) != (self.cp_ns_per_m is None):
+            raise RecordError(f"{path}.cp_ns_per_m",
+                              "kp_n_per_m and cp_ns_per_m must be given together (two layers)")
+        if self.kp_n_per_m is not None:
+            check_positive(f"{path}.kp_n_per_m", self.kp_n_per_m)
+            check_nonneg(f"{path}.cp_ns_per_m", self.cp_ns_per_m)
+            check_positive(f"{path}.mi_kg", self.mi_kg)
+
+
+@dataclass(frozen=True)
+class TrackInfo:
+    """The physical track of a site, as the site description carries it.
+
+    Attributes
+    ----------
+    rail : `RailParams`, the rail section, material, beam type and damping.
+    support : `SupportParams`, one rail seat's support (one or two layers).
+    sleeper_spacing_m : distance a between sleeper centres (m); every load cell
+        sits on a sleeper, at x = k a (k = 0, 1, ...) in the site frame.
+
+    ``wim_model.track.TrackParams.from_info`` makes the model of it.
+    """
+
+    rail: RailParams = field(default_factory=RailParams)
+    support: SupportParams = field(default_factory=SupportParams)
+    sleeper_spacing_m: float = 0.6
+
+    def __post_init__(self) -> None:
+        self.rail.validate("track.rail")
+        self.support.validate("track.support")
+        check_positive("track.sleeper_spacing_m", self.sleeper_spacing_m)
+
+
+def check_on_sleepers(channels: tuple[ChannelInfo, ...], sleeper_spacing_m: float,
+                      tol_m: float = 1e-6) -> None:
+    """Raise RecordError naming the channel unless every load cell sits on a sleeper
+    x = k a, k = 0, 1, ... (a = ``sleeper_spacing_m``, within ``tol_m``)."""
+    for i, c in enumerate(channels):
+        if c.kind != ChannelKind.LOAD_CELL:
+            continue
+        k = round(c.x_m / sleeper_spacing_m)
+        if k < 0 or abs(c.x_m - k * sleeper_spacing_m) > tol_m:
+            raise RecordError(
+                f"site.channels[{i}].x_m",
+                f"load cell {c.name} at {c.x_m} m is not on a sleeper: sleepers are at "
+                f"x = k * {sleeper_spacing_m} m, k = 0, 1, ... (track.sleeper_spacing_m)")
 
 
 @dataclass(frozen=True)
@@ -88,8 +242,9 @@ class SiteInfo:
 
     ``counter_heads_x_m`` maps an axle-counter head id (e.g. ``entry``,
     ``exit``) to its position; ``rfid_x_m`` is the RFID reader position.
-    ``track_preset`` names the nominal track model the estimator builds its
-    basis from (``wim_sim`` presets).
+    The track is given either by its physical parameters ``track`` or, as a
+    shorthand, by the name ``track_preset`` of a documented parameter set
+    (``wim_model.track.track_preset``): exactly one of the two is not None.
     """
 
     site_id: str
@@ -98,14 +253,34 @@ class SiteInfo:
     sensor: SensorDynamics = field(default_factory=SensorDynamics)
     counter_heads_x_m: dict[str, float] = field(default_factory=dict)
     rfid_x_m: float = 0.0
-    track_preset: str = "paper"
+    track_preset: str | None = "paper"
+    track: TrackInfo | None = None
 
     def __post_init__(self) -> None:
+        if not self.site_id or "/" in self.site_id or " " in self.site_id:
+            raise RecordError("site.site_id", f"must be a non-empty word without '/', got "
+                              f"{self.site_id!r}")
+        if not 1 <= len(self.channels) <= MAX_CHANNELS:
+            raise RecordError("site.channels", f"must hold 1..{MAX_CHANNELS} channels, got "
+                              f"{len(self.channels)}")
         names = [c.name for c in self.channels]
         if len(set(names)) != len(names):
             raise RecordError("site.channels", f"channel names must be unique, got {names}")
-        if not (self.sample_rate_hz > 0):
-            raise RecordError("site.sample_rate_hz", "must be > 0")
+        if not (0 < self.sample_rate_hz <= MAX_SAMPLE_RATE_HZ):
+            raise RecordError("site.sample_rate_hz", f"must be in (0, {MAX_SAMPLE_RATE_HZ:g}] "
+                              f"Hz, got {self.sample_rate_hz}")
+        for head, x in self.counter_heads_x_m.items():
+            if not head or not abs(x) <= MAX_SITE_EXTENT_M:
+                raise RecordError(f"site.counter_heads_x_m.{head}", "must be a named head "
+                                  f"within +-{MAX_SITE_EXTENT_M:g} m, got {x}")
+        if not abs(self.rfid_x_m) <= MAX_SITE_EXTENT_M:
+            raise RecordError("site.rfid_x_m", f"must be finite, within "
+                              f"+-{MAX_SITE_EXTENT_M:g} m, got {self.rfid_x_m}")
+        if (self.track is None) == (self.track_preset is None):
+            raise RecordError("site.track", "give exactly one of track (the physical "
+                              "parameters) and track_preset (a preset name)")
+        if self.track is not None:
+            check_on_sleepers(self.channels, self.track.sleeper_spacing_m)
 
     @property
     def channel_names(self) -> tuple[str, ...]:

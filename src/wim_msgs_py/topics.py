@@ -86,7 +86,7 @@ TRAIN_INFO = Topic(
 )
 SITE = Topic(
     "wim/site", "std_msgs/msg/String", reliable(1, transient_local=True), "SiteInfo",
-    "JSON wim/site_info/1: m, Hz, N",
+    "JSON wim/site_info/2: m, Hz, N",
 )
 CONDITIONING = Topic(
     "wim/conditioning", "std_msgs/msg/String", reliable(1, transient_local=True), "FilterSpec",

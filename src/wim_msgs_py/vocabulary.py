@@ -42,6 +42,13 @@ class ChannelKind(StrEnum):
     SHEAR_STRAIN = "shear_strain"  # web shear strain at the neutral axis, 1
 
 
+class BeamType(StrEnum):
+    """The beam theory of the rail (``TrackInfo.rail.beam``)."""
+
+    EULER_BERNOULLI = "euler_bernoulli"
+    TIMOSHENKO = "timoshenko"
+
+
 class Severity(StrEnum):
     """The severity of an alarm, in increasing order."""
 
@@ -122,6 +129,7 @@ def is_known_flag(flag: str, vocabulary: type[StrEnum]) -> bool:
 
 
 __all__ = [
-    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "ChannelKind", "PassageFlag", "Rail", "Severity",
+    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "BeamType", "ChannelKind", "PassageFlag", "Rail",
+    "Severity",
     "channel_dropped", "is_known_flag", "parse_channel_dropped",
 ]

@@ -31,11 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.jsoncodec import from_json, to_json
 from wim_msgs_py.records import (
     AxleDetection,
     AxleTruth,
-    ChannelInfo,
-    SensorDynamics,
     SiteInfo,
     TrainTruth,
     VehicleRead,
@@ -69,39 +68,14 @@ _AXLE_FIELDS = (
 
 
 def site_to_dict(site: SiteInfo) -> dict:
-    """SiteInfo as plain JSON types."""
-    return {
-        "site_id": site.site_id,
-        "sample_rate_hz": site.sample_rate_hz,
-        "sensor": {"bandwidth_hz": site.sensor.bandwidth_hz, "zeta": site.sensor.zeta},
-        "counter_heads_x_m": dict(site.counter_heads_x_m),
-        "rfid_x_m": site.rfid_x_m,
-        "track_preset": site.track_preset,
-        "channels": [
-            {
-                "name": c.name,
-                "x_m": c.x_m,
-                "rail": c.rail,
-                "kind": c.kind,
-                "unit": c.unit,
-                "range": c.range,
-            }
-            for c in site.channels
-        ],
-    }
+    """SiteInfo as plain JSON types: its ``wim/site_info`` document."""
+    return json.loads(to_json(site))
 
 
 def site_from_dict(d: dict) -> SiteInfo:
-    """Inverse of ``site_to_dict``."""
-    return SiteInfo(
-        site_id=d["site_id"],
-        channels=tuple(ChannelInfo(**c) for c in d["channels"]),
-        sample_rate_hz=float(d["sample_rate_hz"]),
-        sensor=SensorDynamics(**d["sensor"]),
-        counter_heads_x_m={k: float(v) for k, v in d["counter_heads_x_m"].items()},
-        rfid_x_m=float(d["rfid_x_m"]),
-        track_preset=d["track_preset"],
-    )
+    """Inverse of ``site_to_dict`` (a run written before the site carried a schema id
+    holds a ``wim/site_info/1`` document without it)."""
+    return from_json(SiteInfo, json.dumps({"schema": "wim/site_info/1", **d}))
 
 
 def _write_csv(path: Path, header: list[str], rows: list[list[object]]) -> None:

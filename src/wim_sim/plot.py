@@ -159,9 +159,9 @@ def plot_share(run: SimRun, path: Path, n: int = 10, channel: str | None = None)
     speeds); the same as the load cells read it through the run's G(s) at 5, 10, 20,
     40 m/s and the run's speed (the cells lag: the share moves behind the load).
     """
-    from wim_model.track import build_track, track_preset
+    from wim_model.track import TrackParams, build_track
 
-    track = build_track(track_preset(run.site.track_preset))
+    track = build_track(TrackParams.for_site(run.site))
     a = float(np.diff(track.sleeper_x_m[:2])[0])
     x_mid = float(run.site.channels[_channel(run, channel)].x_m)
     speed = run_speed_mps(run)
@@ -194,7 +194,8 @@ def plot_share(run: SimRun, path: Path, n: int = 10, channel: str | None = None)
     ay.grid(alpha=0.3)
     bw = "no G(s)" if sensor.bandwidth_hz is None else \
         f"G(s) {sensor.bandwidth_hz:g} Hz, ζ {sensor.zeta:g}"
-    fig.suptitle(f"load distribution at x = {x_mid:g} m, track '{run.site.track_preset}', "
+    name = run.site.track_preset or "of the site"
+    fig.suptitle(f"load distribution at x = {x_mid:g} m, track '{name}', "
                  f"run at {speed * 3.6:.0f} km/h ({speed:g} m/s), {bw}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

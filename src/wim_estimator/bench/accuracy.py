@@ -137,7 +137,8 @@ def calibration_train() -> TrainDef:
 
 def basis_config(bandwidth_hz: float | None, zeta: float = 0.7,
                  speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS) -> BasisConfig:
-    return BasisConfig("paper", CHANNEL_X_M, RATE_HZ, SensorDynamics(bandwidth_hz, zeta),
+    return BasisConfig(track_preset("paper"), CHANNEL_X_M, RATE_HZ,
+                       SensorDynamics(bandwidth_hz, zeta),
                        speeds_mps=speeds_mps)
 
 
