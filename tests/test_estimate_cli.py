@@ -8,6 +8,7 @@ import pytest
 from wim_estimator import cli
 from wim_estimator.conditioning import ConditioningConfig
 from wim_estimator.estimate import EstimatorConfig
+from wim_msgs_py.jsoncodec import reports_from_json
 from wim_sim import cli as sim_cli
 from wim_sim.io import read_run
 
@@ -45,9 +46,13 @@ def test_estimates_every_axle_of_the_run(run_dir, fast_config, mode):
 def test_json_output(run_dir, fast_config, monkeypatch, capsys):
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
     assert cli.main([str(run_dir), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    text = capsys.readouterr().out
+    doc = json.loads(text)
+    assert doc["schema"] == "wim/passage_reports/1"
     (rep,) = doc["passages"]
     assert len(rep["axles"]) == 8 and rep["mode"] == "best"
+    (record,) = reports_from_json(text)  # the documented schema, every report validated
+    assert record.axles[0].load_n == rep["axles"][0]["load_n"]
     assert {"load_n", "std_n", "speed_mps", "stamp_ns", "flags"} <= set(rep["axles"][0])
 
 

@@ -8,7 +8,8 @@ RFID reads are fed in time order through the conditioning (``--lowpass``: a
 4th-order Butterworth the basis then includes) and the passage buffer; each
 passage is estimated and printed as a table per axle (estimate, truth when
 the run has it, error %), per vehicle and for the train; ``--json`` prints
-``{"passages": [report, ...]}`` instead. ``--make-calibration`` fits a site
+the document ``wim/passage_reports/1`` instead (``{"schema": ..., "passages":
+[<wim/passage_report document>, ...]}``, docs/interfaces.md). ``--make-calibration`` fits a site
 calibration from reference runs instead (their ground truth gives the known
 wheel loads; one file per instrumented rail, ``FILE`` or ``<stem>-<rail>.json``).
 Exit codes: 0 done, 1 the estimate failed, 2 bad input.
@@ -17,9 +18,7 @@ Exit codes: 0 done, 1 the estimate failed, 2 bad input.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import heapq
-import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -42,6 +41,7 @@ from wim_estimator.sequencer import StreamSequencer, stream_time_ns
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.jsoncodec import reports_to_json
 from wim_msgs_py.records import (
     G_MPS2,
     AxleDetection,
@@ -118,10 +118,6 @@ def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
     for al in rep.alarms:
         lines.append(f"ALARM {al.severity}: {al.message}")
     return "\n".join(lines)
-
-
-def report_to_dict(rep: PassageReport) -> dict:
-    return dataclasses.asdict(rep)
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
@@ -249,8 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.csv is not None or args.xlsx is not None:
         write_tables(results, args.csv, args.xlsx)
     if args.json:
-        doc = [report_to_dict(r) for _, reports in results for r in reports]
-        print(json.dumps({"passages": doc}, indent=1))
+        print(reports_to_json((r for _, reports in results for r in reports), indent=1))
         return 0
     for sim, reports in results:
         for r in reports:

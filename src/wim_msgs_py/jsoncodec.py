@@ -153,6 +153,44 @@ def nesting_depth(text: str) -> int:
     return deepest
 
 
+REPORT_LIST_SCHEMA = "wim/passage_reports/1"
+
+
+def reports_to_json(reports: typing.Iterable[PassageReport], *, indent: int | None = None
+                    ) -> str:
+    """A list of reports as one document: ``{"schema": "wim/passage_reports/1",
+    "passages": [<wim/passage_report document>, ...]}`` (what ``wim-estimate --json``
+    prints)."""
+    docs = [json.loads(to_json(r)) for r in reports]
+    return json.dumps({"schema": REPORT_LIST_SCHEMA, "passages": docs}, indent=indent)
+
+
+def reports_from_json(text: str) -> tuple[PassageReport, ...]:
+    """Inverse of `reports_to_json`, every report validated."""
+    root = "passage_reports"
+    if len(text) > MAX_DOCUMENT_CHARS * 100:
+        raise RecordError(root, "document exceeds 100 reports of the size limit")
+    if nesting_depth(text) > MAX_DEPTH:
+        raise RecordError(root, f"nests deeper than the limit of {MAX_DEPTH}")
+    try:
+        doc = json.loads(text, parse_constant=_reject_constant)
+    except (ValueError, RecordError) as e:
+        raise RecordError(root, f"invalid JSON: {e}") from e
+    if not isinstance(doc, dict) or sorted(doc) != ["passages", "schema"]:
+        raise RecordError(root, "must be an object with exactly the keys schema, passages")
+    if doc["schema"] != REPORT_LIST_SCHEMA:
+        raise RecordError(f"{root}.schema", f"expected {REPORT_LIST_SCHEMA!r}, got "
+                                            f"{doc['schema']!r}")
+    passages = _expect(doc["passages"], list, f"{root}.passages")
+    out = []
+    for i, p in enumerate(passages):
+        try:
+            out.append(from_json(PassageReport, json.dumps(p)))
+        except RecordError as e:
+            raise RecordError(f"{root}.passages[{i}]", f"{e.field}: {e.reason}") from e
+    return tuple(out)
+
+
 def _reject_constant(token: str) -> None:
     raise RecordError("json", f"bare {token} is not JSON; write it as the string {token!r}")
 
