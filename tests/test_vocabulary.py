@@ -69,3 +69,9 @@ def test_the_estimator_raises_only_words_of_the_vocabulary():
         used = re.findall(r"(?:PassageFlag|AxleFlag)\.([A-Z_]+)", text)
         assert {getattr(vocab.PassageFlag, u, None) or getattr(vocab.AxleFlag, u)
                 for u in used} <= known
+
+
+def test_the_page_lists_every_track_preset():
+    from wim_model.track import TRACK_PRESETS
+
+    assert table_words("preset") == list(TRACK_PRESETS)

@@ -182,6 +182,16 @@ class TrackParams:
         return (self.n_sleepers - 1) * self.elements_per_bay
 
 
+TRACK_PRESETS: dict[str, TrackParams] = {
+    "paper": TrackParams(),
+    "paper-timoshenko": TrackParams(rail=RailParams(beam="timoshenko")),
+    "paper-30": TrackParams(n_instrumented=30),
+    "two-layer": TrackParams(support=SupportParams(
+        mi_kg=355.0 / 2, kt_n_per_m=40e6, ct_ns_per_m=47e3,
+        kp_n_per_m=200e6, cp_ns_per_m=28e3)),
+}
+
+
 def track_preset(name: str) -> TrackParams:
     """Named track parameter sets.
 
@@ -190,17 +200,10 @@ def track_preset(name: str) -> TrackParams:
     28 kN s/m; half a 355 kg B90 sleeper per rail seat; ballast 40 MN/m, 47 kN s/m.
     ``paper-30``: ``paper`` with 30 instrumented sleepers (longer weighing zones).
     """
-    presets = {
-        "paper": TrackParams(),
-        "paper-timoshenko": TrackParams(rail=RailParams(beam="timoshenko")),
-        "paper-30": TrackParams(n_instrumented=30),
-        "two-layer": TrackParams(support=SupportParams(
-            mi_kg=355.0 / 2, kt_n_per_m=40e6, ct_ns_per_m=47e3,
-            kp_n_per_m=200e6, cp_ns_per_m=28e3)),
-    }
-    if name not in presets:
-        raise RecordError("track.preset", f"unknown preset {name!r}; known: {sorted(presets)}")
-    return presets[name]
+    if name not in TRACK_PRESETS:
+        raise RecordError("track.preset",
+                          f"unknown preset {name!r}; known: {sorted(TRACK_PRESETS)}")
+    return TRACK_PRESETS[name]
 
 
 _BEAM_FIELDS = ("ei", "mass", "kga", "alpha", "beta")
@@ -634,7 +637,18 @@ def free_rail_frequencies_hz(length_m: float, rail: RailParams, n_elements: int,
 
 
 __all__ = [
-    "BEAM_TYPES", "ElementValues", "RailParams", "StaticResult", "SupportParams", "TrackInfo",
-    "TrackModel", "TrackParams", "TrackScales", "build_track", "free_rail_frequencies_hz",
-    "perturbation_scales", "track_preset",
+    "BEAM_TYPES",
+    "TRACK_PRESETS",
+    "ElementValues",
+    "RailParams",
+    "StaticResult",
+    "SupportParams",
+    "TrackInfo",
+    "TrackModel",
+    "TrackParams",
+    "TrackScales",
+    "build_track",
+    "free_rail_frequencies_hz",
+    "perturbation_scales",
+    "track_preset",
 ]

@@ -137,7 +137,7 @@ def draw_train(rng: np.random.Generator) -> Train:
 
 def basis_config(n_sleepers: int) -> BasisConfig:
     # the 10-sleeper zone keeps the seed benchmark's basis (and its disk cache)
-    return BasisConfig("paper" if n_sleepers <= 10 else TRACK,
+    return BasisConfig(track_preset("paper" if n_sleepers <= 10 else TRACK),
                        tuple(0.6 * k for k in range(n_sleepers)), RATE_HZ, SENSOR)
 
 
