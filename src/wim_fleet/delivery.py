@@ -205,7 +205,7 @@ class Collector:
         total = 0
         while not self._stop.is_set():
             cursor = self.cursors[site]
-            entries = self._query(site, cursor)
+            entries = self.fetch_after(site, cursor)
             if entries is None or not entries:
                 return total
             total += self.store.ingest(site, entries)
@@ -216,7 +216,9 @@ class Collector:
                 return total
         return total
 
-    def _query(self, site: str, cursor: int) -> list[Entry] | None:
+    def fetch_after(self, site: str, cursor: int) -> list[Entry] | None:
+        """One query for the entries of ``site`` after ``cursor``: the checked ones, or
+        None when no site answered."""
         selector = f"{journal_key(site)}?after={cursor};limit={self.batch}"
         for reply in self.session.get(selector, timeout=self.query_timeout_s):
             if reply.ok is None:

@@ -88,16 +88,18 @@ def router_config(files: CertFiles, listen: str, site_ids: Sequence[str]) -> Any
 
 
 def client_config(files: CertFiles, connect: str, *, retry: bool = True) -> Any:
-    """A site's client session, connecting to the central's router at ``connect``.
+    """A site's session connecting to the central's router at ``connect``: a peer that
+    listens nowhere (not a zenoh client, which cannot open while the router is away;
+    a site must start while its link is down).
 
-    ``retry``: keep trying while the router is away instead of failing to open
-    (a site must come up while its link is down).
+    ``retry``: open at once and keep connecting in the background; without it, opening
+    fails when the router refuses or cannot be reached within 2 s.
     """
     import zenoh
 
     doc: dict[str, Any] = {
-        "mode": "client",
-        "connect": {"endpoints": [connect], "timeout_ms": -1 if retry else 2000,
+        "mode": "peer",
+        "connect": {"endpoints": [connect], "timeout_ms": 1000 if retry else 2000,
                     "exit_on_failure": not retry},
         "listen": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},

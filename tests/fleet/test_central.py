@@ -11,7 +11,7 @@ import psycopg
 import pytest
 
 from wim_fleet import queries
-from wim_fleet.central import CentralStore, site_role
+from wim_fleet.central import CentralStore
 from wim_fleet.queries import Db
 from wim_fleet.rows import G_MPS2, passage_entry, vehicle_entry
 from wim_fleet.sitestore import SiteStore
@@ -47,31 +47,11 @@ def both(fresh_db, tmp_path):
     central.close()
 
 
-def test_roles_can_do_only_what_they_must(both, pg, fresh_db):
+def test_the_ingest_cannot_file_a_report_under_another_site(both):
     central, _ = both
-    central.set_dashboard_password("dash")
-    dbname = fresh_db.split("dbname=")[1].split()[0]
     entry = replace(passage_entry(TRAFFIC["site_b"][0][0]), seq=999)
     with pytest.raises(psycopg.errors.InsufficientPrivilege):
-        central.ingest("site_a", [entry])  # site_b's report filed by site_a's role
-    refused = 0
-    with psycopg.connect(pg.dsn(site_role("site_a"), "pw-site_a", dbname)) as conn:
-        for statement in ("SELECT count(*) FROM passages", "DELETE FROM axles",
-                          "UPDATE passages SET status = 'x'", "DROP TABLE alarms",
-                          "INSERT INTO health VALUES ('site_b', 'n', 1, 1, 'ok', '', '', '[]')"):
-            try:
-                conn.execute(statement)
-            except psycopg.errors.InsufficientPrivilege:
-                refused += 1
-            conn.rollback()
-        conn.execute("INSERT INTO health VALUES ('site_a', 'n', 1, 1, 'ok', '', '', '[]')")
-    assert refused == 5
-    with psycopg.connect(pg.dsn("wim_dashboard", "dash", dbname)) as conn:
-        assert conn.execute("SELECT count(*) FROM passages").fetchone()[0] == 24
-        with pytest.raises(psycopg.errors.InsufficientPrivilege):
-            conn.execute("INSERT INTO health VALUES ('site_a', 'm', 1, 1, 'ok', '', '', '[]')")
-    with pytest.raises(psycopg.OperationalError):
-        psycopg.connect(pg.dsn(site_role("site_a"), "wrong", dbname))
+        central.ingest("site_a", [entry])  # site_b's report through site_a's role
     applied = [r[0] for r in central.conn.execute("SELECT version FROM schema_migrations")]
     assert applied == [1, 2, 3]
 

@@ -8,13 +8,12 @@ import json
 import time
 
 import psycopg
-import pytest
 import zenoh
 
+from wim_fleet import security
 from wim_fleet.central import CentralStore
-from wim_fleet.certs import CertAuthority, CertFiles
 from wim_fleet.delivery import Collector, SiteLink, wait_caught_up
-from wim_fleet.links import client_config, head_key, journal_key, router_config
+from wim_fleet.links import router_config
 from wim_fleet.rows import passage_entry
 from wim_fleet.sitestore import SiteStore
 from wim_fleet.traffic import make_fleet, site_traffic
@@ -95,42 +94,8 @@ def test_delivery_survives_cut_links_and_a_central_restart(ca, fresh_db, tmp_pat
         central.close()
 
 
-def test_a_site_cannot_write_as_another_and_plain_links_are_refused(ca, fresh_db, tmp_path,
-                                                                  endpoint):
-    central = Central(ca, fresh_db, endpoint)
-    intruder = zenoh.open(client_config(ca.issue("site_b"), endpoint, retry=False))
-    forged = _traffic("site_a", 1, seed=9)[0]
-    try:
-        # site_b answers queries for site_a's journal and announces a head for it.
-        def answer(query: zenoh.Query) -> None:
-            entry = {"seq": 1, "site_id": "site_a", "kind": "passage",
-                     "key": json.loads(forged)["passage_id"], "stamp_ns": 1, "body": forged}
-            query.reply(journal_key("site_a"), json.dumps({"entries": [entry], "head": 1}))
-
-        intruder.declare_queryable(journal_key("site_a"), answer)
-        for _ in range(10):
-            intruder.put(head_key("site_a"), "1")
-            time.sleep(0.1)
-        time.sleep(1.0)
-        # The router's access control dropped the forged head: nothing was even asked.
-        assert central.collector.heads.get("site_a") is None
-        assert central.reader.execute("SELECT count(*) FROM journal").fetchone()[0] == 0
-        # A certificate from another CA, or none, or plain TCP: the link is refused.
-
-        rogue = CertAuthority(tmp_path / "rogue").issue("site_a")
-        own_ca = ca.issue("site_a").ca
-        with pytest.raises(zenoh.ZError):  # a certificate not signed by our CA
-            zenoh.open(client_config(CertFiles(rogue.cert, rogue.key, own_ca), endpoint,
-                                     retry=False))
-        no_cert = {"mode": "client", "connect": {"endpoints": [endpoint], "timeout_ms": 2000,
-                                                 "exit_on_failure": True},
-                   "scouting": {"multicast": {"enabled": False}},
-                   "transport": {"link": {"tls": {"root_ca_certificate": str(own_ca)}}}}
-        with pytest.raises(zenoh.ZError):  # TLS that trusts the router, but no certificate
-            zenoh.open(zenoh.Config.from_json5(json.dumps(no_cert)))
-        port = endpoint.rsplit(":", 1)[1]
-        with pytest.raises(zenoh.ZError):
-            zenoh.open(client_config(ca.issue("site_a"), f"tcp/localhost:{port}", retry=False))
-    finally:
-        intruder.close()
-        central.close()
+def test_every_security_check_passes(pg, ca, endpoint, tmp_path):
+    checks = security.run_all(pg, ca, endpoint, tmp_path)
+    failed = [c for c in checks if not c.passed]
+    assert not failed, failed
+    assert len(checks) == 12
