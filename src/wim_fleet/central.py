@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Any
 
 import psycopg
@@ -20,7 +19,6 @@ from psycopg import sql
 from wim_fleet.rows import Entry, project
 from wim_fleet.schema import (
     CREATE_MIGRATIONS,
-    insert_statement,
     pending,
     record_params,
     record_statement,
@@ -103,20 +101,21 @@ class CentralStore:
         transaction as the site's role; entries already there are skipped. The number new."""
         if not entries:
             return 0
+        # Which entries are new decides what to project: asked once, as the owner (a
+        # site's role may not read); the ON CONFLICT clauses still guard every row.
+        known = {r[0] for r in self.conn.execute(
+            "SELECT key FROM journal WHERE site_id = %s AND key = ANY(%s)",
+            (site_id, [e.key for e in entries]))}
+        new = list({e.key: e for e in entries if e.key not in known}.values())
+        if not new:
+            return 0
         rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        for e in entries:
+        for e in new:  # filed under their own site_id: the database refuses a foreign one
             rows["journal"].append({c: getattr(e, c) for c in _JOURNAL_COLUMNS})
+            for table, row in project(e, check_schema=False):
+                rows[table].append(row)
         with self.conn.transaction(), self.conn.cursor() as cur:
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
-            # The journal first, row by row: which entries are new decides what to project.
-            new = []
-            for e, row in zip(entries, rows.pop("journal"), strict=True):
-                cur.execute(insert_statement("journal", _JOURNAL_COLUMNS, "postgres"), row)
-                if cur.rowcount:
-                    new.append(e)
-            for e in new:
-                for table, row in project(replace(e, site_id=site_id), check_schema=False):
-                    rows[table].append(row)
             for table, batch in rows.items():
                 _insert_rows(cur, table, batch, self._types[table])
         return len(new)

@@ -5,6 +5,7 @@
     wim-bench field [--json]       estimator errors on bouncing model-(e) traffic, real rails
     wim-bench pipeline [--json]    ROS chain CPU, speed-up with /clock, latency
     wim-bench recorder [--json]    MCAP recorder throughput, replay timing
+    wim-bench fleet [--json]       sites -> zenoh -> PostgreSQL: lost, doubled, ingest, queries
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ _COMMANDS = {
     "field": "wim_estimator.bench.field:main",
     "pipeline": "wim_estimator.bench.pipeline:main",
     "recorder": "wim_msgs_py.bench:main",
+    "fleet": "wim_fleet.bench:main",
 }
 
 
