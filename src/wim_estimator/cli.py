@@ -12,7 +12,9 @@ the document ``wim/passage_reports/1`` instead (``{"schema": ..., "passages":
 [<wim/passage_report document>, ...]}``, docs/interfaces.md). ``--make-calibration`` fits a site
 calibration from reference runs instead (their ground truth gives the known
 wheel loads; one file per instrumented rail, ``FILE`` or ``<stem>-<rail>.json``).
-Exit codes: 0 done, 1 the estimate failed, 2 bad input.
+Every passage is reported: weighed, or ``NOT WEIGHED`` with its reason (status
+``not_weighed``), and the others go on. Exit codes: 0 every passage weighed, 1 a
+passage not weighed (or none found), 2 bad input.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from wim_estimator.estimate import (
     EstimatorConfig,
     PassageFit,
     calibrate_site,
-    fit_passage,
+    fit_or_not_weighed,
     load_calibrations,
     rail_channels,
 )
@@ -51,6 +53,7 @@ from wim_msgs_py.records import (
     SiteInfo,
     TrainTruth,
 )
+from wim_msgs_py.vocabulary import PassageStatus
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 
@@ -98,6 +101,9 @@ def _t(load_n: float) -> float:
 
 def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
     """Human-readable tables of one report (loads in t, errors in % of the truth)."""
+    if rep.status == PassageStatus.NOT_WEIGHED:
+        flags = f"  flags: {', '.join(rep.flags)}" if rep.flags else ""
+        return f"passage {rep.passage_id}  NOT WEIGHED: {rep.reason}{flags}"
     true_axles = {a.index: a.load_n for a in truth.axles} if truth else {}
     lines = [f"passage {rep.passage_id}  mode {rep.mode}  speed {rep.speed_mps:.2f} m/s  "
              f"fit rms {rep.fit_rms_n:.0f} N  chi2/dof {rep.fit_quality:.2f}"]
@@ -170,8 +176,8 @@ def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig,
     sim = read_data(data)
     reports = []
     for p in passages_of(sim, conditioning):
-        fit = fit_passage(p, sim.site, config, learning)
-        if on_fit is not None:
+        fit = fit_or_not_weighed(p, sim.site, config, learning)
+        if on_fit is not None and fit.rails:
             on_fit(fit, sim.site)
         reports.append(fit.report)
     return sim, reports
@@ -244,12 +250,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     if args.csv is not None or args.xlsx is not None:
         write_tables(results, args.csv, args.xlsx)
+    failed = sum(r.status == PassageStatus.NOT_WEIGHED for _, reports in results for r in reports)
     if args.json:
         print(reports_to_json((r for _, reports in results for r in reports), indent=1))
-        return 0
-    for sim, reports in results:
-        for r in reports:
-            print(format_report(r, _truth_of(sim, r, len(reports))))
+    else:
+        for sim, reports in results:
+            for r in reports:
+                print(format_report(r, _truth_of(sim, r, len(reports))))
+    if failed:
+        print(f"wim-estimate: {failed} passage(s) not weighed", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -14,7 +14,9 @@ from wim_msgs_py.errors import RecordError, WimError
 __all__ = [
     "CalibrationError",
     "ConfigError",
+    "DataGapError",
     "EstimatorError",
+    "IrregularMotionError",
     "KinematicsError",
     "RecordError",
     "SolverError",
@@ -30,8 +32,17 @@ class KinematicsError(EstimatorError):
     """The detections do not determine the axle positions (too few, inconsistent)."""
 
 
+class IrregularMotionError(KinematicsError):
+    """The detections do not fit one body moving at constant acceleration (a stop, a
+    reversal, a head that missed or doubled axles)."""
+
+
 class SolverError(EstimatorError):
     """The load estimate could not be computed (e.g. a rank-deficient system)."""
+
+
+class DataGapError(SolverError):
+    """Too few samples of the passage arrived to estimate from."""
 
 
 class ConfigError(RecordError):

@@ -25,14 +25,22 @@ from wim_estimator.calibration import (
     calibrated_basis,
     fit_calibration,
 )
-from wim_estimator.errors import ConfigError, SolverError
+from wim_estimator.errors import (
+    ConfigError,
+    DataGapError,
+    EstimatorError,
+    IrregularMotionError,
+    KinematicsError,
+    SolverError,
+)
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_model.track import TrackParams
-from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo
-from wim_msgs_py.vocabulary import PassageFlag
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import FilterSpec, GroupResult, PassageReport, SiteInfo
+from wim_msgs_py.vocabulary import NotWeighedReason, PassageFlag, PassageStatus
 
 
 @dataclass(frozen=True)
@@ -158,14 +166,18 @@ def fit_passage(
     Raises
     ------
     KinematicsError
-        when the counter data do not place the axles.
+        when the counter data do not place the axles; `IrregularMotionError` when
+        a detection lies more than ``MAX_MOTION_RESIDUAL_M`` off the fitted motion.
     SolverError
-        when no usable sample is left or the system is singular.
+        when the system is singular; `DataGapError` when no usable sample is left.
     """
     cfg = config or EstimatorConfig()
     if passage.channels != site.channel_names:
         raise ConfigError("passage.channels", "must be the site's channels in the site's order")
     kin = passage_kinematics(passage, site)
+    if kin.residuals_m.size and float(np.max(np.abs(kin.residuals_m))) > MAX_MOTION_RESIDUAL_M:
+        raise IrregularMotionError(
+            f"a detection {float(np.max(np.abs(kin.residuals_m))):.2f} m off the fitted motion")
     t = passage.t_s()
     speeds = kin.axle_speeds_mps(kin.section_x_m)
     if not np.all(np.isfinite(speeds) & (speeds > 0)):
@@ -179,7 +191,7 @@ def fit_passage(
         y = passage.data[idx]
         keep = np.all(np.isfinite(y), axis=0)
         if keep.sum() < 10:
-            raise SolverError(f"rail {rail}: fewer than 10 complete samples in the passage")
+            raise DataGapError(f"rail {rail}: fewer than 10 complete samples in the passage")
         if not keep.all():
             flags.append(PassageFlag.SAMPLES_DROPPED)
         model = rail_model(basis_config(site, idx, cfg, rail), cfg)
@@ -201,6 +213,78 @@ def fit_passage(
     report = build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
                           alarm_limits=cfg.alarms)
     return PassageFit(report, fits)
+
+
+MAX_MOTION_RESIDUAL_M = 0.3
+"""A detection further than this from where the fitted motion puts its axle means the
+train did not move as one body at constant acceleration past the heads (it stopped
+and went on, reversed, or a head missed or doubled axles): its axles cannot be
+placed, so it is not weighed. A sound passage fits to millimetres (counter jitter)."""
+
+
+def report_passage(
+    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
+    learning: SiteLearning | None = None,
+) -> PassageReport:
+    """The report of one passage, never an exception for the train's own data: its
+    estimate, or a ``not_weighed`` report with the reason (`fit_or_not_weighed`)."""
+    return fit_or_not_weighed(passage, site, config, learning).report
+
+
+def fit_or_not_weighed(
+    passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
+    learning: SiteLearning | None = None,
+) -> PassageFit:
+    """`fit_passage`, or (no rail fits) a ``not_weighed`` report with the reason when
+    the passage cannot give loads to trust (`not_weighed_reason`) or its estimate
+    fails (irregular motion, kinematics, too few samples, solver)."""
+    reason = not_weighed_reason(passage, site)
+    if reason is None:
+        try:
+            return fit_passage(passage, site, config, learning)
+        except IrregularMotionError:
+            reason = NotWeighedReason.IRREGULAR_MOTION
+        except KinematicsError:
+            reason = NotWeighedReason.KINEMATICS_FAILURE
+        except DataGapError:
+            reason = NotWeighedReason.DATA_GAP
+        except (EstimatorError, RecordError, np.linalg.LinAlgError, FloatingPointError):
+            reason = NotWeighedReason.SOLVER_FAILURE
+    return PassageFit(not_weighed(passage, site, reason), {})
+
+
+def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | None:
+    """Why the buffer's own bookkeeping says this passage cannot be weighed, if it does:
+    its clock went back, its first axles were not seen, its data ended with the train
+    on the section, the counter went quiet with axles between the heads (the train
+    stopped), or the heads and the RFID disagree on its axles."""
+    flags = set(passage.flags)
+    heads = sorted(site.counter_heads_x_m, key=site.counter_heads_x_m.__getitem__)
+    entry, exit_ = heads[0], heads[-1]
+    if PassageFlag.CLOCK_JUMP in flags:
+        return NotWeighedReason.CLOCK_JUMP
+    if PassageFlag.PARTIAL_TRAIN in flags:
+        return NotWeighedReason.STARTED_MID_TRAIN
+    if PassageFlag.FLUSHED in flags:
+        return NotWeighedReason.INCOMPLETE
+    if (PassageFlag.TIMEOUT in flags and entry != exit_
+            and passage.n_axles_counted(exit_) < passage.n_axles_counted(entry)):
+        return NotWeighedReason.STOPPED_OVER_SECTION
+    if flags & {PassageFlag.AXLE_COUNT_MISMATCH, PassageFlag.RFID_AXLE_COUNT_MISMATCH}:
+        return NotWeighedReason.COUNTER_MISMATCH
+    return None
+
+
+def not_weighed(passage: Passage, site: SiteInfo, reason: NotWeighedReason) -> PassageReport:
+    """The report of a train seen but not weighed: no loads, the passage's flags, ``reason``."""
+    nan = float("nan")
+    return PassageReport(
+        passage_id=passage.passage_id, site_id=site.site_id, start_ns=passage.start_ns,
+        end_ns=passage.end_ns, mode="", speed_mps=nan, axles=(), bogies=(), vehicles=(),
+        train=GroupResult(kind="train", index=0, vehicle_id="", axles=(), load_n=nan,
+                          std_n=nan),
+        fit_rms_n=nan, fit_quality=nan, flags=passage.flags,
+        status=PassageStatus.NOT_WEIGHED, reason=reason)
 
 
 def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:

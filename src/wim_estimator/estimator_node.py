@@ -2,8 +2,9 @@
 
 A thin shell over the estimator core: conditioned blocks, axle detections and RFID
 reads go into `wim_estimator.passage.PassageBuffer`; each finished passage goes to
-`wim_estimator.estimate.estimate_passage` in a worker thread (so the node keeps
-draining its inputs while it solves), and the `PassageReport` goes out on
+`wim_estimator.estimate.report_passage` in a worker thread (so the node keeps
+draining its inputs while it solves), and the `PassageReport` (weighed, or not
+weighed with its reason: every train the counter saw gets one) goes out on
 ``wim/passages`` (JSON), its alarms on ``wim/alarms`` (DiagnosticArray). The node's
 health (passages, rejected messages by reason, last solve time) goes to
 ``/diagnostics``.
@@ -59,7 +60,7 @@ from wim_msgs_py.records import (
     SampleBlock,
     SiteInfo,
 )
-from wim_msgs_py.vocabulary import AlarmKind, Severity
+from wim_msgs_py.vocabulary import AlarmKind, NotWeighedReason, PassageStatus, Severity
 
 PENDING_INPUTS = 2000
 # the core's defaults, so the node's cannot drift from them
@@ -275,13 +276,14 @@ class EstimatorNode(GuardedNode):
     # ------------------------------------------------------------ outputs
     def _estimate(self, passage: Passage, site: SiteInfo, config: estimate.EstimatorConfig,
                   learning: SiteLearning | None) -> None:
-        """In the worker: solve, publish the report and its alarms (never raises)."""
+        """In the worker: solve, publish the report and its alarms (never raises; a train
+        whose estimate fails is reported not weighed, never dropped)."""
         t0 = time.perf_counter()
         try:
-            report: PassageReport = estimate.estimate_passage(passage, site, config, learning)
-        except Exception as exc:  # one bad passage must not stop the node
+            report: PassageReport = estimate.report_passage(passage, site, config, learning)
+        except Exception as exc:  # a bug: counted, and the train still reported
             self.health.reject("passage", f"{passage.passage_id}: {type(exc).__name__}: {exc}")
-            return
+            report = estimate.not_weighed(passage, site, NotWeighedReason.SOLVER_FAILURE)
         solve_s = time.perf_counter() - t0
         if learning is not None:
             self._keep_learning(learning)
@@ -290,11 +292,18 @@ class EstimatorNode(GuardedNode):
                                                      stamp_ns=report.end_ns))
         with self._lock:
             self.health.count("passages_reported")
+            self.health.count(f"passages_{report.status}")
+            if report.reason:
+                self.health.count(f"passages_not_weighed.{report.reason}")
             self.health.count("alarms", len(report.alarms))
             self.health.values["last_solve_s"] = f"{solve_s:.4f}"
             self.health.values["last_passage"] = report.passage_id
-        self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
-                               f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
+        if report.status == PassageStatus.NOT_WEIGHED:
+            self.get_logger().warning(f"{report.passage_id}: NOT WEIGHED ({report.reason}), "
+                                      f"flags {list(report.flags)}")
+        else:
+            self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
+                                   f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
 
     def _alarm(self, alarm: Alarm) -> None:
         """Publish one alarm that no passage carries (about the site or the stream)."""

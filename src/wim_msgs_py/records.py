@@ -19,7 +19,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.vocabulary import AlarmKind, BeamType, ChannelKind, Rail, Severity
+from wim_msgs_py.vocabulary import (
+    AlarmKind,
+    BeamType,
+    ChannelKind,
+    NotWeighedReason,
+    PassageStatus,
+    Rail,
+    Severity,
+)
 
 RAILS = tuple(r.value for r in Rail)
 BEAM_TYPES = tuple(b.value for b in BeamType)
@@ -492,7 +500,13 @@ class GroupResult:
 
 @dataclass(frozen=True)
 class PassageReport:
-    """Everything the estimator produces for one train passage."""
+    """Everything the estimator produces for one train passage.
+
+    ``status`` is ``weighed`` (the loads are the estimate) or ``not_weighed``: the
+    train was seen but its loads could not be trusted, ``reason`` says why (a
+    ``NotWeighedReason``), and ``axles``, ``bogies`` and ``vehicles`` are empty,
+    the train's load NaN. Every train the counter saw gets one report.
+    """
 
     passage_id: str
     site_id: str
@@ -508,6 +522,19 @@ class PassageReport:
     fit_quality: float
     flags: tuple[str, ...] = ()
     alarms: tuple[Alarm, ...] = ()
+    status: str = "weighed"
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in PassageStatus._value2member_map_:
+            raise RecordError("passage_report.status", f"must be one of {list(PassageStatus)}, "
+                              f"got {self.status!r}")
+        if self.status == PassageStatus.NOT_WEIGHED:
+            if self.reason not in NotWeighedReason._value2member_map_:
+                raise RecordError("passage_report.reason", f"must be one of "
+                                  f"{list(NotWeighedReason)}, got {self.reason!r}")
+        elif self.reason:
+            raise RecordError("passage_report.reason", "must be empty for a weighed train")
 
 
 HEALTH_LEVELS = ("ok", "warn", "error", "stale")

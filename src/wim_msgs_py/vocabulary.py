@@ -69,6 +69,27 @@ class AlarmKind(StrEnum):
     SITE_CHANGED = "site_changed"  # a wim/site of another site_id mid-stream, refused
 
 
+class PassageStatus(StrEnum):
+    """Whether a train was weighed (``PassageReport.status``)."""
+
+    WEIGHED = "weighed"
+    NOT_WEIGHED = "not_weighed"
+
+
+class NotWeighedReason(StrEnum):
+    """Why a train was reported without loads (``PassageReport.reason``)."""
+
+    STARTED_MID_TRAIN = "started_mid_train"  # its first axles passed before the data began
+    INCOMPLETE = "incomplete"  # the data ended before the train left the section
+    STOPPED_OVER_SECTION = "stopped_over_section"  # the counter went quiet with axles inside
+    IRREGULAR_MOTION = "irregular_motion"  # stop-and-go, reversal or a counter fault
+    COUNTER_MISMATCH = "counter_mismatch"  # entry, exit head and RFID disagree on the axles
+    CLOCK_JUMP = "clock_jump"  # the stream's clock went back during the train
+    DATA_GAP = "data_gap"  # too few samples of the train arrived
+    KINEMATICS_FAILURE = "kinematics_failure"  # the detections do not place the axles
+    SOLVER_FAILURE = "solver_failure"  # the estimate could not be computed
+
+
 class PassageFlag(StrEnum):
     """Why a passage's estimate may be less trustworthy (``PassageReport.flags``).
 

@@ -1,0 +1,97 @@
+"""Every train accounted for: a passage the estimator cannot trust is reported as not
+weighed with its reason (never an exception, never silence), and wim-estimate reports
+every passage and says in its exit code whether one was not weighed."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from test_passage import HEADS, PAPER8, Train, V, make_site, run
+from wim_estimator.estimate import not_weighed_reason, report_passage
+from wim_msgs_py import jsoncodec
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import AxleDetection, PassageReport
+
+SITE = make_site()
+
+
+def stop_and_go(t_front_s, stop_at_s, stop_s, heads=HEADS):
+    """Detections of a train at V whose front is at x = -30 m at ``t_front_s``, which
+    stands still for ``stop_s`` from ``stop_at_s`` (s) and goes on."""
+    out = []
+    for head, x in heads.items():
+        for i, off in enumerate(PAPER8):
+            t = t_front_s + (x + 30.0 + off) / V
+            if t >= stop_at_s:
+                t += stop_s
+            out.append(AxleDetection(stamp_ns=round(t * 1e9), head=head, axle_index=i))
+    return sorted(out, key=lambda d: d.stamp_ns)
+
+
+@dataclasses.dataclass(frozen=True)
+class Given(Train):
+    """A train whose detections are given."""
+
+    dets: tuple = ()
+
+    def detections(self, heads=HEADS):
+        return list(self.dets)
+
+
+def only(passages):
+    assert len(passages) == 1
+    return passages[0]
+
+
+def test_a_train_that_stops_between_the_heads_and_goes_on_is_not_weighed_irregular_motion():
+    train = Given(t_start_s=1.0, dets=tuple(stop_and_go(1.0, 2.6, 3.0)))
+    p = only(run(SITE, [train], 12.0)[0])
+    assert not_weighed_reason(p, SITE) is None  # the buffer saw a complete train...
+    rep = report_passage(p, SITE)
+    assert (rep.status, rep.reason) == ("not_weighed", "irregular_motion")  # ...not one motion
+    assert rep.axles == () and np.isnan(rep.train.load_n)
+
+
+def test_a_train_that_stops_longer_than_the_timeout_is_reported_stopped():
+    train = Given(t_start_s=1.0, dets=tuple(stop_and_go(1.0, 2.6, 60.0)))
+    first = run(SITE, [train], 20.0)[0][0]  # the counter goes quiet for a minute
+    assert "timeout" in first.flags
+    assert report_passage(first, SITE).reason == "stopped_over_section"
+
+
+def test_a_train_whose_first_axles_were_missed_is_reported_started_mid_train():
+    dets = [d for d in Train(t_start_s=1.0).detections() if d.stamp_ns > 2_300_000_000]
+    p = only(run(SITE, [Given(t_start_s=1.0, dets=tuple(dets))], 8.0)[0])
+    assert report_passage(p, SITE).reason == "started_mid_train"
+
+
+def test_a_train_cut_by_the_end_of_the_data_is_reported_incomplete():
+    p = only(run(SITE, [Train(t_start_s=1.0)], 3.0)[0])  # the data end with the train on
+    assert "flushed" in p.flags
+    assert report_passage(p, SITE).reason == "incomplete"
+
+
+@pytest.mark.parametrize(("rfid", "reason"), [(False, "irregular_motion"),
+                                               (True, "counter_mismatch")])
+def test_an_entry_head_that_missed_an_axle_is_not_weighed(rfid, reason):
+    dets = [d for d in Train(t_start_s=1.0).detections()
+            if not (d.head == "entry" and d.axle_index == 3)]
+    entry = [dataclasses.replace(d, axle_index=k) for k, d in
+             enumerate(d for d in dets if d.head == "entry")]  # the head counts what it saw
+    dets = sorted([*entry, *(d for d in dets if d.head == "exit")], key=lambda d: d.stamp_ns)
+    p = only(run(SITE, [Given(t_start_s=1.0, rfid=rfid, dets=tuple(dets))], 8.0)[0])
+    # without RFID the heads' numbers no longer describe one motion; with it, the
+    # reads list 8 axles where the entry head counted 7
+    assert report_passage(p, SITE).reason == reason
+
+
+def test_a_not_weighed_report_travels_and_must_say_why():
+    p = only(run(SITE, [Train(t_start_s=1.0)], 3.0)[0])
+    rep = report_passage(p, SITE)
+    back = jsoncodec.from_json(PassageReport, jsoncodec.to_json(rep))
+    assert (back.status, back.reason, back.flags) == (rep.status, rep.reason, rep.flags)
+    with pytest.raises(RecordError, match=r"reason"):
+        dataclasses.replace(rep, reason="")
+    with pytest.raises(RecordError, match=r"status"):
+        dataclasses.replace(rep, status="maybe")
