@@ -34,13 +34,13 @@ DROPPED_ROW = "channel_dropped:<rail>:<index>"
 
 @pytest.mark.parametrize(("header", "enum"), [
     ("passage flag", vocab.PassageFlag), ("axle flag", vocab.AxleFlag),
-    ("alarm kind", vocab.AlarmKind),
+    ("alarm kind", vocab.AlarmKind), ("not-weighed reason", vocab.NotWeighedReason),
 ])
 def test_the_page_lists_every_word_once(header, enum):
     words = table_words(header)
     assert len(words) == len(set(words))
     assert set(words) - {DROPPED_ROW} == {m.value for m in enum}
-    if enum is not vocab.AlarmKind:
+    if enum in (vocab.PassageFlag, vocab.AxleFlag):
         assert DROPPED_ROW in words
 
 
