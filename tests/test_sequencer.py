@@ -50,16 +50,17 @@ def test_late_detections_go_out_at_once_and_stale_ones_are_refused_not_taken_for
     assert seq.push(ramp_block(SITE, 10000, 100))[-1].stamp_ns == 10_000_000_000
 
 
-def test_a_detection_far_in_the_future_is_refused_and_holds_nothing_back():
-    seq = StreamSequencer(max_future_s=10.0)
+def test_a_detection_far_ahead_is_held_and_holds_nothing_back():
+    seq = StreamSequencer(max_jump_s=5.0)
     feed(seq, blocks(0, 1000))
-    with pytest.raises(RecordError, match="after the stream"):
-        seq.push(AxleDetection(stamp_ns=3600_000_000_000, head="entry", axle_index=0))
+    wild = AxleDetection(stamp_ns=3600_000_000_000, head="entry", axle_index=0)
+    assert seq.push(wild) == []  # after a gap the next train's detections come first
     near = AxleDetection(stamp_ns=1_050_000_000, head="entry", axle_index=0)
     assert seq.push(near) == []  # held: its block has not come yet
     out = seq.push(ramp_block(SITE, 1000, 100))
     assert out[0] == near and isinstance(out[1], SampleBlock)
-    assert seq.stats.future == 1 and seq.stats.held == 0
+    assert seq.stats.early == 1 and seq.stats.held == 1
+    assert seq.flush() == [wild]
 
 
 def test_a_repeated_detection_or_read_is_dropped():

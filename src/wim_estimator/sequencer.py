@@ -18,9 +18,11 @@ judges an input by its stamp lives here:
   than ``max_late_s`` before it, it is refused (``RecordError``, counted
   ``stale``): the buffer no longer holds the samples of its time, and a stale
   message must not be taken for a clock that went back.
-- **Future**: a detection or read stamped more than ``max_future_s`` after the
-  clock is refused (counted ``future``): it would hold every later input and
-  open a train nobody saw.
+- **Early**: a detection or read stamped after the clock is held however far
+  ahead (counted ``early`` beyond ``max_jump_s``): after a gap in the stream
+  (a simulator skipping the time between trains, an outage) the next train's
+  detections come before its blocks. Held in stamp order, a wild stamp (+1 h)
+  delays nothing stamped before it.
 - **Duplicated**: a detection or read equal to one already seen (among the last
   ``dedup_window``) is dropped (counted ``duplicate``).
 - **Blocks** within [clock - ``max_late_s``, clock + ``max_jump_s``] go out at
@@ -71,7 +73,7 @@ class SequencerStats:
     held: int = 0
     released: int = 0
     stale: int = 0
-    future: int = 0
+    early: int = 0
     duplicate: int = 0
     forced: int = 0
     block_jumps: int = 0
@@ -86,8 +88,6 @@ class StreamSequencer:
     ----------
     max_late_s : how far before the stream clock a detection, read or block is
         still accepted (s); the passage buffer's ``data_wait_s`` or more.
-    max_future_s : how far after the stream clock a detection or read is
-        accepted (s).
     max_jump_s : a block starting more than this after the clock (or more than
         ``max_late_s`` before it) is a jump, believed only when the next block
         continues it (s).
@@ -95,11 +95,9 @@ class StreamSequencer:
     dedup_window : how many recent detections and reads are remembered to drop repeats.
     """
 
-    def __init__(self, *, max_late_s: float = 5.0, max_future_s: float = 10.0,
-                 max_jump_s: float = 5.0, max_held: int = 10000, dedup_window: int = 4096
-                 ) -> None:
+    def __init__(self, *, max_late_s: float = 5.0, max_jump_s: float = 5.0,
+                 max_held: int = 10000, dedup_window: int = 4096) -> None:
         self.max_late_ns = round(max_late_s * 1e9)
-        self.max_future_ns = round(max_future_s * 1e9)
         self.max_jump_ns = round(max_jump_s * 1e9)
         self.max_held = int(max_held)
         self._heap: list[tuple[int, int, AxleDetection | VehicleRead]] = []
@@ -126,7 +124,7 @@ class StreamSequencer:
         ------
         RecordError
             (``detection.stamp_ns`` / ``vehicle.stamp_ns``) for a detection or
-            read too far before or after the stream clock; nothing changes.
+            read too far before the stream clock; nothing changes.
         """
         if isinstance(record, SampleBlock):
             return self._push_block(record)
@@ -170,10 +168,8 @@ class StreamSequencer:
             self._stats["stale"] += 1
             raise RecordError(f"{kind}.stamp_ns", f"{lag_ns * 1e-9:.3f} s before the stream "
                               f"(more than {self.max_late_ns * 1e-9:g} s late)")
-        if -lag_ns > self.max_future_ns:
-            self._stats["future"] += 1
-            raise RecordError(f"{kind}.stamp_ns", f"{-lag_ns * 1e-9:.3f} s after the stream "
-                              f"(more than {self.max_future_ns * 1e-9:g} s ahead)")
+        if -lag_ns > self.max_jump_ns:
+            self._stats["early"] += 1
 
     def _remember(self, record: AxleDetection | VehicleRead) -> None:
         if len(self._seen) == self._seen.maxlen:
