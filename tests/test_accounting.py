@@ -3,6 +3,7 @@ weighed with its reason (never an exception, never silence), and wim-estimate re
 every passage and says in its exit code whether one was not weighed."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -95,3 +96,16 @@ def test_a_not_weighed_report_travels_and_must_say_why():
         dataclasses.replace(rep, reason="")
     with pytest.raises(RecordError, match=r"status"):
         dataclasses.replace(rep, status="maybe")
+
+
+def test_a_version_1_report_reads_as_weighed_and_may_not_carry_the_new_keys():
+    p = only(run(SITE, [Train(t_start_s=1.0)], 3.0)[0])
+    rep = dataclasses.replace(report_passage(p, SITE), status="weighed", reason="")
+    doc = json.loads(jsoncodec.to_json(rep))
+    assert doc["schema"] == "wim/passage_report/2"
+    del doc["status"], doc["reason"]
+    old = jsoncodec.from_json(PassageReport, json.dumps({**doc, "schema": "wim/passage_report/1"}))
+    assert (old.status, old.reason) == ("weighed", "")
+    with pytest.raises(RecordError, match=r"passage_report\.status"):
+        jsoncodec.from_json(PassageReport, json.dumps(
+            {**doc, "schema": "wim/passage_report/1", "status": "weighed"}))

@@ -145,7 +145,7 @@ def test_documents_round_trip_exactly_through_cdr(make, to_msg, from_msg):
 def test_report_json_is_strict_json_with_exact_values():
     rec = report()
     doc = json.loads(cv.report_to_msg(rec).data)  # the stdlib parser: strict JSON text
-    assert doc["schema"] == "wim/passage_report/1"
+    assert doc["schema"] == "wim/passage_report/2"
     assert doc["vehicles"][0]["std_n"] == "NaN" and doc["fit_quality"] == "-Infinity"
     assert doc["axles"][1]["left_n"] is None
     assert doc["start_ns"] == STAMP_NS  # no float rounding of 64-bit stamps
@@ -539,7 +539,7 @@ def test_our_messages_decode_with_rosbags_as_the_doc_says():
     np.testing.assert_array_equal(rows[:, 1:].T, block.data)
     assert 1.0 / rows[1, 0] == block.rate_hz
     st = ts.deserialize_cdr(serialize_message(cv.report_to_msg(report())), "std_msgs/msg/String")
-    assert json.loads(st.data)["schema"] == "wim/passage_report/1"
+    assert json.loads(st.data)["schema"] == "wim/passage_report/2"
     det = ts.deserialize_cdr(
         serialize_message(cv.detection_to_msg(AxleDetection(STAMP_NS, "exit", 4))),
         "sensor_msgs/msg/TimeReference",

@@ -45,7 +45,7 @@ from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth,
 SCHEMAS: dict[type, str] = {  # the version every writer writes: the newest
     VehicleRead: "wim/vehicle_read/1",
     SiteInfo: "wim/site_info/2",
-    PassageReport: "wim/passage_report/1",
+    PassageReport: "wim/passage_report/2",
     TrainTruth: "wim/train_truth/1",
     FilterSpec: "wim/filter_spec/1",
 }
@@ -62,9 +62,18 @@ def _site_info_1_to_2(doc: dict) -> dict:
     return {**doc, "track": None}
 
 
+def _passage_report_1_to_2(doc: dict) -> dict:
+    """passage_report/1 only reported weighed trains (no ``status``, ``reason``)."""
+    for key in ("status", "reason"):
+        if key in doc:
+            raise RecordError(f"passage_report.{key}", "is not a key of wim/passage_report/1")
+    return {**doc, "status": "weighed", "reason": ""}
+
+
 # Every documented older version: -> (the next version, old document -> that version's).
 UPGRADES: dict[str, tuple[str, Callable[[dict], dict]]] = {
     "wim/site_info/1": ("wim/site_info/2", _site_info_1_to_2),
+    "wim/passage_report/1": ("wim/passage_report/2", _passage_report_1_to_2),
 }
 
 
@@ -91,7 +100,7 @@ def schema_of(cls: type) -> str:
 
 
 def kind_of(cls: type) -> str:
-    """The root of field paths in errors: ``passage_report`` for ``wim/passage_report/1``."""
+    """The root of field paths in errors: ``passage_report`` for ``wim/passage_report/2``."""
     return schema_of(cls).split("/")[1]
 
 
