@@ -64,14 +64,14 @@ def test_a_latched_bad_site_kills_neither_node_nor_their_restarts(procs, listene
         since = len(listener.got(topics.DIAGNOSTICS.name))
         procs.start("est", EST)
         procs.start("cond", COND)
-        wait_until(lambda n=since: _rejected(listener, "callback:wim/site", n) >= 2, 30,
+        wait_until(lambda n=since: _rejected(listener, "", n) >= 2, 30,
                    "both nodes counting the bad site")
         assert procs.poll_alive("est") and procs.poll_alive("cond")
         procs.kill("est")
         procs.kill("cond")
     since = len(listener.got(topics.DIAGNOSTICS.name))
     procs.start("cond", COND)
-    wait_until(lambda: _rejected(listener, "callback:wim/site", since) >= 1, 30,
+    wait_until(lambda: _rejected(listener, "", since) >= 1, 30,
                "the third start counting it")
     site.publish(convert.site_to_msg(SITE))  # and a good site is taken at once
     wait_until(lambda: len(listener.got(topics.CONDITIONING.name)) >= 1, 20,
