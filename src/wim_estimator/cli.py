@@ -42,6 +42,7 @@ from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.sequencer import StreamSequencer, stream_time_ns
 from wim_estimator.solver import SolverOptions
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.jsoncodec import reports_to_json
 from wim_msgs_py.records import (
@@ -127,7 +128,8 @@ def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="wim-estimate", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="wim-estimate", description=__doc__.split("\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("data", type=Path, nargs="+",
                    help="directory written by `wim-sim run`, or a bag (directory or .mcap)")
     p.add_argument("--mode", choices=("paper", "best"), default="best")
@@ -206,6 +208,7 @@ def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
     return written
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     try:

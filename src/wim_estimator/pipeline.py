@@ -43,6 +43,7 @@ from typing import IO
 
 from wim_estimator.cli import format_report
 from wim_msgs_py import convert, topics
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.records import PassageReport, TrainTruth
 
 NODES = {
@@ -207,7 +208,8 @@ def quiet_domain_id(seed: int, tries: int = 20) -> int:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="wim-pipeline", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="wim-pipeline", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("scenario", help="shipped scenario name (e.g. paper-8) or YAML path")
     ap.add_argument("--once", action="store_true", help="run the trains once, then exit")
     ap.add_argument("--json", action="store_true", help="one JSON line per passage report")
@@ -244,6 +246,7 @@ def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
             "estimator": sim_time}
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-pipeline``."""
     args = parse_args(argv)

@@ -24,6 +24,7 @@ import pandas as pd
 
 from wim_estimator.errors import EstimatorError
 from wim_estimator.export import TABLES, report_tables, write_xlsx
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import PassageReport
 
@@ -118,7 +119,7 @@ def collect(data: Sequence[Path], recorded: bool, mode: str
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="wim-report", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=HelpFormatter)
     p.add_argument("data", type=Path, nargs="+",
                    help="bags (directory or .mcap) or `wim-sim run` directories")
     p.add_argument("--recorded", action="store_true",
@@ -131,6 +132,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(list(argv))
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     try:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from wim_msgs_py.bag import BagReader, BagWriter
+from wim_msgs_py.cli_io import HelpFormatter
 
 BLOCK_TOPICS = ("/wim/load_cells/raw", "/wim/load_cells/conditioned")
 NORMAL_HZ = 10.0  # blocks of 100 samples at 1 kHz
@@ -257,7 +258,8 @@ def _replay_run(bag: Path, rate: float) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="wim-bench recorder", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="wim-bench recorder", description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--json", action="store_true")
     p.add_argument("--seconds", type=float, default=5.0, help="length of each recording run")
     p.add_argument("--bag", type=Path, help="bag to replay (default: a synthetic one)")

@@ -1,9 +1,17 @@
-"""``wim-record``: record topics into a rosbag2 MCAP bag; ``wim-record repair BAG``.
+"""``wim-record``: record topics into a rosbag2 MCAP bag; ``info`` and ``repair`` of a bag.
 
-    wim-record [--all-wim | --all | --topics T ...] --out BAG [--split-size MB]
-               [--split-duration S] [--compression zstd|lz4|none] [--chunk-size KB]
-               [--flush-interval S] [--duration S] [--ros-args ...]
+    wim-record [--all-wim | -a/--all | --topics T ...] -o/--out BAG [--namespace NS]
+               [--split-size MB] [-d/--split-duration S] [--compression zstd|lz4|none]
+               [--chunk-size KB] [--flush-interval S] [--duration S] [--ros-args ...]
+    wim-record info BAG
     wim-record repair BAG
+
+The short flags are those of ``ros2 bag record`` that mean the same (``-a``, ``-o``,
+``-d`` = ``--max-bag-duration``, ``-s mcap``); ``--namespace NS`` records the
+contract's topics of a site running in that namespace (``NS/wim/...``, its clock
+``NS/clock``, as ``wim-pipeline --namespace`` remaps it). ``info`` prints what
+``ros2 bag info`` prints: files, size, duration, start and end, messages, and per
+topic its type, count and serialization format.
 
 The recorder node subscribes raw (serialized CDR, no deserialization) to each
 wanted topic as soon as a publisher of it is discovered, with a QoS every
@@ -28,6 +36,7 @@ from typing import Any
 from wim_msgs_py.bag import BagError, BagWriteError, BagWriter, qos_profile, repair_bag
 from wim_msgs_py.bag.errors import TypeDefinitionError
 from wim_msgs_py.bag.typesys import type_hash
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.topics import TOPICS, message_class
 
 # Topics every ROS node has: recorded only when named explicitly.
@@ -153,26 +162,92 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="wim-record",
         description="Record topics into a rosbag2 MCAP bag directory "
-        "(`wim-record repair BAG` recovers a damaged one).",
+        "(`wim-record info BAG` describes one, `wim-record repair BAG` recovers a damaged "
+        "one).", formatter_class=HelpFormatter,
     )
     which = p.add_mutually_exclusive_group()
     which.add_argument("--all-wim", action="store_true",
                        help="every topic of the WIM contract (the default)")
-    which.add_argument("--all", action="store_true", help="every topic discovered")
+    which.add_argument("-a", "--all", action="store_true", help="every topic discovered")
     which.add_argument("--topics", nargs="+", metavar="T", help="these topics")
-    p.add_argument("--out", "-o", required=True, type=Path, help="bag directory to create")
+    p.add_argument("-o", "--out", "--output", required=True, type=Path,
+                   help="bag directory to create")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="the site's ROS namespace, e.g. /site_a (its topics and NS/clock)")
+    p.add_argument("-s", "--storage", choices=("mcap",), default="mcap",
+                   help="storage plugin (as ros2 bag; only mcap)")
     p.add_argument("--split-size", type=float, metavar="MB", help="new file every MB (MiB)")
-    p.add_argument("--split-duration", type=float, metavar="S", help="new file every S s")
-    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    p.add_argument("-d", "--split-duration", "--max-bag-duration", type=float, metavar="S",
+                   help="new file every S s")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
+                   help="chunk compression")
     p.add_argument("--chunk-size", type=float, default=1024, metavar="KB",
-                   help="chunk size in KiB (default 1024)")
+                   help="chunk size in KiB")
     p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
-                   help="write the open chunk out at least every S s (default 1)")
+                   help="write the open chunk out at least every S s")
     p.add_argument("--discovery-interval", type=float, default=0.5, metavar="S",
-                   help="look for new publishers every S s (default 0.5)")
+                   help="look for new publishers every S s")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s")
-    p.add_argument("--executor", choices=("events", "single"), default="events")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor of the recorder node")
     return p.parse_args(argv)
+
+
+def _size(n_bytes: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n_bytes < 1024 or unit == "GiB":
+            return f"{n_bytes:.0f} {unit}" if unit == "B" else f"{n_bytes:.1f} {unit}"
+        n_bytes /= 1024
+    return ""
+
+
+def bag_info_text(path: Path) -> str:
+    """What ``ros2 bag info`` prints of a bag (directory or bare ``.mcap``), from its files."""
+    from datetime import datetime, timezone
+
+    from wim_msgs_py.bag import BagReader
+
+    reader = BagReader(path, lenient=True)
+    info = reader.info()
+
+    def stamp(ns: int) -> str:
+        t = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc)
+        return f"{t.strftime('%b %d %Y %H:%M:%S.%f')[:-3]} UTC ({ns / 1e9:.9f})"
+
+    size = sum(f.stat().st_size for f in reader.files)
+    meta = reader.metadata
+    lines = [
+        f"Files:             {', '.join(f.name for f in reader.files)}",
+        f"Bag size:          {_size(size)}",
+        "Storage id:        mcap",
+        f"ROS Distro:        {meta.ros_distro if meta else info.ros_distro}",
+        f"Duration:          {info.duration_ns / 1e9:.9f}s",
+        f"Start:             {stamp(info.starting_time_ns)}",
+        f"End:               {stamp(info.end_time_ns)}",
+        f"Messages:          {info.message_count}",
+        f"Topic information: {len(info.topics)} topics",
+    ]
+    width = max((len(t.name) for t in info.topics), default=0)
+    type_width = max((len(t.type) for t in info.topics), default=0)
+    for t in sorted(info.topics, key=lambda t: t.name):
+        lines.append(f"    Topic: {t.name:<{width}} | Type: {t.type:<{type_width}} | "
+                     f"Count: {t.message_count} | Serialization Format: "
+                     f"{t.serialization_format}")
+    lines += [f"Problem:           {p}" for p in reader.problems]
+    return "\n".join(lines)
+
+
+def _info(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(prog="wim-record info",
+                                description="describe a bag, as `ros2 bag info` does")
+    p.add_argument("bag", type=Path, help="bag directory or .mcap file")
+    args = p.parse_args(argv)
+    try:
+        print(bag_info_text(args.bag))
+    except BagError as exc:
+        print(f"wim-record info: {exc}", file=sys.stderr)
+        return 1 if args.bag.exists() else 2
+    return 0
 
 
 def _repair(argv: Sequence[str]) -> int:
@@ -197,6 +272,7 @@ def _repair(argv: Sequence[str]) -> int:
     return 0
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-record``; returns the exit code."""
     import rclpy
@@ -208,7 +284,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     own = remove_ros_args(["wim-record", *full])[1:]
     if own[:1] == ["repair"]:
         return _repair(own[1:])
+    if own[:1] == ["info"]:
+        return _info(own[1:])
     args = _parse(own)
+    if args.namespace:
+        ns = "/" + args.namespace.strip("/")
+        # as wim-pipeline --namespace runs a site: its topics under NS, its clock NS/clock
+        full += ["--ros-args", "-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock"]
     try:
         writer = BagWriter(
             args.out, compression=args.compression,

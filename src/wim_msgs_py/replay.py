@@ -1,6 +1,6 @@
 """``wim-replay``: publish a recorded bag with its original timing and QoS.
 
-    wim-replay BAG [--rate R] [--loop] [--topics T ...] [--start-offset S]
+    wim-replay BAG [-r/--rate R] [-l/--loop] [--topics T ...] [--start-offset S]
                [--clock [HZ]] [--wait-for-subscribers N] [--wait-timeout S]
                [--strict] [--json] [--ros-args ...]
 
@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from wim_msgs_py.bag import BagError, BagReader, TopicInfo
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.topics import message_class
 from wim_msgs_py.topics import topic as contract_topic
@@ -244,26 +245,44 @@ class Player:
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        prog="wim-replay",
-        description="Publish a recorded bag with its original timing and QoS.",
+        prog="wim-replay", formatter_class=HelpFormatter,
+        description="Publish a recorded bag with its original timing and QoS (the short "
+                    "flags are those of `ros2 bag play`: -r, -l, -s).",
     )
-    p.add_argument("bag", type=Path)
-    p.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
-    p.add_argument("--loop", action="store_true", help="play again until stopped")
-    p.add_argument("--topics", nargs="+", metavar="T", help="only these topics")
+    p.add_argument("bag", type=Path, help="bag directory or .mcap file")
+    p.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor")
+    p.add_argument("-l", "--loop", action="store_true", help="play again until stopped")
+    p.add_argument("--topics", nargs="+", metavar="T",
+                   help="only these topics of the bag (the leading / may be left out)")
+    p.add_argument("-s", "--storage", choices=("mcap",), default="mcap",
+                   help="storage plugin (as ros2 bag; only mcap)")
     p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                    help="skip the first S s of the bag")
     p.add_argument("--clock", type=float, nargs="?", const=100.0, metavar="HZ",
-                   help="publish /clock at bag time, HZ times per s (default 100)")
+                   help="publish /clock at bag time, HZ times per s (100 when HZ is left out)")
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                    help="start once every topic has N subscribers")
     p.add_argument("--wait-timeout", type=float, default=10.0, metavar="S",
-                   help="give up waiting for subscribers after S s (default 10)")
+                   help="give up waiting for subscribers after S s")
     p.add_argument("--strict", action="store_true", help="refuse a damaged bag")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     return p.parse_args(argv)
 
 
+def chosen_topics(reader: BagReader, topics: Sequence[str] | None) -> list[str] | None:
+    """``--topics`` as the bag's names (``wim/site`` is ``/wim/site``); a name the bag
+    does not hold raises `RecordError` listing the bag's topics."""
+    if topics is None:
+        return None
+    names = ["/" + t.lstrip("/") for t in topics]
+    missing = [t for t in names if t not in reader.topics]
+    if missing:
+        raise RecordError("--topics", f"{', '.join(missing)} not in the bag; its topics: "
+                                      f"{', '.join(sorted(reader.topics))}")
+    return names
+
+
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-replay``; returns the exit code."""
     import rclpy
@@ -275,14 +294,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(remove_ros_args(["wim-replay", *full])[1:])
     try:
         reader = BagReader(args.bag, lenient=not args.strict)
-    except BagError as exc:
+        topics = chosen_topics(reader, args.topics)
+    except (BagError, RecordError) as exc:
         print(f"wim-replay: {exc}", file=sys.stderr)
         return 2
     for problem in reader.problems:
         print(f"wim-replay: warning: {problem}; playing what is readable", file=sys.stderr)
     node, stopped = init_stoppable("wim-replay", full, "wim_replay")
     try:
-        player = Player(node, reader, topics=args.topics, clock_hz=args.clock)
+        player = Player(node, reader, topics=topics, clock_hz=args.clock)
         if args.wait_for_subscribers > 0 and not player.wait_for_subscribers(
             args.wait_for_subscribers, args.wait_timeout
         ):

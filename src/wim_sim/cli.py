@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import WimError
 
 
@@ -102,10 +103,11 @@ def _scenarios(_args: argparse.Namespace) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="wim-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="wim-sim", description=__doc__, formatter_class=HelpFormatter
     )
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="simulate a scenario and write its files")
+    r = sub.add_parser("run", help="simulate a scenario and write its files",
+                       formatter_class=HelpFormatter)
     r.add_argument("scenario", help="YAML path or shipped scenario name")
     r.add_argument("--out", help="output directory of the run's files")
     r.add_argument("--bag", help="rosbag2 MCAP bag directory to write (with or instead of --out)")
@@ -119,7 +121,8 @@ def parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_run)
-    q = sub.add_parser("plot", help="draw the seed's figures of a run as PNG")
+    q = sub.add_parser("plot", help="draw the seed's figures of a run as PNG",
+                       formatter_class=HelpFormatter)
     q.add_argument("dir", help="a directory written by `wim-sim run`")
     q.add_argument("--out", required=True, help="output directory, or a .png for one kind")
     q.add_argument(
@@ -134,6 +137,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)

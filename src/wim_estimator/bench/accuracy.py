@@ -75,6 +75,7 @@ from wim_estimator.solver import SolverOptions, group_std, solve
 from wim_model.sensor import apply_bandwidth
 from wim_model.track import build_track, track_preset
 from wim_model.vehicles import Train, paper8_train, shimmns
+from wim_msgs_py.cli_io import HelpFormatter
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_sim.detectors import axle_counter
 from wim_sim.sensors import LoadCellSpec, disturb
@@ -616,7 +617,8 @@ def print_report(res: dict[str, object]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="wim-bench accuracy", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="wim-bench accuracy", description=__doc__.split("\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--runs", type=int, default=50, help="sites (seeds) for Table 3")
     p.add_argument("--map-runs", type=int, default=3, help="sites per Figure 18 cell")
     p.add_argument("--json", action="store_true", help="print one JSON object")

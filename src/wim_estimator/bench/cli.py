@@ -14,6 +14,8 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
+from wim_msgs_py.cli_io import pipe_safe
+
 # Subcommand -> "module:function"; each function takes argv and returns an exit code.
 _COMMANDS = {
     "speed": "wim_sim.bench:main",
@@ -30,6 +32,7 @@ def _resolve(target: str) -> Callable[[Sequence[str]], int]:
     return getattr(importlib.import_module(module), func)
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help") or args[0] not in _COMMANDS:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
+from wim_msgs_py.cli_io import HelpFormatter
 from wim_msgs_py.nodes import BackgroundNode
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
@@ -183,7 +184,8 @@ def fast_figures(domain_id: int, log_dir: str) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="wim-bench pipeline", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="wim-bench pipeline", description=__doc__.split("\n\n")[0],
+                                 formatter_class=HelpFormatter)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--trains", type=int, default=8, help="real-time trains (back to back)")
     ap.add_argument("--window", type=float, default=15.0, help="CPU window (s)")
