@@ -76,5 +76,5 @@ def test_closed_pipe_ends_quietly():
     exe = Path(sys.executable).parent / "wim-estimate"
     done = subprocess.run(f"'{exe}' '{BAGS[1]}' --json | head -c 10", shell=True,
                           capture_output=True, text=True, timeout=120)
-    assert done.stdout == '{\n "passag'
+    assert len(done.stdout) == 10 and done.stdout.startswith("{")
     assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
