@@ -1,18 +1,10 @@
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from wim_sim.detectors import VehicleTag, axle_counter, reach_time_s, rfid_reads
-
-
-@dataclass(frozen=True)
-class Motion:  # the three fields the detectors read of wim_model.simulate.Motion
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
-
+from wim_model.simulate import Motion
+from wim_sim.detectors import VehicleTag, axle_counter, rfid_reads
 
 OFFSETS = np.array([1.62, 3.42, 8.62, 10.42, 13.66, 15.46, 20.66, 22.46])
 HEADS = {"entry": -10.0, "exit": 15.4}
@@ -59,7 +51,7 @@ def test_braking_to_a_stop_loses_the_axles_that_never_arrive():
 
 
 def test_start_from_rest():
-    t = reach_time_s(Motion(0.0, 0.5, 0.0), np.array([1.0, 4.0, -1.0]))
+    t = Motion(0.0, 0.5, 0.0).time_at(np.array([1.0, 4.0, -1.0]))
     np.testing.assert_allclose(t[:2], np.sqrt(2 * np.array([1.0, 4.0]) / 0.5))
     assert math.isnan(t[2])
 

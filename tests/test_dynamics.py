@@ -134,7 +134,7 @@ def test_braking_train_stops_and_direct_integration_matches_superposition(track)
     t = np.linspace(0.0, 10.0, 1001)
     x = braking.front_m(t)
     assert np.all(np.diff(x) >= 0) and x[-1] == pytest.approx(-20.0 + 10.0**2 / 4.0)
-    assert braking.time_at(x[-1] + 1.0) == np.inf
+    assert np.isnan(braking.time_at(x[-1] + 1.0))  # never reached
     train = Train((shimmns("loaded"),))
     # a vanishing acceleration takes the direct path; constant speed the superposition
     direct = simulate(track, train, Motion(20.0, 1e-12, -12.0), model="a", probes=CELLS,

@@ -18,7 +18,7 @@ from rosbags.typesys import Stores, get_typestore
 from wim_msgs_py.bag import BagReader
 from wim_msgs_py.bagio import read_records_bag
 from wim_msgs_py.jsoncodec import from_json
-from wim_msgs_py.records import TrainTruth
+from wim_msgs_py.records import TrainTruth, truth_in
 from wim_sim.cli import main as wim_sim
 from wim_sim.run import iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario
@@ -108,8 +108,8 @@ def test_traffic_trains_are_separated_by_empty_track(records):
     rec = records["traffic-3"]
     assert len({t.train_id for t in rec.truths}) == 3
     for t in rec.truths:
-        assert rec.truth_between(t.stamp_ns - 10**9, t.stamp_ns + 10**9) is t
-    assert rec.truth_between(rec.truths[0].stamp_ns, rec.truths[-1].stamp_ns) is None
+        assert truth_in(rec.truths, t.stamp_ns - 10**9, t.stamp_ns + 10**9) is t
+    assert truth_in(rec.truths, rec.truths[0].stamp_ns, rec.truths[-1].stamp_ns + 1) is None
     stamps = np.array([b.stamp_ns for b in rec.blocks])
     data = np.concatenate([b.data for b in rec.blocks], axis=1)
     t_ns = stamps[0] + np.arange(data.shape[1]) * 1_000_000

@@ -1,10 +1,10 @@
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from wim_estimator.errors import KinematicsError
 from wim_estimator.kinematics import fit_kinematics, train_layout
+from wim_model.simulate import Motion
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, VehicleRead
 from wim_sim.detectors import axle_counter
@@ -12,13 +12,6 @@ from wim_sim.detectors import axle_counter
 HEADS = {"entry": -10.0, "exit": 15.4}
 WAGON = np.array([1.62, 3.42, 8.62, 10.42])
 PAPER8 = np.concatenate([WAGON, WAGON + 12.04])
-
-
-@dataclass(frozen=True)
-class Motion:
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
 
 
 def detections(motion, offsets=PAPER8, jitter_s=0.0, seed=0, heads=HEADS):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from wim_estimator.passage import PassageBuffer, passage_kinematics
+from wim_model.simulate import Motion
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import ChannelInfo, SampleBlock, SiteInfo, VehicleRead
 from wim_sim.detectors import axle_counter
@@ -18,13 +19,6 @@ def make_site(rate_hz=1000.0, heads=HEADS, rfid_x_m=-20.0):
     chans = tuple(ChannelInfo(name=f"lc_l_{i:02d}", x_m=0.6 * i) for i in range(10))
     return SiteInfo(site_id="t", channels=chans, sample_rate_hz=rate_hz,
                     counter_heads_x_m=dict(heads), rfid_x_m=rfid_x_m)
-
-
-@dataclass(frozen=True)
-class Motion:
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
 
 
 @dataclass(frozen=True)

@@ -260,10 +260,6 @@ class AxlePositions(Protocol):
         """(k0, k1, x): samples [k0, k1) where axle i is in [lo, hi] m, its positions there."""
         ...
 
-    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """Positions (m) of axles ``axle`` at samples ``k`` (same shapes)."""
-        ...
-
     def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> AxlePositions:
         """x -> x + shift + (scale - 1) (x - x_c): a time offset and a speed error."""
         ...
@@ -286,9 +282,6 @@ class DenseAxles:
     def segment(self, i: int, lo: float, hi: float) -> tuple[int, int, np.ndarray]:
         k0, k1 = _window(self.x_m[i], lo, hi)
         return k0, k1, self.x_m[i, k0:k1]
-
-    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return self.x_m[axle, k]
 
     def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> DenseAxles:
         return DenseAxles(self.x_m + shift_m + (scale - 1.0) * (self.x_m - x_c_m))
@@ -318,9 +311,6 @@ class RigidAxles:
         d = float(self.offsets_m[i])
         k0, k1 = _window(self.x_ref_m, lo + d, hi + d)
         return k0, k1, self.x_ref_m[k0:k1] - d
-
-    def at(self, axle: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return self.x_ref_m[k] - self.offsets_m[axle]
 
     def adjusted(self, shift_m: float, scale: float, x_c_m: float) -> RigidAxles:
         return RigidAxles(self.x_ref_m + shift_m + (scale - 1.0) * (self.x_ref_m - x_c_m),

@@ -53,6 +53,7 @@ from wim_msgs_py.records import (
     SampleBlock,
     SiteInfo,
     TrainTruth,
+    truth_in,
 )
 from wim_msgs_py.vocabulary import PassageStatus
 from wim_sim.io import read_run
@@ -259,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         for sim, reports in results:
             for r in reports:
-                print(format_report(r, _truth_of(sim, r, len(reports))))
+                print(format_report(r, _truth_of(sim, r)))
     if failed:
         print(f"wim-estimate: {failed} passage(s) not weighed", file=sys.stderr)
         return 1
@@ -279,11 +280,10 @@ def write_tables(results: Sequence[tuple[SimRun | BagRecords, list[PassageReport
         write_xlsx(tables, xlsx)
 
 
-def _truth_of(sim: SimRun | BagRecords, rep: PassageReport, n_reports: int) -> TrainTruth | None:
+def _truth_of(sim: SimRun | BagRecords, rep: PassageReport) -> TrainTruth | None:
     """The truth of the train in ``rep``: a bag may hold many; a run holds one."""
-    if isinstance(sim, BagRecords):
-        return sim.truth_between(rep.start_ns, rep.end_ns)
-    return sim.truth if n_reports == 1 else None
+    truths = sim.truths if isinstance(sim, BagRecords) else (sim.truth,)
+    return truth_in(truths, rep.start_ns, rep.end_ns)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ from typing import IO
 from wim_estimator.cli import format_report
 from wim_msgs_py import convert, topics
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
-from wim_msgs_py.records import PassageReport, TrainTruth
+from wim_msgs_py.records import PassageReport, TrainTruth, truth_in
 
 NODES = {
     "sim": "wim_sim.node",
@@ -226,11 +226,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def truth_of(report: PassageReport, truths: Sequence[TrainTruth]) -> TrainTruth | None:
-    """The train whose front passed x = 0 inside the report's window."""
-    return next((t for t in truths if report.start_ns <= t.stamp_ns < report.end_ns), None)
-
-
 def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
     """The per-node ``name:=value`` parameters of a ``wim-pipeline`` run."""
     trains = args.trains if args.once else 0
@@ -279,7 +274,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json:
             print(json.dumps(json.loads(msg.data)), flush=True)
         else:
-            print(format_report(report, truth_of(report, truths)) + "\n", flush=True)
+            print(format_report(report, truth_in(truths, report.start_ns, report.end_ns)) + "\n",
+                  flush=True)
 
     node.create_subscription(topics.TRUTH.msg_class(), topics.TRUTH.name,
                              lambda m: truths.append(convert.truth_from_msg(m)),

@@ -103,18 +103,21 @@ class Motion:
         t = np.minimum(np.asarray(t_s, dtype=float), self.stop_time_s)
         return self.x_front0_m + self.speed_mps * t + 0.5 * self.accel_mps2 * t * t
 
-    def time_at(self, x_front_m: float) -> float:
-        """First time the front buffer reaches ``x_front_m`` (inf if never)."""
-        dx = x_front_m - self.x_front0_m
-        if dx <= 0:
-            return 0.0
-        v, acc = self.speed_mps, self.accel_mps2
-        if acc == 0:
-            return dx / v
-        disc = v * v + 2 * acc * dx
-        if disc < 0:
-            return math.inf
-        return (math.sqrt(disc) - v) / acc
+    def time_at(self, x_front_m: float | np.ndarray) -> np.ndarray:
+        """Times (s) at which the front buffer reaches ``x_front_m`` (any shape; a 0-d
+        array for a number): the smallest positive root, in the form stable for a -> 0,
+        t = 2 d / (v0 + sqrt(v0^2 + 2 a d)), d = x - x_front0. NaN where the point is not
+        ahead at t = 0 (d <= 0) or never reached (the train stops first).
+        """
+        d = np.asarray(x_front_m, dtype=np.float64) - self.x_front0_m
+        disc = self.speed_mps**2 + 2.0 * self.accel_mps2 * d
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = 2.0 * d / (self.speed_mps + np.sqrt(disc))
+        return np.where((d > 0) & (disc >= 0) & np.isfinite(t), t, np.nan)
+
+    def speed_at(self, t_s: float | np.ndarray) -> np.ndarray:
+        """Speed (m/s) at times ``t_s`` (zero once a braking train has stopped)."""
+        return np.maximum(self.speed_mps + self.accel_mps2 * np.asarray(t_s), 0.0)
 
 
 @dataclass(frozen=True)
@@ -264,7 +267,7 @@ def _n_steps(track: TrackModel, train: Train, motion: Motion, dt_s: float,
              t_end_s: float | None) -> int:
     if t_end_s is None:
         last = float(train.axle_offsets_m[-1])
-        t_end_s = motion.time_at(track.x_end_m + _EXIT_MARGIN_M + last)
+        t_end_s = float(motion.time_at(track.x_end_m + _EXIT_MARGIN_M + last))
         if not math.isfinite(t_end_s):
             t_end_s = motion.stop_time_s + 1.0
     if not (math.isfinite(t_end_s) and t_end_s > 0):

@@ -96,12 +96,6 @@ class BagRecords:
         """The ground truth when the bag holds exactly one train's, else None."""
         return self.truths[0] if len(self.truths) == 1 else None
 
-    def truth_between(self, start_ns: int, end_ns: int) -> TrainTruth | None:
-        """The truth of the one train whose front passes x = 0 in [start_ns, end_ns]
-        (e.g. a report's span), else None."""
-        found = [t for t in self.truths if start_ns <= t.stamp_ns <= end_ns]
-        return found[0] if len(found) == 1 else None
-
 
 def topic_name(t: topics.Topic, namespace: str = "") -> str:
     """The absolute name of contract topic ``t`` under ``namespace`` (``""``, ``site_a``...)."""

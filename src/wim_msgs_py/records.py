@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -610,6 +611,17 @@ class TrainTruth:
                     f"truth.axles[{i}].vehicle_index",
                     f"must index vehicle_ids (0..{len(self.vehicle_ids) - 1})",
                 )
+
+
+def truth_in(truths: Sequence[TrainTruth], start_ns: int, end_ns: int) -> TrainTruth | None:
+    """The one train whose front buffer passed x = 0 in ``[start_ns, end_ns)`` (a
+    report's window: ``PassageReport.start_ns``, ``end_ns``), else None (none, or
+    more than one: a window cannot say which).
+
+    The one rule that matches a report to the simulator's truth, offline and live.
+    """
+    found = [t for t in truths if start_ns <= t.stamp_ns < end_ns]
+    return found[0] if len(found) == 1 else None
 
 
 @dataclass(frozen=True)

@@ -4,9 +4,8 @@ Both read the train's rigid-body motion in closed form: the front buffer is at
 x_front(t) = x_front0 + v0 t + a t^2 / 2 (site frame, m), and an axle with offset
 o behind the front buffer is at x_front(t) - o. With a < 0 the train stops at
 t = v0 / |a| and stays there, so a head beyond the stopping point never sees the
-axle. The time at which a point at distance d > 0 ahead is reached is the
-smallest positive root, written in the form that is stable for a -> 0:
-t = 2 d / (v0 + sqrt(v0^2 + 2 a d)).
+axle. The times come from ``Motion.time_at`` and ``Motion.speed_at`` (one
+definition, in ``wim_model.simulate``).
 """
 
 from __future__ import annotations
@@ -27,9 +26,9 @@ DEFAULT_JITTER_S = 1e-4
 class MotionLike(Protocol):
     """What the detectors read of ``wim_model.simulate.Motion``."""
 
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
+    def time_at(self, x_front_m: np.ndarray) -> np.ndarray: ...
+
+    def speed_at(self, t_s: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -49,32 +48,6 @@ class VehicleTag:
     length_m: float
     axle_offsets_m: tuple[float, ...]
     front_offset_m: float
-
-
-def reach_time_s(motion: MotionLike, distance_m: np.ndarray) -> np.ndarray:
-    """Times (s) at which the front buffer has moved ``distance_m`` from its t = 0 place.
-
-    Parameters
-    ----------
-    motion : constant speed or constant acceleration.
-    distance_m : array, any shape, distances along the track (m).
-
-    Returns
-    -------
-    t_s : array of the same shape; NaN where the distance is <= 0 (already passed
-        at t = 0) or never reached (the train stops first).
-    """
-    d = np.asarray(distance_m, dtype=np.float64)
-    v0, a = float(motion.speed_mps), float(motion.accel_mps2)
-    disc = v0 * v0 + 2.0 * a * d
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = 2.0 * d / (v0 + np.sqrt(disc))
-    return np.where((d > 0) & (disc >= 0) & np.isfinite(t), t, np.nan)
-
-
-def speed_at_mps(motion: MotionLike, t_s: np.ndarray) -> np.ndarray:
-    """True speed (m/s) at times ``t_s`` (zero once a braking train has stopped)."""
-    return np.maximum(motion.speed_mps + motion.accel_mps2 * np.asarray(t_s), 0.0)
 
 
 def axle_counter(
@@ -109,7 +82,7 @@ def axle_counter(
     offsets = np.asarray(axle_offsets_m, dtype=np.float64)
     out: list[AxleDetection] = []
     for head, x_m in heads_x_m.items():
-        t = reach_time_s(motion, x_m - motion.x_front0_m + offsets)
+        t = motion.time_at(x_m + offsets)
         t = np.sort(t[np.isfinite(t) & (t <= t_end_s)])
         t = t + rng.normal(0.0, jitter_s, size=t.size)
         out.extend(
@@ -140,10 +113,10 @@ def rfid_reads(
     if not (speed_sigma_pct >= 0):
         raise RecordError("rfid.speed_sigma_pct", f"must be >= 0, got {speed_sigma_pct}")
     fronts = np.array([v.front_offset_m for v in vehicles], dtype=np.float64)
-    t = reach_time_s(motion, x_m - motion.x_front0_m + fronts)
+    t = motion.time_at(x_m + fronts)
     seen = np.flatnonzero(np.isfinite(t) & (t <= t_end_s))
     errors = speed_bias_pct / 100.0 + speed_sigma_pct / 100.0 * rng.normal(size=seen.size)
-    speeds = speed_at_mps(motion, t[seen]) * (1.0 + errors)
+    speeds = motion.speed_at(t[seen]) * (1.0 + errors)
     return [
         VehicleRead(
             stamp_ns=start_ns + round(float(t[j]) * 1e9),

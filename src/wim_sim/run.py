@@ -262,8 +262,7 @@ def end_time_s(
     """
     x_end = max(section_end_m, scenario.rfid.x_m, *scenario.counter.heads_x_m.values())
     x_end += scenario.sim.end_margin_m
-    d = x_end - motion.x_front0_m + layout.axle_offsets_m[-1]
-    t = float(detectors.reach_time_s(motion, np.array([d]))[0])
+    t = float(motion.time_at(x_end + layout.axle_offsets_m[-1]))
     if math.isnan(t):  # stops before: hold 1 s at rest
         t = motion.speed_mps / -motion.accel_mps2 + 1.0
     return t
@@ -447,8 +446,8 @@ def _stamp(scenario: Scenario, t_s: float) -> int:
 
 def _truth(scenario: Scenario, motion: object, layout: TrainLayout, site_id: str) -> TrainTruth:
     offs = np.asarray(layout.axle_offsets_m)
-    t_axle = detectors.reach_time_s(motion, -motion.x_front0_m + offs)
-    t_front = float(detectors.reach_time_s(motion, np.array([-motion.x_front0_m]))[0])
+    t_axle = motion.time_at(offs)
+    t_front = float(motion.time_at(0.0))
     loads = np.asarray(layout.axle_loads_n)
     left = loads * np.asarray(layout.left_share)
     axles = tuple(
@@ -465,7 +464,7 @@ def _truth(scenario: Scenario, motion: object, layout: TrainLayout, site_id: str
         )
         for i in range(offs.size)
     )
-    speed = float(detectors.speed_at_mps(motion, t_front)) if not math.isnan(t_front) else 0.0
+    speed = float(motion.speed_at(t_front)) if not math.isnan(t_front) else 0.0
     return TrainTruth(
         train_id=f"{scenario.name}-{scenario.seed}",
         site_id=site_id,

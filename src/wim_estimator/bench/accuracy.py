@@ -73,6 +73,7 @@ from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import SolverOptions, group_std, solve
 from wim_model.sensor import apply_bandwidth
+from wim_model.simulate import Motion
 from wim_model.track import build_track, track_preset
 from wim_model.vehicles import Train, paper8_train, shimmns
 from wim_msgs_py.cli_io import HelpFormatter
@@ -170,13 +171,6 @@ class SimPassage:
     detections: tuple[AxleDetection, ...]
 
 
-@dataclass(frozen=True)
-class _Motion:
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
-
-
 def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
                      rng: np.random.Generator) -> SimPassage:
     """Recorded samples and counter detections of ``train`` over site ``site_seed``."""
@@ -199,7 +193,7 @@ def simulate_passage(train: TrainDef, cond: Conditions, site_seed: int,
     spec = LoadCellSpec(dynamics=cond.dynamics, noise_pct=cond.noise_pct, noise=cond.noise,
                         bias_pct=cond.bias_pct, sample_rate_hz=RATE_HZ, range_n=100e3)
     samples = disturb(true, spec, rng)
-    motion = _Motion(v, 0.0, x_front0)
+    motion = Motion(v, 0.0, x_front0)
     dets = axle_counter(train.offsets_m, motion, HEADS_X_M, jitter_s=cond.jitter_s, rng=rng)
     return SimPassage(samples, t, tuple(dets))
 

@@ -141,13 +141,6 @@ def basis_config(n_sleepers: int) -> BasisConfig:
                        tuple(0.6 * k for k in range(n_sleepers)), RATE_HZ, SENSOR)
 
 
-@dataclass(frozen=True)
-class _Motion:
-    speed_mps: float
-    accel_mps2: float
-    x_front0_m: float
-
-
 @dataclass(frozen=True, eq=False)
 class FieldPassage:
     """One simulated passage, noise-free: load-cell outputs through G(s) of the 30
@@ -155,7 +148,7 @@ class FieldPassage:
     force over each zone."""
 
     true_n: np.ndarray  # (30, n_s) sampled outputs of G(s), from the window start
-    motion: _Motion  # front buffer at the window's t = 0
+    motion: Motion  # front buffer at the window's t = 0
     train: Train
     zone_mean_n: dict[int, np.ndarray]  # zone -> (n_axles,) mean wheel force over it
     zone_end: dict[int, int]  # zone -> samples of its window
@@ -192,7 +185,7 @@ def simulate_passage(rail_class: str, site_seed: int, speed_mps: float,
         inside = (x_w >= cells[0]) & (x_w <= cells[n - 1])
         zone_mean[n] = ((resp.contact_force_n * inside).sum(axis=1) / inside.sum(axis=1))
     return FieldPassage(out[:, k_a:k_a + max(ends.values())],
-                        _Motion(speed_mps, 0.0, x0 + speed_mps * k_a * DT_S), train,
+                        Motion(speed_mps, 0.0, x0 + speed_mps * k_a * DT_S), train,
                         zone_mean, ends)
 
 

@@ -265,7 +265,7 @@ class BagWriter:
             try:
                 self._finish_file()
             except OSError as exc:
-                self._fail(exc, closing=True)
+                self._fail(exc)
         info = self.info()
         _write_atomic(self.path / "metadata.yaml", info.to_yaml())
         return info
@@ -352,7 +352,7 @@ class BagWriter:
         self._done.append(f.info())
         self._file = None
 
-    def _fail(self, exc: OSError, *, closing: bool = False) -> None:
+    def _fail(self, exc: OSError) -> None:
         """Keep the complete chunks of the open file, close it as far as possible, raise."""
         from wim_msgs_py.bag.repair import close_in_place
 
