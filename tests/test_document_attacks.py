@@ -97,3 +97,14 @@ def test_every_documented_version_reads_and_others_do_not():
         from_json(SiteInfo, json.dumps({**v1, "track": None}))
     with pytest.raises(RecordError, match=r"site_info\.schema: expected one of"):
         from_json(SiteInfo, json.dumps({**d, "schema": "wim/site_info/3"}))
+
+
+@pytest.mark.parametrize(("key", "value"), [
+    ("axle_offsets_m", ["NaN"]), ("axle_offsets_m", [1.0, "Infinity"]),
+    ("length_m", "Infinity"), ("speed_mps", "NaN"),
+])
+def test_a_vehicle_read_with_a_number_that_is_not_finite_is_refused(key, value):
+    d = json.loads(to_json(VehicleRead(1, "v", "t", 0, 10.0, (1.0, 9.0), 20.0)))
+    d[key] = value
+    with pytest.raises(RecordError, match=rf"vehicle v\.{key}"):
+        from_json(VehicleRead, json.dumps(d))

@@ -41,6 +41,7 @@ from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
 from wim_estimator.sequencer import StreamInput, StreamItem, StreamSequencer
 from wim_estimator.solver import SolverOptions
+from wim_model.track import TrackParams
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.nodes import (
@@ -163,6 +164,7 @@ class EstimatorNode(GuardedNode):
             if site == self.site:
                 return
             refuse_site_change(self.site, site)
+            TrackParams.for_site(site)  # an unknown preset, a cell off the sleepers: refused now
             buffer = PassageBuffer(
                 site, **{k.split(".", 1)[1]: self.p[k] for k in self.p
                          if k.startswith("passage.")})
