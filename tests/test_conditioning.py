@@ -80,9 +80,11 @@ def test_block_size_does_not_change_the_output(with_nan):
     data[:, 1200:1500] += 4e4  # an axle
     if with_nan:
         data[4, 700:705] = np.nan
+    # the caller's word on the section (constant here); the level veto, which decides
+    # per block, out of the way (occupied_fraction 1: never)
     cfg = ConditioningConfig(filter=FilterSpec(lowpass_hz=40.0, lowpass_order=4,
-                                               notch_hz=(50.0, 150.0)), tare_tau_s=0.5)
-    # the caller's word on the section (constant here); the level detector decides per block
+                                               notch_hz=(50.0, 150.0)), tare_tau_s=0.5,
+                             occupied_fraction=1.0)
     whole = run(Conditioner(SITE, cfg), data, [3000], section_clear=True)
     sizes = list(rng.integers(1, 97, size=50))
     sizes.append(3000 - sum(sizes))
@@ -318,3 +320,18 @@ def test_samples_far_beyond_the_declared_range_are_masked_not_weighed():
     # hold of noise, not a 1e12 step ringing through the filter and the tare)
     assert np.nanmax(np.abs(b - a)) < 5.0
     assert np.array_equal(a[:4], b[:4])
+
+
+def test_a_train_the_counter_missed_is_not_tared_away():
+    rng = np.random.default_rng(5)
+    data = 200.0 + rng.normal(0, 50.0, (10, 6000))
+    data[3:6, 3000:3400] += 4e4  # wheels on three neighbouring rail seats
+    data[8, 4500:] += 2e4  # one channel's zero jumps: it alone must not freeze the tare
+    cfg = ConditioningConfig(tare_tau_s=0.5)
+    out = run(Conditioner(SITE, cfg), data, [100] * 60, section_clear=True)  # "clear"
+    # the axle comes through whole (the tare froze at the noise level, not at the load)
+    assert np.mean(out[3:6, 3000:3400]) == pytest.approx(4e4, rel=0.01)
+    # the jumped channel is tracked as a clear section's tare: what is left of the jump
+    # decays as exp(-t / tau) (the exponential average, t from the jump)
+    t_s = (np.arange(5800, 6000) - 4500) / RATE
+    assert np.mean(out[8, 5800:]) == pytest.approx(np.mean(2e4 * np.exp(-t_s / 0.5)), rel=0.1)

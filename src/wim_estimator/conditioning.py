@@ -222,9 +222,9 @@ class ConditioningConfig:
     steady_start : start the filter in the steady state of the first sample.
     tare : track and subtract the tare.
     tare_tau_s : time constant of the tare average (s of clear section).
-    occupied_fraction : with no word from the caller, a block is taken as
-        occupied when a channel's mean departs from its tare by more than this
-        fraction of its range.
+    occupied_fraction : a block is taken as occupied (whatever the caller's
+        word) when two channels' means depart from their tare by more than this
+        fraction of their range.
     calibration : channel name -> `ChannelCalibration` (missing: gain 1, offset 0).
     health : thresholds of the channel-health checks.
     mask_bad_channels : output NaN for a channel whose health is ``error``
@@ -304,9 +304,12 @@ class Conditioner:
         ----------
         block : raw samples; channels in any order (output: the site's order).
         section_clear : the caller's word (axle counter) on whether no axle is
-            near during this block; None lets the block's own levels decide
-            (``occupied_fraction``), block by block, so that where the
-            decision changes the output depends on the block boundaries.
+            near during this block. The block's own levels have the last word
+            (``occupied_fraction``): a block they show loaded is never tared,
+            whatever the counter says (a head that missed the train, a
+            detection stamped in the future, a counter stream late); None lets
+            the levels alone decide. Where the levels decide, the output
+            depends on the block boundaries.
 
         Raises
         ------
@@ -326,7 +329,9 @@ class Conditioner:
         y_fed = self._hold_last_finite(y, finite)
         y = self._filter.process(y_fed)
         if self.config.tare:
-            clear = self._is_clear(y) if section_clear is None else bool(section_clear)
+            # the levels have the last word: a train the counter missed (a head down, a
+            # detection stamped in the future, a counter stream late) must not be tared
+            clear = self._is_clear(y) and (section_clear is None or bool(section_clear))
             y = y - self._tare.update(y, clear)
         y[~finite] = np.nan
         if self.config.mask_bad_channels:
@@ -351,11 +356,15 @@ class Conditioner:
         return held
 
     def _is_clear(self, y: np.ndarray) -> bool:
+        """No axle in sight: fewer than two channels (one, on a one-channel site) depart
+        from their tare by more than ``occupied_fraction`` of their range. A wheel loads
+        neighbouring rail seats at once; one channel alone (a zero jump, a fault) must
+        not freeze the tare of every channel for ever."""
         if self._tare.n_seen == 0:
             return True  # nothing to compare with yet: assume the usual idle start
         dev = np.abs(np.nanmean(y, axis=1) - self._tare.value)
         limit = self.config.occupied_fraction * self._ranges * np.abs(self.gain)
-        return bool(np.all(dev <= limit))
+        return int(np.count_nonzero(dev > limit)) < min(2, dev.size)
 
 
 class SectionOccupancy:
