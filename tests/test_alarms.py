@@ -133,3 +133,25 @@ def test_worst_severity():
     assert worst_severity(()) == "ok"
     alarms = evaluate(report([21.4, 22.6, 20, 20]))
     assert worst_severity(alarms) == "error"
+
+
+def test_a_locomotive_is_not_a_wagon_but_its_axles_are_held_to_the_axle_limit():
+    coco = report([31.5] * 4)  # 126 t on this 4-axle stand-in: over 90 t and over 22.5 t/axle
+    as_wagon = kinds(evaluate(coco, vehicle_types=("Shimmns",)), "error")
+    as_loco = kinds(evaluate(coco, vehicle_types=("loco_coco",)), "error")
+    assert ("wagon_overload", "vehicle 31 80 0") in as_wagon
+    assert ("wagon_overload", "vehicle 31 80 0") not in as_loco
+    assert [k for k, _ in as_loco] == ["axle_overload"] * 4
+    # and the types are a parameter
+    lim = AlarmLimits.from_mapping({"locomotive_types": ["Shimmns"]})
+    assert not any(k == "wagon_overload" for k, _ in
+                   kinds(evaluate(coco, lim, vehicle_types=("Shimmns",))))
+
+
+def test_by_default_an_error_must_be_sure_by_four_standard_errors():
+    # the case: 22.51 +- 0.06 t against 22.5 t is not a sure exceedance
+    near = evaluate(report([22.51, 20, 20, 20], std_t=0.06))
+    assert [(a.kind, a.severity) for a in near] == [("axle_overload", "warn")]
+    assert "may exceed" in near[0].message
+    sure = evaluate(report([22.75, 20, 20, 20], std_t=0.06))  # 22.75 - 4 * 0.06 > 22.5
+    assert [(a.kind, a.severity) for a in sure] == [("axle_overload", "error")]

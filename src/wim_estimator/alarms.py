@@ -17,11 +17,20 @@ wheel ratios are the UIC loading guidelines; the 1.5 : 1 axle ratio within a
 bogie is our choice (the two axles of a bogie share its pivot load nearly
 equally, so 1.5 : 1 already points at a loading or suspension fault).
 
+Vehicle types: ``wagon_overload`` is a wagon's limit; a vehicle whose RFID
+``vehicle_type`` is one of ``locomotive_types`` is not a wagon and gets no
+``wagon_overload`` (a 126 t Co'Co' locomotive is not a 90 t wagon overloaded);
+its axles are held to the axle limit like every other.
+
 Severity: ``error`` when the value exceeds the limit, ``warn`` when it reaches
-``warn_fraction`` of the limit (default 95%) without exceeding it. With
-``uncertainty_k = k > 0`` an exceedance is an ``error`` only when it is sure,
-``value - k*std > limit``; a value above the limit that is not sure is a
-``warn``. Lateral imbalance is evaluated only for axles with both wheel loads.
+``warn_fraction`` of the limit (default 95%) without exceeding it. An
+exceedance is an ``error`` only when it is sure, ``value - k*std > limit``
+(``uncertainty_k = k``); a value above the limit that is not sure is a
+``warn``. The default k = 4: a conforming axle exactly at the limit (a loaded
+90 t Shimmns carries 22.5 t per axle, the axle limit) raises a false ``error``
+with the probability that its error exceeds 4 standard errors, 3.2e-5 for
+Gaussian errors of the reported standard error. Lateral imbalance is evaluated
+only for axles with both wheel loads.
 """
 
 from __future__ import annotations
@@ -56,6 +65,8 @@ class AlarmLimits:
     lateral_ratio : largest permitted wheel-to-wheel load ratio on an axle (>= 1).
     warn_fraction : a value at or above this fraction of its limit warns (0..1].
     uncertainty_k : k of the ``value - k*std > limit`` rule for errors (>= 0).
+    locomotive_types : RFID vehicle types that are not wagons (no ``wagon_overload``);
+        default the locomotives of the vehicle catalogue (`wim_model.vehicles`).
     """
 
     axle_load_n: float = tonnes_to_n(22.5)
@@ -64,7 +75,8 @@ class AlarmLimits:
     axle_ratio: float = 1.5
     lateral_ratio: float = 1.25
     warn_fraction: float = 0.95
-    uncertainty_k: float = 0.0
+    uncertainty_k: float = 4.0
+    locomotive_types: tuple[str, ...] = ("loco_bobo", "loco_coco")
 
     def __post_init__(self) -> None:
         for name in ("axle_load_n", "wagon_gross_n"):
@@ -90,15 +102,17 @@ class AlarmLimits:
         tonnes. Unknown keys raise ``ConfigError`` naming them.
         """
         known = {f.name for f in fields(cls)}
-        kwargs: dict[str, float] = {}
+        kwargs: dict[str, object] = {}
         for key, value in values.items():
             if key in ("axle_load_t", "wagon_gross_t"):
                 kwargs[key[:-2] + "_n"] = tonnes_to_n(float(value))
+            elif key == "locomotive_types":
+                kwargs[key] = tuple(str(v) for v in (value or ()))
             elif key in known:
                 kwargs[key] = float(value)
             else:
                 raise ConfigError(f"alarms.{key}", f"unknown limit, known {sorted(known)}")
-        return cls(**kwargs)
+        return cls(**kwargs)  # type: ignore[arg-type]
 
 
 class _Axle(Protocol):
@@ -126,7 +140,8 @@ class ReportLike(Protocol):
     vehicles: Sequence[_Group]
 
 
-def evaluate(report: ReportLike, limits: AlarmLimits | None = None) -> tuple[Alarm, ...]:
+def evaluate(report: ReportLike, limits: AlarmLimits | None = None,
+             vehicle_types: Sequence[str] = ()) -> tuple[Alarm, ...]:
     """Every warn or error alarm of a passage, in the order axles, bogies, vehicles.
 
     Parameters
@@ -136,6 +151,8 @@ def evaluate(report: ReportLike, limits: AlarmLimits | None = None) -> tuple[Ala
         A bogie belongs to the vehicle whose axles contain its axles. The
         wheel loads' standard errors are taken as ``std_n / sqrt(2)`` each.
     limits : default ``AlarmLimits()``.
+    vehicle_types : the RFID type of each vehicle, by vehicle index (empty: unknown,
+        every vehicle held to the wagon limits).
     """
     lim = AlarmLimits() if limits is None else limits
     pid = getattr(report, "passage_id", "")
@@ -160,8 +177,10 @@ def evaluate(report: ReportLike, limits: AlarmLimits | None = None) -> tuple[Ala
 
     for v in report.vehicles:
         subject = f"vehicle {v.vehicle_id or v.index}"
-        out += _check(AlarmKind.WAGON_OVERLOAD, subject, v.load_n, v.std_n,
-                      lim.wagon_gross_n, "N", lim, pid)
+        vtype = vehicle_types[v.index] if v.index < len(vehicle_types) else ""
+        if vtype not in lim.locomotive_types:
+            out += _check(AlarmKind.WAGON_OVERLOAD, subject, v.load_n, v.std_n,
+                          lim.wagon_gross_n, "N", lim, pid)
         own = [b for b in report.bogies if b.axles and set(b.axles) <= set(v.axles)]
         if len(own) >= 2:
             ratio, std = _ratio([b.load_n for b in own], [b.std_n for b in own])

@@ -93,6 +93,8 @@ PARAMS = (
     Param("alarms.lateral_ratio", _LIMITS.lateral_ratio, "wheel-to-wheel ratio limit on an axle"),
     Param("alarms.warn_fraction", _LIMITS.warn_fraction, "warn at this fraction of a limit"),
     Param("alarms.uncertainty_k", _LIMITS.uncertainty_k, "error only when value - k*std > limit"),
+    Param("alarms.locomotive_types", list(_LIMITS.locomotive_types),
+          "RFID vehicle types that are not wagons (no wagon_overload)"),
     Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
     Param("hold_s", 0.5, "detections/reads wait for the blocks of their time at most this "
           "long on the node's clock once blocks stop (s)"),

@@ -155,5 +155,5 @@ def build_report(
         axles=tuple(axles), bogies=bogies, vehicles=vehicles, train=train,
         fit_rms_n=fit_rms, fit_quality=quality, flags=tuple(dict.fromkeys(flags)),
     )
-    alarms = evaluate(report, alarm_limits)
+    alarms = evaluate(report, alarm_limits, layout.vehicle_types if ids else ())
     return PassageReport(**{**report.__dict__, "alarms": alarms})
