@@ -7,6 +7,28 @@ axle motion to the counter (and RFID) data, gets the basis of that rail's
 configuration (disk cache, then memory), applies the site calibration when
 one matches (else the sleeper-stiffness tables let ``best`` fit the site),
 solves and assembles the report.
+
+Example
+-------
+The ideal twin of the benchmark train (infinite bandwidth, no noise), replayed
+as ``wim-estimate`` does, weighed with a one-speed basis in a fresh cache:
+
+>>> import tempfile
+>>> from pathlib import Path
+>>> import numpy as np
+>>> from wim_estimator.cli import passages_of
+>>> from wim_estimator.conditioning import ConditioningConfig
+>>> from wim_sim.run import run_scenario
+>>> from wim_sim.scenario import load_scenario
+>>> run = run_scenario(load_scenario("paper-8-ideal"))
+>>> (passage,) = passages_of(run, ConditioningConfig())
+>>> config = EstimatorConfig(speeds_mps=(20.0,), cache_dir=Path(tempfile.mkdtemp()))
+>>> report = estimate_passage(passage, run.site, config)
+>>> true = np.array([a.load_n for a in run.truth.axles])
+>>> bool(np.abs(np.array([a.load_n for a in report.axles]) / true - 1).max() < 0.01)
+True
+>>> len(report.axles), round(report.train.load_n / 9806.65)  # axles, train mass (t)
+(8, 142)
 """
 
 from __future__ import annotations

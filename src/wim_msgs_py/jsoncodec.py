@@ -23,6 +23,23 @@ Limits, checked before the document is believed: at most
 ``MAX_DOCUMENT_CHARS`` characters and ``MAX_DEPTH`` levels of nesting (a
 deeper document is refused without being parsed, so no reader recurses on
 it); integers within 64 bits.
+
+Example
+-------
+>>> from wim_msgs_py.records import ChannelInfo, SiteInfo
+>>> site = SiteInfo("km_1", (ChannelInfo("lc_l_00", 0.0),), 1000.0)
+>>> text = to_json(site)
+>>> text[:60]
+'{"schema":"wim/site_info/2","site_id":"km_1","channels":[{"n'
+>>> from_json(SiteInfo, text) == site
+True
+>>> old = text.replace("site_info/2", "site_info/1").replace(',"track":null', "")
+>>> from_json(SiteInfo, old) == site   # an older version is upgraded
+True
+>>> from_json(SiteInfo, "[" * 100_000)
+Traceback (most recent call last):
+...
+wim_msgs_py.errors.RecordError: site_info: nests 100000 levels deep, more than the limit of 16
 """
 
 from __future__ import annotations
