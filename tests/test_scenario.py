@@ -185,3 +185,14 @@ def test_vehicle_list_builds_the_catalogue_train():
     assert [f is None for f in w.flats] == [True, True, False, True]
     assert c.vehicle_id == "coach-1" and c.vehicle_type == "passenger_coach"
     assert train.n_axles == 8
+
+
+def test_an_empty_scenario_is_every_dataclass_default():
+    """The defaults are written once, in the spec dataclasses: the parser reads them there."""
+    from wim_sim import scenario as sc
+
+    s = sc.parse_scenario({})
+    assert (s.track, s.train, s.motion, s.sensors, s.counter, s.rfid, s.sim) == (
+        sc.TrackSpec(), sc.TrainSpec(), sc.MotionSpec(), sc.SensorsSpec(), sc.CounterSpec(),
+        sc.RfidSpec(), sc.SimSpec())
+    assert s.description == ""

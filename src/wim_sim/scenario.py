@@ -10,6 +10,7 @@ closest known names suggested. The schema, with defaults, is documented in
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import difflib
 import math
@@ -258,6 +259,15 @@ class _Fields:
                 raise ScenarioError(self.at(str(key)), f"unknown key{hint} (known: {known})")
 
 
+def _d(cls: type, name: str) -> Any:
+    """The default of field ``name`` of spec ``cls``: the one place a scenario default
+    is written is its dataclass (the parser reads it from there)."""
+    fld = {f.name: f for f in dataclasses.fields(cls)}[name]
+    if fld.default_factory is not dataclasses.MISSING:
+        return fld.default_factory()
+    return fld.default
+
+
 def _fail(path: str, reason: str) -> Any:
     raise ScenarioError(path, reason)
 
@@ -308,7 +318,7 @@ def _track(f: _Fields) -> TrackSpec:
         hi = _number(perturb[1], f"{path}.1", ge=lo, le=0.9)
         perturb = (lo, hi)
     spec = TrackSpec(
-        preset=f.text("preset", "paper"),
+        preset=f.text("preset", _d(TrackSpec, "preset")),
         perturb=perturb,
         elements_per_bay=f.number("elements_per_bay", None, ge=1, nullable=True, integer=True),
         beam=f.choice("beam", None, BEAM_TYPES, nullable=True),
@@ -322,7 +332,7 @@ def _flat(f: _Fields) -> FlatSpec:
         axle=f.number("axle", None, ge=0, integer=True),
         side=f.choice("side", "left", RAILS),
         length_m=f.number("length_m", None, gt=0.0, le=0.2),
-        angle_deg=f.number("angle_deg", 0.0),
+        angle_deg=f.number("angle_deg", _d(FlatSpec, "angle_deg")),
     )
     f.close()
     return spec
@@ -397,7 +407,7 @@ def _train(f: _Fields) -> TrainSpec:
     if preset is None and not vehicles:
         if f.has("preset"):
             _fail(f.at("vehicles"), "is empty and no preset is given")
-        preset = "paper-8"
+        preset = _d(TrainSpec, "preset")
     ids = [v.vehicle_id for v in vehicles]
     if len(set(ids)) != len(ids):
         _fail(f.at("vehicles"), f"vehicle ids must be unique, got {ids}")
@@ -407,10 +417,10 @@ def _train(f: _Fields) -> TrainSpec:
 
 def _motion(f: _Fields) -> MotionSpec:
     spec = MotionSpec(
-        speed_mps=f.number("speed_mps", 20.0, ge=0.0, le=100.0),
-        accel_mps2=f.number("accel_mps2", 0.0, ge=-5.0, le=5.0),
+        speed_mps=f.number("speed_mps", _d(MotionSpec, "speed_mps"), ge=0.0, le=100.0),
+        accel_mps2=f.number("accel_mps2", _d(MotionSpec, "accel_mps2"), ge=-5.0, le=5.0),
         x_front0_m=f.number("x_front0_m", None, nullable=True),
-        lead_in_m=f.number("lead_in_m", 5.0, ge=0.0),
+        lead_in_m=f.number("lead_in_m", _d(MotionSpec, "lead_in_m"), ge=0.0),
     )
     if spec.speed_mps == 0.0 and spec.accel_mps2 <= 0.0:
         _fail(f.at("speed_mps"), "is 0 and the train does not accelerate: it never moves")
@@ -430,29 +440,22 @@ def _irregularity(value: object, path: str) -> IrregularitySpec:
     return spec
 
 
-def _dynamics(f: _Fields, default_hz: float | None) -> SensorDynamics:
+def _dynamics(f: _Fields, default: SensorDynamics) -> SensorDynamics:
     return SensorDynamics(
-        bandwidth_hz=f.number("bandwidth_hz", default_hz, gt=0.0, nullable=True),
-        zeta=f.number("zeta", 0.7, gt=0.0),
+        bandwidth_hz=f.number("bandwidth_hz", default.bandwidth_hz, gt=0.0, nullable=True),
+        zeta=f.number("zeta", default.zeta, gt=0.0),
     )
 
 
-def _chain(
-    f: _Fields,
-    cls: type,
-    range_key: str,
-    range_default: float,
-    default_hz: float | None,
-    rate_hz: float,
-) -> Any:
+def _chain(f: _Fields, cls: type, range_key: str, rate_hz: float) -> Any:
     spec_args = {
-        range_key: f.number(range_key, range_default, gt=0.0),
-        "dynamics": _dynamics(f, default_hz),
-        "noise_pct": f.number("noise_pct", 0.0, ge=0.0),
-        "noise": f.choice("noise", "uniform", NOISE_KINDS),
-        "bias_pct": f.number("bias_pct", 0.0, ge=0.0),
-        "bits": f.number("bits", None, ge=1, nullable=True, integer=True),
-        "step": f.number("step", None, gt=0.0, nullable=True),
+        range_key: f.number(range_key, _d(cls, range_key), gt=0.0),
+        "dynamics": _dynamics(f, _d(cls, "dynamics")),
+        "noise_pct": f.number("noise_pct", _d(cls, "noise_pct"), ge=0.0),
+        "noise": f.choice("noise", _d(cls, "noise"), NOISE_KINDS),
+        "bias_pct": f.number("bias_pct", _d(cls, "bias_pct"), ge=0.0),
+        "bits": f.number("bits", _d(cls, "bits"), ge=1, nullable=True, integer=True),
+        "step": f.number("step", _d(cls, "step"), gt=0.0, nullable=True),
         "sample_rate_hz": rate_hz,
     }
     f.close()
@@ -466,22 +469,21 @@ def _gauge(f: _Fields) -> GaugeSpec:
     spec = GaugeSpec(
         x_m=f.number("x_m", None),
         kind=f.choice("kind", None, GAUGE_KINDS),
-        rail=f.choice("rail", "left", RAILS),
+        rail=f.choice("rail", _d(GaugeSpec, "rail"), RAILS),
     )
     f.close()
     return spec
 
 
 def _sensors(f: _Fields) -> SensorsSpec:
-    rate = f.number("sample_rate_hz", 1000.0, gt=0.0, le=1e6)
+    rate = f.number("sample_rate_hz", _d(LoadCellSpec, "sample_rate_hz"), gt=0.0, le=1e6)
     spec = SensorsSpec(
-        layout=f.choice("layout", "one-rail", LAYOUTS),
-        rail=f.choice("rail", "left", RAILS),
-        n_sleepers=f.number("n_sleepers", 10, ge=1, le=100, integer=True),
-        load_cell=_chain(f.sub("load_cell"), LoadCellSpec, "range_n", 100e3, 20.0, rate),
-        strain_gauge=_chain(
-            f.sub("strain_gauge"), StrainGaugeSpec, "range_strain", 1e-3, None, rate
-        ),
+        layout=f.choice("layout", _d(SensorsSpec, "layout"), LAYOUTS),
+        rail=f.choice("rail", _d(SensorsSpec, "rail"), RAILS),
+        n_sleepers=f.number("n_sleepers", _d(SensorsSpec, "n_sleepers"), ge=1, le=100,
+                            integer=True),
+        load_cell=_chain(f.sub("load_cell"), LoadCellSpec, "range_n", rate),
+        strain_gauge=_chain(f.sub("strain_gauge"), StrainGaugeSpec, "range_strain", rate),
         strain_gauges=tuple(_gauge(_Fields(item, path)) for path, item in f.items("strain_gauges")),
     )
     f.close()
@@ -489,13 +491,13 @@ def _sensors(f: _Fields) -> SensorsSpec:
 
 
 def _counter(f: _Fields) -> CounterSpec:
-    heads = f.raw("heads", {"entry": -10.0, "exit": 15.4})
+    heads = f.raw("heads", _d(CounterSpec, "heads_x_m"))
     path = f.at("heads")
     if not isinstance(heads, Mapping) or not heads:
         _fail(path, f"must map head ids to positions (m), got {heads!r}")
     spec = CounterSpec(
         heads_x_m={str(k): _number(v, f"{path}.{k}") for k, v in heads.items()},
-        jitter_s=f.number("jitter_s", 1e-4, ge=0.0, le=0.1),
+        jitter_s=f.number("jitter_s", _d(CounterSpec, "jitter_s"), ge=0.0, le=0.1),
     )
     f.close()
     return spec
@@ -503,9 +505,11 @@ def _counter(f: _Fields) -> CounterSpec:
 
 def _rfid(f: _Fields) -> RfidSpec:
     spec = RfidSpec(
-        x_m=f.number("x_m", -20.0),
-        speed_bias_pct=f.number("speed_bias_pct", 0.0, ge=-50.0, le=50.0),
-        speed_sigma_pct=f.number("speed_sigma_pct", 0.0, ge=0.0, le=50.0),
+        x_m=f.number("x_m", _d(RfidSpec, "x_m")),
+        speed_bias_pct=f.number("speed_bias_pct", _d(RfidSpec, "speed_bias_pct"), ge=-50.0,
+                                le=50.0),
+        speed_sigma_pct=f.number("speed_sigma_pct", _d(RfidSpec, "speed_sigma_pct"), ge=0.0,
+                                 le=50.0),
     )
     f.close()
     return spec
@@ -514,7 +518,8 @@ def _rfid(f: _Fields) -> RfidSpec:
 def _sim(f: _Fields) -> SimSpec:
     dt = f.raw("dt_s", "auto")
     dt = None if dt in ("auto", None) else _number(dt, f.at("dt_s"), gt=0.0, le=0.01)
-    spec = SimSpec(dt_s=dt, end_margin_m=f.number("end_margin_m", 5.0, ge=0.0))
+    spec = SimSpec(dt_s=dt,
+                   end_margin_m=f.number("end_margin_m", _d(SimSpec, "end_margin_m"), ge=0.0))
     f.close()
     return spec
 
@@ -542,7 +547,7 @@ def parse_scenario(data: object, name: str = "scenario") -> Scenario:
     f = _Fields(data, "")
     scenario = Scenario(
         name=f.text("name", name),
-        description=f.text("description", ""),
+        description=f.text("description", _d(Scenario, "description")),
         seed=f.number("seed", 0, ge=0, integer=True),
         start_ns=_start_ns(f.raw("start_ns"), "start_ns"),
         model=f.choice("model", "a", MODELS),
