@@ -137,8 +137,10 @@ def iter_blocks(run: SimRun, block_samples: int = 100) -> Iterator[SampleBlock]:
 
 
 @dataclass(frozen=True)
-class TrainLayout:
-    """What the detectors and the ground truth read of a train (arrays per axle)."""
+class AxleTable:
+    """What the detectors and the ground truth read of a simulated train (arrays per
+    axle; not the estimator's `wim_estimator.kinematics.TrainLayout`, which is what the
+    RFID reads tell of a train)."""
 
     axle_offsets_m: np.ndarray
     axle_loads_n: np.ndarray
@@ -152,7 +154,7 @@ class TrainLayout:
         return bool(np.any(self.flat_m > 0))
 
 
-def train_layout(train: Train) -> TrainLayout:
+def axle_table(train: Train) -> AxleTable:
     """Per-axle arrays and RFID tags of ``train``."""
     flat = np.zeros((train.n_axles, 2))
     k = 0
@@ -173,7 +175,7 @@ def train_layout(train: Train) -> TrainLayout:
         )
         for v, front in zip(train.vehicles, train.vehicle_front_offsets_m, strict=True)
     )
-    return TrainLayout(
+    return AxleTable(
         axle_offsets_m=train.axle_offsets_m,
         axle_loads_n=loads,
         left_share=train.static_wheel_loads_n("left") / loads,
@@ -254,7 +256,7 @@ def motion_of(scenario: Scenario) -> object:
 
 
 def end_time_s(
-    scenario: Scenario, motion: object, layout: TrainLayout, section_end_m: float
+    scenario: Scenario, motion: object, layout: AxleTable, section_end_m: float
 ) -> float:
     """When the last axle is ``end_margin_m`` past the section and every detector (s).
 
@@ -374,7 +376,7 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
     tracks = {rail: _track(scenario, seeds[0], rail) for rail in s.rails}
     track = tracks[s.rails[0]]
     train = build_train(scenario.train)
-    layout = train_layout(train)
+    layout = axle_table(train)
     motion = motion_of(scenario)
     cells_x = np.asarray(track.instrumented_x_m, dtype=np.float64)
     chans = channels(scenario, cells_x)
@@ -444,7 +446,7 @@ def _stamp(scenario: Scenario, t_s: float) -> int:
     return -1 if math.isnan(t_s) else scenario.start_ns + round(t_s * 1e9)
 
 
-def _truth(scenario: Scenario, motion: object, layout: TrainLayout, site_id: str) -> TrainTruth:
+def _truth(scenario: Scenario, motion: object, layout: AxleTable, site_id: str) -> TrainTruth:
     offs = np.asarray(layout.axle_offsets_m)
     t_axle = motion.time_at(offs)
     t_front = float(motion.time_at(0.0))
