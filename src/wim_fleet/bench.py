@@ -67,7 +67,7 @@ def run_central(cfg: dict[str, Any]) -> int:
     ca = Path(cfg["ca_dir"])
     files = CertFiles(ca / "central.pem", ca / "central.key", ca / "ca.pem")
     router = zenoh.open(router_config(files, cfg["endpoint"], cfg["sites"]))
-    store = CentralStore(cfg["dsn"])
+    store = CentralStore(cfg["dsn"] + " application_name=wim-central")
     collector = Collector(store, router, cfg["sites"], batch=cfg["batch"])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -141,6 +141,26 @@ def run_sites(cfg: dict[str, Any], site_ids: list[str]) -> int:
 
 def _count(conn: Any, sql: str) -> int:
     return int(conn.execute(sql).fetchone()[0])
+
+
+def _cpu_s(pids: list[int]) -> float:
+    """CPU seconds (user + system) the processes ``pids`` have used so far."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def _central_pids(conn: Any, central: subprocess.Popen) -> list[int]:
+    """The central process and its PostgreSQL backends."""
+    backends = [r[0] for r in conn.execute(
+        "SELECT pid FROM pg_stat_activity WHERE application_name = 'wim-central'")]
+    return [central.pid, *backends]
 
 
 def _wait(predicate: Any, timeout_s: float, period_s: float = 0.1) -> bool:
@@ -268,10 +288,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             reader = owner.conn
             _wait(lambda: _count(reader, "SELECT count(*) FROM passages") > 0, 120, 0.02)
             t_first, n_first = time.monotonic(), _count(reader, "SELECT count(*) FROM passages")
+            pids = _central_pids(reader, central)
+            cpu_first = _cpu_s(pids)
             _wait(lambda: _count(reader, "SELECT count(*) FROM passages") >= backlog, 600, 0.05)
-            t_all = time.monotonic()
+            t_all, cpu_all = time.monotonic(), _cpu_s(pids)
             out["backlog_passages"] = backlog
             out["ingest_per_s"] = round((backlog - n_first) / max(1e-9, t_all - t_first), 1)
+            # The same work per CPU second of the central and its database backends: what
+            # the rate would be with a core to themselves (this machine is shared).
+            out["ingest_per_cpu_s"] = round((backlog - n_first) / max(1e-9, cpu_all - cpu_first),
+                                            1)
             for w in workers:
                 w.stdin.write("go\n")
                 w.stdin.flush()

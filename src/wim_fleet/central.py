@@ -41,7 +41,7 @@ def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]],
     skip duplicates)."""
     columns = tuple(batch[0])
     arrays = sql.SQL(", ").join(
-        sql.SQL("%s::{}[]").format(sql.SQL(types[c])) for c in columns)
+        sql.SQL("%b::{}[]").format(sql.SQL(types[c])) for c in columns)  # binary: no quoting
     statement = sql.SQL("INSERT INTO {} ({}) SELECT * FROM unnest({}) ON CONFLICT DO NOTHING"
                         ).format(sql.Identifier(table),
                                  sql.SQL(", ").join(map(sql.Identifier, columns)), arrays)

@@ -185,9 +185,12 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
         "mode": str(doc.get("mode", "")), "decoded": decoded,
     })]
     vehicle_of_axle: dict[int, str] = {}
-    for v in vehicles:
+    position_of_axle: dict[int, int] = {}  # the axle's vehicle, as a place in ``vehicles``
+    for k, v in enumerate(vehicles):
         for a in v.get("axles") or ():
             vehicle_of_axle[_int(a)] = str(v.get("vehicle_id", ""))
+            position_of_axle[_int(a)] = k
+    bogie_loads = _bogie_loads(bogies, position_of_axle)
     by_index = {_int(a.get("index")): a for a in axles}
     for a in axles:
         index = _int(a.get("index"))
@@ -199,7 +202,7 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
             "speed_mps": _finite(a.get("speed_mps")),
             "stamp_ns": _int(a.get("stamp_ns"), entry.stamp_ns),
         }))
-    for v in vehicles:
+    for k, v in enumerate(vehicles):
         members = [by_index[i] for i in (_int(i) for i in v.get("axles") or ()) if i in by_index]
         mass = _finite(v.get("load_n"))
         std = _finite(v.get("std_n"))
@@ -213,7 +216,7 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
             "std_kg": None if std is None else std / G_MPS2,
             "n_axles": len(members), "max_axle_n": max(loads, default=None),
             "lateral_imbalance": _lateral(members),
-            "longitudinal_imbalance": _longitudinal(members, bogies),
+            "longitudinal_imbalance": _longitudinal(bogie_loads.get(k, [])),
             "stamp_ns": _int(members[0].get("stamp_ns"), entry.stamp_ns) if members
             else entry.stamp_ns,
         }))
@@ -232,12 +235,21 @@ def _lateral(axles: list[dict[str, Any]]) -> float | None:
     return max(shares, default=None)
 
 
-def _longitudinal(axles: list[dict[str, Any]], bogies: list[dict[str, Any]]) -> float | None:
+def _bogie_loads(bogies: list[dict[str, Any]], position_of_axle: dict[int, int]
+                 ) -> dict[int, list[float]]:
+    """Bogie loads (N) in order, per vehicle (its place): a bogie belongs to the vehicle
+    holding all its axles."""
+    out: dict[int, list[float]] = {}
+    for b in bogies:
+        places = {position_of_axle.get(_int(i), -1) for i in b.get("axles") or ()}
+        load = _finite(b.get("load_n"))
+        if len(places) == 1 and -1 not in places and load is not None:
+            out.setdefault(places.pop(), []).append(load)
+    return out
+
+
+def _longitudinal(loads: list[float]) -> float | None:
     """|front − rear| / (front + rear) of a vehicle's first and last bogie loads (N)."""
-    members = {_int(a.get("index")) for a in axles}
-    loads = [_finite(b.get("load_n")) for b in bogies
-             if {_int(i) for i in b.get("axles") or ()} <= members and b.get("axles")]
-    loads = [x for x in loads if x is not None]
     if len(loads) < 2 or loads[0] + loads[-1] <= 0:
         return None
     return abs(loads[0] - loads[-1]) / (loads[0] + loads[-1])
