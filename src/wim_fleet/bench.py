@@ -57,26 +57,16 @@ def _free_port() -> int:
 # ---- the central process -------------------------------------------------------------
 
 def run_central(cfg: dict[str, Any]) -> int:
-    import zenoh
-
-    from wim_fleet.central import CentralStore
     from wim_fleet.certs import CertFiles
-    from wim_fleet.delivery import Collector
-    from wim_fleet.links import router_config
+    from wim_fleet.delivery import run_central as central
 
     ca = Path(cfg["ca_dir"])
-    files = CertFiles(ca / "central.pem", ca / "central.key", ca / "ca.pem")
-    router = zenoh.open(router_config(files, cfg["endpoint"], cfg["sites"]))
-    store = CentralStore(cfg["dsn"] + " application_name=wim-central")
-    collector = Collector(store, router, cfg["sites"], batch=cfg["batch"])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     print("up", flush=True)
-    while not stop.wait(0.5):
-        print(json.dumps(dict(collector.counters)), flush=True)
-    collector.close()
-    store.close()
-    router.close()
+    central(CertFiles(ca / "central.pem", ca / "central.key", ca / "ca.pem"), cfg["endpoint"],
+            cfg["dsn"] + " application_name=wim-central", cfg["sites"], stop,
+            batch=cfg["batch"], on_status=lambda c: print(json.dumps(c), flush=True))
     return 0
 
 

@@ -8,6 +8,7 @@
     wim-fleet --db site.db train PASSAGE_ID
     wim-fleet --db site.db serve --port 8080           the dashboard
     wim-fleet certs DIR site_a site_b ...              a CA and the link certificates
+    wim-fleet --dsn ... central --certs DIR site_a ... the central: router + collector
 
 ``--db`` is a site's SQLite store, ``--dsn`` the central's PostgreSQL (a libpq
 connection string; the dashboard role reads). ``--csv`` writes CSV to stdout.
@@ -128,6 +129,13 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("certs", help="a CA and certificates for the central and the sites")
     c.add_argument("directory", type=Path)
     c.add_argument("site_ids", nargs="+")
+    c.add_argument("--central-host", action="append", default=[],
+                   help="a DNS name the sites reach the central by (besides localhost)")
+    ce = sub.add_parser("central", help="the central: zenoh router and collector into --dsn")
+    ce.add_argument("--listen", default="tls/0.0.0.0:7447", help="TLS endpoint of the router")
+    ce.add_argument("--certs", type=Path, required=True,
+                    help="directory holding ca.pem, central.pem, central.key")
+    ce.add_argument("site_ids", nargs="+")
     return p
 
 
@@ -138,9 +146,28 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         ca = CertAuthority(args.directory)
         for name in ("central", *args.site_ids):
-            files = ca.issue(name)
+            hosts = ("localhost", *args.central_host) if name == "central" else ("localhost",)
+            files = ca.issue(name, hosts)
             print(f"{name}: {files.cert} {files.key}")
         print(f"CA: {ca.ca_cert_path}")
+        return 0
+    if args.command == "central":
+        import signal
+        import threading
+
+        from wim_fleet.certs import CertFiles
+        from wim_fleet.delivery import run_central
+
+        if not args.dsn:
+            raise SystemExit("wim-fleet central: --dsn (the central's PostgreSQL) is required")
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        d = args.certs
+        print(f"wim-fleet: central on {args.listen} for {len(args.site_ids)} site(s)",
+              flush=True)
+        run_central(CertFiles(d / "central.pem", d / "central.key", d / "ca.pem"),
+                    args.listen, args.dsn, args.site_ids, stop)
         return 0
     db = connect(args.db, args.dsn)
     if args.command == "serve":

@@ -264,6 +264,36 @@ class Collector:
         return good
 
 
+def run_central(files: CertFiles, listen: str, dsn: str, site_ids: list[str],
+                stop: threading.Event, batch: int = 200,
+                on_status: Any = None, period_s: float = 0.5) -> None:
+    """The central: a zenoh router on ``listen`` (TLS only, mTLS, access control for
+    ``site_ids``) and a collector writing into the PostgreSQL at ``dsn`` (a role that
+    owns the schema; each site's role is created if missing), until ``stop`` is set.
+    ``on_status(counters)`` is called every ``period_s``."""
+    import secrets
+
+    import zenoh
+
+    from wim_fleet.central import CentralStore
+    from wim_fleet.links import router_config
+
+    store = CentralStore(dsn)
+    for s in site_ids:
+        if s not in store.sites():
+            store.add_site(s, secrets.token_urlsafe(24))  # the site never logs in itself
+    router = zenoh.open(router_config(files, listen, site_ids))
+    collector = Collector(store, router, site_ids, batch=batch)
+    try:
+        while not stop.wait(period_s):
+            if on_status is not None:
+                on_status(dict(collector.counters))
+    finally:
+        collector.close()
+        store.close()
+        router.close()
+
+
 def wait_caught_up(collector: Collector, timeout_s: float) -> bool:
     """Wait until no site announces more than the central holds (True) or the timeout."""
     deadline = time.monotonic() + timeout_s
