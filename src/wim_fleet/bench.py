@@ -195,7 +195,15 @@ def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[
     year_ns = 365 * 86400 * 10**9
     params = {"n": n_pass, "sites": sites, "ids": fleet_ids, "t0": 1_735_689_600 * 10**9,
               "dt": year_ns // n_pass, "seed": seed}
+    # Bulk load: the secondary indexes are dropped and built again afterwards (one sort
+    # instead of ten million insertions), ending in the schema the migrations made.
+    indexes = conn.execute(
+        "SELECT indexname, indexdef FROM pg_indexes WHERE schemaname = 'public' AND "
+        "tablename IN ('passages', 'vehicles', 'axles') AND indexname NOT LIKE '%%_pkey'"
+    ).fetchall()
     with conn.transaction():
+        for name, _ in indexes:
+            conn.execute(f'DROP INDEX "{name}"')
         conn.execute("""
             INSERT INTO passages SELECT 'hist-' || g, (%(sites)s::text[])[1 + g %% %(ns)s],
                 -g, %(t0)s::bigint + g * %(dt)s::bigint, %(t0)s::bigint + g * %(dt)s::bigint
@@ -217,6 +225,8 @@ def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[
                 %(t0)s::bigint + g * %(dt)s::bigint + (4 * w + k) * 170000000::bigint
             FROM generate_series(1, %(n)s) g, generate_series(0, 19) w, generate_series(0, 3) k
             """, {**params, "ns": len(sites), "nf": len(fleet_ids)})
+        for _, definition in indexes:
+            conn.execute(definition)
     conn.execute("ANALYZE")
     return n_pass
 

@@ -16,7 +16,7 @@ from typing import Any
 import psycopg
 from psycopg import sql
 
-from wim_fleet.rows import Entry, project
+from wim_fleet.rows import Entry, Row, project
 from wim_fleet.schema import (
     CREATE_MIGRATIONS,
     pending,
@@ -96,11 +96,16 @@ class CentralStore:
         self.conn.execute(sql.SQL("ALTER ROLE {} LOGIN PASSWORD {}").format(
             sql.Identifier(DASHBOARD_ROLE), sql.Literal(password)))
 
-    def ingest(self, site_id: str, entries: Sequence[Entry]) -> int:
+    def ingest(self, site_id: str, entries: Sequence[Entry],
+               projections: Sequence[list[tuple[str, Row]]] | None = None) -> int:
         """Write ``entries`` of ``site_id`` (sequence numbers set by the site) in one
-        transaction as the site's role; entries already there are skipped. The number new."""
+        transaction as the site's role; entries already there are skipped. The number new.
+        ``projections``: the entries' rows when the caller has them (``project``)."""
         if not entries:
             return 0
+        if projections is None:
+            projections = [project(e, check_schema=False) for e in entries]
+        rows_of = {e.key: p for e, p in zip(entries, projections, strict=True)}
         # Which entries are new decides what to project: asked once, as the owner (a
         # site's role may not read); the ON CONFLICT clauses still guard every row.
         known = {r[0] for r in self.conn.execute(
@@ -112,7 +117,7 @@ class CentralStore:
         rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
         for e in new:  # filed under their own site_id: the database refuses a foreign one
             rows["journal"].append({c: getattr(e, c) for c in _JOURNAL_COLUMNS})
-            for table, row in project(e, check_schema=False):
+            for table, row in rows_of[e.key]:
                 rows[table].append(row)
         with self.conn.transaction(), self.conn.cursor() as cur:
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))

@@ -29,7 +29,7 @@ from typing import Any
 
 from wim_fleet.certs import CertFiles
 from wim_fleet.links import client_config, head_key, journal_key, site_of_key
-from wim_fleet.rows import ENTRY_KINDS, Entry, passage_entry, project
+from wim_fleet.rows import ENTRY_KINDS, Entry, project
 from wim_fleet.sitestore import SiteStore
 from wim_msgs_py.errors import RecordError
 
@@ -205,10 +205,11 @@ class Collector:
         total = 0
         while not self._stop.is_set():
             cursor = self.cursors[site]
-            entries = self.fetch_after(site, cursor)
-            if entries is None or not entries:
+            checked = self.fetch_after(site, cursor)
+            if not checked:
                 return total
-            total += self.store.ingest(site, entries)
+            entries = [e for e, _ in checked]
+            total += self.store.ingest(site, entries, [rows for _, rows in checked])
             with self._lock:
                 self.cursors[site] = entries[-1].seq
                 self.counters["entries"] += len(entries)
@@ -216,9 +217,9 @@ class Collector:
                 return total
         return total
 
-    def fetch_after(self, site: str, cursor: int) -> list[Entry] | None:
-        """One query for the entries of ``site`` after ``cursor``: the checked ones, or
-        None when no site answered."""
+    def fetch_after(self, site: str, cursor: int) -> list[tuple[Entry, list]] | None:
+        """One query for the entries of ``site`` after ``cursor``: the checked ones with
+        their rows, or None when no site answered."""
         selector = f"{journal_key(site)}?after={cursor};limit={self.batch}"
         for reply in self.session.get(selector, timeout=self.query_timeout_s):
             if reply.ok is None:
@@ -231,15 +232,17 @@ class Collector:
         self.counters["no_reply"] += 1
         return None
 
-    def _check(self, site: str, cursor: int, text: str) -> list[Entry]:
-        """The entries of a reply that are ``site``'s and follow on from ``cursor``;
-        the rest of a reply after the first bad entry is dropped (asked again later)."""
+    def _check(self, site: str, cursor: int, text: str) -> list[tuple[Entry, list]]:
+        """The entries of a reply that are ``site``'s and follow on from ``cursor``, each
+        with its projected rows (an entry that cannot be projected would block the site;
+        a report must name the entry's site and passage id); the rest of a reply after
+        the first bad entry is dropped (asked again later)."""
         try:
             docs = json.loads(text)["entries"]
         except (ValueError, KeyError, TypeError) as exc:
             self._reject("reply", f"{site}: {exc!r}")
             return []
-        good: list[Entry] = []
+        good: list[tuple[Entry, list]] = []
         for d in docs:
             try:
                 e = Entry(d["site_id"], d["kind"], d["key"], int(d["stamp_ns"]), d["body"],
@@ -248,19 +251,13 @@ class Collector:
                     raise RecordError("site_id", f"entry of {e.site_id!r} from site {site!r}")
                 if e.seq != cursor + len(good) + 1:
                     raise RecordError("seq", f"{e.seq} does not follow {cursor + len(good)}")
-                if e.kind == "passage":
-                    inner = passage_entry(e.body)
-                    if (inner.site_id, inner.key) != (site, e.key):
-                        raise RecordError("passage_report.site_id",
-                                          f"report of {inner.site_id!r} from site {site!r}")
-                elif e.kind in ENTRY_KINDS:
-                    project(e)  # a document that cannot be projected would block the site
-                else:
+                if e.kind not in ENTRY_KINDS:
                     raise RecordError("kind", f"unknown entry kind {e.kind!r}")
+                rows = project(e, check_schema=False)
             except (KeyError, TypeError, ValueError, RecordError) as exc:
                 self._reject("entry", f"{site}: {exc}")
                 break
-            good.append(e)
+            good.append((e, rows))
         return good
 
 

@@ -168,7 +168,11 @@ def _int(value: Any, default: int = -1) -> int:
 
 
 def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple[str, Row]]:
-    """Rows from a report's JSON tree (the strict record as a dict, or the raw document)."""
+    """Rows from a report's JSON tree; the report must be the entry's (same site and
+    passage id: what the central checks before it files a report under a site)."""
+    if (doc.get("site_id"), doc.get("passage_id")) != (entry.site_id, entry.key):
+        raise RecordError("passage_report.site_id", f"report {doc.get('passage_id')!r} of "
+                          f"{doc.get('site_id')!r} in entry {entry.key!r} of {entry.site_id!r}")
     base = {"passage_id": entry.key, "site_id": entry.site_id, "seq": entry.seq}
     axles = _items(doc, "axles")
     vehicles = _items(doc, "vehicles")

@@ -9,10 +9,11 @@ import signal
 import sqlite3
 import subprocess
 import sys
+from dataclasses import replace
 
 import pytest
 
-from wim_fleet import Retention, SiteStore, passage_entry
+from wim_fleet import Retention, SiteStore, passage_entry, project
 from wim_fleet.rows import G_MPS2, health_entry
 from wim_fleet.traffic import make_fleet, site_traffic
 from wim_msgs_py.errors import RecordError
@@ -162,3 +163,10 @@ def test_kill_9_of_a_writer_loses_nothing_committed(tmp_path):
     # The store reopens and goes on where it stopped.
     store = SiteStore(db, "site_k")
     assert store.head() == len(stored)
+
+
+def test_a_report_is_filed_only_under_its_own_site_and_id(traffic):
+    entry = passage_entry(traffic[0])
+    for forged in (replace(entry, site_id="site_b"), replace(entry, key="another-id")):
+        with pytest.raises(RecordError, match=r"passage_report\.site_id"):
+            project(forged)
