@@ -116,69 +116,59 @@ def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:
     """Write every file of ``run`` into ``out_dir`` (created); returns the paths written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    names = run.site.channel_names
-    start = run.start_ns
-    (out / "site.json").write_text(
-        json.dumps(
-            {"start_ns": start, "track_x_m": list(run.track_x_m), **site_to_dict(run.site)},
-            indent=2,
-        ),
-        encoding="utf-8",
-    )
+    _write_site(out, run)
     (out / "scenario.yaml").write_text(run.scenario_yaml, encoding="utf-8")
+    _write_channels(out, run)
+    _write_events(out, run)
+    _write_truth(out, run)
+    return [out / f for f in FILES]
+
+
+def _write_site(out: Path, run: SimRun) -> None:
+    """site.json: the site document, with the run's start and the modelled rail's ends."""
+    doc = {"start_ns": run.start_ns, "track_x_m": list(run.track_x_m), **site_to_dict(run.site)}
+    (out / "site.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
+
+
+def _write_channels(out: Path, run: SimRun) -> None:
+    """channels.npz and channels.csv: the recorded samples, one column per channel."""
+    names = run.site.channel_names
     np.savez_compressed(
         out / "channels.npz", t_s=run.sample_t_s, data=run.samples, names=np.array(names)
     )
-    stamps = start + np.round(run.sample_t_s * 1e9).astype(np.int64)
+    stamps = run.start_ns + np.round(run.sample_t_s * 1e9).astype(np.int64)
     _write_columns(
         out / "channels.csv", ["time_s", "stamp_ns", *names], [run.sample_t_s, stamps, *run.samples]
     )
+
+
+_RFID_COLUMNS = ["stamp_ns", "time_s", "vehicle_id", "vehicle_type", "position", "length_m",
+                 "speed_mps", "axle_offsets_m"]
+
+
+def _write_events(out: Path, run: SimRun) -> None:
+    """axle_counter.csv and rfid.csv: the detections and the RFID reads, by time."""
+    start = run.start_ns
     _write_csv(
         out / "axle_counter.csv",
         ["stamp_ns", "time_s", "head", "axle_index"],
         [[d.stamp_ns, _time_s(d.stamp_ns, start), d.head, d.axle_index] for d in run.detections],
     )
-    _write_csv(
-        out / "rfid.csv",
-        [
-            "stamp_ns",
-            "time_s",
-            "vehicle_id",
-            "vehicle_type",
-            "position",
-            "length_m",
-            "speed_mps",
-            "axle_offsets_m",
-        ],
-        [
-            [
-                r.stamp_ns,
-                _time_s(r.stamp_ns, start),
-                r.vehicle_id,
-                r.vehicle_type,
-                r.position,
-                _fmt(r.length_m),
-                _fmt(r.speed_mps),
-                ";".join(_fmt(o) for o in r.axle_offsets_m),
-            ]
-            for r in run.vehicle_reads
-        ],
-    )
+    _write_csv(out / "rfid.csv", _RFID_COLUMNS, [
+        [r.stamp_ns, _time_s(r.stamp_ns, start), r.vehicle_id, r.vehicle_type, r.position,
+         _fmt(r.length_m), _fmt(r.speed_mps), ";".join(_fmt(o) for o in r.axle_offsets_m)]
+        for r in run.vehicle_reads
+    ])
+
+
+def _write_truth(out: Path, run: SimRun) -> None:
+    """truth.json, truth_axles.csv, truth.npz, truth_channels.csv, truth_contact.csv: what
+    the simulator knows (the train, each axle, the noise-free channels, contact forces)."""
     t = run.truth
-    (out / "truth.json").write_text(
-        json.dumps(
-            {
-                "train_id": t.train_id,
-                "site_id": t.site_id,
-                "stamp_ns": t.stamp_ns,
-                "speed_mps": t.speed_mps,
-                "accel_mps2": t.accel_mps2,
-                "vehicle_ids": list(t.vehicle_ids),
-            },
-            indent=2,
-        ),
-        encoding="utf-8",
-    )
+    head = {"train_id": t.train_id, "site_id": t.site_id, "stamp_ns": t.stamp_ns,
+            "speed_mps": t.speed_mps, "accel_mps2": t.accel_mps2,
+            "vehicle_ids": list(t.vehicle_ids)}
+    (out / "truth.json").write_text(json.dumps(head, indent=2), encoding="utf-8")
     _write_csv(
         out / "truth_axles.csv",
         [*_AXLE_FIELDS, "vehicle_id"],
@@ -187,6 +177,7 @@ def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:
             for a in t.axles
         ],
     )
+    names = run.site.channel_names
     np.savez_compressed(
         out / "truth.npz",
         t_s=run.sample_t_s,
@@ -202,7 +193,6 @@ def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:
         out / "truth_channels.csv", ["time_s", *names], [run.sample_t_s, *run.true_channels]
     )
     _write_contact(out / "truth_contact.csv", run)
-    return [out / f for f in FILES]
 
 
 def _write_contact(path: Path, run: SimRun) -> None:
