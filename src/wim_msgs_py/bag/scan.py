@@ -118,74 +118,28 @@ def scan_mcap(path: str | Path, *, keep_messages: bool = True) -> ScanResult:
 
 
 def _scan(data: bytes | mmap.mmap, result: ScanResult, keep_messages: bool) -> ScanResult:
+    """Take record after record until the footer, the end of the data or damage."""
     if data[: len(MAGIC)] != MAGIC:
         result.problem = "not an MCAP file (bad magic at offset 0)"
         return result
     pos = len(MAGIC)
     result.good_end = pos
-    pending_index: ChunkIndex | None = None
+    pending_index: ChunkIndex | None = None  # the last chunk's, while its indexes follow
     in_summary = False
     while True:
-        if pos == len(data):
-            result.problem = f"truncated after {pos} bytes: no footer"
+        head = _record_at(data, pos)
+        if isinstance(head, str):
+            result.problem = head
             break
-        if pos + _RECORD_HEAD > len(data):
-            result.problem = f"truncated at offset {pos}: record header cut short"
-            break
-        opcode, length = struct.unpack_from("<BQ", data, pos)
-        body_start = pos + _RECORD_HEAD
-        if body_start + length > len(data):
-            result.problem = (
-                f"truncated at offset {pos}: {_opname(opcode)} record of {length} bytes "
-                f"has only {len(data) - body_start} left"
-            )
-            break
-        body = data[body_start : body_start + length]
+        opcode, length, body = head
         try:
-            stream = ReadDataStream(io.BytesIO(body))
-            if opcode == Opcode.CHUNK:
-                chunk = Chunk.read(stream)
-                inner = breakup_chunk(chunk, validate_crc=True)
-                pending_index = ChunkIndex(
-                    message_start_time=chunk.message_start_time,
-                    message_end_time=chunk.message_end_time,
-                    chunk_start_offset=pos,
-                    chunk_length=_RECORD_HEAD + length,
-                    message_index_offsets={},
-                    message_index_length=0,
-                    compression=chunk.compression,
-                    compressed_size=len(chunk.data),
-                    uncompressed_size=chunk.uncompressed_size,
-                )
-                result.chunk_indexes.append(pending_index)
-                result.chunk_count += 1
-                for record in inner:
-                    _take_inline(result, record, keep_messages)
-            elif opcode == Opcode.MESSAGE_INDEX and pending_index is not None:
-                index = MessageIndex.read(stream)
-                pending_index.message_index_offsets[index.channel_id] = pos
-                pending_index.message_index_length += _RECORD_HEAD + length
-            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                _take_inline(
-                    result, (Schema if opcode == Opcode.SCHEMA else Channel).read(stream), False
-                )
-            elif opcode == Opcode.MESSAGE:
-                _take_message(result, Message.read(stream, length), keep_messages)
-            elif opcode == Opcode.METADATA:
-                result.metadata.append((pos, _RECORD_HEAD + length, Metadata.read(stream)))
-            elif opcode == Opcode.HEADER:
-                result.header = Header.read(stream)
-            elif opcode == Opcode.FOOTER:
-                Footer.read(stream)
-                result.footer_found = True
-            elif opcode == Opcode.DATA_END:
-                in_summary = True  # only the summary follows: repeated schemas, indexes
+            pending_index = _take_record(result, opcode, body, pos, pending_index,
+                                         keep_messages)
         except Exception as exc:  # any decoding failure means the record is damaged
             result.problem = f"corrupt {_opname(opcode)} record at offset {pos}: {exc}"
             break
-        if opcode not in (Opcode.CHUNK, Opcode.MESSAGE_INDEX):
-            pending_index = None
-        pos = body_start + length
+        in_summary |= opcode == Opcode.DATA_END  # only the summary follows
+        pos += _RECORD_HEAD + length
         if result.footer_found:
             if data[pos : pos + len(MAGIC)] != MAGIC:
                 result.problem = f"no closing magic after the footer at offset {pos}"
@@ -193,6 +147,69 @@ def _scan(data: bytes | mmap.mmap, result: ScanResult, keep_messages: bool) -> S
         if not in_summary:
             result.good_end = pos
     return result
+
+
+def _record_at(data: bytes | mmap.mmap, pos: int) -> tuple[int, int, bytes] | str:
+    """(opcode, body length, body) of the record at ``pos``, or why it is cut short."""
+    if pos == len(data):
+        return f"truncated after {pos} bytes: no footer"
+    if pos + _RECORD_HEAD > len(data):
+        return f"truncated at offset {pos}: record header cut short"
+    opcode, length = struct.unpack_from("<BQ", data, pos)
+    body_start = pos + _RECORD_HEAD
+    if body_start + length > len(data):
+        return (f"truncated at offset {pos}: {_opname(opcode)} record of {length} bytes "
+                f"has only {len(data) - body_start} left")
+    return opcode, length, data[body_start : body_start + length]
+
+
+def _take_record(result: ScanResult, opcode: int, body: bytes, pos: int,
+                 pending_index: ChunkIndex | None, keep_messages: bool) -> ChunkIndex | None:
+    """Put one record into ``result``; returns the chunk index that message indexes
+    after this record belong to (a chunk's own, kept while its indexes follow)."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.CHUNK:
+        return _take_chunk(result, Chunk.read(stream), pos, len(body), keep_messages)
+    if opcode == Opcode.MESSAGE_INDEX:
+        if pending_index is not None:
+            index = MessageIndex.read(stream)
+            pending_index.message_index_offsets[index.channel_id] = pos
+            pending_index.message_index_length += _RECORD_HEAD + len(body)
+        return pending_index
+    if opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+        _take_inline(result, (Schema if opcode == Opcode.SCHEMA else Channel).read(stream), False)
+    elif opcode == Opcode.MESSAGE:
+        _take_message(result, Message.read(stream, len(body)), keep_messages)
+    elif opcode == Opcode.METADATA:
+        result.metadata.append((pos, _RECORD_HEAD + len(body), Metadata.read(stream)))
+    elif opcode == Opcode.HEADER:
+        result.header = Header.read(stream)
+    elif opcode == Opcode.FOOTER:
+        Footer.read(stream)
+        result.footer_found = True
+    return None
+
+
+def _take_chunk(result: ScanResult, chunk: Chunk, pos: int, length: int,
+                keep_messages: bool) -> ChunkIndex:
+    """The records of a chunk (CRC checked) and the chunk index a summary needs."""
+    inner = breakup_chunk(chunk, validate_crc=True)
+    index = ChunkIndex(
+        message_start_time=chunk.message_start_time,
+        message_end_time=chunk.message_end_time,
+        chunk_start_offset=pos,
+        chunk_length=_RECORD_HEAD + length,
+        message_index_offsets={},
+        message_index_length=0,
+        compression=chunk.compression,
+        compressed_size=len(chunk.data),
+        uncompressed_size=chunk.uncompressed_size,
+    )
+    result.chunk_indexes.append(index)
+    result.chunk_count += 1
+    for record in inner:
+        _take_inline(result, record, keep_messages)
+    return index
 
 
 def topics_of(scans: list[ScanResult]) -> list[TopicInfo]:
