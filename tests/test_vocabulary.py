@@ -75,3 +75,19 @@ def test_the_page_lists_every_track_preset():
     from wim_model.track import TRACK_PRESETS
 
     assert table_words("preset") == list(TRACK_PRESETS)
+
+
+def test_every_json_example_of_the_page_is_a_valid_document():
+    """The examples are what a stranger copies: each must read with our reader."""
+    from wim_msgs_py import jsoncodec
+
+    by_schema = {v: k for k, v in jsoncodec.SCHEMAS.items()}
+    blocks = re.findall(r"```json\n(.*?)```", PAGE.read_text(), re.S)
+    read = []
+    for text in blocks:
+        if "..." in text:  # an abridged example
+            continue
+        schema = re.search(r'"schema":"([^"]+)"', text).group(1)
+        jsoncodec.from_json(by_schema[schema], text)
+        read.append(schema)
+    assert set(read) == set(by_schema)  # one complete example per document kind
