@@ -39,6 +39,7 @@ from wim_estimator.conditioning import apply_filter_spec
 from wim_model.sensor import apply_bandwidth
 from wim_model.simulate import Probes, moving_unit_load_response
 from wim_model.track import TrackModel, TrackParams, build_track
+from wim_msgs_py import progress
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, SensorDynamics
 
@@ -513,15 +514,18 @@ def through_chain(shapes: np.ndarray, config: BasisConfig) -> np.ndarray:
     return out
 
 
-def tabulate(track: TrackModel, probe_x_m: np.ndarray, config: BasisConfig) -> np.ndarray:
+def tabulate(track: TrackModel, probe_x_m: np.ndarray, config: BasisConfig,
+             label: str = "basis") -> np.ndarray:
     """(n_v, n_p, n_x): what load cells at ``probe_x_m`` record of a unit load crossing
-    ``track``, at every grid speed, on `position_grid` relative to each probe."""
+    ``track``, at every grid speed, on `position_grid` relative to each probe
+    (a progress bar named ``label`` when a command shows them)."""
     probes = np.asarray(probe_x_m, dtype=np.float64)
     lo, hi = config.x_range_m
     grid = position_grid(config)
     chain = sensor_chain(config)
     values = np.empty((len(config.speeds_mps), probes.size, grid.size))
-    for iv, v in enumerate(config.speeds_mps):
+    for iv, v in progress.steps(enumerate(config.speeds_mps), f"{label} ({config.rail} rail)",
+                                total=len(config.speeds_mps)):
         dt = fine_step_s(config, v)
         x_load, resp = unit_response(track, v, probes, dt)
         out = chain(resp, dt)

@@ -41,6 +41,7 @@ from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.sequencer import StreamSequencer, stream_time_ns
 from wim_estimator.solver import SolverOptions
+from wim_msgs_py import progress
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
@@ -146,6 +147,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--lowpass", type=float, default=None,
                    help="conditioning low-pass cut-off (Hz), default none")
     p.add_argument("--json", action="store_true", help="print the JSON reports")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (e.g. while a site's basis tables are built)")
     p.add_argument("--csv", type=Path, metavar="DIR", default=None,
                    help="write the tables (trains, vehicles, bogies, axles, wheels, alarms) "
                         "as DIR/<table>.csv")
@@ -212,6 +215,7 @@ def make_calibration(data: Sequence[Path], out: Path, config: EstimatorConfig,
 @pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
+    progress.enable(not args.quiet)
     try:
         for d in args.data:
             if not (d.is_dir() or is_bag(d)):

@@ -176,7 +176,8 @@ def compute_sensitivity(config: BasisConfig, reach: int = DEFAULT_REACH) -> Site
     kt = np.ones(params.n_sleepers)
     kt[c] = 1.0 + FD_STEP
     stiff = build_track(params, scales=TrackScales(kt=kt))
-    diff = (tabulate(stiff, probes, config) - tabulate(nominal, probes, config))
+    diff = (tabulate(stiff, probes, config, "sensitivity 1/2")
+            - tabulate(nominal, probes, config, "sensitivity 2/2"))
     values = np.transpose(diff / np.log1p(FD_STEP), (1, 0, 2))
     return SiteSensitivity(float(steps[0]), reach, config.x_range_m[0], config.dx_m,
                            np.array(config.speeds_mps), values, xs, sensitivity_key(config, reach))

@@ -24,6 +24,7 @@ import pandas as pd
 
 from wim_estimator.errors import EstimatorError
 from wim_estimator.export import TABLES, report_tables, write_xlsx
+from wim_msgs_py import progress
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import PassageReport
@@ -96,7 +97,7 @@ def collect(data: Sequence[Path], recorded: bool, mode: str
     types: dict[str, str] = {}
     failed: list[str] = []
     config, learning = EstimatorConfig(mode=mode), SiteLearning()
-    for d in data:
+    for d in progress.steps(data, "data items"):
         if not (d.is_dir() or cli.is_bag(d)):
             raise RecordError(str(d), "is neither a `wim-sim run` directory nor a bag")
         try:
@@ -129,12 +130,14 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                    help="write the summary table as CSV")
     p.add_argument("--xlsx", type=Path, metavar="FILE", default=None,
                    help="write a workbook: the summary and every per-level table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(list(argv))
 
 
 @pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
+    progress.enable(not args.quiet)
     try:
         reports, types, failed = collect(args.data, args.recorded, args.mode)
     except RecordError as exc:

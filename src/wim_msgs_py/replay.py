@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from wim_msgs_py import progress
 from wim_msgs_py.bag import BagError, BagReader, TopicInfo
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import RecordError
@@ -203,7 +204,9 @@ class Player:
         while True:
             start = time.monotonic_ns()
             next_clock = start
-            for msg in self.reader.messages(topics=list(self.publishers), start_ns=t0):
+            total = sum(self.reader.topics[t].message_count for t in self.publishers)
+            for msg in progress.steps(self.reader.messages(topics=list(self.publishers),
+                                                           start_ns=t0), "replay", total):
                 target = start + round((msg.log_time_ns - t0) / rate)
                 while True:
                     now = time.monotonic_ns()
@@ -266,6 +269,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                    help="give up waiting for subscribers after S s")
     p.add_argument("--strict", action="store_true", help="refuse a damaged bag")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
 
@@ -292,6 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     full = list(sys.argv[1:] if argv is None else argv)
     args = _parse(remove_ros_args(["wim-replay", *full])[1:])
+    progress.enable(not args.quiet)
     try:
         reader = BagReader(args.bag, lenient=not args.strict)
         topics = chosen_topics(reader, args.topics)

@@ -18,33 +18,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
 
+from wim_msgs_py import progress
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 from wim_msgs_py.errors import WimError
-
-
-class ProgressBar:
-    """A plain-text progress bar on a stream, redrawn at most every 0.2 s."""
-
-    def __init__(self, label: str, stream: TextIO = sys.stderr, width: int = 30) -> None:
-        self.label, self.stream, self.width = label, stream, width
-        self.t0 = time.perf_counter()
-        self.last = -1.0
-
-    def __call__(self, fraction: float) -> None:
-        now = time.perf_counter()
-        if fraction < 1.0 and now - self.last < 0.2:
-            return
-        self.last = now
-        n = round(max(0.0, min(1.0, fraction)) * self.width)
-        self.stream.write(
-            f"\r{self.label} [{'#' * n}{'.' * (self.width - n)}] "
-            f"{100 * fraction:5.1f}% {now - self.t0:6.1f} s"
-        )
-        if fraction >= 1.0:
-            self.stream.write("\n")
-        self.stream.flush()
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -56,7 +33,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.seed is not None:
         overrides["seed"] = args.seed
     scenario = load_scenario(args.scenario, overrides)
-    bar = None if args.quiet else ProgressBar(f"wim-sim {scenario.name}")
+    progress.enable(not args.quiet)
+    bar = progress.fraction(f"wim-sim {scenario.name}")
     t0 = time.perf_counter()
     run = run_scenario(scenario, progress=bar)
     wall = time.perf_counter() - t0

@@ -76,6 +76,7 @@ from wim_model.sensor import apply_bandwidth
 from wim_model.simulate import Motion
 from wim_model.track import build_track, track_preset
 from wim_model.vehicles import Train, paper8_train, shimmns
+from wim_msgs_py import progress
 from wim_msgs_py.cli_io import HelpFormatter
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_sim.detectors import axle_counter
@@ -626,7 +627,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="processes of the local Dask cluster (1: in this process)")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing Dask scheduler (tcp://host:port)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
+    progress.enable(not args.quiet)
     if args.runs < 1 or args.map_runs < 1:
         p.error("--runs and --map-runs must be >= 1")
     for bw in (20.0, None):  # computed once here, read from the cache by workers

@@ -23,6 +23,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from wim_msgs_py import progress
+
 
 @dataclass(frozen=True)
 class CampaignStats:
@@ -82,12 +84,17 @@ class Campaign:
         """Every ``func(item)`` in the order of ``items`` (``func`` module-level)."""
         t0 = time.perf_counter()
         items = list(items)
+        label = f"{func.__name__.strip('_')} ({len(items)} cases)"
         if self._client is None:
-            timed = [_timed(func, i) for i in items]
+            timed = [_timed(func, i) for i in progress.steps(items, label)]
         else:
+            from distributed import as_completed
+
             # pure=False: equal items (repeated seeds on purpose) stay separate cases
-            timed = self._client.gather(
-                self._client.map(_timed, [func] * len(items), items, pure=False))
+            futures = self._client.map(_timed, [func] * len(items), items, pure=False)
+            for _ in progress.steps(as_completed(futures), label, total=len(futures)):
+                pass  # the bar counts cases as they finish; gather keeps the order
+            timed = self._client.gather(futures)
         self.wall_s += time.perf_counter() - t0
         self.cpu_s += sum(c for _, c in timed)
         self.cases += len(items)
