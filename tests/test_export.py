@@ -112,21 +112,26 @@ def test_report_counts_by_vehicle_type(capsys, tmp_path):
     assert summary.main([*bags, "--csv", str(tmp_path / "s.csv")]) == 0
     out = capsys.readouterr().out
     assert out.startswith(f"{len(reports)} passages from 2 data items")
+    skipped = sum(r["status"] != "weighed" for r in reports)
+    assert f"{skipped} not weighed" in out
     table = pd.read_csv(tmp_path / "s.csv").set_index("vehicle_type")
     vehicles = [v for r in reports for v in r["vehicles"]]
     assert table.loc["all", "vehicles"] == len(vehicles)
     assert table.loc["all", "axles"] == sum(len(r["axles"]) for r in reports)
     assert table.loc["all", "trains"] == len(reports)
-    # overloads: vehicles with an error alarm on themselves or one of their axles
-    over = set()
+    # overloads: vehicles with an alarm on themselves or one of their axles, by severity
+    over = {"error": set(), "warn": set()}
     for n, r in enumerate(reports):
         axle_veh = {a["index"]: a["vehicle_index"] for a in r["axles"]}
         vid = {v["vehicle_id"]: v["index"] for v in r["vehicles"]}
         for al in r["alarms"]:
-            if al["severity"] == "error" and al["kind"] in ("axle_overload", "wagon_overload"):
+            if al["kind"] in ("axle_overload", "wagon_overload"):
                 kind, name = al["subject"].split(" ", 1)
-                over.add((n, axle_veh[int(name)] if kind == "axle" else vid[name]))
-    assert table.loc["all", "overloads"] == len(over) > 0
+                over[al["severity"]].add((n, axle_veh[int(name)] if kind == "axle"
+                                          else vid[name]))
+    assert table.loc["all", "overloads"] == len(over["error"])
+    assert table.loc["all", "overload_warnings"] == len(over["warn"])
+    assert len(over["error"]) + len(over["warn"]) > 0  # the bags' 22 t axles do alarm
     assert table.loc["all", "gross_max_t"] == pytest.approx(
         max(v["load_n"] for v in vehicles) / (G * 1000), abs=1e-12)
     assert set(table.index) == {"shimmns", "passenger_coach", "all"}

@@ -7,8 +7,9 @@ DATA are bags or `wim-sim run` directories. Their passages are estimated as
 ``wim/passages``, as the live estimator published them). Prints one table per
 vehicle type (from the RFID reads): vehicles, axles, mean and largest gross
 mass, largest axle load, overloads and imbalances (vehicles with an alarm of
-that family; errors, then warnings), and the totals; a data item that could
-not be weighed is listed with its reason. ``--csv`` writes the summary table,
+that family; errors, then warnings), and the totals; a passage reported as not
+weighed, or a data item that could not be read as passages, is listed with its
+reason. ``--csv`` writes the summary table,
 ``--xlsx`` a workbook with the summary and every table of `wim_estimator.export`.
 Exit codes: 0 done, 1 nothing was weighed, 2 bad input.
 """
@@ -150,8 +151,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary = by_vehicle_type(tables)
     first, last = (tables["trains"]["date"].min(), tables["trains"]["date"].max()) \
         if reports else ("-", "-")
-    print(f"{len(reports)} passages from {len(args.data)} data items, {first} to {last}")
+    skipped = [r for r in reports if r.status != "weighed"]
+    print(f"{len(reports)} passages from {len(args.data)} data items, {first} to {last}, "
+          f"{len(skipped)} not weighed")
     print(format_summary(summary))
+    for r in skipped:
+        print(f"not weighed: {r.passage_id}: {r.reason}")
     for line in failed:
         print(f"not weighed: {line}")
     if args.csv is not None:
