@@ -20,6 +20,7 @@ def _config(x_m):
 
 def test_basis_build_shows_its_progress_only_when_enabled(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("WIM_PROGRESS", "1")
+    progress.enable(False)  # as in a process where no command asked (one may have, earlier)
     get_basis(_config(0.6), cache=tmp_path / "a")
     assert capsys.readouterr().err == ""  # a library call: silent
     progress.enable(True)
