@@ -12,6 +12,16 @@ kind                        value                                          defau
 ``lateral_imbalance``       larger / smaller wheel load of one axle        1.25 : 1
 ==========================  =============================================  =========
 
+Wheel impacts (``wheel_flat``, `wheel_flat_alarms`, limits `FlatLimits`): per wheel the
+peak dynamic force (N), the flat length (m) and the dynamic ratio (peak / static wheel
+load) from `wim_estimator.impacts`. Defaults: the US regulator's 2023 safety advisory
+(replace a wheel in a shop above 80 kips = 356 kN: ``warn``; remove it from service
+above 90 kips = 400 kN: ``error``); the Swedish infrastructure manager's practice
+(`FlatLimits.trafikverket`: stop the train above 350 kN, remove a wheel whose tread
+damage is longer than 60 mm, both ``error``); 60 mm is also the default length limit
+(``error``; ``warn`` from 40 mm) and the dynamic ratio warns above 2 and errs above 3
+(our choice: a round wheel on FRA class 5 track stays below 1.5 in ``wim-bench flats``).
+
 Tonnes are converted with g = 9.80665 m/s^2. The 3 : 1 bogie and 1.25 : 1
 wheel ratios are the UIC loading guidelines; the 1.5 : 1 axle ratio within a
 bogie is our choice (the two axles of a bogie share its pivot load nearly
@@ -41,10 +51,12 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 from wim_estimator.errors import ConfigError
+from wim_estimator.impacts import WheelClass, WheelImpact
 from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm
 from wim_msgs_py.vocabulary import AlarmKind
 
-__all__ = ["AlarmLimits", "evaluate", "tonnes_to_n", "worst_severity"]
+__all__ = ["AlarmLimits", "FlatLimits", "evaluate", "tonnes_to_n", "wheel_flat_alarms",
+           "worst_severity"]
 
 
 def tonnes_to_n(mass_t: float) -> float:
@@ -227,3 +239,79 @@ def _check(kind: str, subject: str, value: float, std: float, limit: float, unit
     return [Alarm(kind=kind, severity=severity, subject=subject, value=float(value),
                   limit=float(limit), unit=unit, message=f"{subject}: {kind}: {shown}",
                   passage_id=passage_id)]
+
+
+@dataclass(frozen=True)
+class FlatLimits:
+    """Wheel-impact limits (module doc): each quantity warns above its ``*_warn`` and
+    errs above its ``*_error`` limit (N, m, 1)."""
+
+    peak_warn_n: float = 356e3
+    peak_error_n: float = 400e3
+    length_warn_m: float = 0.040
+    length_error_m: float = 0.060
+    ratio_warn: float = 2.0
+    ratio_error: float = 3.0
+
+    def __post_init__(self) -> None:
+        for lo, hi in (("peak_warn_n", "peak_error_n"), ("length_warn_m", "length_error_m"),
+                       ("ratio_warn", "ratio_error")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            if not (math.isfinite(a) and math.isfinite(b) and 0 < a <= b):
+                raise ConfigError(f"alarms.{lo}", f"needs 0 < {lo} <= {hi}, got {a}, {b}")
+
+    @classmethod
+    def trafikverket(cls) -> FlatLimits:
+        """Stop above a 350 kN peak, remove a wheel with tread damage over 60 mm."""
+        return cls(peak_warn_n=350e3, peak_error_n=350e3, length_warn_m=0.060,
+                   length_error_m=0.060)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, float]) -> FlatLimits:
+        """Limits from a parameter mapping; unknown keys raise ``ConfigError``."""
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(values) - known)
+        if bad:
+            raise ConfigError(f"alarms.{bad[0]}", f"unknown limit, known {sorted(known)}")
+        return cls(**{k: float(v) for k, v in values.items()})
+
+
+def wheel_flat_alarms(impacts: Sequence[WheelImpact], limits: FlatLimits | None = None,
+                      passage_id: str = "") -> tuple[Alarm, ...]:
+    """One ``wheel_flat`` alarm per wheel that is not round and reaches a limit: the
+    worst of its peak force, flat length and dynamic ratio (module doc), naming the
+    vehicle, the axle within it and the side."""
+    lim = FlatLimits() if limits is None else limits
+    out = []
+    for w in impacts:
+        if w.wheel_class is WheelClass.ROUND:
+            continue
+        checks = [(w.peak_force_n, lim.peak_warn_n, lim.peak_error_n, "N", "peak force"),
+                  (w.dynamic_ratio, lim.ratio_warn, lim.ratio_error, "1", "dynamic ratio")]
+        if math.isfinite(w.flat_length_m):
+            checks.append((w.flat_length_m, lim.length_warn_m, lim.length_error_m, "m",
+                           "flat length"))
+        worst = None
+        for value, warn, error, unit, what in checks:
+            if not math.isfinite(value):
+                continue
+            severity = "error" if value > error else "warn" if value > warn else None
+            if severity is None:
+                continue
+            key = (SEVERITIES.index(severity), value / error)
+            if worst is None or key > worst[0]:
+                worst = (key, severity, value, error, unit, what)
+        if worst is None:
+            continue
+        _, severity, value, limit, unit, what = worst
+        subject = f"vehicle {w.vehicle_id} axle {w.axle_index} {w.side} wheel"
+        length = (f", flat {w.flat_length_m * 1e3:.0f} +- {w.flat_length_sigma_m * 1e3:.0f} mm"
+                  if math.isfinite(w.flat_length_m) else "")
+        message = (f"{subject}: {AlarmKind.WHEEL_FLAT} ({w.wheel_class.value}): {what} "
+                   f"{value:g} {unit} over the limit {limit:g} {unit}; peak "
+                   f"{w.peak_force_n / 1e3:.0f} kN, ratio {w.dynamic_ratio:.2f}, "
+                   f"{w.n_impacts} impacts{length}")
+        out.append(Alarm(kind=AlarmKind.WHEEL_FLAT, severity=severity, subject=subject,
+                         value=float(value), limit=float(limit), unit=unit, message=message,
+                         passage_id=passage_id))
+    return tuple(out)

@@ -282,8 +282,9 @@ def _default_dt(train: Train, model: str, side: str) -> float:
 
 
 def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
-             probes: Probes, dt_s: float | None = None, t_end_s: float | None = None,
-             profile: RailProfile | None = None, side: str = "left",
+             probes: Probes, dt_s: float | None = None, step_s: float | None = None,
+             t_end_s: float | None = None, profile: RailProfile | None = None,
+             side: str = "left",
              rho_inf: float = RHO_INF_DEFAULT, progress: Callable[[float], None] | None = None
              ) -> Response:
     """Simulate one passage of ``train`` over ``track`` with vehicle model ``model``.
@@ -297,6 +298,8 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
         wheel on this rail has a flat (models b-e) output step `DT_FLATS_S`, integrated
         at that step during each strike near the model and at the default step elsewhere
         (outputs in between cubic Hermite interpolated: `integrate_coupled`).
+    step_s : with ``dt_s`` given, integrate at ``step_s`` (a multiple of ``dt_s``, s) away
+        from the flats' strikes, as the default does (models b-e); None = fixed step.
     t_end_s : duration (s); None = until the last axle is 1 m past the model end (or
         1 s after the train stops).
     profile : rail profile with vectorised ``r_m(x)`` (m, dip positive); None = smooth.
@@ -341,8 +344,11 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
     s = wheel_irregularity_m(train, side, wheel_x, front - motion.x_front0_m,
                              None if profile is None else profile.r_m)
     coarse, fine = 1, None
-    if dt_s is None and dt < DT_DEFAULT_S[model]:
-        coarse = round(DT_DEFAULT_S[model] / dt)
+    step = DT_DEFAULT_S[model] if dt_s is None else step_s
+    if step is not None and step > dt:
+        coarse = round(step / dt)
+        if abs(coarse * dt - step) > 1e-9 * step:
+            raise RecordError("step_s", f"must be a multiple of dt_s = {dt!r}, got {step!r}")
         fine = flat_impact_steps(train, side, wheel_x, front - motion.x_front0_m,
                                  np.gradient(front, dt),
                                  x_lo_m=track.x_start_m - _IMPACT_ZONE_M,

@@ -65,7 +65,7 @@ class AlarmKind(StrEnum):
     LONGITUDINAL_IMBALANCE = "longitudinal_imbalance"
     AXLE_IMBALANCE = "axle_imbalance"
     LATERAL_IMBALANCE = "lateral_imbalance"
-    WHEEL_FLAT = "wheel_flat"  # reserved for the wheel-impact detection: not raised yet
+    WHEEL_FLAT = "wheel_flat"  # wim_estimator.alarms.wheel_flat_alarms (not by the nodes yet)
     SITE_CHANGED = "site_changed"  # a wim/site of another site_id mid-stream, refused
 
 

@@ -6,6 +6,7 @@
     wim-bench pipeline [--json]    ROS chain CPU, speed-up with /clock, latency
     wim-bench recorder [--json]    MCAP recorder throughput, replay timing
     wim-bench fleet [--json]       sites -> zenoh -> PostgreSQL: lost, doubled, ingest, queries
+    wim-bench flats [--json]       wheel-flat detection, localisation, sizing (ROC)
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ _COMMANDS = {
     "pipeline": "wim_estimator.bench.pipeline:main",
     "recorder": "wim_msgs_py.bench:main",
     "fleet": "wim_fleet.bench:main",
+    "flats": "wim_estimator.bench.flats:main",
 }
 
 
