@@ -195,3 +195,25 @@ def test_wheel_flat_alarms_name_the_wheel_and_take_the_worst_limit():
         FlatLimits(peak_warn_n=500e3)
     with pytest.raises(ConfigError, match=r"alarms\.nope"):
         FlatLimits.from_mapping({"nope": 1.0})
+
+
+def test_a_simulated_flat_is_found_sized_and_alarmed_on_its_wheel():
+    """Forward model (model e, paper track perturbed 5-10 %, FRA class 6 rail, 1 ue noise)
+    -> bridges -> detection -> wheel_flat alarm naming the wagon, axle and side."""
+    from wim_estimator.bench.flats import run_case
+
+    item = {"case": 7, "seed": 3, "length_mm": 50, "speed_mps": 20.0, "axle": 2,
+            "side": "right", "angle_rad": 1.0, "load": "loaded", "psd": "fra-class-6",
+            "noise_ue": 1.0, "perturb": True, "table": default_table()}
+    rows = run_case(item)
+    flagged = [r for r in rows if r["class"] != "round"]
+    assert [(r["side"], r["axle"]) for r in flagged] == [("right", 2)]
+    hit = flagged[0]
+    assert hit["class"] == "flat" and hit["n_impacts"] >= 2
+    assert hit["spacing_m"] == pytest.approx(CIRC_M, rel=0.01)
+    assert hit["est_length_mm"] == pytest.approx(50, rel=0.35)
+    wheel = WheelImpact("w0007", 2, "right", hit["ratio"] * 110e3, 110e3, hit["ratio"],
+                        hit["n_impacts"], hit["spacing_m"], WheelClass.FLAT,
+                        hit["est_length_mm"] / 1e3, hit["est_sigma_mm"] / 1e3, 1.0)
+    (alarm,) = wheel_flat_alarms([wheel])
+    assert alarm.kind == "wheel_flat" and "vehicle w0007 axle 2 right" in alarm.subject
