@@ -160,10 +160,12 @@ class RailFit:
 
 @dataclass(frozen=True, eq=False)
 class PassageFit:
-    """A passage's report and each rail's fit (`RailFit`)."""
+    """A passage's report and each rail's fit (`RailFit`); ``detail`` says in words
+    why a not-weighed passage was not weighed (none: no rail fits)."""
 
     report: PassageReport
     rails: dict[str, RailFit]
+    detail: str = ""
 
 
 def estimate_passage(
@@ -260,19 +262,24 @@ def fit_or_not_weighed(
     """`fit_passage`, or (no rail fits) a ``not_weighed`` report with the reason when
     the passage cannot give loads to trust (`not_weighed_reason`) or its estimate
     fails (irregular motion, kinematics, too few samples, solver)."""
-    reason = not_weighed_reason(passage, site)
+    reason, detail = not_weighed_reason(passage, site), "the passage's flags"
     if reason is None:
         try:
             return fit_passage(passage, site, config, learning)
-        except IrregularMotionError:
-            reason = NotWeighedReason.IRREGULAR_MOTION
-        except KinematicsError:
-            reason = NotWeighedReason.KINEMATICS_FAILURE
-        except DataGapError:
-            reason = NotWeighedReason.DATA_GAP
-        except (EstimatorError, RecordError, np.linalg.LinAlgError, FloatingPointError):
-            reason = NotWeighedReason.SOLVER_FAILURE
-    return PassageFit(not_weighed(passage, site, reason), {})
+        except (EstimatorError, RecordError, np.linalg.LinAlgError,
+                FloatingPointError) as exc:
+            reason, detail = _reason_of(exc), f"{type(exc).__name__}: {exc}"
+    return PassageFit(not_weighed(passage, site, reason), {}, detail)
+
+
+def _reason_of(exc: Exception) -> NotWeighedReason:
+    if isinstance(exc, IrregularMotionError):
+        return NotWeighedReason.IRREGULAR_MOTION
+    if isinstance(exc, KinematicsError):
+        return NotWeighedReason.KINEMATICS_FAILURE
+    if isinstance(exc, DataGapError):
+        return NotWeighedReason.DATA_GAP
+    return NotWeighedReason.SOLVER_FAILURE
 
 
 def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | None:

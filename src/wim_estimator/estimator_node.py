@@ -139,6 +139,7 @@ class EstimatorNode(GuardedNode):
         self._basis_ready = False
         self.sequencer = StreamSequencer()
         self._last_block_wall = time.monotonic()
+        self._lag_ns: int | None = None  # node clock minus stream clock at the last block
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
                                          topics.PASSAGES.qos_profile())
@@ -245,6 +246,7 @@ class EstimatorNode(GuardedNode):
             return
         if isinstance(record, SampleBlock):
             self._last_block_wall = time.monotonic()
+            self._lag_ns = self.get_clock().now().nanoseconds - record.end_ns
         self._feed(items)
 
     def _feed(self, items: list[StreamItem]) -> None:
@@ -264,8 +266,11 @@ class EstimatorNode(GuardedNode):
         which come one hop later; closing on it would cut passages short).
         """
         idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
-        if self.buffer is not None and idle:
-            now = self.get_clock().now().nanoseconds
+        if self.buffer is not None and idle and self._lag_ns is not None:
+            # the stream's time now, had it gone on: the clock minus the lag it had at the
+            # last block (after a restart the stream may run far behind the clock; its
+            # passages must not time out on the clock's time)
+            now = self.get_clock().now().nanoseconds - max(0, self._lag_ns)
             self._feed(self.sequencer.release_until(now - round(self.p["hold_s"] * 1e9)))
             self._hand_over(self.buffer.poll(now))
 
@@ -284,9 +289,12 @@ class EstimatorNode(GuardedNode):
         whose estimate fails is reported not weighed, never dropped)."""
         t0 = time.perf_counter()
         try:
-            report: PassageReport = estimate.report_passage(passage, site, config, learning)
+            fit = estimate.fit_or_not_weighed(passage, site, config, learning)
+            report: PassageReport = fit.report
+            detail = fit.detail
         except Exception as exc:  # a bug: counted, and the train still reported
-            self.health.reject("passage", f"{passage.passage_id}: {type(exc).__name__}: {exc}")
+            detail = f"{type(exc).__name__}: {exc}"
+            self.health.reject("passage", f"{passage.passage_id}: {detail}")
             report = estimate.not_weighed(passage, site, NotWeighedReason.SOLVER_FAILURE)
         solve_s = time.perf_counter() - t0
         if learning is not None:
@@ -303,8 +311,8 @@ class EstimatorNode(GuardedNode):
             self.health.values["last_solve_s"] = f"{solve_s:.4f}"
             self.health.values["last_passage"] = report.passage_id
         if report.status == PassageStatus.NOT_WEIGHED:
-            self.get_logger().warning(f"{report.passage_id}: NOT WEIGHED ({report.reason}), "
-                                      f"flags {list(report.flags)}")
+            self.get_logger().warning(f"{report.passage_id}: NOT WEIGHED ({report.reason}: "
+                                      f"{detail}), flags {[str(f) for f in report.flags]}")
         else:
             self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
                                    f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")

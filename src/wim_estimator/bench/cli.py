@@ -7,6 +7,7 @@
     wim-bench recorder [--json]    MCAP recorder throughput, replay timing
     wim-bench fleet [--json]       sites -> zenoh -> PostgreSQL: lost, doubled, ingest, queries
     wim-bench flats [--json]       wheel-flat detection, localisation, sizing (ROC)
+    wim-bench soak [--json]        N trains, random faults, a CPU hog: every train accounted for
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ _COMMANDS = {
     "recorder": "wim_msgs_py.bench:main",
     "fleet": "wim_fleet.bench:main",
     "flats": "wim_estimator.bench.flats:main",
+    "soak": "wim_estimator.bench.soak:main",
 }
 
 
