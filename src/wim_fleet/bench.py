@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -378,6 +379,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out["security_checks_total"] = len(checks)
         out["security_failed"] = [c.name for c in checks if not c.passed]
     out["load_average_at_end"] = round(os.getloadavg()[0], 1)
+    shutil.rmtree(work, ignore_errors=True)
     return out
 
 
