@@ -212,7 +212,7 @@ def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[
             FROM generate_series(1, %(n)s) g""", {**params, "ns": len(sites)})
         conn.execute("""
             INSERT INTO vehicles SELECT 'hist-' || g, w, (%(sites)s::text[])[1 + g %% %(ns)s],
-                -g, (%(ids)s::text[])[1 + ((g * 20 + w) * 7919) %% %(nf)s], NULL,
+                -g, (%(ids)s::text[])[1 + (((g::bigint * 20 + w) * 7919) %% %(nf)s)::int], NULL,
                 60000 + 30000 * random(), 90 + 30 * random(), 4, 2.2e5 * random(),
                 0.05 * random(), 0.01 * random(),
                 %(t0)s::bigint + g * %(dt)s::bigint + w * 700000000::bigint
@@ -221,7 +221,7 @@ def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[
         conn.execute("""
             INSERT INTO axles SELECT 'hist-' || g, 4 * w + k,
                 (%(sites)s::text[])[1 + g %% %(ns)s], -g, w,
-                (%(ids)s::text[])[1 + ((g * 20 + w) * 7919) %% %(nf)s],
+                (%(ids)s::text[])[1 + (((g::bigint * 20 + w) * 7919) %% %(nf)s)::int],
                 1.5e5 + 7e4 * random(), 400.0, NULL, NULL, 18.0,
                 %(t0)s::bigint + g * %(dt)s::bigint + (4 * w + k) * 170000000::bigint
             FROM generate_series(1, %(n)s) g, generate_series(0, 19) w, generate_series(0, 3) k
@@ -326,6 +326,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             out["doubled"] = (journal - journal_keys) + (passage_rows - len(got)) + sum(
                 max(0, got[pid] - n) for pid, n in expected.items() if pid in got)
             out["journal_entries"] = journal
+            print(json.dumps(out), file=sys.stderr, flush=True)  # the delivery's figures, now
         finally:
             for w in procs:
                 if w.poll() is None and w.args[3] == "sites":
