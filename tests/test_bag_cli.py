@@ -60,7 +60,8 @@ def test_short_flags_mean_what_ros2_bag_means():
 
 # (wim-sim run and plot have no option with a default to show)
 COMMANDS = ["wim-estimate", "wim-report", "wim-record", "wim-replay",
-            "wim-pipeline", "wim-bench accuracy", "wim-bench recorder", "wim-bench pipeline"]
+            "wim-pipeline", "wim-bench accuracy", "wim-bench recorder", "wim-bench pipeline",
+            "wim-fleet trains", "wim-bench fleet"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)

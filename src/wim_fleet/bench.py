@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from wim_fleet.traffic import make_fleet, site_traffic
+from wim_msgs_py.cli_io import HelpFormatter
 
 FLEET_SEED = 42
 
@@ -390,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = json.loads(Path(argv[1]).read_text())
         return run_central(cfg) if argv[0] == "central" else run_sites(cfg, argv[2].split(","))
     p = argparse.ArgumentParser(prog="wim-bench fleet", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=HelpFormatter)
     p.add_argument("--sites", type=int, default=20)
     p.add_argument("--trains", type=int, default=40, help="trains per site")
     p.add_argument("--workers", type=int, default=4, help="processes holding the sites")

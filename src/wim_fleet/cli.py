@@ -27,6 +27,7 @@ from typing import Any
 
 from wim_fleet import queries
 from wim_fleet.queries import Db, Table, iso_utc
+from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
 
 PERIODS_NS = {"hour": 3600 * 10**9, "day": 86400 * 10**9, "week": 7 * 86400 * 10**9,
               "year": 365 * 86400 * 10**9}
@@ -93,45 +94,48 @@ def write(table: Table, as_csv: bool, out: Any = None) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wim-fleet", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=HelpFormatter)
     p.add_argument("--db", help="a site's SQLite store (read-only)")
     p.add_argument("--dsn", help="the central's PostgreSQL connection string")
     p.add_argument("--csv", action="store_true", help="CSV on stdout")
     sub = p.add_subparsers(dest="command", required=True)
-    v = sub.add_parser("vehicle", help="a vehicle's history across the sites")
+    sub_kw = {"formatter_class": HelpFormatter}
+    v = sub.add_parser("vehicle", **sub_kw, help="a vehicle's history across the sites")
     v.add_argument("vehicle_id")
     for s in (v,):
         s.add_argument("--since")
         s.add_argument("--until")
-    r = sub.add_parser("rankings", help="overload and imbalance rankings")
+    r = sub.add_parser("rankings", **sub_kw, help="overload and imbalance rankings")
     r.add_argument("--by", choices=("type", "vehicle"), default="type")
     r.add_argument("--type", default="", help="only vehicles of this type (--by vehicle)")
     r.add_argument("--since")
     r.add_argument("--until")
-    h = sub.add_parser("health", help="a site's health over time")
+    h = sub.add_parser("health", **sub_kw, help="a site's health over time")
     h.add_argument("site_id")
     h.add_argument("--name", default="%", help="SQL LIKE pattern on the status name")
     h.add_argument("--since")
     h.add_argument("--until")
-    t = sub.add_parser("tonnage", help="tonnage per site and period")
+    t = sub.add_parser("tonnage", **sub_kw, help="tonnage per site and period")
     t.add_argument("--period", choices=tuple(PERIODS_NS), default="day")
     t.add_argument("--site", default="")
     t.add_argument("--since")
     t.add_argument("--until")
-    tr = sub.add_parser("trains", help="the latest trains")
+    tr = sub.add_parser("trains", **sub_kw, help="the latest trains")
     tr.add_argument("--site", default="")
     tr.add_argument("--limit", type=int, default=20)
-    one = sub.add_parser("train", help="one train: passage, vehicles, axles, alarms")
+    one = sub.add_parser("train", **sub_kw, help="one train: passage, vehicles, axles, alarms")
     one.add_argument("passage_id")
-    sv = sub.add_parser("serve", help="the dashboard over HTTP")
+    sv = sub.add_parser("serve", **sub_kw, help="the dashboard over HTTP")
     sv.add_argument("--host", default="127.0.0.1")
     sv.add_argument("--port", type=int, default=8080)
-    c = sub.add_parser("certs", help="a CA and certificates for the central and the sites")
+    c = sub.add_parser("certs", **sub_kw,
+                       help="a CA and certificates for the central and the sites")
     c.add_argument("directory", type=Path)
     c.add_argument("site_ids", nargs="+")
     c.add_argument("--central-host", action="append", default=[],
                    help="a DNS name the sites reach the central by (besides localhost)")
-    ce = sub.add_parser("central", help="the central: zenoh router and collector into --dsn")
+    ce = sub.add_parser("central", **sub_kw,
+                        help="the central: zenoh router and collector into --dsn")
     ce.add_argument("--listen", default="tls/0.0.0.0:7447", help="TLS endpoint of the router")
     ce.add_argument("--certs", type=Path, required=True,
                     help="directory holding ca.pem, central.pem, central.key")
@@ -139,6 +143,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "certs":

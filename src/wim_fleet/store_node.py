@@ -26,11 +26,15 @@ from wim_msgs_py.nodes import Health, Param, declare_params, run_node
 PARAMS = (
     Param("site_id", "site", "the site whose records this store keeps (others are refused)"),
     Param("database", "wim-site.db", "path of the SQLite store (created if absent)"),
-    Param("health_period_s", 300.0, "keep an unchanged health status at most this often (s)"),
-    Param("retention.max_age_days", 365.0, "delete delivered entries older than this (days)"),
-    Param("retention.max_count", 0, "keep at most this many delivered entries (0: no limit)"),
-    Param("prune_period_s", 3600.0, "how often the retention runs (s)"),
-    Param("diagnostics_period_s", 1.0, "period of the node's own status on /diagnostics (s)"),
+    Param("health_period_s", 300.0, "keep an unchanged health status at most this often",
+          minimum=0.0),
+    Param("retention.max_age_days", 365.0, "delete delivered entries older than this",
+          unit="d", minimum=0.0),
+    Param("retention.max_count", 0, "keep at most this many delivered entries (0: no limit)",
+          minimum=0),
+    Param("prune_period_s", 3600.0, "how often the retention runs", minimum=1.0),
+    Param("diagnostics_period_s", 1.0, "period of the node's own status on /diagnostics",
+          minimum=0.01),
     Param("link.connect", "", "zenoh router endpoint of the central, tls/host:port ('' = none)"),
     Param("link.cert_dir", "", "directory holding ca.pem and <site_id>.pem/.key for the link"),
 )
@@ -153,7 +157,7 @@ class StoreNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``wim-store-node``; ROS arguments after ``--ros-args``."""
-    return run_node(StoreNode, argv)
+    return run_node(StoreNode, argv, PARAMS, __doc__.split("\n\n")[0])
 
 
 if __name__ == "__main__":

@@ -11,11 +11,13 @@ import pytest
 from conftest import PYTHON
 
 from wim_estimator import conditioning_node, estimator_node
+from wim_fleet import store_node
 from wim_sim import node as sim_node
 
 NODES = {"wim_sim.node": sim_node.PARAMS,
          "wim_estimator.conditioning_node": conditioning_node.PARAMS,
-         "wim_estimator.estimator_node": estimator_node.PARAMS}
+         "wim_estimator.estimator_node": estimator_node.PARAMS,
+         "wim_fleet.store_node": store_node.PARAMS}
 
 
 def run(module, args, env, timeout=30):
@@ -48,6 +50,8 @@ BAD = [
      "parameter mode: must be one of paper, best, got 'fast'"),
     ("wim_estimator.estimator_node", ["-p", "modee:=best"],
      "parameter modee: unknown; did you mean mode?"),
+    ("wim_fleet.store_node", ["-p", "prune_period_s:=0.5"],
+     "parameter prune_period_s: must be >= 1"),
     ("wim_estimator.conditioning_node", ["--params-file", "/no/such/file.yaml"],
      "--params-file /no/such/file.yaml: No such file or directory"),
 ]
