@@ -66,9 +66,11 @@ def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,
 @dataclass(frozen=True)
 class DynamicPrior:
     """Prior of the modal amplitudes: standard deviation ``amplitude_rel`` of the
-    vehicle's mean wheel load per mode and quadrature (A_m, B_m)."""
+    vehicle's mean wheel load per mode and quadrature (A_m, B_m); ``significance``: the
+    chi^2 per amplitude below which a vehicle's modes are not used."""
 
     amplitude_rel: float = 0.05
+    significance: float = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,36 +125,59 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     cols = _columns(win, vehicle_of, modes, t_s)
     used = sol.channel_used
     w = np.where(used, 1.0 / sol.noise**2, 0.0)
-    n_ch = y.shape[0]
-    n_u = len(cols) + n_ch
+    n_ch, n_s = y.shape
+    n_c = len(cols)
+    # per channel an offset and a zero drift (linear in time): nuisances the slow modal
+    # columns would otherwise take up
+    tau = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
+    n_u = n_c + 2 * n_ch
     N = np.zeros((n_u, n_u))
     rhs = np.zeros(n_u)
     r = np.nan_to_num(sol.residual) if sol.residual.size else y
-    # load and mode columns
     for a, (k0a, k1a, ba) in enumerate(cols):
         wa = ba * w[:, None]
         rhs[a] = np.sum(wa * r[:, k0a:k1a])
-        N[a, len(cols):] = wa.sum(axis=1)  # against the channel offsets
-        for b in range(a, len(cols)):
+        N[a, n_c:n_c + n_ch] = wa.sum(axis=1)
+        N[a, n_c + n_ch:] = wa @ tau[k0a:k1a]
+        for b in range(a, n_c):
             k0b, k1b, bb = cols[b]
             lo, hi = max(k0a, k0b), min(k1a, k1b)
             if hi > lo:
                 N[a, b] = np.sum(wa[:, lo - k0a:hi - k0a] * bb[:, lo - k0b:hi - k0b])
     for j in range(n_ch):
-        N[len(cols) + j, len(cols) + j] = w[j] * y.shape[1] if used[j] else 1.0
-        rhs[len(cols) + j] = w[j] * np.sum(r[j]) if used[j] else 0.0
+        i0, i1 = n_c + j, n_c + n_ch + j
+        if not used[j]:
+            N[i0, i0] = N[i1, i1] = 1.0
+            continue
+        N[i0, i0], N[i0, i1], N[i1, i1] = w[j] * n_s, w[j] * tau.sum(), w[j] * tau @ tau
+        rhs[i0], rhs[i1] = w[j] * r[j].sum(), w[j] * r[j] @ tau
     N = np.triu(N) + np.triu(N, 1).T
     scale = np.concatenate([[np.mean(sol.loads_n[vehicle_of == k])] * (2 * len(vm))
-                            for k, vm in enumerate(modes)]) if len(cols) > n_ax else np.zeros(0)
-    zi = np.arange(n_ax, len(cols))
+                            for k, vm in enumerate(modes)]) if n_c > n_ax else np.zeros(0)
+    zi = np.arange(n_ax, n_c)
     N[zi, zi] += 1.0 / (prior.amplitude_rel * scale) ** 2
     # the residual's chi^2 per dof: the noise weights' scale (as the solver's covariance)
-    chi2 = float(np.sum(w[:, None] * r**2) / max(1, used.sum() * y.shape[1] - n_u))
+    chi2 = float(np.sum(w[:, None] * r**2) / max(1, used.sum() * n_s - n_u))
     Ninv = np.linalg.inv(N)
     delta = Ninv @ rhs
     cov = Ninv[:n_ax, :n_ax] * chi2
     loads = sol.loads_n + delta[:n_ax]
-    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:len(cols)])
+    # a vehicle whose modes the data do not show (chi^2 of its amplitudes below
+    # `significance` per amplitude) keeps the constant-load fit: its modes would only
+    # add variance (at low speed, on a smooth rail)
+    j = n_ax
+    for k, vm in enumerate(modes):
+        z = slice(j, j + 2 * len(vm))
+        j += 2 * len(vm)
+        if not vm:
+            continue
+        cz = Ninv[z, z] * chi2
+        if delta[z] @ np.linalg.solve(cz, delta[z]) < prior.significance * 2 * len(vm):
+            m = vehicle_of == k
+            loads[m] = sol.loads_n[m]
+            idx = np.nonzero(m)[0]
+            cov[np.ix_(idx, idx)] = np.diag(sol.std_n[m] ** 2)
+    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c])
 
 
 class DynamicLearning:

@@ -280,103 +280,149 @@ def _robust_sigma(r: np.ndarray) -> np.ndarray:
     return np.maximum(s, floor)
 
 
+@dataclass(frozen=True, eq=False)
+class _Fit:
+    """One weighted fit of the loads: loads ``a``, residual ``r`` (flat), chi^2, the
+    design ``win`` and its kinematics (``shift`` m, speed scale 1 + ``eps``), and the
+    factorised normal matrix and channel offsets it produced (the solution's
+    covariance and offsets are those of the fit it keeps)."""
+
+    a: np.ndarray
+    r: np.ndarray
+    chi2: float
+    win: Windows
+    shift: float
+    eps: float
+    lu: spla.SuperLU
+    b: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Axles:
+    """The passage's axle positions and speeds, placed with a kinematic correction."""
+
+    ax: AxlePositions
+    v: np.ndarray
+    x_ref: float
+
+    def design(self, model: Basis, shift: float, eps: float) -> Windows:
+        return model.windows(self.ax.adjusted(shift, 1.0 + eps, self.x_ref),
+                             self.v * (1.0 + eps))
+
+
+def _fit(state: _State, win: Windows, y: np.ndarray, shift: float, eps: float) -> _Fit:
+    a, r, chi2, _ = state.fit(win, None, y)
+    return _Fit(a, r, chi2, win, shift, eps, state.lu, state.b)
+
+
+def _weighted_fit(state: _State, win: Windows, y: np.ndarray, shift: float = 0.0,
+                  eps: float = 0.0) -> _Fit:
+    """A fit, the noise, health and Huber weights from its residual, the fit again."""
+    first = _fit(state, win, y, shift, eps)
+    state.reweight(y, win, first.a, first.r)
+    return _fit(state, win, y, shift, eps)
+
+
+def _refine_kinematics(state: _State, axles: _Axles, model: Basis, fit: _Fit,
+                       y: np.ndarray) -> _Fit:
+    """Gauss-Newton on a common time offset and speed scale from ``fit``'s, kept only
+    when the data ask for it: a chi^2 drop far beyond the ~2 a 2-parameter fit gains on
+    pure noise (otherwise it would only add variance); then re-weighted."""
+    opt = state.opt
+    if not opt.refine_kinematics or opt.max_gn < 1:
+        return fit
+    threshold = opt.refine_chi2_drop * max(fit.chi2 / max(state.dof(), 1), 1.0)
+    shift, eps, a, win = fit.shift, fit.eps, fit.a, fit.win
+    for it in range(1, opt.max_gn + 1):
+        g = [win.combine(a, slope=True), win.combine(a, slope=True, weight_x=axles.x_ref)]
+        a, _, chi2_g, step = state.fit(win, g, y)
+        if it == 1 and fit.chi2 - chi2_g < threshold:
+            return fit  # not significant: keep the kinematics given
+        shift, eps = shift + float(step[0]), eps + float(step[1])
+        win = axles.design(model, shift, eps)
+        state.iterations += 1
+        if abs(step[0]) < 1e-4 and abs(step[1]) < 1e-6:
+            break
+    return _weighted_fit(state, win, y, shift, eps)
+
+
+def _site_step(state: _State, axles: _Axles, basis: Basis, sensitivity: SiteSensitivity,
+               fit: _Fit, site_prior: SiteStiffness | None, y: np.ndarray
+               ) -> tuple[_SiteFit, _Fit]:
+    """The site's sleeper stiffnesses, fitted jointly with a further time offset and
+    speed scale (which could otherwise have bent to the site's shape errors), the loads
+    on the corrected basis, and, when the kinematics were refined on the nominal one,
+    the refinement again on the corrected basis."""
+    x_ref = axles.x_ref
+    v_fit = axles.v * (1.0 + fit.eps)
+    kin = [fit.win.combine(fit.a, slope=True),
+           fit.win.combine(fit.a, slope=True, weight_x=x_ref)]
+    red0 = fit.chi2 / max(state.dof(), 1)  # the weights' noise scale, for the prior's units
+    site = _fit_site(y, state, fit.win, v_fit, fit.a, basis, sensitivity, kin, site_prior,
+                     red0)
+    spread = (0.95 * float(v_fit.min()), 1.05 * float(v_fit.max()))  # room for eps
+    model = sensitivity.corrected(basis, site.sleeper_x_m, site.delta, spread)
+    shift, eps = fit.shift, fit.eps
+    refined = bool(shift or eps)
+    if refined:  # the joint fit's correction of the refinement, then converge
+        shift, eps = shift + site.kin_step[0], eps + site.kin_step[1]
+    fit = _fit(state, axles.design(model, shift, eps), y, shift, eps)
+    if refined:
+        fit = _refine_kinematics(state, axles, model, fit, y)
+    return site, fit
+
+
+def _covariance(state: _State, fit: _Fit, site: _SiteFit | None
+                ) -> tuple[np.ndarray, float]:
+    """The loads' covariance band and the variance of their sum, scaled by the reduced
+    chi^2, with what the stiffnesses' uncertainty adds."""
+    n_extra = (2 if fit.shift or fit.eps else 0) + (site.delta.size if site else 0)
+    red = fit.chi2 / max(state.dof() - n_extra, 1)
+    band, var_sum = _cov_band(fit.lu, state.n_ax, state.n_par(0))
+    if site is not None:
+        band, var_sum = band + site.band_extra, var_sum + site.var_sum_extra
+    return band * red, var_sum * red
+
+
 def _solve_best(
     y: np.ndarray, ax: AxlePositions, v: np.ndarray, basis: Basis, opt: SolverOptions,
     sensitivity: SiteSensitivity | None, site_prior: SiteStiffness | None,
 ) -> Solution:
     n_ch, n_s = y.shape
-    n_ax = ax.n_axles
-    x_ref = float(np.mean(basis.channel_x_m))
-    state = _State(n_ch, n_s, n_ax, opt)
-
-    model = basis  # the nominal basis, then corrected for the site's sleepers
-
-    def design(shift: float, eps: float) -> Windows:
-        return model.windows(ax.adjusted(shift, 1.0 + eps, x_ref), v * (1.0 + eps))
-
-    # 1. unweighted fit: noise level and health of every channel, Huber weights
-    win = design(0.0, 0.0)
-    a, r, _, _ = state.fit(win, None, y)
-    state.reweight(y, win, a, r)
-    a, r, chi2, _ = state.fit(win, None, y)
-
-    def refine(a: np.ndarray, r: np.ndarray, chi2: float, win: Windows, shift: float,
-               eps: float) -> tuple[np.ndarray, np.ndarray, float, Windows, float, float]:
-        """Gauss-Newton on a common time offset (shift) and speed scale (eps) from the
-        given ones, kept only when the data ask for it: a chi^2 drop far beyond the ~2
-        a 2-parameter fit gains on pure noise (otherwise it would only add variance)."""
-        if not opt.refine_kinematics:
-            return a, r, chi2, win, shift, eps
-        kept = (state.lu, state.b)  # the g fits below overwrite them
-        threshold = opt.refine_chi2_drop * max(chi2 / max(state.dof(), 1), 1.0)
-        s1, e1, a1, win1 = shift, eps, a, win
-        for it in range(1, opt.max_gn + 1):
-            g = [win1.combine(a1, slope=True), win1.combine(a1, slope=True, weight_x=x_ref)]
-            a1, _, chi2_g, step = state.fit(win1, g, y)
-            if it == 1 and chi2 - chi2_g < threshold:
-                break  # not significant: keep the kinematics given
-            s1, e1 = s1 + float(step[0]), e1 + float(step[1])
-            win1 = design(s1, e1)
-            state.iterations += 1
-            if abs(step[0]) < 1e-4 and abs(step[1]) < 1e-6:
-                break
-        if win1 is win:
-            state.lu, state.b = kept
-            return a, r, chi2, win, shift, eps
-        # re-weight on the refined model and solve
-        a1, r1, _, _ = state.fit(win1, None, y)
-        state.reweight(y, win1, a1, r1)
-        a1, r1, chi2_1, _ = state.fit(win1, None, y)
-        return a1, r1, chi2_1, win1, s1, e1
-
+    state = _State(n_ch, n_s, ax.n_axles, opt)
+    axles = _Axles(ax, v, float(np.mean(basis.channel_x_m)))
+    # 1. noise level and health of every channel, Huber weights
+    fit = _weighted_fit(state, axles.design(basis, 0.0, 0.0), y)
     # 2. the kinematics on the nominal basis (a counter that is off moves the axles by
     # more than the site's shape errors, which a linear step would not follow)
-    a, r, chi2, win, shift, eps = refine(a, r, chi2, win, 0.0, 0.0)
-    # 3. the site's sleeper stiffnesses, fitted jointly with a further time offset and
-    # speed scale (which could otherwise have bent to the site's shape errors), then,
-    # when step 2 moved the axles, the kinematics again on the corrected basis
+    fit = _refine_kinematics(state, axles, basis, fit, y)
+    # 3. the site's sleeper stiffnesses
     site = None
     if opt.site_fit and sensitivity is not None and not basis.calibrated:
-        v_fit = v * (1.0 + eps)
-        kin = [win.combine(a, slope=True), win.combine(a, slope=True, weight_x=x_ref)]
-        red0 = chi2 / max(state.dof(), 1)  # the weights' noise scale, for the prior's units
-        site = _fit_site(y, state, win, v_fit, a, basis, sensitivity, kin, site_prior, red0)
-        spread = (0.95 * float(v_fit.min()), 1.05 * float(v_fit.max()))  # room for eps
-        model = sensitivity.corrected(basis, site.sleeper_x_m, site.delta, spread)
-        refined = bool(shift or eps)
-        if refined:  # in step 2: take the joint fit's correction of it, and converge
-            shift, eps = shift + site.kin_step[0], eps + site.kin_step[1]
-        win = design(shift, eps)
-        a, r, chi2, _ = state.fit(win, None, y)
-        if refined:
-            a, r, chi2, win, shift, eps = refine(a, r, chi2, win, shift, eps)
-    n_extra = (2 if shift or eps else 0) + (site.delta.size if site else 0)
-    red = chi2 / max(state.dof() - n_extra, 1)
-    band, var_sum = _cov_band(state.lu, n_ax, state.n_par(0))
-    if site is not None:
-        band, var_sum = band + site.band_extra, var_sum + site.var_sum_extra
-    band, var_sum = band * red, var_sum * red
-    scale = 1.0
-    # a calibrated basis knows the site's sensitivities: the scale would only add its noise
+        site, fit = _site_step(state, axles, basis, sensitivity, fit, site_prior, y)
+    band, var_sum = _covariance(state, fit, site)
+    # 4. without a site fit, the conservation scale (not with a calibrated basis, which
+    # knows the site's sensitivities: the scale would only add its noise)
+    a, scale = fit.a, 1.0
     if (site is None and opt.conservation_scale and not basis.calibrated
             and state.used.all()):
-        cs = conservation_scale(y - state.b[:, None], win, a, basis.channel_x_m,
+        cs = conservation_scale(y - fit.b[:, None], fit.win, a, basis.channel_x_m,
                                 opt.conservation_margin)
         if cs is not None:
             a, band, var_sum, scale = _rescaled(a, band, var_sum, *cs)
-    R = r.reshape(n_ch, n_s)
+    R = fit.r.reshape(n_ch, n_s)
     return Solution(
         loads_n=a,
         std_n=np.sqrt(np.maximum(band[:, COV_BAND], 0.0)),
         cov_band=band,
         train_std_n=float(np.sqrt(max(var_sum, 0.0))),
-        offsets=state.b,
+        offsets=fit.b,
         noise=state.sigma,
         channel_used=state.used,
         fit_rms=float(np.sqrt(np.mean(R[state.used] ** 2))),
-        quality=_quality(R, _active(win), state.used),
-        shift_m=shift,
-        speed_scale=1.0 + eps,
+        quality=_quality(R, _active(fit.win), state.used),
+        shift_m=fit.shift,
+        speed_scale=1.0 + fit.eps,
         load_scale=scale,
         iterations=state.iterations,
         flags=tuple(state.flags),
