@@ -23,8 +23,8 @@ def test_one_site_measures_the_zone_mean_and_reports_the_dynamics():
     assert rec["loco"][0] and not rec["loco"][-1]
     # the rail profile makes the zone's mean force differ from the static load
     assert np.max(np.abs(mean / q - 1.0)) > 0.005
-    base, base_std = rec["est"]["real", 10]["baseline"]
-    best, best_std = rec["est"]["real", 10]["best"]
+    base, base_std, _ = rec["est"]["real", 10]["baseline"]
+    best, best_std, _ = rec["est"]["real", 10]["best"]
     # constant-load fitting measures the zone's mean force (realistic load cells) ...
     assert np.median(np.abs(base / mean - 1.0)) < 0.01
     # ... and its standard errors are the noise's; best's include the dynamic part

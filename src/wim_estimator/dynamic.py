@@ -20,6 +20,7 @@ from traffic (`DynamicLearning`) the rest (the modes left out).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -102,7 +103,8 @@ def _columns(win: Windows, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]]
 
 
 def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
-                 sol: Solution, train_vehicles: tuple[Vehicle, ...], vehicle_of: np.ndarray,
+                 sol: Solution, train_vehicles: Sequence[Vehicle | None],
+                 vehicle_of: np.ndarray,
                  t_s: np.ndarray, prior: DynamicPrior | None = None, max_hz: float = 4.0
                  ) -> StaticSolution:
     """Static wheel loads of one passage, each vehicle's low modes fitted with them.
@@ -111,7 +113,8 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     ----------
     y : (n_ch, n_s) the samples `sol` was fitted to. ax, speeds_mps : the axle positions
         and speeds given to `solve`. basis : its basis. sol : its `best` solution.
-    train_vehicles : the vehicles by RFID type (their suspensions: `vehicle_modes`).
+    train_vehicles : the vehicles by RFID type (their suspensions: `vehicle_modes`); None
+        for a type the catalogue does not know (its loads stay constant forces).
     vehicle_of : (n_axles,) vehicle index of every axle. t_s : (n_s,) sample times (s).
     prior : of the modal amplitudes. max_hz : the modes fitted (`vehicle_modes`).
     """
@@ -120,8 +123,8 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref),
                         speeds_mps * sol.speed_scale)
     n_ax = win.n_axles
-    modes = [vehicle_modes(veh, sol.loads_n[vehicle_of == k], max_hz)
-             for k, veh in enumerate(train_vehicles)]
+    modes = [vehicle_modes(veh, sol.loads_n[vehicle_of == k], max_hz) if veh is not None
+             else () for k, veh in enumerate(train_vehicles)]
     cols = _columns(win, vehicle_of, modes, t_s)
     used = sol.channel_used
     w = np.where(used, 1.0 / sol.noise**2, 0.0)
@@ -180,6 +183,9 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c])
 
 
+VEHICLE_CORRELATION = 0.5  # of the residual dynamic errors of one vehicle's axles
+
+
 class DynamicLearning:
     """The site's residual dynamic error, learnt from reference loads in the traffic.
 
@@ -212,24 +218,31 @@ class DynamicLearning:
         """(n_axles,) the dynamic standard error of each load (N)."""
         return self.k * np.abs(loads_n) * (speed_mps / self.V_REF_MPS) ** 1.5
 
-    def std(self, st: StaticSolution, baseline_n: np.ndarray, speed_mps: float
-            ) -> np.ndarray:
-        """(n_axles,) total standard error of `static_loads`' loads (N)."""
-        del baseline_n
-        return np.sqrt(st.std_n**2 + self.dynamic_std_n(st.loads_n, speed_mps) ** 2)
-
-    def learn(self, st: StaticSolution, baseline_n: np.ndarray, speed_mps: float,
+    def learn(self, loads_n: np.ndarray, fit_std_n: np.ndarray, speed_mps: float,
               known_n: np.ndarray, reference: np.ndarray) -> None:
         """Learn from the axles ``reference`` (bool, (n_axles,)) of known static loads
-        ``known_n`` (N)."""
-        del baseline_n
+        ``known_n`` (N): their estimates ``loads_n`` with the fit's own standard errors."""
         ref = np.asarray(reference, dtype=bool)
         if not ref.any():
             return
         u = (known_n[ref] * (speed_mps / self.V_REF_MPS) ** 1.5) ** 2
-        z2 = (st.loads_n[ref] - known_n[ref]) ** 2 - st.std_n[ref] ** 2
+        z2 = (loads_n[ref] - known_n[ref]) ** 2 - fit_std_n[ref] ** 2
         self.sum_z2 += float(np.sum(z2 / u))
         self.n += float(ref.sum())
+
+
+def with_dynamics(sol: Solution, st: StaticSolution, dynamic_std_n: np.ndarray,
+                  vehicle_of: np.ndarray, rho: float = VEHICLE_CORRELATION) -> Solution:
+    """``sol`` with the static loads of ``st`` and a covariance that holds the dynamic
+    part: ``dynamic_std_n`` (n_axles,) per axle, correlated by ``rho`` between the axles
+    of one vehicle (they ride on one suspension), independent between vehicles. Every
+    standard error derived from it (axle, wheel, bogie, vehicle, train) includes it."""
+    same = vehicle_of[:, None] == vehicle_of[None, :]
+    d = np.outer(dynamic_std_n, dynamic_std_n) * np.where(same, rho, 0.0)
+    np.fill_diagonal(d, dynamic_std_n**2)
+    cov = st.cov + d
+    return replace(sol, loads_n=st.loads_n, std_n=np.sqrt(np.diag(cov)),
+                   cov_band=cov_band(cov), train_std_n=float(np.sqrt(cov.sum())))
 
 
 def cov_band(cov: np.ndarray) -> np.ndarray:
@@ -242,5 +255,5 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
     return band
 
 
-__all__ = ["DynamicLearning", "DynamicPrior", "Mode", "StaticSolution", "cov_band", "static_loads",
-           "vehicle_modes"]
+__all__ = ["VEHICLE_CORRELATION", "DynamicLearning", "DynamicPrior", "Mode", "StaticSolution",
+           "cov_band", "static_loads", "vehicle_modes", "with_dynamics"]

@@ -60,10 +60,10 @@ import numpy as np
 
 from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
-from wim_estimator.dynamic import DynamicLearning, static_loads
+from wim_estimator.dynamic import DynamicLearning, static_loads, with_dynamics
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.sensitivity import get_sensitivity
-from wim_estimator.solver import solve
+from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
 from wim_model.irregularity import Profile, random_profile
 from wim_model.sensor import apply_bandwidth
@@ -253,12 +253,21 @@ def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]
                 sol = solve(y, ax, sp, basis, "best", sensitivity=sens)
                 st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
                                   np.arange(y.shape[1]) * DT_S)
-                std = learning[lc, n].std(st, sol.loads_n, v)
-                learning[lc, n].learn(st, sol.loads_n, v, static, loco)
-                rec["est"][lc, n] = {"baseline": (sol.loads_n, sol.std_n),
-                                     "best": (st.loads_n, std)}
+                learnt = learning[lc, n]
+                best = with_dynamics(sol, st, learnt.dynamic_std_n(st.loads_n, v),
+                                     train.vehicle_index)
+                learnt.learn(st.loads_n, st.std_n, v, static, loco)
+                rec["est"][lc, n] = {"baseline": _reported(sol, train),
+                                     "best": _reported(best, train)}
         out.append(rec)
     return out
+
+
+def _reported(sol: Solution, train: Train) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel loads, their standard errors and each vehicle's standard error (N)."""
+    veh = train.vehicle_index
+    return sol.loads_n, sol.std_n, np.array([
+        group_std(sol.cov_band, np.nonzero(veh == k)[0]) for k in range(veh.max() + 1)])
 
 
 # --- statistics -----------------------------------------------------------------------------
@@ -267,10 +276,10 @@ def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]
 def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
             ) -> dict[str, np.ndarray]:
     """Pooled errors (%) of ``estimator`` on (load cell, zone) ``key`` over ``recs``."""
-    axle, wagon, train, inside, phys = [], [], [], [], []
+    axle, wagon, train, inside, phys, w_inside = [], [], [], [], [], []
     for r in recs:
         q = r["static_n"]
-        est, std = r["est"][key][estimator]
+        est, std, vstd = r["est"][key][estimator]
         axle.append((est / q - 1.0) * 100.0)
         inside.append(np.abs(est - q) <= 2.0 * std)
         phys.append((r["zone_mean_n"][key[1]] / q - 1.0) * 100.0)
@@ -278,10 +287,11 @@ def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
         for k in np.unique(veh[~r["loco"]]):
             m = veh == k
             wagon.append((est[m].sum() / q[m].sum() - 1.0) * 100.0)
+            w_inside.append(abs(est[m].sum() - q[m].sum()) <= 2.0 * vstd[k])
         train.append((est.sum() / q.sum() - 1.0) * 100.0)
     return {"axle": np.abs(np.concatenate(axle)), "wagon": np.abs(np.array(wagon)),
             "train": np.abs(np.array(train)), "inside": np.concatenate(inside),
-            "physics": np.abs(np.concatenate(phys))}
+            "physics": np.abs(np.concatenate(phys)), "wagon_inside": np.array(w_inside)}
 
 
 def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
@@ -289,6 +299,7 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
             "wagon_mass_error_pct_p95": float(np.percentile(e["wagon"], 95)),
             "train_mass_error_pct_p95": float(np.percentile(e["train"], 95)),
             "coverage_2sigma": float(np.mean(e["inside"])),
+            "wagon_coverage_2sigma": float(np.mean(e["wagon_inside"])),
             "physics_axle_error_pct_p95": float(np.percentile(e["physics"], 95)),
             "axles": int(e["axle"].size), "wagons": int(e["wagon"].size)}
 
