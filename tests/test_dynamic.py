@@ -15,6 +15,7 @@ from wim_estimator.dynamic import (
     with_dynamics,
 )
 from wim_estimator.solver import SolverOptions, group_std, solve
+from wim_model.track import track_preset
 from wim_model.vehicles import Train, shimmns
 from wim_msgs_py.records import SensorDynamics
 
@@ -27,7 +28,7 @@ def basis(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("WIM_CACHE_DIR", str(tmp_path_factory.mktemp("basis")))
     mp.setattr(basis_mod, "_MEMO", {})
-    yield get_basis(BasisConfig("paper", CH, RATE, SensorDynamics(20.0, 0.7),
+    yield get_basis(BasisConfig(track_preset("paper"), CH, RATE, SensorDynamics(20.0, 0.7),
                                 speeds_mps=(15.0, 20.0, 25.0)))
     mp.undo()
 
