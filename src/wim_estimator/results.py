@@ -65,6 +65,126 @@ def _bogies_of(kin: AxleKinematics, layout: TrainLayout | None) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(gaps)]).astype(int)
 
 
+@dataclass(frozen=True, eq=False)
+class _Rails:
+    """The rails' solutions as axle loads: the sum of the wheels with both rails, twice
+    the wheel with one (``factor``); variances add over the independent rail solves."""
+
+    solutions: Mapping[str, Solution]
+    rails: tuple[str, ...]
+
+    @classmethod
+    def of(cls, solutions: Mapping[str, Solution]) -> _Rails:
+        return cls(solutions, tuple(r for r in ("left", "right") if r in solutions))
+
+    @property
+    def both(self) -> bool:
+        return len(self.rails) == 2
+
+    @property
+    def factor(self) -> float:
+        return 1.0 if self.both else 2.0
+
+    def wheel(self, rail: str) -> np.ndarray:
+        return self.solutions[rail].loads_n
+
+    @property
+    def load_n(self) -> np.ndarray:
+        return sum(self.wheel(r) for r in self.rails) * self.factor
+
+    @property
+    def std_n(self) -> np.ndarray:
+        return np.sqrt(sum(self.solutions[r].std_n ** 2 for r in self.rails) * self.factor**2)
+
+    def group_std_n(self, members: np.ndarray) -> float:
+        return float(np.sqrt(sum(_group_var(self.solutions[r], members) for r in self.rails)
+                             * self.factor**2))
+
+    @property
+    def train_std_n(self) -> float:
+        return float(np.sqrt(sum(self.solutions[r].train_std_n ** 2 for r in self.rails)
+                             * self.factor**2))
+
+    @property
+    def speed_scale(self) -> float:
+        return float(np.mean([self.solutions[r].speed_scale for r in self.rails]))
+
+    @property
+    def quality(self) -> float:
+        qs = [self.solutions[r].quality for r in self.rails
+              if np.isfinite(self.solutions[r].quality)]
+        return max(qs) if qs else float("nan")
+
+    @property
+    def fit_rms_n(self) -> float:
+        return float(np.sqrt(np.mean([self.solutions[r].fit_rms ** 2 for r in self.rails])))
+
+
+def _passage_flags(meta: PassageMeta, rs: _Rails, lim: ConfidenceLimits) -> list[str]:
+    """The passage's own flags, one rail, dropped channels, poor fit, refined speed."""
+    flags: list[str] = list(meta.flags)
+    if not rs.both:
+        flags.append(PassageFlag.ONE_RAIL)
+    for r in rs.rails:
+        flags += [channel_dropped(r, j) for j in np.nonzero(~rs.solutions[r].channel_used)[0]]
+    if rs.quality > lim.max_quality:
+        flags.append(PassageFlag.POOR_FIT)
+    if abs(rs.speed_scale - 1.0) > lim.speed_refine_tol:
+        flags.append(PassageFlag.SPEED_REFINED)
+    return flags
+
+
+def _axle_results(rs: _Rails, kin: AxleKinematics, vehicle_of: np.ndarray,
+                  bogie_of: np.ndarray, flags: list[str], lim: ConfidenceLimits
+                  ) -> tuple[tuple[AxleResult, ...], np.ndarray]:
+    """Every axle's result (the passage's fit flags shared by all), and the speeds."""
+    load, std = rs.load_n, rs.std_n
+    t_mid = kin.time_at_s(kin.section_x_m)
+    speed = kin.axle_speeds_mps(kin.section_x_m) * rs.speed_scale
+    common = tuple(f for f in flags
+                   if f == AxleFlag.POOR_FIT or parse_channel_dropped(f) is not None)
+    axles = []
+    for i in range(kin.n_axles):
+        own = list(common)
+        if load[i] <= 0:
+            own.append(AxleFlag.NON_POSITIVE_LOAD)
+        elif std[i] > lim.max_rel_std * load[i]:
+            own.append(AxleFlag.HIGH_STD)
+        stamp = kin.t0_ns + round(float(t_mid[i]) * 1e9) if np.isfinite(t_mid[i]) else kin.t0_ns
+        axles.append(AxleResult(
+            index=i, vehicle_index=int(vehicle_of[i]), bogie_index=int(bogie_of[i]),
+            load_n=float(load[i]), std_n=float(std[i]), speed_mps=float(speed[i]),
+            stamp_ns=int(stamp),
+            left_n=float(rs.wheel("left")[i]) if rs.both else None,
+            right_n=float(rs.wheel("right")[i]) if rs.both else None,
+            flags=tuple(own),
+        ))
+    return tuple(axles), speed
+
+
+def _group(rs: _Rails, kind: str, index: int, vid: str, members: np.ndarray) -> GroupResult:
+    return GroupResult(kind=kind, index=index, vehicle_id=vid,
+                       axles=tuple(int(k) for k in members),
+                       load_n=float(rs.load_n[members].sum()), std_n=rs.group_std_n(members))
+
+
+def _groups(rs: _Rails, ids: tuple[str, ...], vehicle_of: np.ndarray, bogie_of: np.ndarray
+            ) -> tuple[tuple[GroupResult, ...], tuple[GroupResult, ...], GroupResult]:
+    """Bogies, vehicles (with their RFID ids) and the train."""
+    bogies = tuple(
+        _group(rs, "bogie", int(b),
+               ids[vehicle_of[np.nonzero(bogie_of == b)[0][0]]] if ids else "",
+               np.nonzero(bogie_of == b)[0])
+        for b in np.unique(bogie_of)
+    )
+    vehicles = tuple(_group(rs, "vehicle", k, vid, np.nonzero(vehicle_of == k)[0])
+                     for k, vid in enumerate(ids))
+    n = vehicle_of.size
+    train = GroupResult(kind="train", index=0, vehicle_id="", axles=tuple(range(n)),
+                        load_n=float(rs.load_n.sum()), std_n=rs.train_std_n)
+    return bogies, vehicles, train
+
+
 def build_report(
     meta: PassageMeta,
     solutions: Mapping[str, Solution],
@@ -84,76 +204,23 @@ def build_report(
     layout : the RFID layout (vehicles, bogies, ids), or None.
     """
     lim = limits or ConfidenceLimits()
-    rails = tuple(r for r in ("left", "right") if r in solutions)
-    both = len(rails) == 2
-    factor = 1.0 if both else 2.0
+    rs = _Rails.of(solutions)
     n = kin.n_axles
-    wheel = {r: solutions[r].loads_n for r in rails}
-    load = sum(wheel[r] for r in rails) * factor
-    var = sum(solutions[r].std_n ** 2 for r in rails) * factor**2
-    std = np.sqrt(var)
-    scale = float(np.mean([solutions[r].speed_scale for r in rails]))
-    x_mid = kin.section_x_m
-    t_mid = kin.time_at_s(x_mid)
-    speed = kin.axle_speeds_mps(x_mid) * scale
-    flags: list[str] = list(meta.flags)
-    if not both:
-        flags.append(PassageFlag.ONE_RAIL)
-    for r in rails:
-        flags += [channel_dropped(r, j) for j in np.nonzero(~solutions[r].channel_used)[0]]
-    qs = [solutions[r].quality for r in rails if np.isfinite(solutions[r].quality)]
-    quality = max(qs) if qs else float("nan")
-    if quality > lim.max_quality:
-        flags.append(PassageFlag.POOR_FIT)
-    if abs(scale - 1.0) > lim.speed_refine_tol:
-        flags.append(PassageFlag.SPEED_REFINED)
-    common = tuple(f for f in flags
-                   if f == AxleFlag.POOR_FIT or parse_channel_dropped(f) is not None)
-    vehicle_of = (np.asarray(layout.vehicle_of_axle) if layout is not None
-                  and layout.n_axles == n else np.zeros(n, dtype=int))
+    has_layout = layout is not None and layout.n_axles == n
+    vehicle_of = (np.asarray(layout.vehicle_of_axle) if has_layout
+                  else np.zeros(n, dtype=int))
     bogie_of = _bogies_of(kin, layout)
-    axles = []
-    for i in range(n):
-        own = list(common)
-        if load[i] <= 0:
-            own.append(AxleFlag.NON_POSITIVE_LOAD)
-        elif std[i] > lim.max_rel_std * load[i]:
-            own.append(AxleFlag.HIGH_STD)
-        stamp = kin.t0_ns + round(float(t_mid[i]) * 1e9) if np.isfinite(t_mid[i]) else kin.t0_ns
-        axles.append(AxleResult(
-            index=i, vehicle_index=int(vehicle_of[i]), bogie_index=int(bogie_of[i]),
-            load_n=float(load[i]), std_n=float(std[i]), speed_mps=float(speed[i]),
-            stamp_ns=int(stamp),
-            left_n=float(wheel["left"][i]) if both else None,
-            right_n=float(wheel["right"][i]) if both else None,
-            flags=tuple(own),
-        ))
-
-    def group(kind: str, index: int, vid: str, members: np.ndarray) -> GroupResult:
-        gvar = sum(_group_var(solutions[r], members) for r in rails) * factor**2
-        return GroupResult(kind=kind, index=index, vehicle_id=vid,
-                           axles=tuple(int(k) for k in members),
-                           load_n=float(load[members].sum()), std_n=float(np.sqrt(gvar)))
-
-    ids = layout.vehicle_ids if layout is not None and layout.n_axles == n else ()
-    bogies = tuple(
-        group("bogie", int(b), ids[vehicle_of[np.nonzero(bogie_of == b)[0][0]]] if ids else "",
-              np.nonzero(bogie_of == b)[0])
-        for b in np.unique(bogie_of)
-    )
-    vehicles = tuple(group("vehicle", k, vid, np.nonzero(vehicle_of == k)[0])
-                     for k, vid in enumerate(ids))
+    flags = _passage_flags(meta, rs, lim)
+    axles, speed = _axle_results(rs, kin, vehicle_of, bogie_of, flags, lim)
+    ids = layout.vehicle_ids if has_layout else ()
     if not ids:
         flags.append(PassageFlag.NO_VEHICLE_LAYOUT)
-    train_var = sum(solutions[r].train_std_n ** 2 for r in rails) * factor**2
-    train = GroupResult(kind="train", index=0, vehicle_id="", axles=tuple(range(n)),
-                        load_n=float(load.sum()), std_n=float(np.sqrt(train_var)))
-    fit_rms = float(np.sqrt(np.mean([solutions[r].fit_rms ** 2 for r in rails])))
+    bogies, vehicles, train = _groups(rs, ids, vehicle_of, bogie_of)
     report = PassageReport(
         passage_id=meta.passage_id, site_id=meta.site_id, start_ns=meta.start_ns,
         end_ns=meta.end_ns, mode=meta.mode, speed_mps=float(np.nanmean(speed)),
-        axles=tuple(axles), bogies=bogies, vehicles=vehicles, train=train,
-        fit_rms_n=fit_rms, fit_quality=quality, flags=tuple(dict.fromkeys(flags)),
+        axles=axles, bogies=bogies, vehicles=vehicles, train=train,
+        fit_rms_n=rs.fit_rms_n, fit_quality=rs.quality, flags=tuple(dict.fromkeys(flags)),
     )
     alarms = evaluate(report, alarm_limits, layout.vehicle_types if ids else ())
     return PassageReport(**{**report.__dict__, "alarms": alarms})
