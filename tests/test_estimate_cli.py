@@ -129,3 +129,22 @@ def test_make_and_use_a_site_calibration(run_dir, fast_config, monkeypatch, tmp_
     assert cli.main([str(run_dir), "--calibration", str(cal), "--json"]) == 0
     (rep,) = json.loads(capsys.readouterr().out)["passages"]
     assert rep["mode"] == "calibrated"
+
+
+def test_static_loads_with_dynamic_errors_through_the_estimator(run_dir, fast_config):
+    """dynamic_k0: the report's standard errors (axle, vehicle, train) hold the dynamic
+    part on top of the noise's; a constant-force run stays weighed as before."""
+    _, plain = cli.run(run_dir, fast_config(mode="best"), ConditioningConfig())
+    sim, dyn = cli.run(run_dir, fast_config(mode="best", dynamic_k0=0.01),
+                       ConditioningConfig())
+    a, b = plain[0], dyn[0]
+    truth = {x.index: x.load_n for x in sim.truth.axles}
+    assert max(abs(x.load_n / truth[x.index] - 1) for x in b.axles) < 0.03
+    speed = b.speed_mps
+    for x, y in zip(a.axles, b.axles, strict=True):
+        dyn_std = 0.01 * y.load_n * (speed / 20.0) ** 1.5
+        assert y.std_n > x.std_n and y.std_n >= 0.9 * dyn_std
+    assert all(y.std_n > x.std_n for x, y in zip(a.vehicles, b.vehicles, strict=True))
+    assert b.train.std_n > a.train.std_n
+    with pytest.raises(Exception, match="dynamic_k0"):
+        fast_config(dynamic_k0=float("nan"))

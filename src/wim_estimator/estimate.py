@@ -47,6 +47,7 @@ from wim_estimator.calibration import (
     calibrated_basis,
     fit_calibration,
 )
+from wim_estimator.dynamic import DynamicLearning, static_loads, with_dynamics
 from wim_estimator.errors import (
     ConfigError,
     DataGapError,
@@ -55,11 +56,13 @@ from wim_estimator.errors import (
     KinematicsError,
     SolverError,
 )
+from wim_estimator.kinematics import TrainLayout
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_model.track import TrackParams
+from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, GroupResult, PassageReport, SiteInfo
 from wim_msgs_py.vocabulary import NotWeighedReason, PassageFlag, PassageStatus
@@ -79,6 +82,13 @@ class EstimatorConfig:
     confidence, alarms : thresholds of the low-confidence flags and alarm limits.
     speeds_mps : speed grid of the basis.
     cache_dir : basis cache directory (None: ``$WIM_CACHE_DIR`` or ``~/.cache/wim``).
+    dynamic_k0 : ``best`` only: weigh the STATIC loads of a bouncing train
+        (`wim_estimator.dynamic`: each vehicle's suspension modes, by its RFID type,
+        fitted with the loads) and report standard errors that include the dynamic
+        part, starting from this residual dynamic error at 20 m/s (relative to the
+        load; the field benchmark's sites learn 0.01-0.03 on FRA class 6-5 rails) and
+        learning the site's own from locomotives of known mass (`DynamicLearning`).
+        None: the loads are the zone's mean forces, the errors the noise's alone.
     """
 
     mode: str = "best"
@@ -89,10 +99,14 @@ class EstimatorConfig:
     alarms: AlarmLimits = field(default_factory=AlarmLimits)
     speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS
     cache_dir: Path | None = None
+    dynamic_k0: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ConfigError("estimator.mode", f"must be one of {MODES}, got {self.mode!r}")
+        k0 = self.dynamic_k0
+        if k0 is not None and not (isinstance(k0, (int, float)) and 0 <= k0 < 1):
+            raise ConfigError("estimator.dynamic_k0", f"must be in [0, 1), got {k0!r}")
 
 
 def rail_channels(site: SiteInfo) -> dict[str, np.ndarray]:
@@ -170,22 +184,24 @@ class PassageFit:
 
 def estimate_passage(
     passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
-    learning: SiteLearning | None = None,
+    learning: SiteLearning | None = None, dynamics: dict[str, DynamicLearning] | None = None,
 ) -> PassageReport:
     """Estimate every axle of one passage (`fit_passage`, its report only)."""
-    return fit_passage(passage, site, config, learning).report
+    return fit_passage(passage, site, config, learning, dynamics).report
 
 
 def fit_passage(
     passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
-    learning: SiteLearning | None = None,
+    learning: SiteLearning | None = None, dynamics: dict[str, DynamicLearning] | None = None,
 ) -> PassageFit:
     """Estimate every axle of one passage; the report and what each rail fitted.
 
     With ``learning``, each rail's site fit starts from the sleeper stiffnesses
     the earlier passages found, and a passage whose fit is sound (fit quality
     within ``config.confidence.max_quality``, no channel dropped) hands its own
-    on (`SiteLearning`).
+    on (`SiteLearning`). With ``config.dynamic_k0``, the static loads and their
+    dynamic errors (`weigh_static`); ``dynamics`` (rail -> `DynamicLearning`, filled
+    on first use) keeps what the site learns of its dynamics from passage to passage.
 
     Raises
     ------
@@ -226,6 +242,11 @@ def fit_passage(
                     model.sensitivity, prior)
         if learning is not None:
             learn_from(learning, rail, sol, cfg.confidence.max_quality)
+        if cfg.dynamic_k0 is not None and cfg.mode == "best":
+            dyn = (dynamics if dynamics is not None else {}).setdefault(
+                rail, DynamicLearning(k0=cfg.dynamic_k0))
+            sol = weigh_static(y[:, keep], axles, speeds, model.basis, sol, passage.layout(),
+                               t[keep] - t[keep][0], dyn, rail)
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
@@ -248,16 +269,16 @@ placed, so it is not weighed. A sound passage fits to millimetres (counter jitte
 
 def report_passage(
     passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
-    learning: SiteLearning | None = None,
+    learning: SiteLearning | None = None, dynamics: dict[str, DynamicLearning] | None = None,
 ) -> PassageReport:
     """The report of one passage, never an exception for the train's own data: its
     estimate, or a ``not_weighed`` report with the reason (`fit_or_not_weighed`)."""
-    return fit_or_not_weighed(passage, site, config, learning).report
+    return fit_or_not_weighed(passage, site, config, learning, dynamics).report
 
 
 def fit_or_not_weighed(
     passage: Passage, site: SiteInfo, config: EstimatorConfig | None = None,
-    learning: SiteLearning | None = None,
+    learning: SiteLearning | None = None, dynamics: dict[str, DynamicLearning] | None = None,
 ) -> PassageFit:
     """`fit_passage`, or (no rail fits) a ``not_weighed`` report with the reason when
     the passage cannot give loads to trust (`not_weighed_reason`) or its estimate
@@ -265,7 +286,7 @@ def fit_or_not_weighed(
     reason, detail = not_weighed_reason(passage, site), "the passage's flags"
     if reason is None:
         try:
-            return fit_passage(passage, site, config, learning)
+            return fit_passage(passage, site, config, learning, dynamics)
         except (EstimatorError, RecordError, np.linalg.LinAlgError,
                 FloatingPointError) as exc:
             reason, detail = _reason_of(exc), f"{type(exc).__name__}: {exc}"
@@ -314,6 +335,34 @@ def not_weighed(passage: Passage, site: SiteInfo, reason: NotWeighedReason) -> P
                           std_n=nan),
         fit_rms_n=nan, fit_quality=nan, flags=passage.flags,
         status=PassageStatus.NOT_WEIGHED, reason=reason)
+
+
+def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,
+                 sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
+                 dyn: DynamicLearning, rail: str) -> Solution:
+    """``sol`` with the static loads of a bouncing train and errors that include the
+    dynamics (`static_loads`, `with_dynamics`); the site learns its dynamic level from
+    the axles of reference vehicles (locomotives of known mass)."""
+    n = sol.loads_n.size
+    if layout is None or layout.n_axles != n:
+        vehicle_of, vehicles = np.zeros(n, dtype=int), [None]
+        types: tuple[str, ...] = ("",)
+    else:
+        vehicle_of = np.asarray(layout.vehicle_of_axle)
+        types = layout.vehicle_types
+        vehicles = [catalogue_vehicle(vt) for vt in types]
+    st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
+    speed = float(np.mean(speeds))
+    out = with_dynamics(sol, st, dyn.dynamic_std_n(st.loads_n, speed), vehicle_of)
+    ref = np.array([types[k] in REFERENCE_TYPES and vehicles[k] is not None
+                    and vehicles[k].n_axles == int((vehicle_of == k).sum())
+                    for k in vehicle_of])
+    if ref.any():
+        known = np.zeros(n)
+        for k in np.unique(vehicle_of[ref]):
+            known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
+        dyn.learn(st.loads_n, st.std_n, speed, known, ref)
+    return out
 
 
 def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:

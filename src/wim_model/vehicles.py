@@ -25,7 +25,7 @@ Wheel flat geometry (rounded flat)
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -440,6 +440,21 @@ def passenger_coach(vehicle_id: str = "coach", left_share: float | Sequence[floa
     )
 
 
+# The catalogue by RFID vehicle type: what a site knows of a vehicle it reads (its
+# suspension; loads are estimated). A locomotive's mass is fixed: a reference load.
+CATALOGUE: dict[str, Callable[[], Vehicle]] = {
+    "shimmns": shimmns, "sgns": sgns, "passenger_coach": passenger_coach,
+    "loco_bobo": locomotive_bobo, "loco_coco": locomotive_coco,
+}
+REFERENCE_TYPES = ("loco_bobo", "loco_coco")
+
+
+def catalogue_vehicle(vehicle_type: str) -> Vehicle | None:
+    """The catalogue's vehicle of ``vehicle_type`` (None when unknown)."""
+    make = CATALOGUE.get(vehicle_type)
+    return make() if make is not None else None
+
+
 PAPER8_AXLE_LOADS_T = ((22.0, 22.0, 21.0, 21.0), (9.5, 13.0, 16.5, 17.0))
 
 
@@ -452,10 +467,13 @@ def paper8_train() -> Train:
 
 
 __all__ = [
+    "CATALOGUE",
     "PAPER8_AXLE_LOADS_T",
+    "REFERENCE_TYPES",
     "Train",
     "Vehicle",
     "WheelFlat",
+    "catalogue_vehicle",
     "locomotive_bobo",
     "locomotive_coco",
     "paper8_train",
