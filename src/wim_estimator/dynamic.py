@@ -198,21 +198,24 @@ class DynamicLearning:
     (the profile's excitation of the suspension grows with the speed; over the
     field benchmark's class-5 sites the rms error after `static_loads` is 0.5, 1.8
     and 3.2 % at 10, 20 and 30 m/s: v^1.5 in amplitude). ``k`` is the site's own:
-    every axle of known static load (a locomotive of known mass, identified by its
-    RFID) gives (error^2 - fit variance) / (Q^2 (v / V_REF)^3), averaged with a prior
-    ``k0`` worth ``n0`` axles. A rougher rail learns a larger k.
+    every axle of known static load Q (a locomotive of known mass, identified by its
+    RFID) at speed v gives e^2 = (error^2 - fit variance) / Q^2, whose expectation is
+    k^2 w with w = (v / V_REF)^3, and k^2 = sum e^2 / sum w (the maximum likelihood
+    estimate for variances proportional to w: a slow train, whose dynamic error is
+    small beside its noise, weighs little), started from a prior ``k0`` worth ``n0``
+    axles at V_REF. A rougher rail learns a larger k.
     """
 
     V_REF_MPS = 20.0
 
     def __init__(self, k0: float = 0.02, n0: float = 4.0) -> None:
-        self.sum_z2 = n0 * k0**2
-        self.n = n0
+        self.sum_e2 = n0 * k0**2
+        self.sum_w = n0
 
     @property
     def k(self) -> float:
         """Residual dynamic error at V_REF_MPS, relative to the load (1)."""
-        return float(np.sqrt(max(self.sum_z2, 0.0) / self.n))
+        return float(np.sqrt(max(self.sum_e2, 0.0) / self.sum_w))
 
     def dynamic_std_n(self, loads_n: np.ndarray, speed_mps: float) -> np.ndarray:
         """(n_axles,) the dynamic standard error of each load (N)."""
@@ -225,10 +228,9 @@ class DynamicLearning:
         ref = np.asarray(reference, dtype=bool)
         if not ref.any():
             return
-        u = (known_n[ref] * (speed_mps / self.V_REF_MPS) ** 1.5) ** 2
-        z2 = (loads_n[ref] - known_n[ref]) ** 2 - fit_std_n[ref] ** 2
-        self.sum_z2 += float(np.sum(z2 / u))
-        self.n += float(ref.sum())
+        e2 = ((loads_n[ref] - known_n[ref]) ** 2 - fit_std_n[ref] ** 2) / known_n[ref] ** 2
+        self.sum_e2 += float(np.sum(e2))
+        self.sum_w += float(ref.sum()) * (speed_mps / self.V_REF_MPS) ** 3
 
 
 def with_dynamics(sol: Solution, st: StaticSolution, dynamic_std_n: np.ndarray,

@@ -152,6 +152,8 @@ class FieldPassage:
     train: Train
     zone_mean_n: dict[int, np.ndarray]  # zone -> (n_axles,) mean wheel force over it
     zone_end: dict[int, int]  # zone -> samples of its window
+    contact_n: np.ndarray  # (n_axles, n_s) wheel-rail contact forces, same samples
+    wheel_x_m: np.ndarray  # (n_axles, n_s) wheel positions, same samples
 
     def samples(self, recorded: np.ndarray, n_zone: int) -> np.ndarray:
         """The zone's channels over its window, of ``recorded`` (30, n_s)."""
@@ -184,9 +186,10 @@ def simulate_passage(rail_class: str, site_seed: int, speed_mps: float,
     for n in ZONES:
         inside = (x_w >= cells[0]) & (x_w <= cells[n - 1])
         zone_mean[n] = ((resp.contact_force_n * inside).sum(axis=1) / inside.sum(axis=1))
-    return FieldPassage(out[:, k_a:k_a + max(ends.values())],
-                        Motion(speed_mps, 0.0, x0 + speed_mps * k_a * DT_S), train,
-                        zone_mean, ends)
+    k_b = k_a + max(ends.values())
+    return FieldPassage(out[:, k_a:k_b], Motion(speed_mps, 0.0, x0 + speed_mps * k_a * DT_S),
+                        train, zone_mean, ends, resp.contact_force_n[:, k_a:k_b],
+                        x_w[:, k_a:k_b])
 
 
 PROFILE_X_M = (-400.0, 60.0)  # the longest lead-in (40 m/s) and train, the whole zone
