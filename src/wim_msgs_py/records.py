@@ -4,7 +4,8 @@ Every quantity is SI: forces in N, lengths in m, speeds in m/s, times in integer
 nanoseconds (``*_ns``, ROS time: wall or simulated clock) or seconds (``*_s``).
 Positions ``x_m`` are along the track in the site frame ``wim_site``: x = 0 at
 the centre of the first instrumented sleeper, positive in the direction of
-travel, sleeper centres every 0.6 m on the benchmark site.
+travel, sleeper centres every ``TrackInfo.sleeper_spacing_m`` (0.6 m on the
+benchmark site).
 
 These classes are what the cores exchange; ``wim_msgs_py.convert`` maps each of
 them to and from standard ROS 2 messages.
