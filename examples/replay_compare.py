@@ -38,7 +38,9 @@ def main() -> int:
     parser.add_argument("bag", type=Path)
     parser.add_argument("--tolerance", type=float, default=0.1, metavar="PCT",
                         help="largest axle-load difference accepted (%% of the load)")
-    parser.add_argument("--rate", type=float, default=5.0, help="replay speed factor")
+    parser.add_argument("--rate", type=float, default=1.0,
+                        help="replay speed factor (faster on a loaded machine may split a "
+                             "passage: its blocks then come late against the counter)")
     parser.add_argument("--timeout", type=float, default=120.0, help="give up after S s")
     opts = parser.parse_args()
     recorded = read_records_bag(opts.bag).reports

@@ -59,18 +59,25 @@ def test_short_flags_mean_what_ros2_bag_means():
 
 
 # (wim-sim run and plot have no option with a default to show)
-COMMANDS = ["wim-estimate", "wim-report", "wim-record", "wim-replay",
-            "wim-pipeline", "wim-bench accuracy", "wim-bench recorder", "wim-bench pipeline",
-            "wim-fleet trains", "wim-bench fleet"]
+COMMANDS = {"wim-estimate": ("wim_estimator.cli", []), "wim-report": ("wim_estimator.summary", []),
+            "wim-record": ("wim_msgs_py.recorder", []), "wim-replay": ("wim_msgs_py.replay", []),
+            "wim-pipeline": ("wim_estimator.pipeline", []),
+            "wim-bench accuracy": ("wim_estimator.bench.cli", ["accuracy"]),
+            "wim-bench recorder": ("wim_estimator.bench.cli", ["recorder"]),
+            "wim-bench pipeline": ("wim_estimator.bench.cli", ["pipeline"]),
+            "wim-bench fleet": ("wim_estimator.bench.cli", ["fleet"]),
+            "wim-fleet trains": ("wim_fleet.cli", ["trains"])}
 
 
-@pytest.mark.parametrize("command", COMMANDS)
-def test_every_help_shows_defaults(command):
-    exe = Path(sys.executable).parent / command.split()[0]
-    done = subprocess.run([str(exe), *command.split()[1:], "--help"], capture_output=True,
-                          text=True, timeout=60)
-    assert done.returncode == 0, done.stderr
-    assert "(default: " in done.stdout, done.stdout
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_every_help_shows_defaults(command, capsys):
+    import importlib
+
+    module, sub = COMMANDS[command]
+    with pytest.raises(SystemExit) as done:
+        importlib.import_module(module).main([*sub, "--help"])
+    assert done.value.code == 0
+    assert "(default: " in capsys.readouterr().out
 
 
 def test_closed_pipe_ends_quietly():

@@ -10,7 +10,7 @@ import time
 import pytest
 from conftest import PYTHON
 
-from wim_estimator import conditioning_node, estimator_node
+from wim_estimator import conditioning_node, estimator_node, pipeline
 from wim_fleet import store_node
 from wim_sim import node as sim_node
 
@@ -93,7 +93,8 @@ def test_pipeline_fails_at_once_with_the_nodes_last_lines(ros_env, tmp_path):
                            "--params", str(bad)], env=ros_env, capture_output=True,
                           text=True, timeout=60)
     assert done.returncode == 1
-    assert time.monotonic() - t0 < 20  # not the 30 s discovery wait
+    # before the launcher would have stopped waiting for the estimator and started the sim
+    assert time.monotonic() - t0 < pipeline.DISCOVERY_TIMEOUT_S
     assert "node estimator (wim_estimator.estimator_node) exited with 2" in done.stderr
     assert "estimator| " in done.stderr and "did you mean mode?" in done.stderr
     missing = subprocess.run([PYTHON, "-m", "wim_estimator.pipeline", "paper-8", "--once",
