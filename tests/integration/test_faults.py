@@ -4,13 +4,16 @@ not kill its restarts, inputs beyond their limits are refused and counted."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
+import pytest
 from conftest import wait_until
 from std_msgs.msg import String
 from test_nodes import SITE, _block, _counter
 
 from wim_msgs_py import convert, jsoncodec, topics
-from wim_msgs_py.records import SampleBlock, SiteInfo, VehicleRead
+from wim_msgs_py.records import AxleDetection, SampleBlock, SiteInfo, VehicleRead
 
 EST = ["-m", "wim_estimator.estimator_node", "--ros-args", "-p", "diagnostics_period_s:=0.2"]
 COND = ["-m", "wim_estimator.conditioning_node", "--ros-args", "-p", "diagnostics_period_s:=0.2"]
@@ -121,5 +124,121 @@ def test_a_block_longer_than_ten_seconds_is_refused_by_both_nodes(procs, listene
     raw.publish(_block(2 * 10**9))  # and the stream goes on
     wait_until(lambda: _counter(listener, topics.DIAGNOSTICS.name, "blocks_out") >= 1, 20,
                "the next block conditioned")
+    assert procs.poll_alive("est") and procs.poll_alive("cond")
+    procs.stop_all()
+
+
+def _conditioning_with_site(procs, listener):
+    _diagnostics(listener)
+    listener.subscribe(topics.CONDITIONED_BLOCKS.name, topics.CONDITIONED_BLOCKS.msg_class(),
+                       topics.CONDITIONED_BLOCKS.qos_profile())
+    site = listener.publisher(topics.SITE.name, topics.SITE.msg_class(), topics.SITE.qos_profile())
+    site.publish(convert.site_to_msg(SITE))
+    raw = listener.publisher(topics.RAW_BLOCKS.name, topics.RAW_BLOCKS.msg_class(),
+                             topics.RAW_BLOCKS.qos_profile())
+    counter = listener.publisher(topics.AXLE_COUNTER.name, topics.AXLE_COUNTER.msg_class(),
+                                 topics.AXLE_COUNTER.qos_profile())
+    procs.start("cond", [*COND, "-p", "tare.tau_s:=0.5"])
+    listener.wait_for_subscribers(topics.RAW_BLOCKS.name, 1)
+    listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 1)
+    listener.wait_for_publishers(topics.CONDITIONED_BLOCKS.name, 1)
+    return raw, counter
+
+
+def _conditioned(listener, n: int) -> np.ndarray:
+    wait_until(lambda: len(listener.got(topics.CONDITIONED_BLOCKS.name)) >= n, 20,
+               f"{n} conditioned blocks")
+    blocks = sorted((convert.block_from_msg(m) for m in
+                     listener.got(topics.CONDITIONED_BLOCKS.name)), key=lambda b: b.stamp_ns)
+    return np.concatenate([b.data for b in blocks], axis=1)
+
+
+def _load_blocks(loads_n: np.ndarray, t0_ns: int = 10**9) -> list:
+    """Raw blocks of 100 samples of ``loads_n`` (channels, samples) over a 200 N zero."""
+    return [convert.block_to_msg(SampleBlock(t0_ns + k * 10**8, 1000.0, SITE.channel_names,
+                                             200.0 + loads_n[:, 100 * k:100 * (k + 1)]))
+            for k in range(loads_n.shape[1] // 100)]
+
+
+def test_an_entry_detection_stamped_in_the_future_does_not_tare_the_train_away(procs, listener):
+    raw, counter = _conditioning_with_site(procs, listener)
+    loads = np.zeros((3, 3000))
+    loads[:, 1500:2000] = 4e4  # a train over every cell, seen by no good detection
+    # the counter's only word: an entry detection stamped an hour ahead ("clear" till then)
+    counter.publish(convert.detection_to_msg(AxleDetection(3600 * 10**9, "entry", 0)))
+    for msg in _load_blocks(loads):
+        raw.publish(msg)
+    out = _conditioned(listener, 30)
+    # the block levels veto the tare: the load comes through, not tared to zero
+    assert np.mean(out[:, 1600:2000]) == pytest.approx(4e4, rel=0.02)
+    assert procs.stop("cond") == 0
+
+
+def test_samples_far_over_the_range_come_out_masked_not_weighed(procs, listener):
+    raw, _ = _conditioning_with_site(procs, listener)
+    loads = np.zeros((3, 1000))
+    loads[1, 500:505] = 1e12  # five samples of 1e12 N on a 100 kN cell
+    for msg in _load_blocks(loads):
+        raw.publish(msg)
+    out = _conditioned(listener, 10)
+    assert np.isnan(out[1, 500:505]).all()
+    assert np.isfinite(np.delete(out, np.s_[500:505], axis=1)).all()
+    assert np.nanmax(np.abs(out)) < 1e3  # nothing of the 1e12 leaks into the tare
+    assert procs.stop("cond") == 0
+
+
+def test_a_block_resent_late_one_stamped_an_hour_ahead_and_a_stale_detection_lose_no_train(
+        procs, listener):
+    """paper-8 through the real conditioning and estimator, with faults on the wire."""
+    import dataclasses
+
+    from wim_sim.node import train_events
+    from wim_sim.run import run_scenario
+    from wim_sim.scenario import load_scenario
+
+    run = run_scenario(load_scenario("paper-8", {"model": "a"}))
+    _diagnostics(listener)
+    listener.subscribe(topics.PASSAGES.name, topics.PASSAGES.msg_class(),
+                       topics.PASSAGES.qos_profile())
+    pubs = {t.name: listener.publisher(t.name, t.msg_class(), t.qos_profile())
+            for t in (topics.SITE, topics.RAW_BLOCKS, topics.AXLE_COUNTER, topics.TRAIN_INFO)}
+    pubs[topics.SITE.name].publish(convert.site_to_msg(run.site))
+    procs.start("cond", COND)
+    procs.start("est", EST)
+    listener.wait_for_subscribers(topics.RAW_BLOCKS.name, 1)
+    listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 2)
+    listener.wait_for_subscribers(topics.TRAIN_INFO.name, 1)
+    wait_until(lambda: any(kv.key == "basis_ready" and kv.value == "True"
+                           for m in listener.got(topics.DIAGNOSTICS.name)
+                           for s in m.status for kv in s.values), 120, "the basis")
+    to_msg = {"block": (topics.RAW_BLOCKS, convert.block_to_msg),
+              "detection": (topics.AXLE_COUNTER, convert.detection_to_msg),
+              "vehicle": (topics.TRAIN_INFO, convert.vehicle_to_msg)}
+    events = [e for e in train_events(run, 100) if e.kind in to_msg]
+    blocks = [e.record for e in events if e.kind == "block"]
+    n_blocks = 0
+    for e in events:
+        topic, conv = to_msg[e.kind]
+        pubs[topic.name].publish(conv(e.record))
+        if e.kind == "block":
+            n_blocks += 1
+            if n_blocks == 20:
+                pubs[topic.name].publish(conv(blocks[5]))  # re-sent 1.5 s late
+                pubs[topic.name].publish(conv(dataclasses.replace(
+                    blocks[19], stamp_ns=blocks[19].stamp_ns + 3600 * 10**9)))  # +1 h
+                stale = AxleDetection(blocks[19].stamp_ns - 10 * 10**9, "entry", 0)
+                pubs[topics.AXLE_COUNTER.name].publish(convert.detection_to_msg(stale))
+        time.sleep(0.01)
+    wait_until(lambda: listener.got(topics.PASSAGES.name), 60, "the report")
+    time.sleep(1.0)  # a second report would come right after
+    reports = [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
+    assert [(r.status, len(r.axles)) for r in reports] == [("weighed", 8)]
+    true_n = sum(a.load_n for a in run.truth.axles)
+    assert reports[0].train.load_n == pytest.approx(true_n, rel=0.01)
+    wait_until(lambda: _rejected(listener, "detection") >= 1, 10, "the stale detection refused")
+    diag = topics.DIAGNOSTICS.name
+    wait_until(lambda: _counter(listener, diag, "sequencer.block_outliers") >= 1, 10,
+               "the +1 h block refused as an outlier")
+    assert _counter(listener, diag, "buffer.blocks_duplicate") >= 1  # the re-sent one
     assert procs.poll_alive("est") and procs.poll_alive("cond")
     procs.stop_all()
