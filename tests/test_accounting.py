@@ -65,6 +65,9 @@ def test_a_train_whose_first_axles_were_missed_is_reported_started_mid_train():
     dets = [d for d in Train(t_start_s=1.0).detections() if d.stamp_ns > 2_300_000_000]
     p = only(run(SITE, [Given(t_start_s=1.0, dets=tuple(dets))], 8.0)[0])
     assert report_passage(p, SITE).reason == "started_mid_train"
+    # one passage to the train's end: the section is clear when the exit head has
+    # numbered the entry head's last axle, not when it has counted as many
+    assert p.n_axles_counted("exit") == 8
 
 
 def test_a_train_cut_by_the_end_of_the_data_is_reported_incomplete():

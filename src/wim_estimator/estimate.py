@@ -327,13 +327,20 @@ def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | N
 
 def not_weighed(passage: Passage, site: SiteInfo, reason: NotWeighedReason) -> PassageReport:
     """The report of a train seen but not weighed: no loads, the passage's flags, ``reason``."""
+    return not_weighed_report(passage.passage_id, site.site_id, passage.start_ns,
+                              passage.end_ns, reason, passage.flags)
+
+
+def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int,
+                       reason: NotWeighedReason, flags: tuple[str, ...] = ()) -> PassageReport:
+    """A not-weighed report from the passage's identity and window (ns) alone."""
     nan = float("nan")
     return PassageReport(
-        passage_id=passage.passage_id, site_id=site.site_id, start_ns=passage.start_ns,
-        end_ns=passage.end_ns, mode="", speed_mps=nan, axles=(), bogies=(), vehicles=(),
+        passage_id=passage_id, site_id=site_id, start_ns=start_ns, end_ns=end_ns, mode="",
+        speed_mps=nan, axles=(), bogies=(), vehicles=(),
         train=GroupResult(kind="train", index=0, vehicle_id="", axles=(), load_n=nan,
                           std_n=nan),
-        fit_rms_n=nan, fit_quality=nan, flags=passage.flags,
+        fit_rms_n=nan, fit_quality=nan, flags=flags,
         status=PassageStatus.NOT_WEIGHED, reason=reason)
 
 

@@ -37,6 +37,7 @@ from pathlib import Path
 
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
+from wim_estimator.journal import Journal
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
 from wim_estimator.sequencer import StreamInput, StreamItem, StreamSequencer
@@ -61,7 +62,13 @@ from wim_msgs_py.records import (
     SampleBlock,
     SiteInfo,
 )
-from wim_msgs_py.vocabulary import AlarmKind, NotWeighedReason, PassageStatus, Severity
+from wim_msgs_py.vocabulary import (
+    AlarmKind,
+    NotWeighedReason,
+    PassageFlag,
+    PassageStatus,
+    Severity,
+)
 
 PENDING_INPUTS = 2000
 # the core's defaults, so the node's cannot drift from them
@@ -73,6 +80,8 @@ PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'", choices=("paper", "best")),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
     Param("site_learning", True, "best: start each site fit from what earlier trains found"),
+    Param("journal_file", "", "keep the passages in progress in this JSON file, so that a "
+          "restarted estimator reports them not weighed ('' : off)"),
     Param("site_state_file", "", "keep the learnt stiffnesses in this JSON file "
           "('' : in memory only)"),
     Param("passage.influence_m", _PASSAGE["influence_m"],
@@ -138,6 +147,8 @@ class EstimatorNode(GuardedNode):
         self._lock = threading.Lock()
         self._basis_ready = False
         self.sequencer = StreamSequencer()
+        self._journal = Journal(self.p["journal_file"]) if self.p["journal_file"] else None
+        self._missed: list[tuple[str, int, int, bool]] = []
         self._last_block_wall = time.monotonic()
         self._lag_ns: int | None = None  # node clock minus stream clock at the last block
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
@@ -181,6 +192,7 @@ class EstimatorNode(GuardedNode):
             self.health.reject("site", str(exc))
             return
         self.site, self.buffer = site, buffer
+        self._missed = self._journal.read(site.site_id) if self._journal else []
         self.get_logger().info(f"site {site.site_id}: {len(site.channels)} channels")
         self._configure()
         while self._pending:
@@ -273,14 +285,23 @@ class EstimatorNode(GuardedNode):
             now = self.get_clock().now().nanoseconds - max(0, self._lag_ns)
             self._feed(self.sequencer.release_until(now - round(self.p["hold_s"] * 1e9)))
             self._hand_over(self.buffer.poll(now))
+        elif self._missed and self.buffer is not None:
+            self._hand_over([])
 
     def _hand_over(self, passages: list[Passage]) -> None:
+        if self._missed and (passages or self._quiet()):
+            passages = self._report_missed(passages)
         for passage in passages:
             if self.config is None:
                 self._unconfigured.append(passage)
                 continue
             self.health.count("passages_closed")
+            if self._journal:
+                with self._lock:
+                    self._journal.in_flight[passage.passage_id] = (
+                        passage.passage_id, passage.start_ns, passage.end_ns, False)
             self._pool.submit(self._estimate, passage, self.site, self.config, self.learning)
+        self._keep_journal()
 
     # ------------------------------------------------------------ outputs
     def _estimate(self, passage: Passage, site: SiteInfo, config: estimate.EstimatorConfig,
@@ -300,6 +321,10 @@ class EstimatorNode(GuardedNode):
         if learning is not None:
             self._keep_learning(learning)
         self.pub.publish(convert.report_to_msg(report))
+        if self._journal:
+            with self._lock:
+                self._journal.in_flight.pop(report.passage_id, None)
+            self._keep_journal()
         self.alarm_pub.publish(convert.alarms_to_msg(report.alarms, site_id=site.site_id,
                                                      stamp_ns=report.end_ns))
         with self._lock:
@@ -316,6 +341,42 @@ class EstimatorNode(GuardedNode):
         else:
             self.get_logger().info(f"{report.passage_id}: {len(report.axles)} axles, "
                                    f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
+
+    # ------------------------------------------------------------ journal
+    def _keep_journal(self) -> None:
+        """Write what is in progress (open, closing, being solved), when it changed."""
+        if self._journal and self.buffer is not None:
+            with self._lock:
+                try:
+                    self._journal.write(self.site.site_id, self.buffer.pending())
+                except OSError as exc:  # a full disk costs the journal, not the reports
+                    self.health.reject("journal", f"{type(exc).__name__}: {exc}")
+
+    def _quiet(self) -> bool:
+        """Nothing in progress and the blocks stopped: what the journal lists is not coming."""
+        idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
+        return idle and self._lag_ns is not None and not self.buffer.pending()
+
+    def _report_missed(self, passages: list[Passage]) -> list[Passage]:
+        """Report what the journal of the estimator that died lists, not weighed; the rest
+        of the train it held open, if that is the first passage now (its first axles
+        missed), is that train: one report under the journal's id."""
+        missed, self._missed = self._missed, []
+        rest = passages[0] if passages and PassageFlag.PARTIAL_TRAIN in passages[0].flags else None
+        for pid, start_ns, last_ns, was_open in missed:
+            end_ns, flags = last_ns, ()
+            if was_open and rest is not None:
+                end_ns, flags = rest.end_ns, rest.flags
+                passages = passages[1:]
+            report = estimate.not_weighed_report(pid, self.site.site_id, start_ns, end_ns,
+                                                 NotWeighedReason.ESTIMATOR_RESTARTED, flags)
+            self.pub.publish(convert.report_to_msg(report))
+            with self._lock:
+                self.health.count("passages_reported")
+                self.health.count("passages_not_weighed.estimator_restarted")
+            self.get_logger().warning(f"{pid}: NOT WEIGHED (estimator_restarted): the "
+                                      "estimator before this one died while it held it")
+        return passages
 
     def _alarm(self, alarm: Alarm) -> None:
         """Publish one alarm that no passage carries (about the site or the stream)."""

@@ -206,6 +206,10 @@ class _Open:
     def count(self, head: str) -> int:
         return len(self.dets.get(head, {}))
 
+    def last_index(self, head: str) -> int:
+        """The highest axle index ``head`` numbered in this passage (-1: none)."""
+        return max(self.dets.get(head, {}), default=-1)
+
 
 class PassageBuffer:
     """Cut a stream of sample blocks and axle detections into train passages.
@@ -368,9 +372,11 @@ class PassageBuffer:
         if det.head == self.entry_head:
             target = self._entry_target(det)
         else:
+            # the passage whose entry head numbered this axle and whose exit head has not
+            # (by index, not count: after a restart mid-train the heads' counts differ)
             target = next((p for p in (*self._finishing, self._open)
-                           if p is not None and p.count(det.head) < p.count(self.entry_head)),
-                          None)
+                           if p is not None and det.axle_index <= p.last_index(self.entry_head)
+                           and det.axle_index not in p.dets.get(det.head, {})), None)
         if target is None:
             self._stats["detections_stray"] += 1
             return
@@ -419,6 +425,19 @@ class PassageBuffer:
             out.append(self._emit(self._finishing.pop(0)))
         self._trim()
         return out
+
+    def pending(self) -> list[tuple[str, int, int, bool]]:
+        """The passages not handed over yet: (passage_id, start_ns, latest ns known of the
+        train, still open), for a journal that survives the process."""
+        out = []
+        for p in (*self._finishing, self._open):
+            if p is not None:
+                last = p.end_ns if p.end_ns is not None else p.last_det_ns
+                out.append((self._passage_id(p), p.start_ns, last, p is self._open))
+        return out
+
+    def _passage_id(self, p: _Open) -> str:
+        return f"{self.site.site_id}-{p.first_entry_ns}"
 
     def flush(self) -> list[Passage]:
         """Close and hand over everything still open (end of the data)."""
@@ -523,8 +542,9 @@ class PassageBuffer:
     def _decide_end(self, p: _Open, now: int) -> None:
         n_in = p.count(self.entry_head)
         layout = self._layout(p)
+        # clear when the exit head has numbered the last axle the entry head numbered
         counter_done = self.exit_head != self.entry_head and n_in > 0 and (
-            p.count(self.exit_head) >= n_in)
+            p.last_index(self.exit_head) >= p.last_index(self.entry_head))
         rfid_done = layout is not None and n_in == layout.n_axles >= 2
         if counter_done or rfid_done:
             self._open = None
@@ -621,7 +641,7 @@ class PassageBuffer:
             flags.add(SAMPLES_MISSING)
         self._stats["passages_emitted"] += 1
         return Passage(
-            passage_id=f"{self.site.site_id}-{p.first_entry_ns}",
+            passage_id=self._passage_id(p),
             start_ns=p.start_ns,
             end_ns=p.end_ns,
             t0_ns=t0_ns,

@@ -80,6 +80,7 @@ class NotWeighedReason(StrEnum):
     """Why a train was reported without loads (``PassageReport.reason``)."""
 
     STARTED_MID_TRAIN = "started_mid_train"  # its first axles passed before the data began
+    ESTIMATOR_RESTARTED = "estimator_restarted"  # the estimator died while it held the train
     INCOMPLETE = "incomplete"  # the data ended before the train left the section
     STOPPED_OVER_SECTION = "stopped_over_section"  # the counter went quiet with axles inside
     IRREGULAR_MOTION = "irregular_motion"  # stop-and-go, reversal or a counter fault

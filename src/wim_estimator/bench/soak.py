@@ -154,7 +154,9 @@ def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> d
         for i in hits:
             matched[i].append(r)
         phantoms += not hits
-    weighed = wrong = not_weighed = 0
+    weighed = not_weighed = 0
+    wrong: list[dict] = []
+    zs: list[float] = []
     reasons: Counter[str] = Counter()
     for i, got in matched.items():
         good = [r for r in got if r.status == PassageStatus.WEIGHED]
@@ -163,8 +165,12 @@ def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> d
             r = good[0]
             true_n = sum(a.load_n for a in truths[i].axles)
             silent = not (set(r.flags) - INFORMATIONAL)
-            if silent and abs(r.train.load_n - true_n) > 5.0 * r.train.std_n:
-                wrong += 1
+            z = (r.train.load_n - true_n) / r.train.std_n
+            zs.append(z)
+            if silent and abs(z) > 5.0:
+                wrong.append({"train": truths[i].train_id, "passage": r.passage_id,
+                              "err_pct": round(100 * (r.train.load_n / true_n - 1), 3),
+                              "z": round(z, 2), "flags": [str(f) for f in r.flags]})
         elif got and all(r.reason for r in got):
             not_weighed += 1
         reasons.update(r.reason for r in got if r.reason)
@@ -173,8 +179,18 @@ def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> d
         "weighed": weighed, "not_weighed_with_reason": not_weighed,
         "lost": sum(not g for g in matched.values()),
         "doubled": sum(len(g) > 1 for g in matched.values()), "phantoms": phantoms,
-        "wrong_silently": wrong, "reasons": dict(reasons),
+        "wrong_silently": len(wrong), "wrong_silently_trains": wrong,
+        "lost_trains": [truths[i].train_id for i, g in matched.items() if not g],
+        "train_z_abs_p50_p99": _quantiles([abs(z) for z in zs], (0.5, 0.99)),
+        "reasons": dict(reasons),
     }
+
+
+def _quantiles(values: Sequence[float], qs: Sequence[float]) -> list[float] | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return [round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 2) for q in qs]
 
 
 def soak(trains: int, seed: int, p_fault: float, kills: int, speedup: float,
@@ -185,7 +201,8 @@ def soak(trains: int, seed: int, p_fault: float, kills: int, speedup: float,
     env = _env(domain_id, log_dir)
     sim_time = ["use_sim_time:=true"]
     nodes = Chain([], {"conditioning": [*sim_time, "wait_for_subscribers:=1"],
-                       "estimator": sim_time}, env=env, log_dir=Path(log_dir))
+                       "estimator": [*sim_time, f"journal_file:={log_dir}/journal.json"]},
+                  env=env, log_dir=Path(log_dir))
     remap = [a for t in RELAYED for a in ("-r", f"{t.name}:={SOAK_NS}/{t.name}")]
     sim = Chain(remap, {"sim": [
         f"trains:={trains}", f"seed:={seed}", "set:=['model=a']", f"speedup:={speedup}",
