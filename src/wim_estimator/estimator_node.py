@@ -284,7 +284,12 @@ class EstimatorNode(GuardedNode):
             # passages must not time out on the clock's time)
             now = self.get_clock().now().nanoseconds - max(0, self._lag_ns)
             self._feed(self.sequencer.release_until(now - round(self.p["hold_s"] * 1e9)))
-            self._hand_over(self.buffer.poll(now))
+            # a train is declared stopped on the clock only after the blocks have been
+            # quiet for timeout_s of wall time too: a stall of the conditioned stream
+            # under a fast /clock is not a train standing still
+            stalled_s = time.monotonic() - self._last_block_wall
+            self._hand_over(self.buffer.poll(
+                now, timeouts=stalled_s >= self.p["passage.timeout_s"]))
         elif self._missed and self.buffer is not None:
             self._hand_over([])
 

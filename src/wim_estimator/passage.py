@@ -403,18 +403,20 @@ class PassageBuffer:
         self._reads.append(read)
 
     # ---------------------------------------------------------------- outputs
-    def poll(self, now_ns: int | None = None) -> list[Passage]:
+    def poll(self, now_ns: int | None = None, *, timeouts: bool = True) -> list[Passage]:
         """Decide ends and hand over every passage that is complete, oldest first.
 
         ``now_ns`` is the current time of the stream's clock; default the latest
-        stamp seen in any input (offline replay).
+        stamp seen in any input (offline replay). ``timeouts=False``: ``now_ns`` is
+        an extrapolation (a clock while the data stall), good for the wait past a
+        decided end but not to declare a train stopped.
         """
         out, self._ready = self._ready, []
         now = self._latest_ns if now_ns is None else int(now_ns)
         if now is None:
             return out
         if self._open is not None:
-            self._decide_end(self._open, now)
+            self._decide_end(self._open, now if timeouts else min(now, self._latest_ns or now))
         data_end = self._data_end_ns()
         while self._finishing:
             p = self._finishing[0]

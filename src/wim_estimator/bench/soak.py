@@ -52,6 +52,7 @@ GOALS = {"lost": 0, "doubled": 0, "wrong_silently": 0, "node_deaths": 0,
 INFORMATIONAL = {PassageFlag.ONE_RAIL, PassageFlag.NO_VEHICLE_LAYOUT}
 RELAYED = (topics.RAW_BLOCKS, topics.AXLE_COUNTER)
 SOAK_NS = "soak"  # the simulator publishes its blocks and detections under soak/...
+HEADS_M = 20.0  # beyond the farthest counter head of the simulated site (m)
 GAP_S = (20.0, 40.0)  # quiet time between trains (stream s), kept
 LATE_AFTER = 3  # a late message is delivered after this many later ones of its topic
 
@@ -140,8 +141,11 @@ def _rss_kb(pid: int) -> int | None:
 
 
 def _span_ns(truth: TrainTruth) -> tuple[int, int]:
+    """The train's time on the site: its axles at x = 0, widened by the time it takes
+    to cover ``HEADS_M`` (counter heads included; trains are ``GAP_S`` apart)."""
     stamps = [a.stamp_ns for a in truth.axles]
-    return min(stamps), max(stamps)
+    margin = round(HEADS_M / max(truth.speed_mps, 1.0) * 1e9)
+    return min(stamps) - margin, max(stamps) + margin
 
 
 def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> dict:
