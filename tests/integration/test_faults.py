@@ -90,8 +90,9 @@ def test_a_site_that_changes_its_id_mid_stream_is_refused_and_alarmed(procs, lis
     procs.start("est", EST)
     listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 1)
     listener.wait_for_publishers(topics.ALARMS.name, 1)
-    wait_until(lambda: any(kv.key == "basis_ready" for m in listener.got(topics.DIAGNOSTICS.name)
-                           for s in m.status for kv in s.values), 20, "the site taken")
+    wait_until(lambda: any(s.name == f"wim/{SITE.site_id}/estimator"
+                           for m in listener.got(topics.DIAGNOSTICS.name) for s in m.status),
+               20, "the site taken")
     other = SiteInfo(site_id="another-site", channels=SITE.channels,
                      sample_rate_hz=SITE.sample_rate_hz, counter_heads_x_m=SITE.counter_heads_x_m)
     site.publish(convert.site_to_msg(other))
