@@ -190,7 +190,6 @@ def run_case(item: dict) -> list[dict]:
                 "n_impacts": res.n_impacts, "spacing_m": res.impact_spacing_m,
                 "est_length_mm": res.flat_length_m * 1000.0,
                 "est_sigma_mm": res.flat_length_sigma_m * 1000.0, "coverage": res.coverage,
-                "true_peak_ratio": float(np.max(resp.contact_force_n[j]) / q_true),
                 "cepstrum": cepstrum_statistic(p[j], q, RATE_HZ, item["speed_mps"],
                                                veh.wheel_radius_m),
                 "wavelet": wavelet_statistic(p[j], q, RATE_HZ),
