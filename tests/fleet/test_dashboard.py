@@ -83,6 +83,7 @@ def dashboard(request, tmp_path, pg) -> Iterator[str]:
 
 def test_pages_in_a_real_browser(browser, dashboard):
     page = browser.new_page()
+    page.set_default_timeout(120_000)  # a loaded CI machine: what is checked is content
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(dashboard + "/")
