@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import time
 
 from conftest import wait_until
 from std_msgs.msg import String
@@ -47,29 +48,39 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
     listener.wait_for_subscribers(topics.PASSAGES.name, 1)
     listener.wait_for_subscribers(topics.TRAIN_INFO.name, 1)
     listener.wait_for_subscribers(topics.ALARMS.name, 1)
-    passages.publish(String(data="{not json"))
+    report = from_json(PassageReport, TRAFFIC[0][0])
     foreign = json.loads(TRAFFIC[0][0])
     foreign["site_id"] = "site_x"
-    passages.publish(String(data=json.dumps(foreign)))
-    for doc, reads in TRAFFIC[:2]:
-        for read in reads:
-            info.publish(convert.vehicle_to_msg(read))
-        passages.publish(String(data=doc))
-    report = from_json(PassageReport, TRAFFIC[0][0])
-    extra = convert.alarms_to_msg(
-        [convert.alarm_from_status(convert.alarm_to_status(a, "site_s")) for a in report.alarms]
-        or [], site_id="site_s", stamp_ns=report.end_ns)
-    alarms.publish(extra)
-    diag.publish(convert.health_to_msg([HealthStatus("wim/site_s/conditioning/lc_0", "warn",
-                                                     "drift")], 5 * 10**9))
-    wait_until(lambda: _count(db, "SELECT count(*) FROM passages") == 2, 15, "two passages kept")
-    wait_until(lambda: _count(db, "SELECT count(*) FROM health WHERE name LIKE "
-                                  "'%conditioning/lc_0'") == 1, 10, "the health status kept")
-    wait_until(lambda: _counter(listener, "rejected.wrong_site") >= 1
-               and _counter(listener, "rejected.passage") >= 1, 10, "rejections counted")
     n_reads = sum(len({r.vehicle_id for r in reads}) for _, reads in TRAFFIC[:2])
-    wait_until(lambda: _count(db, "SELECT count(*) FROM vehicle_types") == n_reads, 10,
-               "every RFID read kept")
+    last = [0.0]
+
+    def publish_all() -> None:
+        # Again every half second until kept: a publisher may match its subscriber a
+        # moment after the graph shows it (the inserts are idempotent).
+        if time.monotonic() - last[0] < 0.5:
+            return
+        last[0] = time.monotonic()
+        passages.publish(String(data="{not json"))
+        passages.publish(String(data=json.dumps(foreign)))
+        for doc, reads in TRAFFIC[:2]:
+            for read in reads:
+                info.publish(convert.vehicle_to_msg(read))
+            passages.publish(String(data=doc))
+        alarms.publish(convert.alarms_to_msg(report.alarms, site_id="site_s",
+                                             stamp_ns=report.end_ns))
+        diag.publish(convert.health_to_msg([HealthStatus("wim/site_s/conditioning/lc_0",
+                                                         "warn", "drift")], 5 * 10**9))
+
+    def all_kept() -> bool:
+        publish_all()
+        return (_count(db, "SELECT count(*) FROM passages") == 2
+                and _count(db, "SELECT count(*) FROM health WHERE name LIKE "
+                               "'%conditioning/lc_0'") == 1
+                and _count(db, "SELECT count(*) FROM vehicle_types") == n_reads)
+
+    wait_until(all_kept, 60, "two passages, the health status and every RFID read kept")
+    wait_until(lambda: _counter(listener, "rejected.wrong_site") >= 1
+               and _counter(listener, "rejected.passage") >= 1, 60, "rejections counted")
     procs.kill("store")  # kill -9: what was committed is there, the file is sound
     with sqlite3.connect(db) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
@@ -84,7 +95,7 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
             passages.publish(String(data=doc))
         return _count(db, "SELECT count(*) FROM passages") == 4
 
-    wait_until(all_four_kept, 30, "four passages")
+    wait_until(all_four_kept, 60, "four passages")
     # Duplicates use up no sequence number: the sequence has no gap.
     assert _count(db, "SELECT max(seq) FROM journal") == _count(db, "SELECT count(*) FROM journal")
     assert procs.stop("store") == 0
