@@ -80,8 +80,12 @@ class PostgresServer:
 
     def stop(self) -> None:
         if self.data.exists():
-            subprocess.run([*self._as_user, str(self.bin_dir / "pg_ctl"), "-D", str(self.data),
-                            "-m", "fast", "-w", "stop"], capture_output=True)
+            ctl = [*self._as_user, str(self.bin_dir / "pg_ctl"), "-D", str(self.data)]
+            done = subprocess.run([*ctl, "-m", "fast", "-w", "-t", "120", "stop"],
+                                  capture_output=True)
+            if done.returncode != 0 and (self.data / "postmaster.pid").exists():
+                # Still up after two minutes (a loaded machine): stop it without a checkpoint.
+                subprocess.run([*ctl, "-m", "immediate", "-w", "stop"], capture_output=True)
         shutil.rmtree(self.root, ignore_errors=True)
 
     def dsn(self, user: str = OWNER, password: str | None = None, dbname: str = "postgres"
