@@ -195,8 +195,8 @@ class DynamicLearning:
 
         var_i = (k Q_i)^2 (v / V_REF_MPS)^3
 
-    (the profile's excitation of the suspension grows with the speed; over the
-    field benchmark's class-5 sites the rms error after `static_loads` is 0.5, 1.8
+    (the profile's excitation of the suspension grows with the speed; on the field
+    benchmark's class-5 development sites the rms error after `static_loads` is 0.5, 1.8
     and 3.2 % at 10, 20 and 30 m/s: v^1.5 in amplitude). ``k`` is the site's own:
     every axle of known static load Q (a locomotive of known mass, identified by its
     RFID) at speed v gives e^2 = (error^2 - fit variance) / Q^2, whose expectation is
