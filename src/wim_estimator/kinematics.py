@@ -272,14 +272,7 @@ def fit_kinematics(
     KinematicsError
         when the detections do not determine every axle's motion.
     """
-    dets = sorted(detections, key=lambda d: (d.stamp_ns, d.head, d.axle_index))
-    if not dets:
-        raise KinematicsError("no detections to fit the axle motion to")
-    for d in dets:
-        if d.head not in heads_x_m:
-            raise RecordError(
-                "detection.head", f"unknown head {d.head!r}, known {sorted(heads_x_m)}"
-            )
+    dets = _checked_detections(detections, heads_x_m)
     flags: list[str] = []
     if associate:
         dets, assoc_flags = _associate_by_time(dets, heads_x_m, axle_offsets_m, speed_hint_mps)
@@ -288,19 +281,8 @@ def fit_kinematics(
     axle = np.array([d.axle_index for d in dets], dtype=int)
     t = np.array([(d.stamp_ns - origin) * 1e-9 for d in dets])
     xh = np.array([float(heads_x_m[d.head]) for d in dets])
-
-    offsets = None if axle_offsets_m is None else np.asarray(axle_offsets_m, dtype=np.float64)
-    if offsets is not None and axle.max() >= offsets.shape[0]:
-        flags.append("rfid_offsets_ignored")
-        offsets = None
-    if offsets is None:
-        n_axles = int(axle.max()) + 1
-        unseen = sorted(set(range(n_axles)) - set(axle.tolist()))
-        if unseen:
-            raise KinematicsError(f"axles {unseen} have no detection and no RFID offset")
-    else:
-        n_axles = int(offsets.shape[0])
-
+    offsets, n_axles, offset_flags = _known_offsets(axle, axle_offsets_m)
+    flags += offset_flags
     params, cov, with_accel, v_fixed = _solve_motion(t, xh, axle, n_axles, offsets, accel,
                                                      speed_hint_mps)
     if not with_accel:
@@ -308,19 +290,51 @@ def fit_kinematics(
     if v_fixed:
         flags.append("speed_from_hint")
     x0, v0, a = params[:3]
+    source = "rfid" if offsets is not None else "counter"
     if offsets is None:
         offsets = np.concatenate([[0.0], params[3:]])
-        source = "counter"
-    else:
-        source = "rfid"
     kin = AxleKinematics(
         t0_ns=origin, x0_m=float(x0), v0_mps=float(v0), accel_mps2=float(a),
         offsets_m=offsets, offsets_source=source, section_x_m=float(section_x_m),
         det_axle=axle, det_head=tuple(d.head for d in dets), det_t_s=t,
         param_cov=cov, flags=tuple(flags),
     )
-    pos = kin.x_ref_m(t) - offsets[axle]
-    res_m = pos - xh
+    return _with_residuals(kin, axle, t, xh)
+
+
+def _checked_detections(detections: Sequence[AxleDetection], heads_x_m: Mapping[str, float]
+                        ) -> list[AxleDetection]:
+    """The detections by time; RecordError for a head the site does not have."""
+    dets = sorted(detections, key=lambda d: (d.stamp_ns, d.head, d.axle_index))
+    if not dets:
+        raise KinematicsError("no detections to fit the axle motion to")
+    for d in dets:
+        if d.head not in heads_x_m:
+            raise RecordError(
+                "detection.head", f"unknown head {d.head!r}, known {sorted(heads_x_m)}"
+            )
+    return dets
+
+
+def _known_offsets(axle: np.ndarray, axle_offsets_m: Sequence[float] | np.ndarray | None
+                   ) -> tuple[np.ndarray | None, int, list[str]]:
+    """(offsets or None, number of axles, flags): the RFID offsets when they cover every
+    detected axle, else None and the count the detections give (each axle seen)."""
+    offsets = None if axle_offsets_m is None else np.asarray(axle_offsets_m, dtype=np.float64)
+    if offsets is not None and axle.max() < offsets.shape[0]:
+        return offsets, int(offsets.shape[0]), []
+    flags = [] if offsets is None else ["rfid_offsets_ignored"]
+    n_axles = int(axle.max()) + 1
+    unseen = sorted(set(range(n_axles)) - set(axle.tolist()))
+    if unseen:
+        raise KinematicsError(f"axles {unseen} have no detection and no RFID offset")
+    return None, n_axles, flags
+
+
+def _with_residuals(kin: AxleKinematics, axle: np.ndarray, t: np.ndarray, xh: np.ndarray
+                    ) -> AxleKinematics:
+    """``kin`` with each detection's misfit, in m along the track and in s."""
+    res_m = kin.x_ref_m(t) - kin.offsets_m[axle] - xh
     with np.errstate(divide="ignore", invalid="ignore"):
         res_s = res_m / kin.speed_mps(t)
     return replace(kin, residuals_m=res_m, residuals_s=res_s)
