@@ -70,12 +70,19 @@ class Param:
     minimum: float | None = None
 
     @property
+    def kind(self) -> Any:
+        """The parameter's ``rclpy.parameter.Parameter.Type``."""
+        from rclpy.parameter import Parameter
+
+        return (self.default if isinstance(self.default, Parameter.Type)
+                else Parameter.Type.from_parameter_value(self.default))
+
+    @property
     def type_name(self) -> str:
         """The ROS type of the parameter (``double``, ``string[]``, ...)."""
         from rclpy.parameter import Parameter
 
-        kind = (self.default if isinstance(self.default, Parameter.Type)
-                else Parameter.Type.from_parameter_value(self.default))
+        kind = self.kind
         return {Parameter.Type.BOOL: "bool", Parameter.Type.INTEGER: "int",
                 Parameter.Type.DOUBLE: "double", Parameter.Type.STRING: "string",
                 Parameter.Type.BOOL_ARRAY: "bool[]", Parameter.Type.INTEGER_ARRAY: "int[]",
@@ -125,8 +132,7 @@ def _coerced(param: Param, value: Any) -> Any:
     """An integer given for a double (``-p speedup:=20``) as the double it means."""
     from rclpy.parameter import Parameter
 
-    kind = (param.default if isinstance(param.default, Parameter.Type)
-            else Parameter.Type.from_parameter_value(param.default))
+    kind = param.kind
     if kind == Parameter.Type.DOUBLE and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if kind == Parameter.Type.DOUBLE_ARRAY and isinstance(value, (list, tuple)) and all(
