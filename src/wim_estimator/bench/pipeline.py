@@ -22,12 +22,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from wim_estimator.pipeline import Chain, quiet_domain_id
@@ -83,6 +84,18 @@ class Tap(BackgroundNode):
         chain.start(["conditioning", "estimator"])
         _wait(lambda: self.node.count_publishers(topics.PASSAGES.name) >= 1, 30)
         chain.start(["sim"])
+
+
+@contextlib.contextmanager
+def logs_dir(log_dir: Path | None, prefix: str) -> Iterator[str]:
+    """Where a bench's node logs go: ``log_dir`` when given (kept), else a temporary
+    directory removed afterwards."""
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        yield str(log_dir)
+        return
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        yield tmp
 
 
 def _env(domain_id: int, log_dir: str) -> dict[str, str]:
@@ -192,10 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--block-samples", type=int, default=100, help="samples per block")
     ap.add_argument("--log-dir", type=Path, help="keep the node logs here (default: a temp dir)")
     args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory(prefix="wim-bench-pipeline-") as tmp:
-        if args.log_dir is not None:
-            args.log_dir.mkdir(parents=True, exist_ok=True)
-            tmp = str(args.log_dir)
+    with logs_dir(args.log_dir, "wim-bench-pipeline-") as tmp:
         fast = fast_figures(quiet_domain_id(os.getpid()), tmp)
         rt = realtime_figures(args.trains, args.window, args.block_samples,
                               quiet_domain_id(os.getpid() + 1), tmp)

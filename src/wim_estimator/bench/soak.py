@@ -33,14 +33,13 @@ import multiprocessing
 import os
 import random
 import sys
-import tempfile
 import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-from wim_estimator.bench.pipeline import Tap, _env, _wait
+from wim_estimator.bench.pipeline import Tap, _env, _wait, logs_dir
 from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
 from wim_msgs_py.cli_io import HelpFormatter
@@ -314,10 +313,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--log-dir", type=Path, help="keep the node logs here (default: a temp dir)")
     args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory(prefix="wim-bench-soak-") as tmp:
-        if args.log_dir is not None:
-            args.log_dir.mkdir(parents=True, exist_ok=True)
-            tmp = str(args.log_dir)
+    with logs_dir(args.log_dir, "wim-bench-soak-") as tmp:
         t0 = time.monotonic()
         out = soak(args.trains, args.seed, args.fault_rate, args.kills, args.speedup, tmp)
         out["wall_s"] = round(time.monotonic() - t0, 1)
