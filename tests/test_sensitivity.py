@@ -6,6 +6,7 @@ with the sleeper(s) actually changed, and passages synthesised on such a track.
 
 import numpy as np
 import pytest
+from scipy.special import chdtri
 
 from wim_estimator import basis as basis_mod
 from wim_estimator.basis import Basis, RigidAxles, get_basis, tabulate
@@ -175,6 +176,35 @@ def test_learning_sharpens_the_stiffnesses_over_passages(nominal):
     other = SiteStiffness("another-basis", sleepers, delta, np.eye(sleepers.size) * 1e-6, 9)
     sol = solve(y, ax, speeds, basis, "best", sensitivity=sens, site_prior=other)
     assert sol.site.passages == 1
+
+
+def test_learning_notices_a_changed_site(nominal):
+    """After three passages on one site, a fourth on the same site agrees with what was
+    learnt (innovation chi^2 within its 0.999 quantile), a passage on another site
+    (every sleeper re-drawn 5-10 % off) contradicts it far beyond; with the stale prior
+    that passage's train mass is off by several of its reported standard errors."""
+    basis, sens = nominal
+    sleepers = sens.sleepers_near(CH_X, 2)
+    site_a, site_b = (site_basis(kt_pattern(sleepers, seed)[0]) for seed in (8, 9))
+    learning = SiteLearning()
+    for k in range(3):
+        y, ax, speeds, _ = synth_passage(site_a, 40 + k, 5e3)
+        sol = solve(y, ax, speeds, basis, "best", sensitivity=sens,
+                    site_prior=learning.prior("left"))
+        learning.update("left", sol.site)
+    prior = learning.prior("left")
+    stats = {}
+    for name, site in (("same", site_a), ("other", site_b)):
+        y, ax, speeds, loads = synth_passage(site, 50, 5e3)
+        sol = solve(y, ax, speeds, basis, "best", sensitivity=sens, site_prior=prior)
+        stats[name] = (prior.conflict(sol.site), learning.site_changed(prior, sol.site),
+                       abs(sol.loads_n.sum() - loads.sum()) / sol.train_std_n)
+    limit = float(chdtri(sleepers.size, SiteLearning.CHANGE_P))
+    assert stats["same"][0] < limit and not stats["same"][1]
+    assert stats["other"][0] > 3.0 * limit and stats["other"][1]
+    assert stats["other"][2] > 3.0
+    learning.forget("left")
+    assert learning.prior("left") is None
 
 
 def test_learning_drifts_saves_and_refuses_a_damaged_file(tmp_path, nominal):

@@ -199,7 +199,9 @@ def fit_passage(
     With ``learning``, each rail's site fit starts from the sleeper stiffnesses
     the earlier passages found, and a passage whose fit is sound (fit quality
     within ``config.confidence.max_quality``, no channel dropped) hands its own
-    on (`SiteLearning`). With ``config.dynamic_k0``, the static loads and their
+    on (`SiteLearning`); a passage that contradicts what was learnt
+    (`SiteLearning.site_changed`: the track was worked on) is weighed again on its own
+    data and the rail learns afresh from it. With ``config.dynamic_k0``, the static loads and their
     dynamic errors (`weigh_static`); ``dynamics`` (rail -> `DynamicLearning`, filled
     on first use) keeps what the site learns of its dynamics from passage to passage.
 
@@ -240,6 +242,12 @@ def fit_passage(
         prior = learning.prior(rail) if learning is not None else None
         sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
                     model.sensitivity, prior)
+        if (learning is not None and prior is not None and sol.site is not None
+                and learning.site_changed(prior, sol.site)):
+            # the site is not the one learnt: weigh this train on its own data, relearn
+            learning.forget(rail)
+            sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
+                        model.sensitivity)
         if learning is not None:
             learn_from(learning, rail, sol, cfg.confidence.max_quality)
         if cfg.dynamic_k0 is not None and cfg.mode == "best":

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.special import chdtri
 
 from wim_estimator.basis import (
     Basis,
@@ -246,6 +247,23 @@ class SiteStiffness:
         return (self.basis_key == basis_key and x.shape == self.sleeper_x_m.shape
                 and bool(np.allclose(x, self.sleeper_x_m, atol=1e-6)))
 
+    def conflict(self, posterior: SiteStiffness) -> float:
+        """Innovation chi^2 of a passage fitted with this prior: how far the passage's own
+        data (its information on the stiffnesses, posterior minus prior) put them from
+        this prior, in units of both their uncertainties.
+
+        For the linear Gaussian fit, with prior (mu, P) and posterior (d, S), the data
+        alone say d_D with covariance D = (S^-1 - P^-1)^-1; then u = P^-1 (d - mu) =
+        D^-1 (d_D - d) and (d_D - mu)^T (P + D)^-1 (d_D - mu) = (d - mu)^T u + u^T D u,
+        chi^2 with n_m degrees of freedom when the site is the one the prior knows
+        (directions the data do not see add nothing: u is zero there).
+        """
+        inv_p = np.linalg.inv(self.cov)
+        info = np.linalg.inv(posterior.cov) - inv_p
+        u = inv_p @ (posterior.delta - self.delta)
+        return float((posterior.delta - self.delta) @ u
+                     + u @ np.linalg.pinv(info, rcond=1e-9, hermitian=True) @ u)
+
     def to_dict(self) -> dict[str, object]:
         return {"basis_key": self.basis_key, "sleeper_x_m": self.sleeper_x_m.tolist(),
                 "delta": self.delta.tolist(), "cov": self.cov.tolist(),
@@ -271,6 +289,8 @@ class SiteLearning:
     ``save``/``load`` keep it across restarts (JSON, written atomically).
     """
 
+    CHANGE_P = 1e-3  # false "site changed" rate per passage on an unchanged site
+
     def __init__(self, drift: float = 0.002) -> None:
         if not (math.isfinite(drift) and drift >= 0):
             raise RecordError("site_learning.drift", f"must be finite and >= 0, got {drift}")
@@ -287,6 +307,19 @@ class SiteLearning:
 
     def update(self, rail: str, posterior: SiteStiffness) -> None:
         self.rails[rail] = posterior
+
+    def forget(self, rail: str) -> None:
+        """Start ``rail`` afresh (its site changed: `site_changed`)."""
+        self.rails.pop(rail, None)
+
+    def site_changed(self, prior: SiteStiffness, posterior: SiteStiffness) -> bool:
+        """True when a passage fitted with ``prior`` contradicts it (`SiteStiffness.conflict`
+        beyond the chi^2 quantile 1 - ``CHANGE_P`` of its n_m degrees of freedom): the
+        sleepers were re-tamped, replaced, or a support failed, and the prior, confident
+        and wrong, would bias the loads (on traffic that changes the site with every
+        train: innovation chi^2 73-2169 for 14 sleepers, where one site's trains give
+        4-26; the 0.999 quantile is 36)."""
+        return prior.conflict(posterior) > float(chdtri(prior.delta.size, self.CHANGE_P))
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
