@@ -103,10 +103,11 @@ def test_a_not_weighed_report_travels_and_must_say_why():
 
 def test_a_version_1_report_reads_as_weighed_and_may_not_carry_the_new_keys():
     p = only(run(SITE, [Train(t_start_s=1.0)], 3.0)[0])
-    rep = dataclasses.replace(report_passage(p, SITE), status="weighed", reason="")
+    rep = dataclasses.replace(report_passage(p, SITE), status="weighed", reason="",
+                              impact_status="no_impact_channels")
     doc = json.loads(jsoncodec.to_json(rep))
-    assert doc["schema"] == "wim/passage_report/2"
-    del doc["status"], doc["reason"]
+    assert doc["schema"] == "wim/passage_report/3"
+    del doc["status"], doc["reason"], doc["impact_status"], doc["wheels"]
     old = jsoncodec.from_json(PassageReport, json.dumps({**doc, "schema": "wim/passage_report/1"}))
     assert (old.status, old.reason) == ("weighed", "")
     with pytest.raises(RecordError, match=r"passage_report\.status"):

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import math
 import sys
@@ -27,6 +28,7 @@ from wim_msgs_py.records import (
     SiteInfo,
     TrainTruth,
     VehicleRead,
+    WheelResult,
 )
 
 CHANNELS = tuple(f"lc_l_{i:02d}" for i in range(10))
@@ -101,6 +103,20 @@ def report():
         mode="best", speed_mps=20.0, axles=axles, bogies=bogies, vehicles=vehicles, train=train,
         fit_rms_n=1234.5, fit_quality=-math.inf, flags=("wheel_flat_suspected",),
         alarms=(alarm(), alarm("lateral_imbalance", "warn", 1.31)),
+        impact_status="measured", wheels=wheels(),
+    )
+
+
+def wheels():
+    """A flat, a round and a not-read wheel (NaN where the contract says)."""
+    nan = math.nan
+    return (
+        WheelResult(2, 0, "31 80 4666 123-4", 2, "left", "flat", 301e3 + 1 / 3, 1.05e5,
+                    (301e3 + 1 / 3) / 1.05e5, 3, 2.8903, 0.0512, 0.0061, 0.93),
+        WheelResult(2, 0, "31 80 4666 123-4", 2, "right", "round", 1.2e5, 1.05e5, 1.2e5 / 1.05e5,
+                    0, nan, nan, nan, 0.93),
+        WheelResult(5, 1, "31 80 4666 124-2", 1, "left", "not_read", nan, 7e4, nan, 0, nan, nan,
+                    nan, 0.0),
     )
 
 
@@ -145,7 +161,7 @@ def test_documents_round_trip_exactly_through_cdr(make, to_msg, from_msg):
 def test_report_json_is_strict_json_with_exact_values():
     rec = report()
     doc = json.loads(cv.report_to_msg(rec).data)  # the stdlib parser: strict JSON text
-    assert doc["schema"] == "wim/passage_report/2"
+    assert doc["schema"] == "wim/passage_report/3"
     assert doc["vehicles"][0]["std_n"] == "NaN" and doc["fit_quality"] == "-Infinity"
     assert doc["axles"][1]["left_n"] is None
     assert doc["start_ns"] == STAMP_NS  # no float rounding of 64-bit stamps
@@ -539,7 +555,7 @@ def test_our_messages_decode_with_rosbags_as_the_doc_says():
     np.testing.assert_array_equal(rows[:, 1:].T, block.data)
     assert 1.0 / rows[1, 0] == block.rate_hz
     st = ts.deserialize_cdr(serialize_message(cv.report_to_msg(report())), "std_msgs/msg/String")
-    assert json.loads(st.data)["schema"] == "wim/passage_report/2"
+    assert json.loads(st.data)["schema"] == "wim/passage_report/3"
     det = ts.deserialize_cdr(
         serialize_message(cv.detection_to_msg(AxleDetection(STAMP_NS, "exit", 4))),
         "sensor_msgs/msg/TimeReference",
@@ -554,3 +570,51 @@ def test_a_block_longer_than_the_limit_is_refused_before_its_payload_is_read():
     assert cv.block_from_msg(msg, rate_hz=1000.0, max_samples=500).n_samples == 500
     with pytest.raises(RecordError, match=r"block\.width"):
         cv.block_from_msg(msg, rate_hz=1000.0, max_samples=499)
+
+
+# ---- the per-wheel results (wim/passage_report/3) ------------------------------------------
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"wheel_class": "squashed"}, r"wheels\[0\]: wheel 2/left\.wheel_class"),
+    ({"rail": "middle"}, r"wheel 2/middle\.rail"),
+    ({"coverage": 1.5}, r"\.coverage"),
+    ({"axle_index": 8}, r"wheels\[0\]\.axle_index: must index axles"),
+    ({"vehicle_index": 1}, r"wheels\[0\]\.vehicle_index: must be its axle's, 0"),
+    ({"peak_force_n": "NaN"}, r"a read wheel needs a finite peak"),
+    ({"wheel_class": "round"}, r"flat_length_m: must be NaN unless the wheel is flat"),
+    ({"flat_length_std_m": -1.0}, r"flat_length_std_m: must be NaN or finite >= 0"),
+    ({"rail": "right"}, r"wheels\[1\]: repeats the wheel 2 right"),
+])
+def test_a_wheel_that_breaks_the_contract_is_refused_with_its_path(change, field):
+    doc = json.loads(to_json(report()))
+    doc["wheels"][0] = {**doc["wheels"][0], **change}
+    with pytest.raises(RecordError, match=field):
+        from_json(PassageReport, json.dumps(doc))
+
+
+def test_a_not_read_wheel_has_no_peak_and_wheels_only_when_measured():
+    rep = report()
+    with pytest.raises(RecordError, match=r"not_read wheel has no peak"):
+        dataclasses.replace(rep.wheels[2], peak_force_n=1e5)
+    for status in ("no_impact_channels", "no_strain_data"):
+        with pytest.raises(RecordError, match=rf"wheels: must be empty when impact_status is "
+                                              rf"{status}"):
+            dataclasses.replace(rep, impact_status=status)
+        assert dataclasses.replace(rep, impact_status=status, wheels=()).wheels == ()
+    with pytest.raises(RecordError, match=r"impact_status: cannot be not_weighed for a weighed"):
+        dataclasses.replace(rep, impact_status="not_weighed", wheels=())
+    with pytest.raises(RecordError, match=r"impact_status: must be one of"):
+        dataclasses.replace(rep, impact_status="round", wheels=())
+
+
+def test_a_version_2_report_reads_as_wheels_not_measured():
+    rep = dataclasses.replace(report(), impact_status="no_impact_channels", wheels=())
+    doc = json.loads(to_json(rep))
+    del doc["impact_status"], doc["wheels"]
+    old = from_json(PassageReport, json.dumps({**doc, "schema": "wim/passage_report/2"}))
+    assert (old.impact_status, old.wheels) == ("no_impact_channels", ())
+    assert to_json(old) == to_json(rep)
+    with pytest.raises(RecordError, match=r"passage_report\.wheels: is not a key of "
+                                          r"wim/passage_report/2"):
+        from_json(PassageReport, json.dumps({**doc, "schema": "wim/passage_report/2",
+                                             "wheels": []}))

@@ -138,3 +138,35 @@ def test_report_counts_by_vehicle_type(capsys, tmp_path):
     assert table.drop("all")["vehicles"].sum() == len(vehicles)
     assert summary.main(["/no/such/bag"]) == 2
     assert "/no/such/bag: is neither" in capsys.readouterr().err
+
+
+def test_the_impacts_table_has_a_row_per_measured_wheel_and_names_its_vehicle():
+    from wim_estimator.alarms import wheel_flat_alarms
+    from wim_estimator.cli import format_wheels
+    from wim_msgs_py.records import AxleResult, GroupResult, PassageReport, WheelResult
+
+    nan = float("nan")
+    axles = tuple(AxleResult(i, 0, i // 2, 2e5, 1e3, 20.0, 10**18 + i, 1e5, 1e5)
+                  for i in range(4))
+    wheels = tuple(WheelResult(i, 0, "31 80 4716 001-5", i, side, "round", 1.1e5, 1e5, 1.1, 0,
+                               nan, nan, nan, 0.9) for i in range(4) for side in ("left", "right"))
+    flat = WheelResult(3, 0, "31 80 4716 001-5", 3, "right", "flat", 4.1e5, 1e5, 4.1, 3, 2.89,
+                       0.062, 0.006, 0.9)
+    wheels = (*wheels[:7], flat)
+    group = GroupResult("vehicle", 0, "31 80 4716 001-5", (0, 1, 2, 3), 8e5, 2e3)
+    rep = PassageReport("p", "s", 10**18, 10**18 + 10**9, "best", 20.0, axles, (), (group,),
+                        GroupResult("train", 0, "", (0, 1, 2, 3), 8e5, 2e3), 1.0, 1.0,
+                        alarms=wheel_flat_alarms([flat]), impact_status="measured",
+                        wheels=wheels)
+    tables = report_tables([rep], {"31 80 4716 001-5": "Shimmns"})
+    imp = tables["impacts"]
+    assert len(imp) == 8 and set(imp["vehicle_type"]) == {"Shimmns"}
+    row = imp[imp.wheel_class == "flat"].iloc[0]
+    assert (row["axle_index"], row["rail"], row["flat_length_mm"]) == (3, "right", 62.0)
+    assert row["peak_force_kn"] == pytest.approx(410.0)
+    assert list(tables["alarms"]["vehicle_index"]) == [0]  # the wheel's subject names it
+    lines = format_wheels(rep)
+    assert lines[0] == "wheels: 7 round, 1 flat, 0 out_of_round, 0 not_read"
+    assert "62.0 +-  6.0" in lines[-1] and "right" in lines[-1]
+    bare = PassageReport(**{**rep.__dict__, "impact_status": "no_impact_channels", "wheels": ()})
+    assert format_wheels(bare) == ["wheels: not measured (no impact channels at this site)"]

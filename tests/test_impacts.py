@@ -16,7 +16,8 @@ from wim_estimator.impacts import (
     ImpactSite,
     ImpactTable,
     WheelClass,
-    WheelImpact,
+    WheelId,
+    WheelResult,
     bridge_forces,
     detect_wheel,
     flat_length,
@@ -93,8 +94,8 @@ def _strike_signal(positions_m, peak_ratio, q=100e3, v=20.0, rate=10_000.0):
 
 def test_strikes_a_circumference_apart_make_a_flat():
     p, rolled = _strike_signal([1.0, 1.0 + CIRC_M, 1.0 + 2 * CIRC_M], 2.5)
-    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None, vehicle_id="v",
-                     axle_index=2, side="right")
+    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None,
+                     wheel=WheelId(2, 0, "v", 2, "right"))
     assert w.wheel_class is WheelClass.FLAT
     assert w.n_impacts == 3
     assert w.impact_spacing_m == pytest.approx(CIRC_M, rel=1e-3)
@@ -103,20 +104,20 @@ def test_strikes_a_circumference_apart_make_a_flat():
 
 def test_a_missed_strike_still_spaces_by_whole_revolutions():
     p, rolled = _strike_signal([0.5, 0.5 + 2 * CIRC_M], 2.0)
-    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None, vehicle_id="v",
-                     axle_index=0, side="left")
+    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None,
+                     wheel=WheelId(0, 0, "v", 0, "left"))
     assert w.wheel_class is WheelClass.FLAT and w.n_impacts == 2
     assert w.impact_spacing_m == pytest.approx(CIRC_M, rel=1e-3)
 
 
 def test_bumps_at_another_spacing_are_out_of_round_and_small_ones_round():
     p, rolled = _strike_signal([0.5, 0.5 + CIRC_M / 3, 0.5 + 2 * CIRC_M / 3], 2.0)
-    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None, vehicle_id="v",
-                     axle_index=0, side="left")
+    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None,
+                     wheel=WheelId(0, 0, "v", 0, "left"))
     assert w.wheel_class is WheelClass.OUT_OF_ROUND
     p, rolled = _strike_signal([1.0, 1.0 + CIRC_M], 1.2)
-    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None, vehicle_id="v",
-                     axle_index=0, side="left")
+    w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None,
+                     wheel=WheelId(0, 0, "v", 0, "left"))
     assert w.wheel_class is WheelClass.ROUND
 
 
@@ -172,23 +173,24 @@ def test_bad_input_is_named(track):
 
 
 def _impact(ratio, peak_n, length_m=float("nan"), cls=WheelClass.FLAT):
-    return WheelImpact("31 80 4716 001-5", 3, "right", peak_n, peak_n / ratio, ratio, 2,
-                       CIRC_M, cls, length_m, 0.005, 0.5)
+    return WheelResult(7, 1, "31 80 4716 001-5", 3, "right", cls, peak_n, peak_n / ratio, ratio,
+                       2, CIRC_M, length_m, 0.005, 0.5)
 
 
 def test_wheel_flat_alarms_name_the_wheel_and_take_the_worst_limit():
     alarms = wheel_flat_alarms([
         _impact(1.2, 120e3, cls=WheelClass.ROUND),
+        _impact(1.2, 500e3, cls=WheelClass.OUT_OF_ROUND),  # FRA: remove (error)
         _impact(1.9, 370e3),                       # FRA: shop (warn)
         _impact(2.2, 410e3, length_m=0.05),        # FRA: remove (error)
         _impact(1.5, 150e3, length_m=0.07),        # 70 mm: error by length
         _impact(1.5, 150e3, length_m=0.02),        # nothing over a limit
     ], passage_id="p1")
-    assert [a.severity for a in alarms] == ["warn", "error", "error"]
+    assert [a.severity for a in alarms] == ["error", "warn", "error", "error"]
     assert all(a.kind == "wheel_flat" and a.passage_id == "p1" for a in alarms)
     assert alarms[0].subject == "vehicle 31 80 4716 001-5 axle 3 right wheel"
-    assert alarms[1].unit == "N" and alarms[1].limit == 400e3
-    assert alarms[2].unit == "m" and alarms[2].value == pytest.approx(0.07)
+    assert alarms[2].unit == "N" and alarms[2].limit == 400e3
+    assert alarms[3].unit == "m" and alarms[3].value == pytest.approx(0.07)
     swedish = wheel_flat_alarms([_impact(1.8, 352e3)], FlatLimits.trafikverket())
     assert [a.severity for a in swedish] == ["error"]
     with pytest.raises(ConfigError, match=r"alarms\.peak_warn_n"):
@@ -206,14 +208,23 @@ def test_a_simulated_flat_is_found_sized_and_alarmed_on_its_wheel():
             "side": "right", "angle_rad": 1.0, "load": "loaded", "psd": "fra-class-6",
             "noise_ue": 1.0, "perturb": True, "table": default_table()}
     rows = run_case(item)
-    flagged = [r for r in rows if r["class"] != "round"]
+    flagged = [r for r in rows if r["class"] in ("flat", "out_of_round")]
     assert [(r["side"], r["axle"]) for r in flagged] == [("right", 2)]
     hit = flagged[0]
     assert hit["class"] == "flat" and hit["n_impacts"] >= 2
     assert hit["spacing_m"] == pytest.approx(CIRC_M, rel=0.01)
     assert hit["est_length_mm"] == pytest.approx(50, rel=0.35)
-    wheel = WheelImpact("w0007", 2, "right", hit["ratio"] * 110e3, 110e3, hit["ratio"],
-                        hit["n_impacts"], hit["spacing_m"], WheelClass.FLAT,
+    wheel = WheelResult(2, 0, "w0007", 2, "right", WheelClass.FLAT, hit["ratio"] * 110e3,
+                        110e3, hit["ratio"], hit["n_impacts"], hit["spacing_m"],
                         hit["est_length_mm"] / 1e3, hit["est_sigma_mm"] / 1e3, 1.0)
     (alarm,) = wheel_flat_alarms([wheel])
     assert alarm.kind == "wheel_flat" and "vehicle w0007 axle 2 right" in alarm.subject
+
+
+def test_a_wheel_no_bridge_read_is_not_read_not_round_and_raises_nothing():
+    p = np.full(500, np.nan)
+    w = detect_wheel(p, np.linspace(0, 9, 500), 100e3, RADIUS_M, 20.0, table=None,
+                     wheel=WheelId(5, 1, "v", 1, "left"))
+    assert w.wheel_class == WheelClass.NOT_READ and w.coverage == 0.0
+    assert np.isnan(w.peak_force_n) and w.n_impacts == 0
+    assert wheel_flat_alarms([w]) == ()

@@ -35,6 +35,7 @@ DROPPED_ROW = "channel_dropped:<rail>:<index>"
 @pytest.mark.parametrize(("header", "enum"), [
     ("passage flag", vocab.PassageFlag), ("axle flag", vocab.AxleFlag),
     ("alarm kind", vocab.AlarmKind), ("not-weighed reason", vocab.NotWeighedReason),
+    ("impact status", vocab.ImpactStatus), ("wheel class", vocab.WheelClass),
 ])
 def test_the_page_lists_every_word_once(header, enum):
     words = table_words(header)

@@ -51,12 +51,11 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 from wim_estimator.errors import ConfigError
-from wim_estimator.impacts import WheelClass, WheelImpact
-from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm
-from wim_msgs_py.vocabulary import AlarmKind
+from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm, WheelResult
+from wim_msgs_py.vocabulary import AlarmKind, WheelClass
 
 __all__ = ["AlarmLimits", "FlatLimits", "evaluate", "tonnes_to_n", "wheel_flat_alarms",
-           "worst_severity"]
+           "wheel_subject", "worst_severity"]
 
 
 def tonnes_to_n(mass_t: float) -> float:
@@ -276,15 +275,16 @@ class FlatLimits:
         return cls(**{k: float(v) for k, v in values.items()})
 
 
-def wheel_flat_alarms(impacts: Sequence[WheelImpact], limits: FlatLimits | None = None,
+def wheel_flat_alarms(impacts: Sequence[WheelResult], limits: FlatLimits | None = None,
                       passage_id: str = "") -> tuple[Alarm, ...]:
     """One ``wheel_flat`` alarm per wheel that is not round and reaches a limit: the
     worst of its peak force, flat length and dynamic ratio (module doc), naming the
-    vehicle, the axle within it and the side."""
+    vehicle, the axle within it and the side (a ``not_read`` wheel raises nothing: its
+    report says it was not measured)."""
     lim = FlatLimits() if limits is None else limits
     out = []
     for w in impacts:
-        if w.wheel_class is WheelClass.ROUND:
+        if w.wheel_class in (WheelClass.ROUND, WheelClass.NOT_READ):
             continue
         checks = [(w.peak_force_n, lim.peak_warn_n, lim.peak_error_n, "N", "peak force"),
                   (w.dynamic_ratio, lim.ratio_warn, lim.ratio_error, "1", "dynamic ratio")]
@@ -304,10 +304,10 @@ def wheel_flat_alarms(impacts: Sequence[WheelImpact], limits: FlatLimits | None 
         if worst is None:
             continue
         _, severity, value, limit, unit, what = worst
-        subject = f"vehicle {w.vehicle_id} axle {w.axle_index} {w.side} wheel"
-        length = (f", flat {w.flat_length_m * 1e3:.0f} +- {w.flat_length_sigma_m * 1e3:.0f} mm"
+        subject = wheel_subject(w)
+        length = (f", flat {w.flat_length_m * 1e3:.0f} +- {w.flat_length_std_m * 1e3:.0f} mm"
                   if math.isfinite(w.flat_length_m) else "")
-        message = (f"{subject}: {AlarmKind.WHEEL_FLAT} ({w.wheel_class.value}): {what} "
+        message = (f"{subject}: {AlarmKind.WHEEL_FLAT} ({w.wheel_class}): {what} "
                    f"{value:g} {unit} over the limit {limit:g} {unit}; peak "
                    f"{w.peak_force_n / 1e3:.0f} kN, ratio {w.dynamic_ratio:.2f}, "
                    f"{w.n_impacts} impacts{length}")
@@ -315,3 +315,11 @@ def wheel_flat_alarms(impacts: Sequence[WheelImpact], limits: FlatLimits | None 
                          value=float(value), limit=float(limit), unit=unit, message=message,
                          passage_id=passage_id))
     return tuple(out)
+
+
+def wheel_subject(w: WheelResult) -> str:
+    """``vehicle <RFID id> axle <j> <rail> wheel`` (j within the vehicle), or ``axle <i>
+    <rail> wheel`` (i in the train) without a vehicle id."""
+    if w.vehicle_id:
+        return f"vehicle {w.vehicle_id} axle {w.vehicle_axle} {w.rail} wheel"
+    return f"axle {w.axle_index} {w.rail} wheel"

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import sys
+from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -56,7 +57,7 @@ from wim_msgs_py.records import (
     TrainTruth,
     truth_in,
 )
-from wim_msgs_py.vocabulary import PassageStatus
+from wim_msgs_py.vocabulary import ImpactStatus, PassageStatus, WheelClass
 from wim_sim.io import read_run
 from wim_sim.run import SimRun, iter_blocks
 
@@ -124,9 +125,33 @@ def format_report(rep: PassageReport, truth: TrainTruth | None) -> str:
         cmp = f"  true {_t(true):.3f} t  err {(g.load_n / true - 1) * 100:6.2f} %" if true else ""
         name = f"vehicle {g.vehicle_id or g.index}" if g.kind == "vehicle" else "train"
         lines.append(f"{name:>20s} {_t(g.load_n):9.3f} t  std {_t(g.std_n):6.3f}{cmp}")
+    lines += format_wheels(rep)
     for al in rep.alarms:
         lines.append(f"ALARM {al.severity}: {al.message}")
     return "\n".join(lines)
+
+
+def format_wheels(rep: PassageReport) -> list[str]:
+    """The impact summary of a weighed report: how many wheels of each class, then a row
+    per wheel that is not round (flat, out of round, or not read)."""
+    if rep.impact_status != ImpactStatus.MEASURED:
+        why = {ImpactStatus.NO_IMPACT_CHANNELS: "no impact channels at this site",
+               ImpactStatus.NO_STRAIN_DATA: "no strain data of this train"}
+        return [f"wheels: not measured ({why.get(rep.impact_status, rep.impact_status)})"]
+    counts = Counter(w.wheel_class for w in rep.wheels)
+    lines = ["wheels: " + ", ".join(f"{counts[c]} {c}" for c in WheelClass)]
+    odd = [w for w in rep.wheels if w.wheel_class != WheelClass.ROUND]
+    if odd:
+        lines.append(f"{'axle':>4} {'vehicle':>18} {'ax':>2} {'rail':>5} {'class':>12} "
+                     f"{'peak kN':>8} {'ratio':>6} {'hits':>4} {'spacing m':>9} {'flat mm':>12}")
+    for w in odd:
+        flat = (f"{w.flat_length_m * 1e3:5.1f} +- {w.flat_length_std_m * 1e3:4.1f}"
+                if np.isfinite(w.flat_length_m) else "")
+        lines.append(f"{w.axle_index:4d} {w.vehicle_id or '-':>18} {w.vehicle_axle:2d} "
+                     f"{w.rail:>5} {w.wheel_class:>12} {w.peak_force_n / 1e3:8.1f} "
+                     f"{w.dynamic_ratio:6.2f} {w.n_impacts:4d} {w.impact_spacing_m:9.3f} "
+                     f"{flat:>12}")
+    return lines
 
 
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
@@ -150,7 +175,8 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar (e.g. while a site's basis tables are built)")
     p.add_argument("--csv", type=Path, metavar="DIR", default=None,
-                   help="write the tables (trains, vehicles, bogies, axles, wheels, alarms) "
+                   help="write the tables (trains, vehicles, bogies, axles, wheels, impacts, "
+                        "alarms) "
                         "as DIR/<table>.csv")
     p.add_argument("--xlsx", type=Path, metavar="FILE", default=None,
                    help="write the same tables as one Excel workbook, a sheet each")

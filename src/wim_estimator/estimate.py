@@ -65,7 +65,7 @@ from wim_model.track import TrackParams
 from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, GroupResult, PassageReport, SiteInfo
-from wim_msgs_py.vocabulary import NotWeighedReason, PassageFlag, PassageStatus
+from wim_msgs_py.vocabulary import ImpactStatus, NotWeighedReason, PassageFlag, PassageStatus
 
 
 @dataclass(frozen=True)
@@ -349,7 +349,7 @@ def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int
         train=GroupResult(kind="train", index=0, vehicle_id="", axles=(), load_n=nan,
                           std_n=nan),
         fit_rms_n=nan, fit_quality=nan, flags=flags,
-        status=PassageStatus.NOT_WEIGHED, reason=reason)
+        status=PassageStatus.NOT_WEIGHED, reason=reason, impact_status=ImpactStatus.NOT_WEIGHED)
 
 
 def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,

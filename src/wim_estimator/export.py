@@ -2,9 +2,10 @@
 
 ``report_tables(reports, vehicle_types)`` flattens `PassageReport` records into
 one pandas table per level: ``trains``, ``vehicles``, ``bogies``, ``axles``,
-``wheels``, ``alarms``. Every row starts with the passage's identity (``date``
-and ``time_utc`` of its own stamp, ``passage``: its number in the export,
-``train_id`` = the passage id, ``site_id``);
+``wheels`` (the wheel loads), ``impacts`` (a row per wheel the impact channels
+measured: `WheelResult`, with ``flat_length_mm``), ``alarms``. Every row starts with
+the passage's identity (``date`` and ``time_utc`` of its own stamp, ``passage``: its
+number in the export, ``train_id`` = the passage id, ``site_id``);
 then every scalar field of the record under its own name, so a field a later
 report version adds becomes a column without a change here; then the same
 loads in the engineer's units (``*_t`` tonnes with g = 9.80665 m/s^2, ``*_kn``
@@ -29,7 +30,7 @@ import pandas as pd
 
 from wim_msgs_py.records import G_MPS2, PassageReport
 
-TABLES = ("trains", "vehicles", "bogies", "axles", "wheels", "alarms")
+TABLES = ("trains", "vehicles", "bogies", "axles", "wheels", "impacts", "alarms")
 # the columns every table starts with
 IDENTITY = ("date", "time_utc", "passage", "train_id", "site_id")
 _FORCE = re.compile(r"^(.*)_n$")  # load_n, std_n, left_n ... : the fields that are forces (N)
@@ -83,11 +84,13 @@ def _row(ident: Mapping[str, Any], record: Any, stamp_ns: int, skip: Iterable[st
 
 
 def _subject_vehicle(rep: PassageReport, subject: str) -> int | None:
-    """The vehicle index an alarm's subject (``axle 3``, ``bogie 1``, ``vehicle X``) is on."""
+    """The vehicle index an alarm's subject (``axle 3``, ``bogie 1``, ``vehicle X``,
+    ``vehicle X axle 1 left wheel``) is on."""
     kind, _, name = subject.partition(" ")
-    if kind == "vehicle":
-        return next((v.index for v in rep.vehicles if (v.vehicle_id or str(v.index)) == name),
-                    None)
+    if kind == "vehicle":  # "vehicle <id>", or a wheel's "vehicle <id> axle <j> <rail> wheel"
+        return next((v.index for v in rep.vehicles
+                     if name == (v.vehicle_id or str(v.index))
+                     or name.startswith(f"{v.vehicle_id or v.index} axle ")), None)
     if not name.isdigit():
         return None
     if kind == "axle":
@@ -102,7 +105,7 @@ def _subject_vehicle(rep: PassageReport, subject: str) -> int | None:
 
 def report_tables(reports: Sequence[PassageReport],
                   vehicle_types: Mapping[str, str] | None = None) -> dict[str, pd.DataFrame]:
-    """The six tables of ``reports`` (module doc); ``vehicle_types`` maps an RFID vehicle
+    """The seven tables of ``reports`` (module doc); ``vehicle_types`` maps an RFID vehicle
     id to its type (``VehicleRead.vehicle_type``), empty when unknown."""
     types = vehicle_types or {}
     rows: dict[str, list[dict[str, Any]]] = {name: [] for name in TABLES}
@@ -147,6 +150,13 @@ def report_tables(reports: Sequence[PassageReport],
                         skip=("index", "vehicle_index", "load_n", "std_n", "left_n", "right_n"),
                         extra={**on_vehicle(a.vehicle_index), "axle_index": a.index,
                                "side": side, "load_n": load}))
+        for w in rep.wheels:
+            stamp = next((a.stamp_ns for a in rep.axles if a.index == w.axle_index),
+                         rep.start_ns)
+            rows["impacts"].append(_row(
+                ident, w, stamp, skip=("vehicle_index", "vehicle_id"),
+                extra={**on_vehicle(w.vehicle_index), "flat_length_mm": w.flat_length_m * 1e3,
+                       "flat_length_std_mm": w.flat_length_std_m * 1e3}))
         for al in rep.alarms:
             rows["alarms"].append(_row(ident, al, rep.start_ns, skip=("passage_id",),
                                        extra=on_vehicle(_subject_vehicle(rep, al.subject))))

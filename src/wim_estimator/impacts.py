@@ -41,27 +41,21 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 
 import numpy as np
 from scipy.signal import butter, find_peaks, sosfiltfilt
 
 from wim_estimator.errors import ConfigError
+from wim_msgs_py.records import WheelResult
+from wim_msgs_py.vocabulary import WheelClass
 
 __all__ = [
-    "CribBridge", "DetectionLimits", "ImpactSite", "ImpactTable", "WheelClass", "WheelImpact",
-    "bridge_forces", "cepstrum_statistic", "detect_wheel", "flat_length", "wavelet_statistic",
+    "CribBridge", "DetectionLimits", "ImpactSite", "ImpactTable", "WheelClass", "WheelId",
+    "WheelResult", "bridge_forces", "cepstrum_statistic", "detect_wheel", "flat_length",
+    "not_read", "wavelet_statistic",
     "wheel_force",
 ]
-
-
-class WheelClass(str, Enum):
-    """What the impacts say about a wheel's tread."""
-
-    ROUND = "round"
-    FLAT = "flat"
-    OUT_OF_ROUND = "out_of_round"
 
 
 @dataclass(frozen=True)
@@ -264,36 +258,6 @@ def flat_length(table: ImpactTable, ratio: float, speed_mps: float, load_n: floa
 
 
 @dataclass(frozen=True)
-class WheelImpact:
-    """What one wheel's passage over the impact zone says.
-
-    Attributes
-    ----------
-    vehicle_id : from RFID. axle_index : within the vehicle (0-based). side : rail.
-    peak_force_n : largest force read (N). static_load_n : Q from the weighing (N).
-    dynamic_ratio : peak / Q. n_impacts : strikes seen. impact_spacing_m : mean spacing
-        of successive strikes divided by the number of revolutions between them (m;
-        NaN with fewer than two). wheel_class : `WheelClass`.
-    flat_length_m, flat_length_sigma_m : estimated flat length and 1 sigma (m; NaN
-        unless ``flat``). coverage : fraction of the given samples where the wheel was
-        read (give the zone's samples for the fraction of the zone).
-    """
-
-    vehicle_id: str
-    axle_index: int
-    side: str
-    peak_force_n: float
-    static_load_n: float
-    dynamic_ratio: float
-    n_impacts: int
-    impact_spacing_m: float
-    wheel_class: WheelClass
-    flat_length_m: float
-    flat_length_sigma_m: float
-    coverage: float
-
-
-@dataclass(frozen=True)
 class DetectionLimits:
     """When a wheel is not round, and what counts as a strike.
 
@@ -335,12 +299,31 @@ def _strikes(p_over_q: np.ndarray, rolled_m: np.ndarray, level: float,
     return np.sort(np.asarray(keep, dtype=np.int64))
 
 
+@dataclass(frozen=True)
+class WheelId:
+    """Which wheel: the axle's index in the train, its vehicle (index, RFID id), its place
+    in the vehicle, and the rail."""
+
+    axle_index: int
+    vehicle_index: int
+    vehicle_id: str
+    vehicle_axle: int
+    rail: str
+
+
+def not_read(wheel: WheelId, static_load_n: float = math.nan) -> WheelResult:
+    """The result of a wheel no bridge read alone: not measured (not round)."""
+    nan = math.nan
+    return WheelResult(wheel.axle_index, wheel.vehicle_index, wheel.vehicle_id,
+                       wheel.vehicle_axle, wheel.rail, WheelClass.NOT_READ, nan,
+                       static_load_n, nan, 0, nan, nan, nan, 0.0)
+
+
 def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
                  radius_m: float, speed_mps: float, *, table: ImpactTable | None,
-                 vehicle_id: str, axle_index: int, side: str,
-                 limits: DetectionLimits = DetectionLimits(),
-                 noise_n: float = 0.0) -> WheelImpact:
-    """One wheel's `WheelImpact` from its `wheel_force` row.
+                 wheel: WheelId, limits: DetectionLimits = DetectionLimits(),
+                 noise_n: float = 0.0) -> WheelResult:
+    """One wheel's `WheelResult` from its `wheel_force` row.
 
     Parameters
     ----------
@@ -348,23 +331,25 @@ def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
     rolled_m : (n_t,) distance the wheel has rolled (m), increasing.
     static_load_n : Q (N) from the weighing. radius_m : wheel radius (m).
     speed_mps : speed over the zone (m/s). table : for the flat length (None = no
-        length). noise_n : 1-sigma noise of the force read (N), for the length's sigma.
+        length). wheel : which wheel. noise_n : 1-sigma noise of the force read (N),
+        for the length's standard error.
     """
     if not (math.isfinite(static_load_n) and static_load_n > 0):
         raise ConfigError("static_load_n", f"must be finite and > 0, got {static_load_n}")
     read = np.isfinite(p_n)
-    coverage = float(read.mean()) if p_n.size else 0.0
-    nan = float("nan")
     if not read.any():
-        return WheelImpact(vehicle_id, axle_index, side, nan, static_load_n, nan, 0, nan,
-                           WheelClass.ROUND, nan, nan, 0.0)
+        return not_read(wheel, static_load_n)
+    coverage = float(read.mean())
+    nan = float("nan")
     pq = p_n / static_load_n
     peak = float(np.nanmax(p_n))
     ratio = peak / static_load_n
     circ = 2.0 * math.pi * radius_m
+    ident = (wheel.axle_index, wheel.vehicle_index, wheel.vehicle_id, wheel.vehicle_axle,
+             wheel.rail)
     if ratio < limits.detect_ratio(speed_mps, static_load_n):
-        return WheelImpact(vehicle_id, axle_index, side, peak, static_load_n, ratio, 0, nan,
-                           WheelClass.ROUND, nan, nan, coverage)
+        return WheelResult(*ident, WheelClass.ROUND, peak, static_load_n, ratio, 0, nan,
+                           nan, nan, coverage)
     level = 1.0 + limits.strike_fraction * (ratio - 1.0)
     hits = _strikes(pq, rolled_m, level, 0.25 * circ)
     spacing = nan
@@ -377,12 +362,12 @@ def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
         else:
             wheel_class = WheelClass.OUT_OF_ROUND
             spacing = float(gaps.mean())
-    length = sigma = nan
+    length = std = nan
     if wheel_class is WheelClass.FLAT and table is not None:
-        length, sigma = flat_length(table, ratio, speed_mps, static_load_n,
-                                    noise_n / static_load_n)
-    return WheelImpact(vehicle_id, axle_index, side, peak, static_load_n, ratio,
-                       int(hits.size), spacing, wheel_class, length, sigma, coverage)
+        length, std = flat_length(table, ratio, speed_mps, static_load_n,
+                                  noise_n / static_load_n)
+    return WheelResult(*ident, wheel_class, peak, static_load_n, ratio, int(hits.size),
+                       spacing, length, std, coverage)
 
 
 def cepstrum_statistic(p_n: np.ndarray, static_load_n: float, rate_hz: float,

@@ -62,7 +62,7 @@ from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth,
 SCHEMAS: dict[type, str] = {  # the version every writer writes: the newest
     VehicleRead: "wim/vehicle_read/1",
     SiteInfo: "wim/site_info/2",
-    PassageReport: "wim/passage_report/2",
+    PassageReport: "wim/passage_report/3",
     TrainTruth: "wim/train_truth/1",
     FilterSpec: "wim/filter_spec/1",
 }
@@ -87,10 +87,19 @@ def _passage_report_1_to_2(doc: dict) -> dict:
     return {**doc, "status": "weighed", "reason": ""}
 
 
+def _passage_report_2_to_3(doc: dict) -> dict:
+    """passage_report/2 had no impact channels: its wheels were not measured."""
+    for key in ("impact_status", "wheels"):
+        if key in doc:
+            raise RecordError(f"passage_report.{key}", "is not a key of wim/passage_report/2")
+    return {**doc, "impact_status": "no_impact_channels", "wheels": []}
+
+
 # Every documented older version: -> (the next version, old document -> that version's).
 UPGRADES: dict[str, tuple[str, Callable[[dict], dict]]] = {
     "wim/site_info/1": ("wim/site_info/2", _site_info_1_to_2),
     "wim/passage_report/1": ("wim/passage_report/2", _passage_report_1_to_2),
+    "wim/passage_report/2": ("wim/passage_report/3", _passage_report_2_to_3),
 }
 
 

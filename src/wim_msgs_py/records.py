@@ -25,10 +25,12 @@ from wim_msgs_py.vocabulary import (
     AlarmKind,
     BeamType,
     ChannelKind,
+    ImpactStatus,
     NotWeighedReason,
     PassageStatus,
     Rail,
     Severity,
+    WheelClass,
 )
 
 RAILS = tuple(r.value for r in Rail)
@@ -501,6 +503,66 @@ class GroupResult:
 
 
 @dataclass(frozen=True)
+class WheelResult:
+    """What the impact channels (rail shear bridges) say about one wheel.
+
+    ``axle_index`` is the axle's index in the train (``AxleResult.index``),
+    ``vehicle_axle`` its 0-based place within its vehicle ``vehicle_index``
+    (RFID id ``vehicle_id``, ``""`` without a layout); ``rail`` the wheel's side.
+    ``peak_force_n`` is the largest wheel-rail force read (N), ``static_load_n`` the
+    weighed static wheel load Q (N) and ``dynamic_ratio`` = peak / Q; ``n_impacts``
+    strikes were seen, successive ones ``impact_spacing_m`` apart per revolution (m,
+    NaN with fewer than two); ``wheel_class`` a `WheelClass`; ``flat_length_m`` and
+    ``flat_length_std_m`` the flat's length and its standard error (m, NaN unless
+    ``flat``); ``coverage`` the fraction of the impact zone where the wheel was read
+    alone (0..1). A ``not_read`` wheel has no peak, ratio or impacts (NaN, 0): it
+    was not measured, which is not ``round``.
+    """
+
+    axle_index: int
+    vehicle_index: int
+    vehicle_id: str
+    vehicle_axle: int
+    rail: str
+    wheel_class: str
+    peak_force_n: float
+    static_load_n: float
+    dynamic_ratio: float
+    n_impacts: int
+    impact_spacing_m: float
+    flat_length_m: float
+    flat_length_std_m: float
+    coverage: float
+
+    def __post_init__(self) -> None:
+        path = f"wheel {self.axle_index}/{self.rail}"
+        for name in ("axle_index", "vehicle_index", "vehicle_axle", "n_impacts"):
+            if getattr(self, name) < 0:
+                raise RecordError(f"{path}.{name}", f"must be >= 0, got {getattr(self, name)}")
+        if self.rail not in RAILS:
+            raise RecordError(f"{path}.rail", f"must be one of {RAILS}, got {self.rail!r}")
+        if self.wheel_class not in WheelClass._value2member_map_:
+            raise RecordError(f"{path}.wheel_class", f"must be one of {list(WheelClass)}, got "
+                              f"{self.wheel_class!r}")
+        if not 0.0 <= self.coverage <= 1.0:
+            raise RecordError(f"{path}.coverage", f"must be in [0, 1], got {self.coverage}")
+        read = self.wheel_class != WheelClass.NOT_READ
+        if read and not (math.isfinite(self.peak_force_n) and math.isfinite(self.dynamic_ratio)
+                         and math.isfinite(self.static_load_n) and self.static_load_n > 0):
+            raise RecordError(f"{path}.peak_force_n", "a read wheel needs a finite peak, "
+                              "ratio and static load > 0")
+        if not read and (self.n_impacts or math.isfinite(self.peak_force_n)):
+            raise RecordError(f"{path}.peak_force_n", "a not_read wheel has no peak (NaN) "
+                              "and no impacts")
+        if self.wheel_class != WheelClass.FLAT and math.isfinite(self.flat_length_m):
+            raise RecordError(f"{path}.flat_length_m", "must be NaN unless the wheel is flat")
+        for name in ("flat_length_m", "flat_length_std_m", "impact_spacing_m"):
+            v = getattr(self, name)
+            if not (math.isnan(v) or (math.isfinite(v) and v >= 0)):
+                raise RecordError(f"{path}.{name}", f"must be NaN or finite >= 0, got {v}")
+
+
+@dataclass(frozen=True)
 class PassageReport:
     """Everything the estimator produces for one train passage.
 
@@ -508,6 +570,10 @@ class PassageReport:
     train was seen but its loads could not be trusted, ``reason`` says why (a
     ``NotWeighedReason``), and ``axles``, ``bogies`` and ``vehicles`` are empty,
     the train's load NaN. Every train the counter saw gets one report.
+
+    ``impact_status`` (an `ImpactStatus`) says whether the wheels were measured by
+    impact channels; when ``measured``, ``wheels`` holds one `WheelResult` per axle
+    and rail with impact channels (axle order, left before right), else it is empty.
     """
 
     passage_id: str
@@ -526,6 +592,8 @@ class PassageReport:
     alarms: tuple[Alarm, ...] = ()
     status: str = "weighed"
     reason: str = ""
+    impact_status: str = ImpactStatus.NO_IMPACT_CHANNELS
+    wheels: tuple[WheelResult, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in PassageStatus._value2member_map_:
@@ -537,6 +605,35 @@ class PassageReport:
                                   f"{list(NotWeighedReason)}, got {self.reason!r}")
         elif self.reason:
             raise RecordError("passage_report.reason", "must be empty for a weighed train")
+        self._check_wheels()
+
+    def _check_wheels(self) -> None:
+        """The impact status and the wheels agree with each other and with the axles."""
+        if self.impact_status not in ImpactStatus._value2member_map_:
+            raise RecordError("passage_report.impact_status", f"must be one of "
+                              f"{list(ImpactStatus)}, got {self.impact_status!r}")
+        weighed = self.status == PassageStatus.WEIGHED
+        if (self.impact_status == ImpactStatus.NOT_WEIGHED and weighed) or (
+                self.impact_status == ImpactStatus.MEASURED and not weighed):
+            raise RecordError("passage_report.impact_status", f"cannot be "
+                              f"{self.impact_status} for a {self.status} train")
+        if self.impact_status != ImpactStatus.MEASURED:
+            if self.wheels:
+                raise RecordError("passage_report.wheels", f"must be empty when "
+                                  f"impact_status is {self.impact_status}")
+            return
+        seen = set()
+        for i, w in enumerate(self.wheels):
+            if not w.axle_index < len(self.axles):
+                raise RecordError(f"passage_report.wheels[{i}].axle_index",
+                                  f"must index axles (0..{len(self.axles) - 1})")
+            if w.vehicle_index != self.axles[w.axle_index].vehicle_index:
+                raise RecordError(f"passage_report.wheels[{i}].vehicle_index",
+                                  f"must be its axle's, {self.axles[w.axle_index].vehicle_index}")
+            if (w.axle_index, w.rail) in seen:
+                raise RecordError(f"passage_report.wheels[{i}]",
+                                  f"repeats the wheel {w.axle_index} {w.rail}")
+            seen.add((w.axle_index, w.rail))
 
 
 HEALTH_LEVELS = ("ok", "warn", "error", "stale")

@@ -94,7 +94,7 @@ CONDITIONING = Topic(
 )
 PASSAGES = Topic(
     "wim/passages", "std_msgs/msg/String", reliable(100), "PassageReport",
-    "JSON wim/passage_report/2: N, m/s, ns",
+    "JSON wim/passage_report/3: N, m/s, ns",
 )
 ALARMS = Topic(
     "wim/alarms", "diagnostic_msgs/msg/DiagnosticArray", reliable(100), "Alarm",

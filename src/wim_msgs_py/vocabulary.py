@@ -65,7 +65,7 @@ class AlarmKind(StrEnum):
     LONGITUDINAL_IMBALANCE = "longitudinal_imbalance"
     AXLE_IMBALANCE = "axle_imbalance"
     LATERAL_IMBALANCE = "lateral_imbalance"
-    WHEEL_FLAT = "wheel_flat"  # wim_estimator.alarms.wheel_flat_alarms (not by the nodes yet)
+    WHEEL_FLAT = "wheel_flat"  # a wheel's impacts over a limit (wim_estimator.alarms.FlatLimits)
     SITE_CHANGED = "site_changed"  # a wim/site of another site_id mid-stream, refused
 
 
@@ -89,6 +89,24 @@ class NotWeighedReason(StrEnum):
     DATA_GAP = "data_gap"  # too few samples of the train arrived
     KINEMATICS_FAILURE = "kinematics_failure"  # the detections do not place the axles
     SOLVER_FAILURE = "solver_failure"  # the estimate could not be computed
+
+
+class WheelClass(StrEnum):
+    """What a wheel's impacts say about its tread (``WheelResult.wheel_class``)."""
+
+    ROUND = "round"  # no impact above the round-wheel limit
+    FLAT = "flat"  # one strike, or strikes one circumference apart
+    OUT_OF_ROUND = "out_of_round"  # strikes without that spacing (e.g. polygonisation)
+    NOT_READ = "not_read"  # never alone over a bridge (or no static load): not measured
+
+
+class ImpactStatus(StrEnum):
+    """Whether the wheels of a passage were measured (``PassageReport.impact_status``)."""
+
+    MEASURED = "measured"  # ``wheels`` holds every wheel of every rail with impact channels
+    NO_IMPACT_CHANNELS = "no_impact_channels"  # the site declares none: nothing measured
+    NO_STRAIN_DATA = "no_strain_data"  # the site has them, no strain sample of the train came
+    NOT_WEIGHED = "not_weighed"  # the train was not weighed: no static loads to compare
 
 
 class PassageFlag(StrEnum):
@@ -151,7 +169,7 @@ def is_known_flag(flag: str, vocabulary: type[StrEnum]) -> bool:
 
 
 __all__ = [
-    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "BeamType", "ChannelKind", "PassageFlag", "Rail",
-    "Severity",
+    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "BeamType", "ChannelKind", "ImpactStatus",
+    "PassageFlag", "Rail", "Severity", "WheelClass",
     "channel_dropped", "is_known_flag", "parse_channel_dropped",
 ]

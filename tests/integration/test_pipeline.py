@@ -326,7 +326,7 @@ def test_two_sites_in_two_namespaces_share_one_domain(ros_env):
     for ns, (stdout, stderr) in out.items():
         assert runs[ns].returncode == 0, stderr
         (line,) = stdout.splitlines()
-        assert json.loads(line)["schema"] == "wim/passage_report/2"
+        assert json.loads(line)["schema"] == "wim/passage_report/3"
     loads = {ns: [a["load_n"] for a in json.loads(o[0])["axles"]] for ns, o in out.items()}
     assert loads["/site_a"] != loads["/site_b"]  # each site weighed its own train (seeds)
 

@@ -47,6 +47,7 @@ from wim_estimator.impacts import (
     ImpactSite,
     ImpactTable,
     WheelClass,
+    WheelId,
     bridge_forces,
     cepstrum_statistic,
     detect_wheel,
@@ -76,6 +77,7 @@ GOALS = {
     "length_error_pct_median": ("<=", 15.0),
     "length_error_pct_p95": ("<=", 35.0),
 }
+FLAGGED = (WheelClass.FLAT, WheelClass.OUT_OF_ROUND)  # a detection (not_read is none)
 TABLE_LENGTHS_MM = (5, 10, 20, 30, 40, 50, 60, 80, 100)
 TABLE_SPEEDS_MPS = SPEEDS_MPS
 TABLE_ANGLES = 3
@@ -179,17 +181,17 @@ def run_case(item: dict) -> list[dict]:
             q = q_true * (1.0 + (LOAD_SIGMA * rng.standard_normal() if item["perturb"] else 0))
             rolled = resp.front_m - resp.front_m[0]
             res = detect_wheel(p[j], rolled, q, veh.wheel_radius_m, item["speed_mps"],
-                               table=item.get("table"), vehicle_id=veh.vehicle_id,
-                               axle_index=j, side=side, noise_n=noise_n)
+                               table=item.get("table"),
+                               wheel=WheelId(j, 0, veh.vehicle_id, j, side), noise_n=noise_n)
             is_flat = item["length_mm"] > 0 and item["side"] == side and item["axle"] == j
             rows.append({
                 "case": item["case"], "side": side, "axle": j, "flat": is_flat,
                 "length_mm": item["length_mm"] if is_flat else 0, "speed_mps": item["speed_mps"],
                 "load": item["load"], "psd": item["psd"],
-                "ratio": res.dynamic_ratio, "class": res.wheel_class.value,
+                "ratio": res.dynamic_ratio, "class": str(res.wheel_class),
                 "n_impacts": res.n_impacts, "spacing_m": res.impact_spacing_m,
                 "est_length_mm": res.flat_length_m * 1000.0,
-                "est_sigma_mm": res.flat_length_sigma_m * 1000.0, "coverage": res.coverage,
+                "est_sigma_mm": res.flat_length_std_m * 1000.0, "coverage": res.coverage,
                 "cepstrum": cepstrum_statistic(p[j], q, RATE_HZ, item["speed_mps"],
                                                veh.wheel_radius_m),
                 "wavelet": wavelet_statistic(p[j], q, RATE_HZ),
@@ -236,20 +238,20 @@ def summarise(rows: list[dict]) -> dict:
     """The benchmark's figures from every wheel's row."""
     flats = [r for r in rows if r["flat"]]
     rounds = [r for r in rows if not r["flat"]]
-    detected = {(r["case"]) for r in flats if r["class"] != WheelClass.ROUND.value}
+    detected = {(r["case"]) for r in flats if r["class"] in FLAGGED}
     grid = {}
     for length in LENGTHS_MM:
         for v in SPEEDS_MPS:
             cell = [r for r in flats if r["length_mm"] == length and r["speed_mps"] == v]
             if cell:
-                grid[f"{length}mm@{v:g}mps"] = float(np.mean([r["class"] != "round"
+                grid[f"{length}mm@{v:g}mps"] = float(np.mean([r["class"] in FLAGGED
                                                               for r in cell]))
     ge30 = [min(grid[f"{length}mm@{v:g}mps"] for length in LENGTHS_MM if length >= 30)
             for v in SPEEDS_MPS]
-    false_alarms = sum(r["class"] != "round" for r in rounds)
+    false_alarms = sum(r["class"] in FLAGGED for r in rounds)
     flagged_by_case: dict[int, list[dict]] = {}
     for r in rows:
-        if r["class"] != "round":
+        if r["class"] in FLAGGED:
             flagged_by_case.setdefault(r["case"], []).append(r)
     located = sum(len(flagged_by_case[c]) == 1 for c in detected)
     errs = np.array([abs(r["est_length_mm"] - r["length_mm"]) / r["length_mm"] * 100
