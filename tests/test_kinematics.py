@@ -211,3 +211,31 @@ def test_a_spurious_detection_is_left_out():
     kin = fit_kinematics(renumbered([*dets, extra]), HEADS, axle_offsets_m=PAPER8, t0_ns=0)
     assert "detections_unmatched" in kin.flags
     assert kin.det_axle.size == 16 and kin.rms_residual_s < 1e-9
+
+
+@pytest.mark.parametrize("stop_x_m", [16.0, -3.0, 30.0])  # on the cells, before, beyond
+def test_a_stop_and_go_train_is_placed_by_both_sides_of_its_stand(stop_x_m):
+    v0 = 8.0
+    m = Motion(v0, -v0 * v0 / (2 * (stop_x_m + 25.0)), -25.0, stop_s=20.0,
+               restart_accel_mps2=0.3)
+    kin = fit_kinematics(detections(m, jitter_s=1e-4, seed=1), HEADS, axle_offsets_m=PAPER8,
+                         t0_ns=0)
+    assert "stop_and_go" in kin.flags and kin.stops
+    assert kin.stop_x_m == pytest.approx(stop_x_m, abs=0.01)
+    assert kin.stop_t_s == pytest.approx(m.stop_time_s, abs=0.01)
+    assert kin.go_t_s == pytest.approx(m.go_time_s, abs=0.01)
+    t = np.linspace(0.0, m.go_time_s + 12.0, 400)
+    np.testing.assert_allclose(kin.x_ref_m(t), m.front_m(t), atol=0.01)
+    np.testing.assert_allclose(kin.speed_mps(t), m.speed_at(t), atol=0.01)
+    # time_at_s inverts x_ref_m on both sides of the stand
+    x_before, x_after = kin.stop_x_m - PAPER8[0] - 2.0, kin.stop_x_m - PAPER8[0] + 3.0
+    t_before, t_after = kin.time_at_s(x_before)[0], kin.time_at_s(x_after)[0]
+    assert t_before < kin.stop_t_s < kin.go_t_s < t_after
+    assert kin.x_ref_m(t_before) - PAPER8[0] == pytest.approx(x_before, abs=1e-9)
+    assert kin.x_ref_m(t_after) - PAPER8[0] == pytest.approx(x_after, abs=1e-9)
+
+
+def test_without_rfid_offsets_a_stop_and_go_train_is_not_fitted_as_one():
+    m = Motion(8.0, -64.0 / 82.0, -25.0, stop_s=20.0, restart_accel_mps2=0.3)
+    kin = fit_kinematics(detections(m), HEADS, t0_ns=0)
+    assert not kin.stops and np.abs(kin.residuals_m).max() > 0.3  # irregular: not weighed

@@ -60,7 +60,7 @@ def ramp_block(site, k0, n):
 
 
 def run(site, trains, duration_s, block_n=100, *, drop=(), swap=(), drop_det=lambda d: False,
-        buf=None, **kwargs):
+        buf=None, flush=True, **kwargs):
     """Feed blocks, detections and reads in time order, polling after each block."""
     buf = buf or PassageBuffer(site, **kwargs)
     events = [(d.stamp_ns, 1, d) for t in trains for d in t.detections(site.counter_heads_x_m)
@@ -83,7 +83,7 @@ def run(site, trains, duration_s, block_n=100, *, drop=(), swap=(), drop_det=lam
         got = buf.poll(b.end_ns)
         out += got
         polled_at += [b.end_ns] * len(got)
-    tail = buf.flush()
+    tail = buf.flush() if flush else []
     return out + tail, polled_at + [None] * len(tail), buf
 
 
@@ -147,17 +147,25 @@ def test_back_to_back_trains_keep_their_own_rfid_reads():
     assert buf.stats.reads_dropped == 0
 
 
-def test_a_stopping_train_times_out():
+def test_a_train_standing_longer_than_max_stop_times_out():
     site = make_site()
     # v0 = 20 m/s, a = -5 m/s^2: stops after 40 m with its front at +10 m, on the section
-    train = Train(t_start_s=1.0, accel_mps2=-5.0)
-    out, polled_at, _ = run(site, [train], 12.0, timeout_s=3.0)
+    # (the RFID offsets let the entry head's detections alone show it braking to a stand)
+    train = Train(t_start_s=1.0, accel_mps2=-5.0, rfid=True)
+    out, polled_at, _ = run(site, [train], 12.0, timeout_s=1.0, max_stop_s=3.0)
     assert len(out) == 1
     p = out[0]
     assert {"timeout", "axle_count_mismatch"} <= set(p.flags)
     last_det = max(d.stamp_ns for d in p.all_detections())
     assert polled_at[0] >= last_det + 3e9
-    assert polled_at[0] <= last_det + 3e9 + 0.2e9  # closed at the first poll after timeout
+    assert polled_at[0] <= last_det + 3e9 + 0.2e9  # closed at the first poll after max_stop_s
+
+
+def test_a_standing_train_is_waited_for_beyond_the_timeout():
+    site = make_site()
+    out, _, buf = run(site, [Train(t_start_s=1.0, accel_mps2=-5.0, rfid=True)], 12.0,
+                      timeout_s=1.0, max_stop_s=30.0, flush=False)
+    assert out == [] and buf.pending()  # still held, 10 s after it stopped
 
 
 def test_missing_exit_detections_close_by_timeout_with_a_flag():

@@ -56,7 +56,7 @@ from wim_estimator.errors import (
     KinematicsError,
     SolverError,
 )
-from wim_estimator.kinematics import TrainLayout
+from wim_estimator.kinematics import AxleKinematics, TrainLayout
 from wim_estimator.passage import Passage, passage_kinematics
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
@@ -229,13 +229,17 @@ def fit_passage(
     fits: dict[str, RailFit] = {}
     calibrated: list[bool] = []
     flags: list[str] = list(passage.flags)
+    stand = standing_samples(kin, t)
+    if kin.stops:
+        flags.append(PassageFlag.STOP_AND_GO)
     for rail, idx in rail_channels(site).items():
         y = passage.data[idx]
         keep = np.all(np.isfinite(y), axis=0)
-        if keep.sum() < 10:
+        if keep[~stand].sum() < 10:
             raise DataGapError(f"rail {rail}: fewer than 10 complete samples in the passage")
         if not keep.all():
             flags.append(PassageFlag.SAMPLES_DROPPED)
+        keep &= ~stand
         model = rail_model(basis_config(site, idx, cfg, rail), cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
@@ -268,11 +272,36 @@ def fit_passage(
     return PassageFit(report, fits)
 
 
+STAND_SAMPLES = 2000
+"""At most this many samples of a stop-and-go train's stand are solved with (evenly
+spaced): the axles do not move, so more repeat the same equations (and a stand of
+minutes would cost the solver minutes)."""
+STAND_SETTLE_S = 0.5
+"""Samples this close to the stop or the moving off are all kept (sensor and filter
+settle, s)."""
+
+
+def standing_samples(kin: AxleKinematics, t_s: np.ndarray) -> np.ndarray:
+    """bool (n_s,): the samples at times ``t_s`` (s from ``kin.t0_ns``) of the stand left
+    out, all but `STAND_SAMPLES` evenly spaced ones of the middle of the stand."""
+    out = np.zeros(t_s.shape, dtype=bool)
+    if not kin.stops:
+        return out
+    middle = np.flatnonzero((t_s > kin.stop_t_s + STAND_SETTLE_S)
+                            & (t_s < kin.go_t_s - STAND_SETTLE_S))
+    out[middle] = True
+    if middle.size:
+        out[middle[np.linspace(0, middle.size - 1, min(middle.size, STAND_SAMPLES))
+                   .round().astype(int)]] = False
+    return out
+
+
 MAX_MOTION_RESIDUAL_M = 0.3
 """A detection further than this from where the fitted motion puts its axle means the
-train did not move as one body at constant acceleration past the heads (it stopped
-and went on, reversed, or a head missed or doubled axles): its axles cannot be
-placed, so it is not weighed. A sound passage fits to millimetres (counter jitter)."""
+train did not move as one body at constant acceleration past the heads, nor as one
+that braked to a stand and moved off (`wim_estimator.kinematics`): it reversed, or a
+head missed or doubled axles; its axles cannot be placed, so it is not weighed. A
+sound passage fits to millimetres (counter jitter)."""
 
 
 def report_passage(

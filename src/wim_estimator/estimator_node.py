@@ -92,6 +92,8 @@ PARAMS = (
           "samples kept before the first axle enters (s)"),
     Param("passage.timeout_s", _PASSAGE["timeout_s"],
           "an open passage with no detection this long closes (s)"),
+    Param("passage.max_stop_s", _PASSAGE["max_stop_s"],
+          "... or this long when its train stands between the heads (s)"),
     Param("passage.data_wait_s", _PASSAGE["data_wait_s"],
           "wait this long past the end for missing blocks (s)"),
     Param("alarms.axle_load_t", _LIMITS.axle_load_n / tonnes_to_n(1.0), "axle load limit (t)"),

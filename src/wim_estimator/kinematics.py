@@ -19,6 +19,21 @@ least-squares solve over all detections fits the motion:
 
 The acceleration is fitted only when the system is over-determined with it,
 otherwise the motion is taken as constant speed (flag ``constant_speed``).
+
+A train that brakes to a stand and moves off again (stop-and-go) is not one
+uniformly accelerated motion. When the RFID offsets are known and one motion
+leaves a detection more than ``STOP_TRIGGER_M`` off, the detections are split at
+their longest pause and fitted as braking to a stand at ``x_s`` and moving off
+from there (flag ``stop_and_go``):
+
+    x_ref(t) = x_s - a1 (t_stop - t)^2 / 2   (t <= t_stop)
+             = x_s                           (t_stop <= t <= t_go)
+             = x_s + a2 (t - t_go)^2 / 2     (t >= t_go)
+
+five unknowns (x_s, t_stop, a1, t_go, a2), nonlinear least squares. Where the
+train stood is what matters for the weighing (the load cells see it for the whole
+stand); it is pinned from both sides, by the braking before and the moving off
+after, and the fit's residuals say whether the two agree.
 Residuals are reported as time (measured minus predicted detection time) and as
 position, for the solver's refinement and for quality flags.
 """
@@ -30,6 +45,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from wim_estimator.errors import KinematicsError
 from wim_msgs_py.errors import RecordError
@@ -41,6 +57,10 @@ __all__ = [
     "fit_kinematics",
     "train_layout",
 ]
+
+STOP_TRIGGER_M = 0.05
+"""One uniformly accelerated motion that leaves a detection further than this (m) off
+is tried as stop-and-go; a sound passage fits to millimetres (counter jitter)."""
 
 # Axles of one vehicle closer than this belong to the same bogie (m); Y25 and
 # passenger bogies have 1.8-2.6 m wheelbases, bogie centres are >= 5 m apart.
@@ -70,7 +90,11 @@ class AxleKinematics:
         at the measured time (m).
     param_cov : array (3, 3), covariance of (x0, v0, a) from the residual
         scatter (zeros when the fit has no redundancy).
-    flags : e.g. ``constant_speed``, ``speed_from_hint``, ``rfid_offsets_ignored``.
+    flags : e.g. ``constant_speed``, ``speed_from_hint``, ``rfid_offsets_ignored``,
+        ``stop_and_go``.
+    stop_t_s, go_t_s : a stop-and-go train stands from ``stop_t_s`` to ``go_t_s``
+        (s from ``t0_ns``; ``v0 + a stop_t_s = 0``), then moves off with
+        ``accel2_mps2``; both inf for one uniformly accelerated motion.
     """
 
     t0_ns: int
@@ -87,10 +111,30 @@ class AxleKinematics:
     residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     param_cov: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     flags: tuple[str, ...] = ()
+    stop_t_s: float = math.inf
+    go_t_s: float = math.inf
+    accel2_mps2: float = 0.0
 
     @property
     def n_axles(self) -> int:
         return int(self.offsets_m.shape[0])
+
+    @property
+    def stops(self) -> bool:
+        """Whether the train stood and moved off again (stop-and-go)."""
+        return math.isfinite(self.go_t_s)
+
+    @property
+    def stop_x_m(self) -> float:
+        """Where the reference point stood (m; inf without a stop)."""
+        if not self.stops:
+            return math.inf
+        t = self.stop_t_s
+        return self.x0_m + self.v0_mps * t + 0.5 * self.accel_mps2 * t * t
+
+    def _after_go_s(self, t: np.ndarray) -> np.ndarray:
+        """(t - t_go) while moving off again, else 0 (s)."""
+        return np.maximum(t - self.go_t_s, 0.0) if self.stops else np.zeros_like(t)
 
     def t_s(self, stamp_ns: int | np.ndarray) -> float | np.ndarray:
         """Seconds from ``t0_ns`` of an integer ns stamp (scalar or array)."""
@@ -98,8 +142,11 @@ class AxleKinematics:
 
     def x_ref_m(self, t_s: float | np.ndarray) -> np.ndarray:
         """Reference-point position (m) at ``t_s`` (s from ``t0_ns``), same shape."""
-        t = np.asarray(t_s, dtype=np.float64)
-        return self.x0_m + self.v0_mps * t + 0.5 * self.accel_mps2 * t * t
+        t_all = np.asarray(t_s, dtype=np.float64)
+        t = np.minimum(t_all, self.stop_t_s)
+        tg = self._after_go_s(t_all)
+        return (self.x0_m + self.v0_mps * t + 0.5 * self.accel_mps2 * t * t
+                + 0.5 * self.accel2_mps2 * tg * tg)
 
     def x_m(self, t_s: float | np.ndarray) -> np.ndarray:
         """Positions of every axle, array (n_axles, n_t), for times ``t_s`` (n_t,) in s."""
@@ -108,7 +155,9 @@ class AxleKinematics:
 
     def speed_mps(self, t_s: float | np.ndarray) -> np.ndarray:
         """Train speed (m/s) at ``t_s`` (s from ``t0_ns``), same shape."""
-        return self.v0_mps + self.accel_mps2 * np.asarray(t_s, dtype=np.float64)
+        t = np.asarray(t_s, dtype=np.float64)
+        return (self.v0_mps + self.accel_mps2 * np.minimum(t, self.stop_t_s)
+                + self.accel2_mps2 * self._after_go_s(t))
 
     def time_at_s(self, x_m: float) -> np.ndarray:
         """Time (s from ``t0_ns``) each axle reaches ``x_m``, array (n_axles,).
@@ -121,6 +170,11 @@ class AxleKinematics:
             root = np.sqrt(disc)
             # 2*delta / (v0 + root) is the forward root, stable for a -> 0.
             t = 2.0 * delta / (self.v0_mps + root)
+            if self.stops:  # beyond the stand: reached after moving off again
+                beyond = delta + self.x0_m - self.stop_x_m
+                t = np.where(beyond > 0, self.go_t_s + np.sqrt(2.0 * beyond / self.accel2_mps2),
+                             t)
+                disc = np.where(beyond > 0, 0.0, disc)
         return np.where(disc >= 0.0, t, np.nan)
 
     def axle_speeds_mps(self, x_m: float) -> np.ndarray:
@@ -162,7 +216,8 @@ class AxleKinematics:
         v0 = f * (self.v0_mps - self.accel_mps2 * dt_s)
         return replace(
             self, x0_m=x0, v0_mps=v0, accel_mps2=f * self.accel_mps2,
-            flags=(*self.flags, "adjusted"),
+            stop_t_s=self.stop_t_s + dt_s, go_t_s=self.go_t_s + dt_s,
+            accel2_mps2=f * self.accel2_mps2, flags=(*self.flags, "adjusted"),
         )
 
 
@@ -293,13 +348,98 @@ def fit_kinematics(
     source = "rfid" if offsets is not None else "counter"
     if offsets is None:
         offsets = np.concatenate([[0.0], params[3:]])
-    kin = AxleKinematics(
+    kin = _with_residuals(AxleKinematics(
         t0_ns=origin, x0_m=float(x0), v0_mps=float(v0), accel_mps2=float(a),
         offsets_m=offsets, offsets_source=source, section_x_m=float(section_x_m),
         det_axle=axle, det_head=tuple(d.head for d in dets), det_t_s=t,
         param_cov=cov, flags=tuple(flags),
-    )
-    return _with_residuals(kin, axle, t, xh)
+    ), axle, t, xh)
+    if source == "rfid" and np.max(np.abs(kin.residuals_m)) > STOP_TRIGGER_M:
+        stop = _fit_stop(kin, t, xh + offsets[axle])
+        if stop is not None and np.max(np.abs(stop.residuals_m)) < np.max(
+                np.abs(kin.residuals_m)):
+            return stop
+    return kin
+
+
+def _fit_stop(kin: AxleKinematics, t: np.ndarray, x_ref: np.ndarray) -> AxleKinematics | None:
+    """``kin`` refitted as stop-and-go (module doc) to the reference point's positions
+    ``x_ref`` (m) at the detection times ``t`` (s), split at their longest pause; None
+    when either side has fewer than 2 detections, the whole fewer than 6, or the fit
+    does not give a stand between the two sides."""
+    order = np.argsort(t, kind="stable")
+    ts, xs = t[order], x_ref[order]
+    if ts.size < 6:
+        return None
+    split = int(np.argmax(np.diff(ts))) + 1
+    if split < 2 or ts.size - split < 2:
+        return None
+    p0 = _stop_guess(ts[:split], xs[:split], ts[split:], xs[split:])
+    if p0 is None:
+        return None
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        x_s, t_stop, a1, t_go, a2 = p
+        before = x_s - 0.5 * a1 * np.maximum(t_stop - ts, 0.0) ** 2
+        after = x_s + 0.5 * a2 * np.maximum(ts - t_go, 0.0) ** 2
+        return np.where(np.arange(ts.size) < split, before, after) - xs
+
+    fit = least_squares(resid, p0, x_scale="jac", method="lm")
+    x_s, t_stop, a1, t_go, a2 = fit.x
+    if not (fit.success and a1 > 0 and a2 > 0 and ts[split - 1] <= t_stop <= t_go <= ts[split]):
+        return None
+    jtj = fit.jac.T @ fit.jac
+    if np.linalg.matrix_rank(jtj) < 5:
+        return None
+    dof = ts.size - 5
+    cov5 = float(fit.fun @ fit.fun) / dof * np.linalg.inv(jtj) if dof > 0 else np.zeros((5, 5))
+    # (x0, v0, a) of the braking side: x0 = x_s - a1 t_stop^2 / 2, v0 = a1 t_stop, a = -a1
+    jac = np.array([[1.0, -a1 * t_stop, -0.5 * t_stop**2, 0.0, 0.0],
+                    [0.0, a1, t_stop, 0.0, 0.0],
+                    [0.0, 0.0, -1.0, 0.0, 0.0]])
+    stop = replace(kin, x0_m=float(x_s - 0.5 * a1 * t_stop**2), v0_mps=float(a1 * t_stop),
+                   accel_mps2=float(-a1), stop_t_s=float(t_stop), go_t_s=float(t_go),
+                   accel2_mps2=float(a2), param_cov=jac @ cov5 @ jac.T,
+                   flags=(*(f for f in kin.flags if f != "constant_speed"), "stop_and_go"))
+    xh = x_ref - stop.offsets_m[kin.det_axle]
+    return _with_residuals(stop, kin.det_axle, t, xh)
+
+
+def _stop_guess(ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray
+                ) -> np.ndarray | None:
+    """A start for the stop-and-go fit: each side's own parabola where it has 3 points
+    (its vertex is the stand), else its last (first) two points' mean speed taken as
+    uniformly slowing to (growing from) the stand the other side gives."""
+    def vertex(t: np.ndarray, x: np.ndarray) -> tuple[float, float, float] | None:
+        if t.size < 3:
+            return None
+        c2, c1, c0 = np.polyfit(t, x, 2)
+        if abs(c2) < 1e-12:
+            return None
+        tv = -c1 / (2.0 * c2)
+        return float(c0 + c1 * tv + c2 * tv * tv), float(tv), float(2.0 * c2)
+
+    va, vb = vertex(ta, xa), vertex(tb, xb)
+    if va is None and vb is None:
+        return None
+    x_s = va[0] if va is not None else vb[0]  # type: ignore[index]
+
+    def from_pair(t1: float, x1: float, t2: float, x2: float, sign: float
+                  ) -> tuple[float, float]:
+        v = abs(x2 - x1) / max(t2 - t1, 1e-9)
+        gap = max(abs(0.5 * (x1 + x2) - x_s), 1e-3)
+        acc = v * v / (2.0 * gap)
+        return 0.5 * (t1 + t2) + sign * v / acc, acc
+
+    if va is not None and va[2] < 0:
+        t_stop, a1 = va[1], -va[2]
+    else:
+        t_stop, a1 = from_pair(ta[-2], xa[-2], ta[-1], xa[-1], 1.0)
+    if vb is not None and vb[2] > 0:
+        t_go, a2 = vb[1], vb[2]
+    else:
+        t_go, a2 = from_pair(tb[0], xb[0], tb[1], xb[1], -1.0)
+    return np.array([x_s, t_stop, a1, t_go, a2])
 
 
 def _checked_detections(detections: Sequence[AxleDetection], heads_x_m: Mapping[str, float]
@@ -370,7 +510,8 @@ def _associate_by_time(
             continue
         t_pred = kin.t0_ns + kin.time_at_s(heads_x_m[head]) * 1e9
         gaps = np.diff(t_pred)
-        tol = max(0.5 * float(np.nanmin(gaps)) if gaps.size else 0.0, 1e6)
+        gaps = gaps[np.isfinite(gaps)]  # the motion may not bring every axle there
+        tol = max(0.5 * float(gaps.min()) if gaps.size else 0.0, 1e6)
         # Track the prediction error along the train (a speed hint or an
         # extrapolated acceleration drifts slowly, a missed axle jumps a gap).
         drift = 0.0

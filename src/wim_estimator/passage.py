@@ -13,8 +13,12 @@ when the last axle is beyond the last sensor plus ``influence_m``, plus
   passage can close on the predicted position without waiting for the exit
   head (lower latency when the exit head is far beyond the zone);
 
-the end time is the kinematics' prediction (`passage_kinematics`). A train
-that stops (no detection for ``timeout_s``) closes with flag ``timeout``; an
+the end time is the kinematics' prediction (`passage_kinematics`). A passage
+without any detection for ``timeout_s`` closes with flag ``timeout``, unless its
+train stands between the heads (the exit head has not numbered every axle the
+entry head did; the RFID count closes no passage whose train is predicted to stop
+before it leaves): a stop-and-go train is waited for up to ``max_stop_s`` and
+weighed when it has gone on; one that stands longer closes with ``timeout``. An
 exit count that does not match the entry count adds ``axle_count_mismatch``.
 Back-to-back trains never mix: an entry detection opens a new passage once the
 previous one is known complete (or the counter restarted its count at 0).
@@ -178,12 +182,16 @@ def passage_kinematics(passage: Passage, site: SiteInfo, *, accel: bool | None =
     )
 
 
-def rfid_offsets(layout: TrainLayout | None, dets: Sequence[AxleDetection]
-                 ) -> tuple[float, ...] | None:
+def rfid_offsets(layout: TrainLayout | None, dets: Sequence[AxleDetection], *,
+                 so_far: bool = False) -> tuple[float, ...] | None:
     """The RFID axle offsets (m) when the reads list exactly the axles the counter
-    numbered (the one rule of "the RFID layout is this train's"), else None."""
+    numbered (the one rule of "the RFID layout is this train's"), else None;
+    ``so_far``: of a train still coming, at least the axles numbered."""
     n_counted = max((d.axle_index for d in dets), default=-1) + 1
-    return layout.offsets_m if layout is not None and layout.n_axles == n_counted else None
+    if layout is None or not (layout.n_axles == n_counted
+                              or (so_far and 0 < n_counted < layout.n_axles)):
+        return None
+    return layout.offsets_m
 
 
 def speed_hint(reads: Sequence[VehicleRead]) -> float | None:
@@ -228,6 +236,9 @@ class PassageBuffer:
         the solver's offset estimate.
     timeout_s : an open passage without any new detection for this long is
         closed with flag ``timeout`` (s).
+    max_stop_s : the same for a train standing between the heads (s): how long a
+        stop-and-go train is waited for. Memory: the samples since the train came
+        (at 1 kHz x 10 channels, 80 kB/s: 24 MB for the default 300 s).
     max_passage_s : upper bound of a passage window (s), bounds memory.
     min_speed_mps : slowest train considered when the entry head lies inside
         the zone (how far back the history must reach).
@@ -244,6 +255,7 @@ class PassageBuffer:
         margin_s: float = 0.25,
         pre_roll_s: float = 0.5,
         timeout_s: float = 10.0,
+        max_stop_s: float = 300.0,
         max_passage_s: float = 600.0,
         min_speed_mps: float = 1.0,
         data_wait_s: float = 2.0,
@@ -252,7 +264,8 @@ class PassageBuffer:
                             ("pre_roll_s", pre_roll_s)):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and >= 0, got {value}")
-        for name, value in (("timeout_s", timeout_s), ("max_passage_s", max_passage_s),
+        for name, value in (("timeout_s", timeout_s), ("max_stop_s", max_stop_s),
+                            ("max_passage_s", max_passage_s),
                             ("min_speed_mps", min_speed_mps), ("data_wait_s", data_wait_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"passage.{name}", f"must be finite and > 0, got {value}")
@@ -265,6 +278,7 @@ class PassageBuffer:
         self.margin_s = float(margin_s)
         self.pre_roll_s = float(pre_roll_s)
         self.timeout_s = float(timeout_s)
+        self.max_stop_s = max(float(max_stop_s), self.timeout_s)
         self.max_passage_s = float(max_passage_s)
         self.data_wait_s = float(data_wait_s)
         heads = sorted(site.counter_heads_x_m.items(), key=lambda kv: kv[1])
@@ -547,23 +561,41 @@ class PassageBuffer:
         # clear when the exit head has numbered the last axle the entry head numbered
         counter_done = self.exit_head != self.entry_head and n_in > 0 and (
             p.last_index(self.exit_head) >= p.last_index(self.entry_head))
-        rfid_done = layout is not None and n_in == layout.n_axles >= 2
+        # the RFID count closes a passage only when the train is seen to leave
+        rfid_done = (not counter_done and layout is not None and n_in == layout.n_axles >= 2
+                     and self._predicted_end_ns(p) is not None)
+        quiet_ns = now - p.last_det_ns
         if counter_done or rfid_done:
             self._open = None
             p.closed_by_rfid = not counter_done
             self._finish(p, None, set())
-        elif now - p.last_det_ns >= round(self.timeout_s * 1e9):
+        elif quiet_ns >= round(self.timeout_s * 1e9) and (
+                quiet_ns >= round(self.max_stop_s * 1e9) or not self._stands(p)):
             self._open = None
             self._finish(p, now, {TIMEOUT})
         elif now - p.start_ns >= round(self.max_passage_s * 1e9):
             self._open = None
             self._finish(p, now, {MAX_DURATION})
 
+    def _stands(self, p: _Open) -> bool:
+        """Whether the train of ``p`` stands between the heads: axles the entry head
+        numbered and the exit head not, and either the RFID lists axles still to come
+        or its motion predicts no exit (it braked to a stand; a train that went on and
+        lost an exit detection is predicted gone)."""
+        if not (self.exit_head != self.entry_head
+                and p.last_index(self.exit_head) < p.last_index(self.entry_head)):
+            return False
+        layout = self._layout(p)
+        if layout is not None and p.last_index(self.entry_head) + 1 < layout.n_axles:
+            return True
+        return self._exit_s(p, so_far=True) == math.inf
+
     def _finish(self, p: _Open, cap_ns: int | None, flags: set[str]) -> None:
         """Fix the end of ``p`` and queue it: the predicted end, not after ``cap_ns``
         (timeout, flush, restart) nor ``max_passage_s``, nor before its first axle."""
         p.flags |= flags
-        end_ns = self._predicted_end_ns(p)
+        predicted = self._predicted_end_ns(p)
+        end_ns = p.last_det_ns + round(self.margin_s * 1e9) if predicted is None else predicted
         if cap_ns is not None:
             end_ns = min(end_ns, cap_ns)
         end_ns = min(end_ns, p.start_ns + round(self.max_passage_s * 1e9))
@@ -600,22 +632,29 @@ class PassageBuffer:
         except RecordError:
             return None
 
-    def _predicted_end_ns(self, p: _Open) -> int:
-        """When the last axle leaves the zone plus the margin; last detection plus
-        the margin when the motion cannot be fitted."""
+    def _exit_s(self, p: _Open, *, so_far: bool = False) -> float | None:
+        """When the last axle leaves the zone (s from the first entry detection; inf when
+        the train is predicted to stop before it leaves); None when the motion cannot be
+        fitted. ``so_far``: the train may still be coming (`rfid_offsets`)."""
         dets = [d for ds in p.dets.values() for d in ds.values()]
-        margin = round(self.margin_s * 1e9)
         try:
             kin = fit_kinematics(dets, self.site.counter_heads_x_m,
-                                 axle_offsets_m=rfid_offsets(self._layout(p), dets),
+                                 axle_offsets_m=rfid_offsets(self._layout(p), dets,
+                                                             so_far=so_far),
                                  t0_ns=p.first_entry_ns,
                                  speed_hint_mps=speed_hint(self._reads_for(p)))
         except KinematicsError:
-            return p.last_det_ns + margin
+            return None
         t_out = float(np.max(kin.time_at_s(self.zone_end_m)))
-        if not math.isfinite(t_out):  # a train stopping before it leaves: timeout decides
-            return p.last_det_ns + margin
-        return p.first_entry_ns + round(t_out * 1e9) + margin
+        return t_out if math.isfinite(t_out) else math.inf
+
+    def _predicted_end_ns(self, p: _Open) -> int | None:
+        """When the last axle leaves the zone plus the margin; None when the motion
+        cannot be fitted or the train is predicted to stop before it leaves."""
+        t_out = self._exit_s(p)
+        if t_out is None or not math.isfinite(t_out):
+            return None
+        return p.first_entry_ns + round(t_out * 1e9) + round(self.margin_s * 1e9)
 
     def _emit(self, p: _Open) -> Passage:
         assert p.end_ns is not None

@@ -75,49 +75,99 @@ class RailProfile(Protocol):
 
 @dataclass(frozen=True)
 class Motion:
-    """Front buffer position x_front(t) = x_front0 + v t + a t^2 / 2 (t >= 0), site frame.
+    """Front buffer position x_front(t) (t >= 0, site frame): uniformly accelerated,
+    x_front0 + v t + a t^2 / 2, until a braking train stops; then at rest.
 
-    ``accel_mps2`` < 0 brakes; the train stops at v = 0 and stays there (no reversing).
+    ``accel_mps2`` < 0 brakes; the train stops at t_stop = v / |a| and stays there, or,
+    with a finite ``stop_s``, stands that long and moves off again with
+    ``restart_accel_mps2`` (> 0: on in the same direction, a stop-and-go train; < 0:
+    back the way it came, a reversing train):
+    x_front(t) = x_stop + a2 (t - t_go)^2 / 2 for t > t_go = t_stop + stop_s.
     """
 
     speed_mps: float
     accel_mps2: float = 0.0
     x_front0_m: float = 0.0
+    stop_s: float = math.inf
+    restart_accel_mps2: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("speed_mps", "accel_mps2", "x_front0_m"):
+        for name in ("speed_mps", "accel_mps2", "x_front0_m", "restart_accel_mps2"):
             if not math.isfinite(getattr(self, name)):
                 raise RecordError(f"motion.{name}", "must be finite")
         if self.speed_mps < 0:
             raise RecordError("motion.speed_mps", f"must be >= 0, got {self.speed_mps!r}")
         if self.speed_mps == 0 and self.accel_mps2 <= 0:
             raise RecordError("motion.speed_mps", "is 0 and the train does not accelerate")
+        if not self.stop_s >= 0:
+            raise RecordError("motion.stop_s", f"must be >= 0, got {self.stop_s!r}")
+        if math.isfinite(self.stop_s) and (self.accel_mps2 >= 0 or self.restart_accel_mps2 == 0):
+            raise RecordError("motion.stop_s", "needs a braking train (accel_mps2 < 0) and "
+                              "a restart_accel_mps2 other than 0")
 
     @property
     def stop_time_s(self) -> float:
         """When the train stops (inf if it never does)."""
         return -self.speed_mps / self.accel_mps2 if self.accel_mps2 < 0 else math.inf
 
-    def front_m(self, t_s: np.ndarray) -> np.ndarray:
-        """Front buffer position (m) at times ``t_s`` (any shape)."""
-        t = np.minimum(np.asarray(t_s, dtype=float), self.stop_time_s)
+    @property
+    def go_time_s(self) -> float:
+        """When a stopped train moves off again (inf if it never does)."""
+        return self.stop_time_s + self.stop_s
+
+    @property
+    def stop_x_m(self) -> float:
+        """Where the front buffer stands still (m; inf if the train never stops)."""
+        t = self.stop_time_s
         return self.x_front0_m + self.speed_mps * t + 0.5 * self.accel_mps2 * t * t
 
+    def _after_go(self, t_s: np.ndarray) -> np.ndarray:
+        """(t - t_go) where the train moves again, else 0 (s)."""
+        return np.maximum(t_s - self.go_time_s, 0.0) if math.isfinite(self.go_time_s) else 0.0 * t_s
+
+    def front_m(self, t_s: np.ndarray) -> np.ndarray:
+        """Front buffer position (m) at times ``t_s`` (any shape)."""
+        t_all = np.asarray(t_s, dtype=float)
+        t = np.minimum(t_all, self.stop_time_s)
+        tg = self._after_go(t_all)
+        return (self.x_front0_m + self.speed_mps * t + 0.5 * self.accel_mps2 * t * t
+                + 0.5 * self.restart_accel_mps2 * tg * tg)
+
     def time_at(self, x_front_m: float | np.ndarray) -> np.ndarray:
-        """Times (s) at which the front buffer reaches ``x_front_m`` (any shape; a 0-d
+        """Times (s) at which the front buffer first reaches ``x_front_m`` (any shape; a 0-d
         array for a number): the smallest positive root, in the form stable for a -> 0,
-        t = 2 d / (v0 + sqrt(v0^2 + 2 a d)), d = x - x_front0. NaN where the point is not
-        ahead at t = 0 (d <= 0) or never reached (the train stops first).
+        t = 2 d / (v0 + sqrt(v0^2 + 2 a d)), d = x - x_front0; past the stop of a train
+        that goes on, t_go + sqrt(2 (x - x_stop) / a2). NaN where the point is not ahead
+        at t = 0 (d <= 0) or never reached (the train stops, or turns back, first).
         """
         d = np.asarray(x_front_m, dtype=np.float64) - self.x_front0_m
         disc = self.speed_mps**2 + 2.0 * self.accel_mps2 * d
         with np.errstate(invalid="ignore", divide="ignore"):
             t = 2.0 * d / (self.speed_mps + np.sqrt(disc))
-        return np.where((d > 0) & (disc >= 0) & np.isfinite(t), t, np.nan)
+            if math.isfinite(self.go_time_s) and self.restart_accel_mps2 > 0:
+                beyond = d + self.x_front0_m - self.stop_x_m
+                t = np.where(beyond > 0, self.go_time_s
+                             + np.sqrt(2.0 * beyond / self.restart_accel_mps2), t)
+        return np.where((d > 0) & np.isfinite(t), t, np.nan)
+
+    def time_back_at(self, x_front_m: float | np.ndarray) -> np.ndarray:
+        """Times (s) at which a reversing train's front buffer comes back to ``x_front_m``
+        (any shape): t_go + sqrt(2 (x_stop - x) / |a2|); NaN where it never passed there
+        or does not reverse."""
+        x = np.asarray(x_front_m, dtype=np.float64)
+        if not (math.isfinite(self.go_time_s) and self.restart_accel_mps2 < 0):
+            return np.full(x.shape, np.nan)
+        back = self.stop_x_m - x
+        with np.errstate(invalid="ignore"):
+            t = self.go_time_s + np.sqrt(2.0 * back / -self.restart_accel_mps2)
+        return np.where((back > 0) & (x >= self.x_front0_m), t, np.nan)
 
     def speed_at(self, t_s: float | np.ndarray) -> np.ndarray:
-        """Speed (m/s) at times ``t_s`` (zero once a braking train has stopped)."""
-        return np.maximum(self.speed_mps + self.accel_mps2 * np.asarray(t_s), 0.0)
+        """Speed (m/s) at times ``t_s``: zero while a braking train stands, negative while
+        a reversing one backs."""
+        t = np.asarray(t_s, dtype=float)
+        return (np.maximum(self.speed_mps + self.accel_mps2 * t, 0.0)
+                + self.restart_accel_mps2 * self._after_go(t))
 
 
 @dataclass(frozen=True)
@@ -268,7 +318,9 @@ def _n_steps(track: TrackModel, train: Train, motion: Motion, dt_s: float,
     if t_end_s is None:
         last = float(train.axle_offsets_m[-1])
         t_end_s = float(motion.time_at(track.x_end_m + _EXIT_MARGIN_M + last))
-        if not math.isfinite(t_end_s):
+        if not math.isfinite(t_end_s):  # reversing: until it has backed off the model
+            t_end_s = float(motion.time_back_at(track.x_start_m - _EXIT_MARGIN_M))
+        if not math.isfinite(t_end_s):  # stopped for good
             t_end_s = motion.stop_time_s + 1.0
     if not (math.isfinite(t_end_s) and t_end_s > 0):
         raise RecordError("t_end_s", f"must be a finite number > 0, got {t_end_s!r}")
@@ -300,8 +352,9 @@ def simulate(track: TrackModel, train: Train, motion: Motion, *, model: str,
         (outputs in between cubic Hermite interpolated: `integrate_coupled`).
     step_s : with ``dt_s`` given, integrate at ``step_s`` (a multiple of ``dt_s``, s) away
         from the flats' strikes, as the default does (models b-e); None = fixed step.
-    t_end_s : duration (s); None = until the last axle is 1 m past the model end (or
-        1 s after the train stops).
+    t_end_s : duration (s); None = until the last axle is 1 m past the model end (a
+        reversing train: the front 1 m before the model start; or 1 s after the train
+        stops for good).
     profile : rail profile with vectorised ``r_m(x)`` (m, dip positive); None = smooth.
         Models b-e only (model a is a pure force).
     side : rail simulated, ``left`` or ``right``.

@@ -134,6 +134,7 @@ class PassageFlag(StrEnum):
     POOR_FIT = "poor_fit"
     SPEED_REFINED = "speed_refined"
     NO_VEHICLE_LAYOUT = "no_vehicle_layout"
+    STOP_AND_GO = "stop_and_go"
 
 
 class AxleFlag(StrEnum):

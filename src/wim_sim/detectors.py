@@ -3,8 +3,10 @@
 Both read the train's rigid-body motion in closed form: the front buffer is at
 x_front(t) = x_front0 + v0 t + a t^2 / 2 (site frame, m), and an axle with offset
 o behind the front buffer is at x_front(t) - o. With a < 0 the train stops at
-t = v0 / |a| and stays there, so a head beyond the stopping point never sees the
-axle. The times come from ``Motion.time_at`` and ``Motion.speed_at`` (one
+t = v0 / |a| and stays there (a head beyond the stopping point never sees the
+axle), or moves off again after a stand: on (stop-and-go) or back (reversing; the
+heads count the axles that cross them backwards too, as a head that does not know
+the direction does). The times come from ``Motion.time_at`` and ``Motion.speed_at`` (one
 definition, in ``wim_model.simulate``).
 """
 
@@ -27,6 +29,8 @@ class MotionLike(Protocol):
     """What the detectors read of ``wim_model.simulate.Motion``."""
 
     def time_at(self, x_front_m: np.ndarray) -> np.ndarray: ...
+
+    def time_back_at(self, x_front_m: np.ndarray) -> np.ndarray: ...
 
     def speed_at(self, t_s: np.ndarray) -> np.ndarray: ...
 
@@ -82,7 +86,9 @@ def axle_counter(
     offsets = np.asarray(axle_offsets_m, dtype=np.float64)
     out: list[AxleDetection] = []
     for head, x_m in heads_x_m.items():
-        t = motion.time_at(x_m + offsets)
+        # a reversing train's axles cross the head again, backwards: a head that does
+        # not know the direction counts them on
+        t = np.concatenate([motion.time_at(x_m + offsets), motion.time_back_at(x_m + offsets)])
         t = np.sort(t[np.isfinite(t) & (t <= t_end_s)])
         t = t + rng.normal(0.0, jitter_s, size=t.size)
         out.extend(

@@ -252,7 +252,9 @@ def motion_of(scenario: Scenario) -> object:
     x0 = m.x_front0_m
     if x0 is None:
         x0 = min(scenario.rfid.x_m, *scenario.counter.heads_x_m.values()) - m.lead_in_m
-    return Motion(speed_mps=m.speed_mps, accel_mps2=m.accel_mps2, x_front0_m=x0)
+    return Motion(speed_mps=m.speed_mps, accel_mps2=m.accel_mps2, x_front0_m=x0,
+                  stop_s=math.inf if m.stop_s is None else m.stop_s,
+                  restart_accel_mps2=m.restart_accel_mps2)
 
 
 def end_time_s(
@@ -260,13 +262,16 @@ def end_time_s(
 ) -> float:
     """When the last axle is ``end_margin_m`` past the section and every detector (s).
 
-    A braking train that stops first ends 1 s after it stops.
+    A reversing train ends when its front buffer is back where it started; a braking
+    train that stops for good ends 1 s after it stops.
     """
     x_end = max(section_end_m, scenario.rfid.x_m, *scenario.counter.heads_x_m.values())
     x_end += scenario.sim.end_margin_m
     t = float(motion.time_at(x_end + layout.axle_offsets_m[-1]))
+    if math.isnan(t):
+        t = float(motion.time_back_at(motion.x_front0_m))
     if math.isnan(t):  # stops before: hold 1 s at rest
-        t = motion.speed_mps / -motion.accel_mps2 + 1.0
+        t = motion.stop_time_s + 1.0
     return t
 
 

@@ -90,12 +90,16 @@ class MotionSpec:
 
     ``x_front0_m``: front buffer at t = 0 (site frame); None places it
     ``lead_in_m`` before the first of the RFID reader and the counter heads.
+    ``stop_s``: a braking train that stops stands this long (s), then moves off with
+    ``restart_accel_mps2`` (> 0 on, < 0 back: a reversing train); None: it stays.
     """
 
     speed_mps: float = 20.0
     accel_mps2: float = 0.0
     x_front0_m: float | None = None
     lead_in_m: float = 5.0
+    stop_s: float | None = None
+    restart_accel_mps2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -421,9 +425,14 @@ def _motion(f: _Fields) -> MotionSpec:
         accel_mps2=f.number("accel_mps2", _d(MotionSpec, "accel_mps2"), ge=-5.0, le=5.0),
         x_front0_m=f.number("x_front0_m", None, nullable=True),
         lead_in_m=f.number("lead_in_m", _d(MotionSpec, "lead_in_m"), ge=0.0),
+        stop_s=f.number("stop_s", None, nullable=True, ge=0.0, le=3600.0),
+        restart_accel_mps2=f.number("restart_accel_mps2", 0.0, ge=-5.0, le=5.0),
     )
     if spec.speed_mps == 0.0 and spec.accel_mps2 <= 0.0:
         _fail(f.at("speed_mps"), "is 0 and the train does not accelerate: it never moves")
+    if spec.stop_s is not None and (spec.accel_mps2 >= 0.0 or spec.restart_accel_mps2 == 0.0):
+        _fail(f.at("stop_s"), "needs a braking train (accel_mps2 < 0) that moves off again "
+              "(restart_accel_mps2 other than 0)")
     f.close()
     return spec
 
