@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from test_passage import HEADS, PAPER8, Train, V, make_site, run
+from wim_estimator.alarms import evaluate
 from wim_estimator.estimate import not_weighed_reason, report_passage
+from wim_estimator.passage import passage_kinematics
 from wim_msgs_py import jsoncodec
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, PassageReport
@@ -76,18 +78,48 @@ def test_a_train_cut_by_the_end_of_the_data_is_reported_incomplete():
     assert report_passage(p, SITE).reason == "incomplete"
 
 
-@pytest.mark.parametrize(("rfid", "reason"), [(False, "irregular_motion"),
-                                               (True, "counter_mismatch")])
-def test_an_entry_head_that_missed_an_axle_is_not_weighed(rfid, reason):
-    dets = [d for d in Train(t_start_s=1.0).detections()
-            if not (d.head == "entry" and d.axle_index == 3)]
-    entry = [dataclasses.replace(d, axle_index=k) for k, d in
-             enumerate(d for d in dets if d.head == "entry")]  # the head counts what it saw
-    dets = sorted([*entry, *(d for d in dets if d.head == "exit")], key=lambda d: d.stamp_ns)
-    p = only(run(SITE, [Given(t_start_s=1.0, rfid=rfid, dets=tuple(dets))], 8.0)[0])
-    # without RFID the heads' numbers no longer describe one motion; with it, the
-    # reads list 8 axles where the entry head counted 7
-    assert report_passage(p, SITE).reason == reason
+def faulty_head(head, drop=(), double=()):
+    """The detections of a train whose ``head`` missed axles ``drop`` and counted axles
+    ``double`` twice (0.2 ms apart), numbering what it saw from 0 as a head does."""
+    dets = []
+    for d in Train(t_start_s=1.0).detections():
+        if d.head == head and d.axle_index in drop:
+            continue
+        dets.append(d)
+        if d.head == head and d.axle_index in double:
+            dets.append(dataclasses.replace(d, stamp_ns=d.stamp_ns + 200_000))
+    dets.sort(key=lambda d: d.stamp_ns)
+    own = [dataclasses.replace(d, axle_index=k)
+           for k, d in enumerate(d for d in dets if d.head == head)]
+    return tuple(sorted([*own, *(d for d in dets if d.head != head)],
+                        key=lambda d: d.stamp_ns))
+
+
+def test_an_entry_head_that_missed_an_axle_without_rfid_is_not_weighed():
+    p = only(run(SITE, [Given(t_start_s=1.0, dets=faulty_head("entry", drop=(3,)))], 8.0)[0])
+    # the heads' numbers no longer describe one motion, and nothing says which is right
+    assert report_passage(p, SITE).reason == "irregular_motion"
+
+
+@pytest.mark.parametrize(("head", "drop", "double", "wrong"), [
+    ("entry", (3,), (), 1), ("entry", (7,), (), 1), ("exit", (0,), (), 1),
+    ("entry", (), (5,), 1), ("exit", (2, 4), (), 2)])
+def test_a_head_that_missed_or_doubled_axles_is_alarmed_and_the_train_weighed_from_the_rest(
+        head, drop, double, wrong):
+    sound = only(run(SITE, [Train(t_start_s=1.0, rfid=True)], 8.0)[0])
+    faulty = only(run(SITE, [Given(t_start_s=1.0, rfid=True,
+                                   dets=faulty_head(head, drop, double))], 8.0)[0])
+    rep, ref = report_passage(faulty, SITE), report_passage(sound, SITE)
+    assert (rep.status, ref.status) == ("weighed", "weighed")
+    assert f"counter_fault:{head}:{wrong}" in rep.flags
+    assert not any(f.startswith("counter_fault") for f in ref.flags)
+    # the same motion as with a sound counter (the other head and the RFID place the train)
+    kin, kin_ref = passage_kinematics(faulty, SITE), passage_kinematics(sound, SITE)
+    t = np.linspace(0.0, 3.0, 31)
+    np.testing.assert_allclose(kin.x_m(kin.t_s(sound.t0_ns) + t), kin_ref.x_m(t), atol=2e-3)
+    assert len(rep.axles) == 8
+    (alarm,) = [a for a in evaluate(rep) if a.kind == "counter_fault"]
+    assert (alarm.subject, alarm.value, alarm.severity) == (f"counter head {head}", wrong, "warn")
 
 
 def test_a_not_weighed_report_travels_and_must_say_why():

@@ -30,6 +30,7 @@ def table_words(header: str) -> list[str]:
 
 
 DROPPED_ROW = "channel_dropped:<rail>:<index>"
+FAULT_ROW = "counter_fault:<head>:<n>"
 
 
 @pytest.mark.parametrize(("header", "enum"), [
@@ -40,9 +41,10 @@ DROPPED_ROW = "channel_dropped:<rail>:<index>"
 def test_the_page_lists_every_word_once(header, enum):
     words = table_words(header)
     assert len(words) == len(set(words))
-    assert set(words) - {DROPPED_ROW} == {m.value for m in enum}
+    assert set(words) - {DROPPED_ROW, FAULT_ROW} == {m.value for m in enum}
     if enum in (vocab.PassageFlag, vocab.AxleFlag):
         assert DROPPED_ROW in words
+    assert (FAULT_ROW in words) == (enum is vocab.PassageFlag)
 
 
 def test_channel_dropped_round_trip_and_rejects_other_text():

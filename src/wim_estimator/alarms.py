@@ -52,7 +52,7 @@ from typing import Protocol
 
 from wim_estimator.errors import ConfigError
 from wim_msgs_py.records import G_MPS2, SEVERITIES, Alarm, WheelResult
-from wim_msgs_py.vocabulary import AlarmKind, WheelClass
+from wim_msgs_py.vocabulary import AlarmKind, Severity, WheelClass, parse_counter_fault
 
 __all__ = ["AlarmLimits", "FlatLimits", "evaluate", "tonnes_to_n", "wheel_flat_alarms",
            "wheel_subject", "worst_severity"]
@@ -149,11 +149,13 @@ class ReportLike(Protocol):
     axles: Sequence[_Axle]
     bogies: Sequence[_Group]
     vehicles: Sequence[_Group]
+    flags: Sequence[str]
 
 
 def evaluate(report: ReportLike, limits: AlarmLimits | None = None,
              vehicle_types: Sequence[str] = ()) -> tuple[Alarm, ...]:
-    """Every warn or error alarm of a passage, in the order axles, bogies, vehicles.
+    """Every warn or error alarm of a passage, in the order axles, bogies, vehicles, then
+    the counter heads its flags name faulty (`counter_alarms`).
 
     Parameters
     ----------
@@ -197,6 +199,25 @@ def evaluate(report: ReportLike, limits: AlarmLimits | None = None,
             ratio, std = _ratio([b.load_n for b in own], [b.std_n for b in own])
             out += _check(AlarmKind.LONGITUDINAL_IMBALANCE, subject, ratio, std,
                           lim.bogie_ratio, "1", lim, pid)
+    return tuple(out) + counter_alarms(report)
+
+
+def counter_alarms(report: ReportLike) -> tuple[Alarm, ...]:
+    """A warn ``counter_fault`` alarm for every counter head the report's flags name
+    (`wim_msgs_py.vocabulary.counter_fault`): weighed from the sound head and the RFID,
+    the head wants servicing."""
+    out = []
+    for flag in getattr(report, "flags", ()):
+        fault = parse_counter_fault(flag)
+        if fault is not None:
+            head, wrong = fault
+            out.append(Alarm(
+                kind=AlarmKind.COUNTER_FAULT, severity=Severity.WARN,
+                subject=f"counter head {head}", value=float(wrong), limit=0.0, unit="1",
+                passage_id=getattr(report, "passage_id", ""),
+                message=f"counter head {head} missed or doubled {wrong} of the train's "
+                        f"{len(report.axles)} axles (against the RFID and the other head); "
+                        "weighed without its count"))
     return tuple(out)
 
 

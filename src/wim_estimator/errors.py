@@ -14,6 +14,7 @@ from wim_msgs_py.errors import RecordError, WimError
 __all__ = [
     "CalibrationError",
     "ConfigError",
+    "CounterMismatchError",
     "DataGapError",
     "EstimatorError",
     "IrregularMotionError",
@@ -35,6 +36,11 @@ class KinematicsError(EstimatorError):
 class IrregularMotionError(KinematicsError):
     """The detections do not fit one body moving at constant acceleration (a stop, a
     reversal, a head that missed or doubled axles)."""
+
+
+class CounterMismatchError(KinematicsError):
+    """The counter saw more of the train than its RFID reads describe (a vehicle without
+    a tag, a read lost): the RFID layout cannot place every axle."""
 
 
 class SolverError(EstimatorError):

@@ -50,6 +50,7 @@ from wim_estimator.calibration import (
 from wim_estimator.dynamic import DynamicLearning, static_loads, with_dynamics
 from wim_estimator.errors import (
     ConfigError,
+    CounterMismatchError,
     DataGapError,
     EstimatorError,
     IrregularMotionError,
@@ -57,7 +58,7 @@ from wim_estimator.errors import (
     SolverError,
 )
 from wim_estimator.kinematics import AxleKinematics, TrainLayout
-from wim_estimator.passage import Passage, passage_kinematics
+from wim_estimator.passage import Passage, passage_kinematics, sound_head
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
@@ -65,7 +66,13 @@ from wim_model.track import TrackParams
 from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import FilterSpec, GroupResult, PassageReport, SiteInfo
-from wim_msgs_py.vocabulary import ImpactStatus, NotWeighedReason, PassageFlag, PassageStatus
+from wim_msgs_py.vocabulary import (
+    ImpactStatus,
+    NotWeighedReason,
+    PassageFlag,
+    PassageStatus,
+    counter_fault,
+)
 
 
 @dataclass(frozen=True)
@@ -232,6 +239,7 @@ def fit_passage(
     stand = standing_samples(kin, t)
     if kin.stops:
         flags.append(PassageFlag.STOP_AND_GO)
+    flags += counter_faults(passage, site, kin)
     for rail, idx in rail_channels(site).items():
         y = passage.data[idx]
         keep = np.all(np.isfinite(y), axis=0)
@@ -331,6 +339,8 @@ def fit_or_not_weighed(
 
 
 def _reason_of(exc: Exception) -> NotWeighedReason:
+    if isinstance(exc, CounterMismatchError):
+        return NotWeighedReason.COUNTER_MISMATCH
     if isinstance(exc, IrregularMotionError):
         return NotWeighedReason.IRREGULAR_MOTION
     if isinstance(exc, KinematicsError):
@@ -340,11 +350,45 @@ def _reason_of(exc: Exception) -> NotWeighedReason:
     return NotWeighedReason.SOLVER_FAILURE
 
 
+EDGE_S = 0.05
+"""An axle predicted at a head this close to an end of the passage's window may or may
+not have been seen in it: not judged (s)."""
+MATCH_M = 0.1
+"""A detection within this distance of travel (m; at least 5 ms) of where the fitted
+motion puts an axle at its head is that axle's; a sound passage fits to millimetres."""
+
+
+def counter_faults(passage: Passage, site: SiteInfo, kin: AxleKinematics) -> list[str]:
+    """``counter_fault:<head>:<n>`` for every head with ``n`` > 0 axles missed or counted
+    twice: within the passage's window, crossings of the fitted motion (the sound head's
+    with the RFID) without a detection of that head, and detections without a crossing."""
+    out = []
+    lo_s = (passage.start_ns - kin.t0_ns) * 1e-9 + EDGE_S
+    hi_s = (passage.end_ns - kin.t0_ns) * 1e-9 - EDGE_S
+    for head, dets in sorted(passage.detections.items()):
+        t = kin.time_at_s(site.counter_heads_x_m[head])
+        t = t[np.isfinite(t) & (t >= lo_s) & (t <= hi_s)]
+        tol = np.maximum(MATCH_M / np.maximum(np.abs(kin.speed_mps(t)), 1e-3), 5e-3)
+        seen = kin.t_s(np.array([d.stamp_ns for d in dets], dtype=np.int64))
+        seen = seen[(seen >= lo_s) & (seen <= hi_s)]
+        near = np.abs(seen[None, :] - t[:, None]) <= tol[:, None]  # (crossing, detection)
+        stray = near.sum(axis=0) == 0
+        if t.size and np.any(stray & (seen > t.max())):
+            raise CounterMismatchError(
+                f"head {head} saw axles after the train's last (RFID) axle passed it: "
+                "the train is longer than its RFID reads say")
+        wrong = int(np.sum(near.sum(axis=1) != 1)) + int(np.sum(stray))
+        if wrong:
+            out.append(counter_fault(head, wrong))
+    return out
+
+
 def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | None:
     """Why the buffer's own bookkeeping says this passage cannot be weighed, if it does:
     its clock went back, its first axles were not seen, its data ended with the train
     on the section, the counter went quiet with axles between the heads (the train
-    stopped), or the heads and the RFID disagree on its axles."""
+    stopped), or the heads and the RFID disagree on its axles (and no head agrees with
+    the RFID)."""
     flags = set(passage.flags)
     heads = sorted(site.counter_heads_x_m, key=site.counter_heads_x_m.__getitem__)
     entry, exit_ = heads[0], heads[-1]
@@ -354,10 +398,14 @@ def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | N
         return NotWeighedReason.STARTED_MID_TRAIN
     if PassageFlag.FLUSHED in flags:
         return NotWeighedReason.INCOMPLETE
-    if (PassageFlag.TIMEOUT in flags and entry != exit_
+    sound = sound_head(passage.layout(), passage.all_detections())
+    if (PassageFlag.TIMEOUT in flags and entry != exit_ and sound != exit_
             and passage.n_axles_counted(exit_) < passage.n_axles_counted(entry)):
         return NotWeighedReason.STOPPED_OVER_SECTION
-    if flags & {PassageFlag.AXLE_COUNT_MISMATCH, PassageFlag.RFID_AXLE_COUNT_MISMATCH}:
+    if flags & {PassageFlag.AXLE_COUNT_MISMATCH, PassageFlag.RFID_AXLE_COUNT_MISMATCH} and (
+            sound is None):
+        # (with a head that agrees with the RFID, the train is weighed from those two
+        # and the other head flagged: `counter_faults`)
         return NotWeighedReason.COUNTER_MISMATCH
     return None
 

@@ -188,10 +188,22 @@ def rfid_offsets(layout: TrainLayout | None, dets: Sequence[AxleDetection], *,
     numbered (the one rule of "the RFID layout is this train's"), else None;
     ``so_far``: of a train still coming, at least the axles numbered."""
     n_counted = max((d.axle_index for d in dets), default=-1) + 1
-    if layout is None or not (layout.n_axles == n_counted
+    if layout is None or not (layout.n_axles == n_counted or sound_head(layout, dets)
                               or (so_far and 0 < n_counted < layout.n_axles)):
         return None
     return layout.offsets_m
+
+
+def sound_head(layout: TrainLayout | None, dets: Sequence[AxleDetection]) -> str | None:
+    """A head that numbered exactly the axles the RFID lists (0..n-1, once each), if
+    any: with the RFID it places the train when another head missed or doubled axles."""
+    if layout is None:
+        return None
+    by_head: dict[str, list[int]] = {}
+    for d in dets:
+        by_head.setdefault(d.head, []).append(d.axle_index)
+    return next((h for h, idx in sorted(by_head.items())
+                 if sorted(idx) == list(range(layout.n_axles))), None)
 
 
 def speed_hint(reads: Sequence[VehicleRead]) -> float | None:
@@ -386,10 +398,11 @@ class PassageBuffer:
         if det.head == self.entry_head:
             target = self._entry_target(det)
         else:
-            # the passage whose entry head numbered this axle and whose exit head has not
-            # (by index, not count: after a restart mid-train the heads' counts differ)
+            # the passage whose entry head (or RFID) numbered this axle and whose exit head
+            # has not (by index, not count: after a restart mid-train the heads' counts
+            # differ)
             target = next((p for p in (*self._finishing, self._open)
-                           if p is not None and det.axle_index <= p.last_index(self.entry_head)
+                           if p is not None and det.axle_index <= self._last_axle(p)
                            and det.axle_index not in p.dets.get(det.head, {})), None)
         if target is None:
             self._stats["detections_stray"] += 1
@@ -558,9 +571,12 @@ class PassageBuffer:
     def _decide_end(self, p: _Open, now: int) -> None:
         n_in = p.count(self.entry_head)
         layout = self._layout(p)
-        # clear when the exit head has numbered the last axle the entry head numbered
+        # clear when the exit head has numbered the train's last axle: the RFID's (an
+        # entry head may miss or double axles; the estimate judges its detections), else
+        # the last the entry head numbered
+        last = layout.n_axles - 1 if layout is not None else p.last_index(self.entry_head)
         counter_done = self.exit_head != self.entry_head and n_in > 0 and (
-            p.last_index(self.exit_head) >= p.last_index(self.entry_head))
+            p.last_index(self.exit_head) >= last)
         # the RFID count closes a passage only when the train is seen to leave
         rfid_done = (not counter_done and layout is not None and n_in == layout.n_axles >= 2
                      and self._predicted_end_ns(p) is not None)
@@ -576,6 +592,13 @@ class PassageBuffer:
         elif now - p.start_ns >= round(self.max_passage_s * 1e9):
             self._open = None
             self._finish(p, now, {MAX_DURATION})
+
+    def _last_axle(self, p: _Open) -> int:
+        """The index of the train's last axle as known: the entry head's last, or the
+        RFID's when it lists more (an entry head that missed an axle)."""
+        layout = self._layout(p) if self._reads else None
+        return max(p.last_index(self.entry_head),
+                   layout.n_axles - 1 if layout is not None else -1)
 
     def _stands(self, p: _Open) -> bool:
         """Whether the train of ``p`` stands between the heads: axles the entry head

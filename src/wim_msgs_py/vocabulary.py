@@ -7,9 +7,10 @@ such). ``docs/interfaces.md`` lists every member in tables, and
 ``tests/test_vocabulary.py`` checks the tables against this module, so the
 page and the code cannot drift apart.
 
-The one parametrised flag, ``channel_dropped:<rail>:<index>``, is built by
-`channel_dropped` and read back by `parse_channel_dropped`; nothing else edits
-flag text.
+The parametrised flags, ``channel_dropped:<rail>:<index>`` and (of a passage)
+``counter_fault:<head>:<n>``, are built by `channel_dropped` and
+`counter_fault` and read back by `parse_channel_dropped` and
+`parse_counter_fault`; nothing else edits flag text.
 
 Example
 -------
@@ -25,6 +26,8 @@ from __future__ import annotations
 
 import re
 from enum import StrEnum
+
+from wim_msgs_py.errors import RecordError
 
 
 class Rail(StrEnum):
@@ -67,6 +70,7 @@ class AlarmKind(StrEnum):
     LATERAL_IMBALANCE = "lateral_imbalance"
     WHEEL_FLAT = "wheel_flat"  # a wheel's impacts over a limit (wim_estimator.alarms.FlatLimits)
     SITE_CHANGED = "site_changed"  # a wim/site of another site_id mid-stream, refused
+    COUNTER_FAULT = "counter_fault"  # a counter head's axles disagree with the train's
 
 
 class PassageStatus(StrEnum):
@@ -164,13 +168,35 @@ def parse_channel_dropped(flag: str) -> tuple[str, int] | None:
     return (m.group(1), int(m.group(2))) if m else None
 
 
+COUNTER_FAULT = "counter_fault"
+_COUNTER_FAULT_RE = re.compile(rf"{COUNTER_FAULT}:(.+):(0|[1-9][0-9]*)")
+
+
+def counter_fault(head: str, wrong: int) -> str:
+    """The passage flag of a counter head that missed or counted twice ``wrong`` axles
+    of the train (against the RFID and the other head): the train was weighed from the
+    sound data, that head's detections placed by time or left out."""
+    if not head:
+        raise RecordError("counter_fault.head", "must be a non-empty id")
+    return f"{COUNTER_FAULT}:{head}:{int(wrong)}"
+
+
+def parse_counter_fault(flag: str) -> tuple[str, int] | None:
+    """(head, axles missed or doubled) of a ``counter_fault:<head>:<n>`` flag, else None."""
+    m = _COUNTER_FAULT_RE.fullmatch(flag)
+    return (m.group(1), int(m.group(2))) if m else None
+
+
 def is_known_flag(flag: str, vocabulary: type[StrEnum]) -> bool:
-    """True when ``flag`` is a member of ``vocabulary`` or a ``channel_dropped`` flag."""
-    return flag in vocabulary._value2member_map_ or parse_channel_dropped(flag) is not None
+    """True when ``flag`` is a member of ``vocabulary`` or a ``channel_dropped`` (or, of a
+    passage, ``counter_fault``) flag."""
+    return (flag in vocabulary._value2member_map_ or parse_channel_dropped(flag) is not None
+            or (vocabulary is PassageFlag and parse_counter_fault(flag) is not None))
 
 
 __all__ = [
-    "CHANNEL_DROPPED", "AlarmKind", "AxleFlag", "BeamType", "ChannelKind", "ImpactStatus",
-    "PassageFlag", "Rail", "Severity", "WheelClass",
-    "channel_dropped", "is_known_flag", "parse_channel_dropped",
+    "CHANNEL_DROPPED", "COUNTER_FAULT", "AlarmKind", "AxleFlag", "BeamType", "ChannelKind",
+    "ImpactStatus", "PassageFlag", "Rail", "Severity", "WheelClass",
+    "channel_dropped", "counter_fault", "is_known_flag", "parse_channel_dropped",
+    "parse_counter_fault",
 ]
