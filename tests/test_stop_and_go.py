@@ -62,3 +62,10 @@ def test_a_stop_and_go_train_is_weighed_within_the_benchmarks_accuracy(stop_x_m)
     # the benchmark's per-train max axle error p95 is 1.33 %, its train rms 0.19 %
     assert np.abs(err).max() < 0.015
     assert abs(rep.train.load_n / true.sum() - 1) < 0.005
+
+
+def test_a_reversing_train_is_reported_reversed_once():
+    run = run_scenario(load_scenario("paper-8-reverse", overrides={
+        "model": "a", "motion.stop_s": 2.0}))
+    passages = passages_of(run, ConditioningConfig())
+    assert [report_passage(p, run.site).reason for p in passages] == ["reversed"]

@@ -57,7 +57,7 @@ from wim_estimator.errors import (
     KinematicsError,
     SolverError,
 )
-from wim_estimator.kinematics import AxleKinematics, TrainLayout
+from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
@@ -383,17 +383,28 @@ def counter_faults(passage: Passage, site: SiteInfo, kin: AxleKinematics) -> lis
     return out
 
 
+def reversed_train(passage: Passage, site: SiteInfo) -> bool:
+    """Whether the passage's train came in, stood and backed out (`kinematics.reversal`):
+    looked for only when a head's count differs from the RFID's axles."""
+    layout = passage.layout()
+    if layout is None or all(len(d) == layout.n_axles for d in passage.detections.values()):
+        return False
+    return reversal(passage.all_detections(), site.counter_heads_x_m, layout.offsets_m) is not None
+
+
 def not_weighed_reason(passage: Passage, site: SiteInfo) -> NotWeighedReason | None:
     """Why the buffer's own bookkeeping says this passage cannot be weighed, if it does:
     its clock went back, its first axles were not seen, its data ended with the train
     on the section, the counter went quiet with axles between the heads (the train
-    stopped), or the heads and the RFID disagree on its axles (and no head agrees with
-    the RFID)."""
+    stopped), it reversed, or the heads and the RFID disagree on its axles (and no head
+    agrees with the RFID)."""
     flags = set(passage.flags)
     heads = sorted(site.counter_heads_x_m, key=site.counter_heads_x_m.__getitem__)
     entry, exit_ = heads[0], heads[-1]
     if PassageFlag.CLOCK_JUMP in flags:
         return NotWeighedReason.CLOCK_JUMP
+    if reversed_train(passage, site):
+        return NotWeighedReason.REVERSED
     if PassageFlag.PARTIAL_TRAIN in flags:
         return NotWeighedReason.STARTED_MID_TRAIN
     if PassageFlag.FLUSHED in flags:

@@ -55,6 +55,7 @@ __all__ = [
     "AxleKinematics",
     "TrainLayout",
     "fit_kinematics",
+    "reversal",
     "train_layout",
 ]
 
@@ -362,19 +363,53 @@ def fit_kinematics(
     return kin
 
 
-def _fit_stop(kin: AxleKinematics, t: np.ndarray, x_ref: np.ndarray) -> AxleKinematics | None:
+def reversal(detections: Sequence[AxleDetection], heads_x_m: Mapping[str, float],
+             axle_offsets_m: Sequence[float] | np.ndarray) -> AxleKinematics | None:
+    """The motion of a train that came in, stood and backed out, when the detections of
+    one head say so; else None.
+
+    A head that does not know the direction numbers the axles that come back on: 2k
+    detections of a train of ``len(axle_offsets_m)`` >= k axles, the first k its axles
+    0..k-1 going in, the rest k-1..0 coming back. They are that when they fit braking to
+    a stand and moving off backwards (the stop-and-go fit with a2 < 0) to within
+    ``STOP_TRIGGER_M``; at least 3 each way are needed to tell.
+    """
+    offsets = np.asarray(axle_offsets_m, dtype=np.float64)
+    by_head: dict[str, list[AxleDetection]] = {}
+    for d in _checked_detections(detections, heads_x_m):
+        by_head.setdefault(d.head, []).append(d)
+    for head, dets in sorted(by_head.items()):
+        k, odd = divmod(len(dets), 2)
+        if odd or not 3 <= k <= offsets.size:
+            continue
+        axle = np.concatenate([np.arange(k), np.arange(k)[::-1]])
+        t = np.array([(d.stamp_ns - dets[0].stamp_ns) * 1e-9 for d in dets])
+        xh = np.full(t.size, float(heads_x_m[head]))
+        base = AxleKinematics(t0_ns=dets[0].stamp_ns, x0_m=0.0, v0_mps=0.0, accel_mps2=0.0,
+                              offsets_m=offsets, offsets_source="rfid", section_x_m=0.0,
+                              det_axle=axle, det_head=(head,) * t.size, det_t_s=t)
+        back = _fit_stop(base, t, xh + offsets[axle], direction=-1.0, split=k)
+        if back is not None and np.max(np.abs(back.residuals_m)) <= STOP_TRIGGER_M:
+            return back
+    return None
+
+
+def _fit_stop(kin: AxleKinematics, t: np.ndarray, x_ref: np.ndarray, direction: float = 1.0,
+              split: int | None = None) -> AxleKinematics | None:
     """``kin`` refitted as stop-and-go (module doc) to the reference point's positions
-    ``x_ref`` (m) at the detection times ``t`` (s), split at their longest pause; None
-    when either side has fewer than 2 detections, the whole fewer than 6, or the fit
-    does not give a stand between the two sides."""
+    ``x_ref`` (m) at the detection times ``t`` (s), split at their longest pause (or
+    before the ``split``-th by time); None when either side has fewer than 2
+    detections, the whole fewer than 6, or the fit does not give a stand between the
+    two sides. ``direction`` -1: moving off backwards (a2 < 0, a reversing train)."""
     order = np.argsort(t, kind="stable")
     ts, xs = t[order], x_ref[order]
     if ts.size < 6:
         return None
-    split = int(np.argmax(np.diff(ts))) + 1
+    if split is None:
+        split = int(np.argmax(np.diff(ts))) + 1
     if split < 2 or ts.size - split < 2:
         return None
-    p0 = _stop_guess(ts[:split], xs[:split], ts[split:], xs[split:])
+    p0 = _stop_guess(ts[:split], xs[:split], ts[split:], xs[split:], direction)
     if p0 is None:
         return None
 
@@ -386,7 +421,8 @@ def _fit_stop(kin: AxleKinematics, t: np.ndarray, x_ref: np.ndarray) -> AxleKine
 
     fit = least_squares(resid, p0, x_scale="jac", method="lm")
     x_s, t_stop, a1, t_go, a2 = fit.x
-    if not (fit.success and a1 > 0 and a2 > 0 and ts[split - 1] <= t_stop <= t_go <= ts[split]):
+    if not (fit.success and a1 > 0 and a2 * direction > 0
+            and ts[split - 1] <= t_stop <= t_go <= ts[split]):
         return None
     jtj = fit.jac.T @ fit.jac
     if np.linalg.matrix_rank(jtj) < 5:
@@ -405,8 +441,8 @@ def _fit_stop(kin: AxleKinematics, t: np.ndarray, x_ref: np.ndarray) -> AxleKine
     return _with_residuals(stop, kin.det_axle, t, xh)
 
 
-def _stop_guess(ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray
-                ) -> np.ndarray | None:
+def _stop_guess(ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray,
+                direction: float) -> np.ndarray | None:
     """A start for the stop-and-go fit: each side's own parabola where it has 3 points
     (its vertex is the stand), else its last (first) two points' mean speed taken as
     uniformly slowing to (growing from) the stand the other side gives."""
@@ -435,10 +471,11 @@ def _stop_guess(ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray
         t_stop, a1 = va[1], -va[2]
     else:
         t_stop, a1 = from_pair(ta[-2], xa[-2], ta[-1], xa[-1], 1.0)
-    if vb is not None and vb[2] > 0:
+    if vb is not None and vb[2] * direction > 0:
         t_go, a2 = vb[1], vb[2]
     else:
         t_go, a2 = from_pair(tb[0], xb[0], tb[1], xb[1], -1.0)
+        a2 *= direction
     return np.array([x_s, t_stop, a1, t_go, a2])
 
 

@@ -87,7 +87,8 @@ class NotWeighedReason(StrEnum):
     ESTIMATOR_RESTARTED = "estimator_restarted"  # the estimator died while it held the train
     INCOMPLETE = "incomplete"  # the data ended before the train left the section
     STOPPED_OVER_SECTION = "stopped_over_section"  # the counter went quiet with axles inside
-    IRREGULAR_MOTION = "irregular_motion"  # stop-and-go, reversal or a counter fault
+    IRREGULAR_MOTION = "irregular_motion"  # the detections fit no motion of one body
+    REVERSED = "reversed"  # the train came in, stood and backed out
     COUNTER_MISMATCH = "counter_mismatch"  # entry, exit head and RFID disagree on the axles
     CLOCK_JUMP = "clock_jump"  # the stream's clock went back during the train
     DATA_GAP = "data_gap"  # too few samples of the train arrived
