@@ -399,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cut-fraction", type=float, default=0.1,
                    help="share of the live phase each site's link is cut")
     p.add_argument("--fleet", type=int, default=2000, help="wagons circulating")
-    p.add_argument("--batch", type=int, default=200, help="entries per catch-up query")
+    p.add_argument("--batch", type=int, default=1000, help="entries per catch-up query")
     p.add_argument("--history-axles", type=int, default=1_000_000)
     p.add_argument("--history-fleet", type=int, default=20_000)
     p.add_argument("--json", action="store_true")

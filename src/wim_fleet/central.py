@@ -13,6 +13,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
 
+import orjson
 import psycopg
 from psycopg import sql
 
@@ -33,19 +34,17 @@ def site_role(site_id: str) -> str:
     return f"wim_site_{site_id}"
 
 
-def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]],
-                 types: dict[str, str]) -> None:
-    """INSERT ... SELECT FROM unnest(one array per column) ON CONFLICT DO NOTHING: one
-    statement and one parameter per column for the whole batch (a statement per row,
-    or a VALUES list, costs more in the client than the server spends; COPY cannot
-    skip duplicates)."""
-    columns = tuple(batch[0])
-    arrays = sql.SQL(", ").join(
-        sql.SQL("%b::{}[]").format(sql.SQL(types[c])) for c in columns)  # binary: no quoting
-    statement = sql.SQL("INSERT INTO {} ({}) SELECT * FROM unnest({}) ON CONFLICT DO NOTHING"
-                        ).format(sql.Identifier(table),
-                                 sql.SQL(", ").join(map(sql.Identifier, columns)), arrays)
-    cur.execute(statement, [[row[c] for row in batch] for c in columns])
+def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]]) -> None:
+    """INSERT ... SELECT FROM json_populate_recordset(the batch as one JSON text) ON
+    CONFLICT DO NOTHING: one statement and one parameter for the whole batch, the rows
+    written by orjson and read by the server's C code (psycopg's arrays were built value
+    by value in Python: half the client's time). COPY cannot skip duplicates nor pass
+    row-level security."""
+    columns = sql.SQL(", ").join(map(sql.Identifier, batch[0]))
+    statement = sql.SQL("INSERT INTO {t} ({c}) SELECT {c} FROM json_populate_recordset("
+                        "NULL::{t}, %s::json) ON CONFLICT DO NOTHING").format(
+        t=sql.Identifier(table), c=columns)
+    cur.execute(statement, [orjson.dumps(batch).decode()])
 
 
 def migrate_postgres(conn: psycopg.Connection) -> list[int]:
@@ -69,11 +68,6 @@ class CentralStore:
     def __init__(self, dsn: str) -> None:
         self.conn = psycopg.connect(dsn, autocommit=True)
         migrate_postgres(self.conn)
-        self._types: dict[str, dict[str, str]] = defaultdict(dict)
-        for table, column, data_type in self.conn.execute(
-                "SELECT table_name, column_name, data_type FROM information_schema.columns "
-                "WHERE table_schema = 'public'"):
-            self._types[table][column] = data_type
 
     def close(self) -> None:
         self.conn.close()
@@ -122,7 +116,7 @@ class CentralStore:
         with self.conn.transaction(), self.conn.cursor() as cur:
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
             for table, batch in rows.items():
-                _insert_rows(cur, table, batch, self._types[table])
+                _insert_rows(cur, table, batch)
         return len(new)
 
     def cursor(self, site_id: str) -> int:

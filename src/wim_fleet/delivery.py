@@ -20,16 +20,18 @@ database's row-level security are two more locks on the same door.
 
 from __future__ import annotations
 
-import json
+import queue
 import threading
 import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 from wim_fleet.certs import CertFiles
 from wim_fleet.links import client_config, head_key, journal_key, site_of_key
-from wim_fleet.rows import ENTRY_KINDS, Entry, project
+from wim_fleet.rows import ENTRY_KINDS, Entry, loads, project
 from wim_fleet.sitestore import SiteStore
 from wim_msgs_py.errors import RecordError
 
@@ -114,11 +116,12 @@ class SiteLink:
         params = query.parameters
         try:
             after = int(params.get("after", "0"))
+            acknowledged = min(after, int(params.get("ack", str(after))))
             limit = max(1, min(int(params.get("limit", "500")), 5000))
         except ValueError:
-            query.reply_err("after and limit must be integers")
+            query.reply_err("after, ack and limit must be integers")
             return
-        entries = self.store.entries_after(after, limit)
+        entries = self.store.entries_after(after, limit, acknowledged)
         out, size = [], 0
         for e in entries:
             size += len(e.body)
@@ -127,7 +130,10 @@ class SiteLink:
             out.append(_entry_doc(e))
         self.queries += 1
         query.reply(journal_key(self.store.site_id),
-                    json.dumps({"entries": out, "head": self.store.head()}))
+                    orjson.dumps({"entries": out, "head": self.store.head()}))
+
+
+Checked = list[tuple[Entry, list]]  # entries with their projected rows
 
 
 class Collector:
@@ -135,10 +141,16 @@ class Collector:
 
     ``store`` is a ``CentralStore``; ``session`` a zenoh session that reaches the
     sites (the central's router itself); ``site_ids`` the sites it accepts.
-    One worker thread owns the database connection.
+
+    Two threads, so that the sites, the network, this process's checks and the
+    database work at the same time: the fetcher asks a site for the next batch
+    before it checks and projects the one it has, and hands checked batches to the
+    writer, which owns the database connection and alone moves the cursors (what is
+    committed). A query acknowledges only what is committed (``ack``), not what is
+    in flight.
     """
 
-    def __init__(self, store: Any, session: Any, site_ids: list[str], batch: int = 200,
+    def __init__(self, store: Any, session: Any, site_ids: list[str], batch: int = 1000,
                  query_timeout_s: float = 10.0) -> None:
         self.store = store
         self.session = session
@@ -151,8 +163,11 @@ class Collector:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._checked: queue.Queue[tuple[str, Checked] | None] = queue.Queue(maxsize=2)
         self.last_problem = ""
         self._sub = session.declare_subscriber("wim/fleet/*/head", self._on_head)
+        self._writer = threading.Thread(target=self._write, daemon=True, name="writer")
+        self._writer.start()
         self._worker = threading.Thread(target=self._run, daemon=True, name="collector")
         self._worker.start()
 
@@ -160,6 +175,8 @@ class Collector:
         self._stop.set()
         self._wake.set()
         self._worker.join(30)
+        self._checked.put(None)
+        self._writer.join(30)
         self._sub.undeclare()
 
     def _reject(self, reason: str, detail: str) -> None:
@@ -191,58 +208,95 @@ class Collector:
         while not self._stop.is_set():
             self._wake.wait(0.5)
             self._wake.clear()
-            for site in sorted(self.behind()):
-                if self._stop.is_set():
-                    return
-                try:
-                    self.pull(site)
-                except Exception as exc:  # a link or database hiccup: retried at the next head
-                    self._reject("pull", f"{site}: {exc!r}")
+            sites = sorted(self.behind())
+            while sites and not self._stop.is_set():
+                handed = {s: self._pull_guarded(s) for s in sites}
+                self._checked.join()  # all written (or failed) before asking again
+                # Once more for each site that sent something: that query acknowledges
+                # what was written, and takes what came meanwhile.
+                sites = [s for s in sites if handed[s]]
+
+    def _pull_guarded(self, site: str) -> int:
+        try:
+            return self.pull(site)
+        except Exception as exc:  # a link hiccup: retried at the next head
+            self._reject("pull", f"{site}: {exc!r}")
+            return 0
 
     def pull(self, site: str) -> int:
-        """Ask ``site`` for the entries after the central's cursor and ingest them,
-        until it has no more; the number of new entries."""
-        total = 0
-        while not self._stop.is_set():
-            cursor = self.cursors[site]
-            checked = self.fetch_after(site, cursor)
+        """Ask ``site`` for the entries after the central's cursor until it has no more,
+        handing each checked batch to the writer; the number of entries handed."""
+        after = self.cursors[site]
+        replies = self._query(site, after)
+        handed = 0
+        while replies is not None and not self._stop.is_set():
+            checked = self._receive(site, after, replies)
             if not checked:
-                return total
-            entries = [e for e, _ in checked]
-            total += self.store.ingest(site, entries, [rows for _, rows in checked])
-            with self._lock:
-                self.cursors[site] = entries[-1].seq
-                self.counters["entries"] += len(entries)
-            if len(entries) < self.batch and self.cursors[site] >= self.heads.get(site, 0):
-                return total
-        return total
+                break
+            after = checked[-1][0].seq
+            more = len(checked) >= self.batch or after < self.heads.get(site, 0)
+            replies = self._query(site, after) if more else None  # the site works on it now
+            self._checked.put((site, checked))
+            handed += len(checked)
+        return handed
 
-    def fetch_after(self, site: str, cursor: int) -> list[tuple[Entry, list]] | None:
-        """One query for the entries of ``site`` after ``cursor``: the checked ones with
-        their rows, or None when no site answered."""
-        selector = f"{journal_key(site)}?after={cursor};limit={self.batch}"
-        for reply in self.session.get(selector, timeout=self.query_timeout_s):
+    def _write(self) -> None:
+        while (item := self._checked.get()) is not None:
+            site, checked = item
+            try:
+                entries = [e for e, _ in checked]
+                # A batch that does not follow on from the cursor comes after one that
+                # failed: dropped, and asked for again from the cursor.
+                if entries[0].seq != self.cursors[site] + 1:
+                    self.counters["out_of_order"] += 1
+                    continue
+                self.store.ingest(site, entries, [rows for _, rows in checked])
+                with self._lock:
+                    self.cursors[site] = entries[-1].seq
+                    self.counters["entries"] += len(entries)
+            except Exception as exc:  # a database hiccup: asked again at the next head
+                self._reject("ingest", f"{site}: {exc!r}")
+            finally:
+                self._checked.task_done()
+        self._checked.task_done()
+
+    def _query(self, site: str, after: int) -> Any:
+        """Send the query for the entries of ``site`` after ``after``: its replies, to
+        iterate (``_receive``). It acknowledges what is committed, not ``after``."""
+        ack = min(after, self.cursors[site])
+        return self.session.get(f"{journal_key(site)}?after={after};ack={ack};"
+                                f"limit={self.batch}", timeout=self.query_timeout_s)
+
+    def _receive(self, site: str, after: int, replies: Any) -> Checked | None:
+        """The checked entries of the first reply from ``site`` itself, or None when no
+        site answered."""
+        for reply in replies:
             if reply.ok is None:
                 self._reject("reply", f"{site}: {reply.err.payload.to_string()[:200]}")
                 continue
             if str(reply.ok.key_expr) != journal_key(site):
                 self._reject("forged", f"reply on {reply.ok.key_expr} to a query of {site}")
                 continue
-            return self._check(site, cursor, reply.ok.payload.to_string())
+            return self._check(site, after, reply.ok.payload.to_bytes())
         self.counters["no_reply"] += 1
         return None
 
-    def _check(self, site: str, cursor: int, text: str) -> list[tuple[Entry, list]]:
+    def fetch_after(self, site: str, cursor: int) -> Checked | None:
+        """One query for the entries of ``site`` after ``cursor``: the checked ones with
+        their rows, or None when no site answered."""
+        return self._receive(site, cursor, self._query(site, cursor))
+
+    def _check(self, site: str, cursor: int, text: bytes) -> Checked:
         """The entries of a reply that are ``site``'s and follow on from ``cursor``, each
         with its projected rows (an entry that cannot be projected would block the site;
         a report must name the entry's site and passage id); the rest of a reply after
         the first bad entry is dropped (asked again later)."""
         try:
-            docs = json.loads(text)["entries"]
+            docs = loads(text)["entries"]
         except (ValueError, KeyError, TypeError) as exc:
             self._reject("reply", f"{site}: {exc!r}")
             return []
-        good: list[tuple[Entry, list]] = []
+        good: Checked = []
         for d in docs:
             try:
                 e = Entry(d["site_id"], d["kind"], d["key"], int(d["stamp_ns"]), d["body"],
@@ -262,7 +316,7 @@ class Collector:
 
 
 def run_central(files: CertFiles, listen: str, dsn: str, site_ids: list[str],
-                stop: threading.Event, batch: int = 200,
+                stop: threading.Event, batch: int = 1000,
                 on_status: Any = None, period_s: float = 0.5) -> None:
     """The central: a zenoh router on ``listen`` (TLS only, mTLS, access control for
     ``site_ids``) and a collector writing into the PostgreSQL at ``dsn`` (a role that

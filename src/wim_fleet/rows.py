@@ -21,6 +21,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import orjson
+
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.jsoncodec import from_json
 from wim_msgs_py.records import Alarm, HealthStatus, PassageReport, VehicleRead
@@ -48,6 +50,8 @@ class Entry:
 
 def _finite(value: Any) -> float | None:
     """A float column's value: None for NaN, infinities and anything not a number."""
+    if type(value) is float:  # the common case first: a projection makes ~300 calls
+        return value if value - value == 0.0 else None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return None
     value = float(value)
@@ -67,12 +71,22 @@ def _stamp(value: Any, field: str) -> int:
     return value
 
 
+def loads(text: str | bytes) -> Any:
+    """JSON text to Python: orjson (four times faster than ``json`` on a report), and
+    ``json`` for what only it reads (bare ``NaN``, integers beyond 64 bits, lone
+    surrogates), so what is accepted is what ``json.loads`` accepts."""
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        return json.loads(text)
+
+
 def _parse(text: str, what: str) -> dict[str, Any]:
     if len(text) > MAX_DOCUMENT_CHARS:
         raise RecordError(what, f"document of {len(text)} characters exceeds "
                           f"{MAX_DOCUMENT_CHARS}")
     try:
-        doc = json.loads(text)
+        doc = loads(text)
     except RecursionError:
         raise RecordError(what, "JSON nested too deep") from None
     except ValueError as e:
@@ -164,6 +178,8 @@ def _items(doc: dict[str, Any], key: str) -> list[dict[str, Any]]:
 
 
 def _int(value: Any, default: int = -1) -> int:
+    if type(value) is int:
+        return value
     return value if isinstance(value, int) and not isinstance(value, bool) else default
 
 
@@ -195,22 +211,24 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
             vehicle_of_axle[_int(a)] = str(v.get("vehicle_id", ""))
             position_of_axle[_int(a)] = k
     bogie_loads = _bogie_loads(bogies, position_of_axle)
-    by_index = {_int(a.get("index")): a for a in axles}
+    by_index: dict[int, Row] = {}  # the axle rows by index (the last one of an index)
     for a in axles:
         index = _int(a.get("index"))
-        rows.append(("axles", {
+        row = {
             **base, "axle_index": index, "vehicle_index": _int(a.get("vehicle_index")),
             "vehicle_id": vehicle_of_axle.get(index, ""),
             "load_n": _finite(a.get("load_n")), "std_n": _finite(a.get("std_n")),
             "left_n": _finite(a.get("left_n")), "right_n": _finite(a.get("right_n")),
             "speed_mps": _finite(a.get("speed_mps")),
             "stamp_ns": _int(a.get("stamp_ns"), entry.stamp_ns),
-        }))
+        }
+        rows.append(("axles", row))
+        by_index[index] = row
     for k, v in enumerate(vehicles):
         members = [by_index[i] for i in (_int(i) for i in v.get("axles") or ()) if i in by_index]
         mass = _finite(v.get("load_n"))
         std = _finite(v.get("std_n"))
-        loads = [x for x in (_finite(a.get("load_n")) for a in members) if x is not None]
+        loads = [a["load_n"] for a in members if a["load_n"] is not None]
         rows.append(("vehicles", {
             **base, "vehicle_index": _int(v.get("index")),
             "vehicle_id": str(v.get("vehicle_id", "")),
@@ -221,19 +239,18 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
             "n_axles": len(members), "max_axle_n": max(loads, default=None),
             "lateral_imbalance": _lateral(members),
             "longitudinal_imbalance": _longitudinal(bogie_loads.get(k, [])),
-            "stamp_ns": _int(members[0].get("stamp_ns"), entry.stamp_ns) if members
-            else entry.stamp_ns,
+            "stamp_ns": members[0]["stamp_ns"] if members else entry.stamp_ns,
         }))
     for al in _items(doc, "alarms"):
         rows.append(("alarms", {**base, **_alarm_row(al, end_ns), "passage_id": entry.key}))
     return rows
 
 
-def _lateral(axles: list[dict[str, Any]]) -> float | None:
-    """Largest |left − right| / (left + right) over the axles with both wheel loads."""
+def _lateral(axles: list[Row]) -> float | None:
+    """Largest |left − right| / (left + right) over the axle rows with both wheel loads."""
     shares = []
     for a in axles:
-        left, right = _finite(a.get("left_n")), _finite(a.get("right_n"))
+        left, right = a["left_n"], a["right_n"]
         if left is not None and right is not None and left + right > 0:
             shares.append(abs(left - right) / (left + right))
     return max(shares, default=None)

@@ -125,11 +125,13 @@ class SiteStore:
                 "SELECT seq FROM sqlite_sequence WHERE name = 'journal'").fetchone()
         return int(found[0]) if found else 0
 
-    def entries_after(self, seq: int, limit: int = 500) -> list[Entry]:
-        """Entries with a sequence above ``seq``, oldest first; the central holds
-        everything up to ``seq``, which this records as delivered."""
+    def entries_after(self, seq: int, limit: int = 500, acknowledged: int | None = None
+                      ) -> list[Entry]:
+        """Entries with a sequence above ``seq``, oldest first. The central holds
+        everything up to ``acknowledged`` (``seq`` if None: a central asks ahead of
+        what it has written), which this records as delivered."""
         with self.lock:
-            self.mark_delivered(seq)
+            self.mark_delivered(seq if acknowledged is None else min(seq, acknowledged))
             rows = self.conn.execute(
                 "SELECT seq, site_id, kind, key, stamp_ns, body FROM journal WHERE seq > ? "
                 "ORDER BY seq LIMIT ?", (seq, limit)).fetchall()

@@ -14,6 +14,7 @@ from wim_fleet import queries
 from wim_fleet.central import CentralStore
 from wim_fleet.queries import Db
 from wim_fleet.rows import G_MPS2, passage_entry, vehicle_entry
+from wim_fleet.schema import MIGRATIONS
 from wim_fleet.sitestore import SiteStore
 from wim_fleet.traffic import make_fleet, site_traffic
 
@@ -53,7 +54,14 @@ def test_the_ingest_cannot_file_a_report_under_another_site(both):
     with pytest.raises(psycopg.errors.InsufficientPrivilege):
         central.ingest("site_a", [entry])  # site_b's report through site_a's role
     applied = [r[0] for r in central.conn.execute("SELECT version FROM schema_migrations")]
-    assert applied == [1, 2, 3]
+    assert applied == list(range(1, len(MIGRATIONS["postgres"]) + 1))
+
+
+def test_reports_are_stored_compressed_with_lz4(both):
+    central, _ = both
+    methods = {r[0] for r in central.conn.execute(
+        "SELECT pg_column_compression(body) FROM journal WHERE kind = 'passage'")}
+    assert methods == {"lz4"}
 
 
 def _same(a: queries.Table, b: queries.Table) -> None:

@@ -15,6 +15,7 @@ import pytest
 
 from wim_fleet import Retention, SiteStore, passage_entry, project
 from wim_fleet.rows import G_MPS2, health_entry
+from wim_fleet.schema import MIGRATIONS
 from wim_fleet.traffic import make_fleet, site_traffic
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import HealthStatus
@@ -96,8 +97,11 @@ def test_prune_keeps_what_the_central_does_not_hold(tmp_path, traffic):
         store.add(passage_entry(t))
     far_future = 2**62
     assert store.prune(far_future, Retention(max_age_s=1.0)) == 0  # nothing delivered
+    # A central asking ahead of what it has written acknowledges only what it wrote.
+    assert [e.seq for e in store.entries_after(4, 2, acknowledged=1)] == [5, 6]
+    assert store.prune(far_future, Retention(max_age_s=1.0)) == 1
     store.entries_after(2)  # the central holds 1..2
-    assert store.prune(far_future, Retention(max_age_s=1.0)) == 2
+    assert store.prune(far_future, Retention(max_age_s=1.0)) == 1
     assert store.count() == len(traffic) - 2
     assert store.conn.execute("SELECT min(seq) FROM passages").fetchone()[0] == 3
     assert store.prune(0, Retention(max_age_s=None, max_count=1)) == 0  # 3.. not delivered
@@ -119,7 +123,7 @@ def test_migrations_are_recorded_and_applied_once(tmp_path):
     SiteStore(tmp_path / "s.db", "site_a").close()
     store = SiteStore(tmp_path / "s.db", "site_a")
     versions = [r[0] for r in store.conn.execute("SELECT version FROM schema_migrations")]
-    assert versions == [1, 2]
+    assert versions == list(range(1, len(MIGRATIONS["sqlite"]) + 1))
     assert store.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     assert store.conn.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
 
