@@ -188,15 +188,27 @@ def _drain(proc: subprocess.Popen) -> None:
     threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
 
 
+def history_passage_id(g: int) -> str:
+    """The id of generated passage ``g`` (1..n): zero-padded, so the ids grow in the
+    order they are written and each lands at the right end of the primary-key index."""
+    return f"hist-{g:09d}"
+
+
 def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[str],
                      seed: int = 0) -> int:
     """A year of passages over ``sites``, 20 wagons of 4 axles each, written by SQL
-    (generate_series) straight into the projections: ``n_axles`` axle rows.
-    Returns the number of passages."""
+    (generate_series) straight into the projections: ``n_axles`` axle rows, each
+    passage's rows together as an ingest writes them. Vacuumed afterwards, as a year
+    old database is by autovacuum (the first read of a page freshly written must
+    otherwise write it again). Returns the number of passages."""
     n_pass = max(1, n_axles // 80)
     year_ns = 365 * 86400 * 10**9
     params = {"n": n_pass, "sites": sites, "ids": fleet_ids, "t0": 1_735_689_600 * 10**9,
-              "dt": year_ns // n_pass, "seed": seed}
+              "dt": year_ns // n_pass, "seed": seed, "ns": len(sites), "nf": len(fleet_ids)}
+    pid = "'hist-' || lpad(g::text, 9, '0')"  # history_passage_id
+    site = "(%(sites)s::text[])[1 + g %% %(ns)s]"
+    wagon = "(%(ids)s::text[])[1 + (((g::bigint * 20 + w) * 7919) %% %(nf)s)::int]"
+    t0 = "%(t0)s::bigint + g * %(dt)s::bigint"
     # Bulk load: the secondary indexes are dropped and built again afterwards (one sort
     # instead of ten million insertions), ending in the schema the migrations made.
     indexes = conn.execute(
@@ -206,30 +218,26 @@ def generate_history(conn: Any, n_axles: int, sites: list[str], fleet_ids: list[
     with conn.transaction():
         for name, _ in indexes:
             conn.execute(f'DROP INDEX "{name}"')
-        conn.execute("""
-            INSERT INTO passages SELECT 'hist-' || g, (%(sites)s::text[])[1 + g %% %(ns)s],
-                -g, %(t0)s::bigint + g * %(dt)s::bigint, %(t0)s::bigint + g * %(dt)s::bigint
-                + 60000000000, 18.0, 1.2e6, 80, 20, 'weighed', '', 'best', 'unchecked'
-            FROM generate_series(1, %(n)s) g""", {**params, "ns": len(sites)})
-        conn.execute("""
-            INSERT INTO vehicles SELECT 'hist-' || g, w, (%(sites)s::text[])[1 + g %% %(ns)s],
-                -g, (%(ids)s::text[])[1 + (((g::bigint * 20 + w) * 7919) %% %(nf)s)::int], NULL,
+        conn.execute(f"""
+            INSERT INTO passages SELECT {pid}, {site}, -g, {t0}, {t0} + 60000000000, 18.0,
+                1.2e6, 80, 20, 'weighed', '', 'best', 'unchecked'
+            FROM generate_series(1, %(n)s) g""", params)
+        conn.execute(f"""
+            INSERT INTO vehicles SELECT {pid}, w, {site}, -g, {wagon}, NULL,
                 60000 + 30000 * random(), 90 + 30 * random(), 4, 2.2e5 * random(),
-                0.05 * random(), 0.01 * random(),
-                %(t0)s::bigint + g * %(dt)s::bigint + w * 700000000::bigint
-            FROM generate_series(1, %(n)s) g, generate_series(0, 19) w""",
-                     {**params, "ns": len(sites), "nf": len(fleet_ids)})
-        conn.execute("""
-            INSERT INTO axles SELECT 'hist-' || g, 4 * w + k,
-                (%(sites)s::text[])[1 + g %% %(ns)s], -g, w,
-                (%(ids)s::text[])[1 + (((g::bigint * 20 + w) * 7919) %% %(nf)s)::int],
+                0.05 * random(), 0.01 * random(), {t0} + w * 700000000::bigint
+            FROM generate_series(0, 20 * %(n)s::bigint - 1) i,
+                LATERAL (SELECT 1 + i / 20 AS g, (i %% 20)::int AS w) x""", params)
+        conn.execute(f"""
+            INSERT INTO axles SELECT {pid}, a, {site}, -g, w, {wagon},
                 1.5e5 + 7e4 * random(), 400.0, NULL, NULL, 18.0,
-                %(t0)s::bigint + g * %(dt)s::bigint + (4 * w + k) * 170000000::bigint
-            FROM generate_series(1, %(n)s) g, generate_series(0, 19) w, generate_series(0, 3) k
-            """, {**params, "ns": len(sites), "nf": len(fleet_ids)})
+                {t0} + a * 170000000::bigint
+            FROM generate_series(0, 80 * %(n)s::bigint - 1) i,
+                LATERAL (SELECT 1 + i / 80 AS g, (i %% 80)::int AS a, (i %% 80)::int / 4 AS w) x
+            """, params)
         for _, definition in indexes:
             conn.execute(definition)
-    conn.execute("ANALYZE")
+    conn.execute("VACUUM (ANALYZE)")
     return n_pass
 
 
@@ -365,7 +373,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                              "127.0.0.1", 0)
         threading.Thread(target=server.serve_forever, daemon=True).start()
         base = f"http://127.0.0.1:{server.server_address[1]}/train/"
-        pids = [f"hist-{rng.randint(1, n_hist)}" for _ in range(100)]
+        pids = [history_passage_id(rng.randint(1, n_hist)) for _ in range(100)]
         lat = []
         for pid in pids:
             t = time.perf_counter()

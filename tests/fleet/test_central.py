@@ -122,3 +122,19 @@ def test_queries_agree_on_both_dialects_and_with_the_reports(both):
 def _only_site(table: queries.Table, site: str) -> tuple:
     i = table.columns.index("site_id")
     return table.columns, tuple(r for r in table.rows if r[i] == site)
+
+
+def test_the_generated_history_is_whole_passages_named_as_the_benchmark_asks(fresh_db):
+    from wim_fleet.bench import generate_history, history_passage_id
+
+    central = CentralStore(fresh_db)
+    n = generate_history(central.conn, 800, ["site_a", "site_b"], ["w1", "w2", "w3"])
+    assert n == 10
+    page = queries.train(Db(central.conn), history_passage_id(3))
+    assert len(page.passage.rows) == 1
+    assert [r[0] for r in page.axles.rows] == list(range(80))
+    assert [r[0] for r in page.vehicles.rows] == list(range(20))
+    counts = central.conn.execute("SELECT (SELECT count(*) FROM axles), "
+                                  "(SELECT count(DISTINCT passage_id) FROM axles)").fetchone()
+    assert counts == (800, 10)
+    central.close()
