@@ -1,6 +1,7 @@
 """``wim-fleet``: ask a site's store or the central the network's questions.
 
     wim-fleet --db site.db vehicle "31 80 4003 3"      a vehicle's history
+    wim-fleet --db site.db wheels "31 80 4003 3" --summary   its wheels' impact trend
     wim-fleet --dsn "host=... dbname=..." rankings --by type
     wim-fleet --db site.db health site_a --name '%lc_%'
     wim-fleet --db site.db tonnage --period week
@@ -102,7 +103,16 @@ def _parser() -> argparse.ArgumentParser:
     sub_kw = {"formatter_class": HelpFormatter}
     v = sub.add_parser("vehicle", **sub_kw, help="a vehicle's history across the sites")
     v.add_argument("vehicle_id")
-    for s in (v,):
+    wh = sub.add_parser("wheels", **sub_kw,
+                        help="a vehicle's wheel impacts over time (peak force, dynamic ratio)")
+    wh.add_argument("vehicle_id")
+    wh.add_argument("--axle", type=int, default=-1,
+                    help="the axle's place in the vehicle, 0-based (-1: every axle)")
+    wh.add_argument("--rail", choices=("", "left", "right"), default="",
+                    help="one side only ('': both)")
+    wh.add_argument("--summary", action="store_true",
+                    help="one row per wheel: ratio first/last/max, its slope per 30 days")
+    for s in (v, wh):
         s.add_argument("--since")
         s.add_argument("--until")
     r = sub.add_parser("rankings", **sub_kw, help="overload and imbalance rankings")
@@ -185,6 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     until = parse_time(getattr(args, "until", None), end)
     if args.command == "vehicle":
         write(queries.vehicle_history(db, args.vehicle_id, since, until), args.csv)
+    elif args.command == "wheels":
+        trend = queries.wheel_trend(db, args.vehicle_id, args.axle, args.rail, since, until)
+        write(queries.wheel_summary(trend) if args.summary else trend, args.csv)
     elif args.command == "rankings":
         table = (queries.rankings_by_type(db, since_ns=since, until_ns=until)
                  if args.by == "type" else
@@ -203,7 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"wim-fleet: no passage {args.passage_id!r}", file=sys.stderr)
             return 1
         for title, table in (("passage", page.passage), ("vehicles", page.vehicles),
-                             ("axles", page.axles), ("alarms", page.alarms)):
+                             ("axles", page.axles), ("alarms", page.alarms),
+                             ("wheels", page.wheels)):
             if not args.csv:
                 print(f"# {title}")
             write(table, args.csv)

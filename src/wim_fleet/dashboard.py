@@ -2,8 +2,10 @@
 (over PostgreSQL, as the read-only role) or by a site for itself (its SQLite store).
 
     /                      latest trains, tonnage per site and day, the sites
-    /train/<passage_id>    one train: axle loads plot, vehicle and axle tables, alarms
-    /vehicle/<vehicle_id>  a vehicle's history across the sites (plot and table)
+    /train/<passage_id>    one train: the passage plot (wheel loads and impact peaks
+                           along the train), axle loads, vehicle, axle, wheel tables, alarms
+    /vehicle/<vehicle_id>  a vehicle's history across the sites (plot and table) and its
+                           wheels' impact trend (dynamic ratio per wheel over time)
     /health[?site=S]       the sites' health statuses over time
     /static/plotly.min.js  the plotting library (plotly, served from its package)
 
@@ -29,6 +31,7 @@ import plotly.graph_objects as go
 
 from wim_fleet import queries
 from wim_fleet.queries import Db, Table, iso_utc
+from wim_fleet.rows import G_MPS2
 
 PLOTLY_JS = "/static/plotly.min.js"
 _STYLE = """body{font-family:sans-serif;margin:1.5em;color:#222}table{border-collapse:collapse;
@@ -112,13 +115,56 @@ def train_page(db: Db, passage_id: str) -> tuple[int, str]:
         error_y={"type": "data", "array": [2 * (a["std_t"] or 0) for a in axles]},
         name="axle load (±2σ)"))
     fig.update_layout(xaxis_title="axle", yaxis_title="t", title="axle loads")
-    body = (table_html(page.passage, table_id="passage") + _plot(fig, "axle-loads")
+    impact = page.passage.dicts()[0].get("impact_status", "")
+    wheels = (table_html(page.wheels, table_id="wheels") if page.wheels.rows else
+              f"<p id='wheels'>wheels {queries.NOT_MEASURED} ({html.escape(impact)})</p>")
+    body = (table_html(page.passage, table_id="passage")
+            + _plot(passage_figure(page), "passage-plot") + _plot(fig, "axle-loads")
             + "<h2>vehicles</h2>" + table_html(page.vehicles,
                                                {"vehicle_id": _url("/vehicle/")}, "vehicles")
             + "<h2>alarms</h2>" + table_html(page.alarms, table_id="alarms")
+            + "<h2>wheels</h2>" + wheels
             + "<h2>axles</h2>" + table_html(page.axles, {"vehicle_id": _url("/vehicle/")},
                                             "axles"))
     return 200, _page(f"train {passage_id}", body)
+
+
+def passage_figure(page: queries.TrainPage) -> go.Figure:
+    """The passage along the train: each wheel's static load (kN) at the time its axle
+    crossed the site (s from the first axle), the impact channels' peak force of each
+    measured wheel above it, the vehicles as bands. From the report: the raw signals
+    are not kept by the store."""
+    axles = page.axles.dicts()
+    fig = go.Figure()
+    if not axles:
+        return fig
+    t0 = min(a["stamp_ns"] for a in axles)
+    at_s = {a["axle_index"]: (a["stamp_ns"] - t0) / 1e9 for a in axles}
+    kn = G_MPS2  # a tonne-force in kN
+    for rail in ("left", "right"):
+        mine = [a for a in axles if a[f"{rail}_t"] is not None]
+        fig.add_scatter(x=[at_s[a["axle_index"]] for a in mine],
+                        y=[a[f"{rail}_t"] * kn for a in mine], mode="markers",
+                        marker={"symbol": "line-ew-open", "size": 14}, name=f"{rail} static")
+    if not any(a["left_t"] is not None for a in axles):  # one rail: the axle loads
+        fig.add_scatter(x=[at_s[a["axle_index"]] for a in axles],
+                        y=[a["load_t"] * kn for a in axles], mode="markers", name="axle load")
+    wheels = page.wheels.dicts()
+    for rail in ("left", "right"):
+        mine = [w for w in wheels if w["rail"] == rail and w["peak_kn"] is not None]
+        if mine:
+            fig.add_scatter(x=[at_s.get(w["axle_index"]) for w in mine],
+                            y=[w["peak_kn"] for w in mine], mode="markers",
+                            text=[w["wheel_class"] for w in mine], name=f"{rail} impact peak")
+    by_vehicle: dict[int, list[float]] = {}
+    for a in axles:
+        by_vehicle.setdefault(a["vehicle_index"], []).append(at_s[a["axle_index"]])
+    for k, (_, times) in enumerate(sorted(by_vehicle.items())):
+        fig.add_vrect(x0=min(times) - 0.1, x1=max(times) + 0.1, line_width=0, opacity=0.08,
+                      fillcolor="#444" if k % 2 else "#48c")
+    fig.update_layout(xaxis_title="s from the first axle", yaxis_title="kN",
+                      title="the passage: wheel loads and impact peaks")
+    return fig
 
 
 def vehicle_page(db: Db, vehicle_id: str) -> str:
@@ -131,8 +177,22 @@ def vehicle_page(db: Db, vehicle_id: str) -> str:
                         error_y={"type": "data", "array": [2 * (r["std_t"] or 0) for r in mine]},
                         mode="markers", name=site)
     fig.update_layout(yaxis_title="gross mass, t", title="gross mass (±2σ) per passage")
+    trend = queries.wheel_trend(db, vehicle_id)
+    wheels = go.Figure()
+    measured: dict[tuple[int, str], list[dict[str, Any]]] = {}
+    for r in trend.dicts():
+        if r["wheel_class"] != queries.NOT_MEASURED:
+            measured.setdefault((r["vehicle_axle"], r["rail"]), []).append(r)
+    for (axle, rail), mine in sorted(measured.items()):
+        wheels.add_scatter(x=[_iso(r["stamp_ns"]) for r in mine],
+                           y=[r["dynamic_ratio"] for r in mine], mode="lines+markers",
+                           text=[f"{r['site_id']} {r['wheel_class']}" for r in mine],
+                           name=f"axle {axle} {rail}")
+    wheels.update_layout(yaxis_title="peak / static", title="wheel impacts: dynamic ratio")
     return _page(f"vehicle {vehicle_id}", _plot(fig, "history") + table_html(
-        hist, {"passage_id": _url("/train/")}, "history"))
+        hist, {"passage_id": _url("/train/")}, "history") + "<h2>wheels</h2>"
+        + _plot(wheels, "wheel-trend")
+        + table_html(queries.wheel_summary(trend), table_id="wheel-summary"))
 
 
 _LEVEL = {"ok": 0, "warn": 1, "error": 2, "stale": 3}

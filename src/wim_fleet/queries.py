@@ -76,6 +76,80 @@ def vehicle_history(db: Db, vehicle_id: str, since_ns: int = 0,
         {"vehicle_id": vehicle_id, "since": since_ns, "until": until_ns, "limit": limit})
 
 
+NOT_MEASURED = "not measured"
+
+
+def wheel_trend(db: Db, vehicle_id: str, vehicle_axle: int = -1, rail: str = "",
+                since_ns: int = 0, until_ns: int = 2**63 - 1, limit: int = 10000) -> Table:
+    """A vehicle's wheels passage by passage across the sites (oldest first): per wheel
+    (the axle's place in the vehicle, the rail) its class, peak force and static load
+    (kN), dynamic ratio, strikes and flat length (mm). A passage with no result for the
+    wheels asked (a report of version 2, a site without impact channels, a rail not
+    instrumented) is one row with ``wheel_class`` "not measured" and the passage's
+    ``impact_status``. ``vehicle_axle`` -1 and ``rail`` "" take every wheel."""
+    return db.fetch(f"""
+        SELECT v.stamp_ns, v.site_id, v.passage_id, p.impact_status, w.vehicle_axle, w.rail,
+               COALESCE(w.wheel_class, '{NOT_MEASURED}') AS wheel_class,
+               w.peak_force_n / 1000.0 AS peak_kn, w.static_load_n / 1000.0 AS static_kn,
+               w.dynamic_ratio, w.n_impacts, w.flat_length_m * 1000.0 AS flat_mm,
+               w.flat_length_std_m * 1000.0 AS flat_std_mm, p.speed_mps
+        FROM vehicles v
+        JOIN passages p ON p.passage_id = v.passage_id
+        LEFT JOIN wheels w ON w.passage_id = v.passage_id AND w.vehicle_index = v.vehicle_index
+            AND (:axle < 0 OR w.vehicle_axle = :axle) AND (:rail = '' OR w.rail = :rail)
+        WHERE v.vehicle_id = :vehicle_id AND v.stamp_ns >= :since AND v.stamp_ns < :until
+        ORDER BY v.stamp_ns, w.vehicle_axle, w.rail LIMIT :limit""",
+        {"vehicle_id": vehicle_id, "axle": vehicle_axle, "rail": rail, "since": since_ns,
+         "until": until_ns, "limit": limit})
+
+
+NS_PER_30_DAYS = 30 * NS_PER_DAY
+
+
+def wheel_summary(trend: Table) -> Table:
+    """One row per wheel of a ``wheel_trend``: passages measured, first and last seen,
+    the dynamic ratio first, last and largest, its least-squares slope per 30 days
+    (None with fewer than two passages), the largest peak (kN), the last class and flat
+    length (mm); and one row of the passages not measured (``wheel_class`` "not
+    measured", ``measured`` their count)."""
+    rows = trend.dicts()
+    wheels: dict[tuple[int, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        if r["wheel_class"] != NOT_MEASURED:
+            wheels.setdefault((r["vehicle_axle"], r["rail"]), []).append(r)
+    out = []
+    for (axle, rail), mine in sorted(wheels.items()):
+        ratios = [(r["stamp_ns"], r["dynamic_ratio"]) for r in mine
+                  if r["dynamic_ratio"] is not None]
+        last = mine[-1]
+        out.append((axle, rail, len(mine), mine[0]["stamp_ns"], last["stamp_ns"],
+                    ratios[0][1] if ratios else None, ratios[-1][1] if ratios else None,
+                    max((x for _, x in ratios), default=None), _slope(ratios, NS_PER_30_DAYS),
+                    max((r["peak_kn"] for r in mine if r["peak_kn"] is not None), default=None),
+                    last["wheel_class"], last["flat_mm"]))
+    missing = [r for r in rows if r["wheel_class"] == NOT_MEASURED]
+    if missing:
+        out.append((None, None, len(missing), missing[0]["stamp_ns"], missing[-1]["stamp_ns"],
+                    None, None, None, None, None, NOT_MEASURED, None))
+    return Table(("vehicle_axle", "rail", "measured", "first_ns", "last_ns", "ratio_first",
+                  "ratio_last", "ratio_max", "ratio_per_30_days", "peak_max_kn", "wheel_class",
+                  "flat_mm"), tuple(out))
+
+
+def _slope(points: list[tuple[int, float]], per_ns: int) -> float | None:
+    """Least-squares slope of (t in ns, y) as y per ``per_ns``; None when undefined."""
+    if len(points) < 2:
+        return None
+    t0 = points[0][0]
+    ts = [(t - t0) / per_ns for t, _ in points]
+    ys = [y for _, y in points]
+    mt, my = sum(ts) / len(ts), sum(ys) / len(ys)
+    var = sum((t - mt) ** 2 for t in ts)
+    if var == 0:
+        return None
+    return sum((t - mt) * (y - my) for t, y in zip(ts, ys, strict=True)) / var
+
+
 def _limit_params(limits: AlarmLimits, since_ns: int, until_ns: int) -> dict[str, Any]:
     return {"axle_n": limits.axle_load_n, "gross_kg": limits.wagon_gross_n / G_MPS2,
             "lateral": (limits.lateral_ratio - 1) / (limits.lateral_ratio + 1),
@@ -165,12 +239,13 @@ def latest_trains(db: Db, site_id: str = "", limit: int = 50) -> Table:
 
 @dataclass(frozen=True)
 class TrainPage:
-    """One train: its passage row, axles, vehicles and alarms."""
+    """One train: its passage row, axles, vehicles, alarms and wheels (impacts)."""
 
     passage: Table
     axles: Table
     vehicles: Table
     alarms: Table
+    wheels: Table
 
 
 def train(db: Db, passage_id: str) -> TrainPage:
@@ -191,6 +266,10 @@ def train(db: Db, passage_id: str) -> TrainPage:
                      WHERE v.passage_id = :pid ORDER BY v.vehicle_index""", p),
         db.fetch("""SELECT kind, severity, subject, value, limit_value, unit, message
                     FROM alarms WHERE passage_id = :pid ORDER BY kind, subject""", p),
+        db.fetch("""SELECT axle_index, rail, vehicle_id, vehicle_axle, wheel_class,
+                           peak_force_n / 1000.0 AS peak_kn, static_load_n / 1000.0 AS static_kn,
+                           dynamic_ratio, n_impacts, flat_length_m * 1000.0 AS flat_mm
+                    FROM wheels WHERE passage_id = :pid ORDER BY axle_index, rail""", p),
     )
 
 

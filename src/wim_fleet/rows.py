@@ -26,6 +26,7 @@ import orjson
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.jsoncodec import from_json
 from wim_msgs_py.records import Alarm, HealthStatus, PassageReport, VehicleRead
+from wim_msgs_py.vocabulary import ImpactStatus
 
 G_MPS2 = 9.80665
 MAX_DOCUMENT_CHARS = 8_000_000
@@ -203,6 +204,7 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
         "n_axles": len(axles), "n_vehicles": len(vehicles),
         "status": str(doc.get("status", "weighed")), "reason": str(doc.get("reason", "")),
         "mode": str(doc.get("mode", "")), "decoded": decoded,
+        "impact_status": str(doc.get("impact_status", ImpactStatus.NO_IMPACT_CHANNELS)),
     })]
     vehicle_of_axle: dict[int, str] = {}
     position_of_axle: dict[int, int] = {}  # the axle's vehicle, as a place in ``vehicles``
@@ -243,7 +245,23 @@ def _rows_of_tree(entry: Entry, doc: dict[str, Any], decoded: str) -> list[tuple
         }))
     for al in _items(doc, "alarms"):
         rows.append(("alarms", {**base, **_alarm_row(al, end_ns), "passage_id": entry.key}))
+    for w in _items(doc, "wheels"):
+        axle = _int(w.get("axle_index"))
+        rows.append(("wheels", {
+            **base, "axle_index": axle, "rail": str(w.get("rail", "")),
+            "vehicle_index": _int(w.get("vehicle_index")),
+            "vehicle_id": str(w.get("vehicle_id") or vehicle_of_axle.get(axle, "")),
+            "vehicle_axle": _int(w.get("vehicle_axle")),
+            "wheel_class": str(w.get("wheel_class", "")),
+            **{k: _finite(w.get(k)) for k in _WHEEL_FLOATS},
+            "n_impacts": _int(w.get("n_impacts"), 0),
+            "stamp_ns": by_index[axle]["stamp_ns"] if axle in by_index else entry.stamp_ns,
+        }))
     return rows
+
+
+_WHEEL_FLOATS = ("peak_force_n", "static_load_n", "dynamic_ratio", "flat_length_m",
+                 "flat_length_std_m", "coverage")
 
 
 def _lateral(axles: list[Row]) -> float | None:

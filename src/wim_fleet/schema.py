@@ -17,11 +17,14 @@ from typing import Any, Literal
 Dialect = Literal["sqlite", "postgres"]
 
 MIGRATIONS: dict[str, tuple[str, ...]] = {
-    "sqlite": ("sqlite/0001_base.sql", "projections.sql", "axles_no_vehicle_index.sql"),
+    "sqlite": ("sqlite/0001_base.sql", "projections.sql", "axles_no_vehicle_index.sql",
+               "wheels.sql"),
     "postgres": ("postgres/0001_base.sql", "projections.sql", "postgres/0003_roles.sql",
-                 "axles_no_vehicle_index.sql", "postgres/0005_journal_lz4.sql"),
+                 "axles_no_vehicle_index.sql", "postgres/0005_journal_lz4.sql", "wheels.sql",
+                 "postgres/0007_wheels_roles.sql"),
 }
-TABLES = ("journal", "passages", "axles", "vehicles", "vehicle_types", "alarms", "health")
+TABLES = ("journal", "passages", "axles", "vehicles", "vehicle_types", "alarms", "health",
+          "wheels")
 _PARAM = re.compile(r"(?<![:\w]):([a-z_][a-z0-9_]*)")
 
 

@@ -21,7 +21,8 @@ from wim_fleet.traffic import make_fleet, site_traffic
 
 CHROMIUM = "/usr/bin/chromium"
 FLEET = make_fleet(30, seed=11)
-TRAFFIC = site_traffic("site_d", 6, FLEET, seed=2, wagons_per_train=(3, 6))
+TRAFFIC = site_traffic("site_d", 6, FLEET, seed=2, wagons_per_train=(3, 6),
+                       impact_channels=True)
 HOSTILE = "<script>window.pwned=1</script>"
 
 
@@ -99,12 +100,27 @@ def test_pages_in_a_real_browser(browser, dashboard):
     assert bars == pytest.approx([a["load_n"] / 9806.65 for a in first["axles"]], rel=1e-12)
     assert page.evaluate("window.pwned") is None
     assert HOSTILE in page.locator("#vehicles").inner_text()
+    # The passage plot: every measured wheel's impact peak, as the report gives it.
+    traces = page.evaluate("document.getElementById('passage-plot').data.map("
+                           "t => [t.name, t.y])")
+    peaks = dict(traces)["left impact peak"]
+    assert peaks == pytest.approx([w["peak_force_n"] / 1000 for w in first["wheels"]
+                                   if w["rail"] == "left"], rel=1e-12)
+    assert page.locator("#wheels tr").count() == len(first["wheels"]) + 1
     # A wagon's history across its passages.
     wagon = first["vehicles"][1]["vehicle_id"]
     page.click(f"#vehicles a:text('{wagon}')")
     page.wait_for_selector("#history .main-svg")
     n = sum(v["vehicle_id"] == wagon for d, _ in TRAFFIC for v in json.loads(d)["vehicles"])
     assert page.locator("#history tr").count() == n + 1
+    # Its wheels' trend: one line per wheel, the dynamic ratios of the reports in order.
+    page.wait_for_selector("#wheel-trend .main-svg")
+    lines = dict(page.evaluate("document.getElementById('wheel-trend').data.map("
+                               "t => [t.name, t.y])"))
+    assert len(lines) == 8  # four axles, two rails
+    ratios = [w["dynamic_ratio"] for d, _ in TRAFFIC for w in json.loads(d)["wheels"]
+              if (w["vehicle_id"], w["vehicle_axle"], w["rail"]) == (wagon, 1, "right")]
+    assert lines["axle 1 right"] == pytest.approx(ratios, rel=1e-12)
     page.goto(dashboard + "/health")
     page.wait_for_selector("#health .main-svg")
     response = page.goto(dashboard + "/train/nothing-here")
