@@ -66,8 +66,8 @@ PARAMS = (
     Param("health.saturation_fraction", 1.0, "|sample| >= this fraction of range: saturated"),
     Param("health.hold_s", 2.0, "how long a condition stays reported after it clears (s)"),
     Param("mask_bad_channels", False, "output NaN for channels whose health is error"),
-    Param("wait_for_subscribers", 0, "hold conditioned blocks until this many subscribers "
-          "are matched (nothing lost at start)"),
+    Param("wait_for_subscribers", 1, "hold conditioned blocks until this many subscribers "
+          "are matched (the estimator: nothing lost at start)"),
     Param("wait_for_subscribers_timeout_s", 30.0, "then publish anyway (s)"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
 )

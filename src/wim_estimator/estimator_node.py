@@ -27,6 +27,7 @@ so the last train closes even when the data stop (``poll_with_clock``).
 from __future__ import annotations
 
 import inspect
+import os
 import sys
 import threading
 import time
@@ -80,8 +81,9 @@ PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'", choices=("paper", "best")),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
     Param("site_learning", True, "best: start each site fit from what earlier trains found"),
-    Param("journal_file", "", "keep the passages in progress in this JSON file, so that a "
-          "restarted estimator reports them not weighed ('' : off)"),
+    Param("journal_file", "auto", "keep the passages in progress in this JSON file, so that "
+          "a restarted estimator reports them not weighed ('auto': $WIM_STATE_DIR, default "
+          "~/.local/state/wim, journal-<domain>-<node>.json; '' : off)"),
     Param("site_state_file", "", "keep the learnt stiffnesses in this JSON file "
           "('' : in memory only)"),
     Param("passage.influence_m", _PASSAGE["influence_m"],
@@ -149,7 +151,7 @@ class EstimatorNode(GuardedNode):
         self._lock = threading.Lock()
         self._basis_ready = False
         self.sequencer = StreamSequencer()
-        self._journal = Journal(self.p["journal_file"]) if self.p["journal_file"] else None
+        self._journal = self._open_journal()
         self._missed: list[tuple[str, int, int, bool]] = []
         self._last_block_wall = time.monotonic()
         self._lag_ns: int | None = None  # node clock minus stream clock at the last block
@@ -350,6 +352,22 @@ class EstimatorNode(GuardedNode):
                                    f"{len(report.alarms)} alarm(s), solved in {solve_s:.3f} s")
 
     # ------------------------------------------------------------ journal
+    def _open_journal(self) -> Journal | None:
+        """The journal the parameter names ('auto': one per domain and node, in the state
+        directory); None when off or when its directory cannot be made (said once)."""
+        path = self.p["journal_file"]
+        if not path:
+            return None
+        if path == "auto":
+            path = default_journal_path(self.get_fully_qualified_name())
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            self.get_logger().error(f"journal_file {path}: {exc}; running without a journal")
+            return None
+        self.get_logger().info(f"journal: {path}")
+        return Journal(path)
+
     def _keep_journal(self) -> None:
         """Write what is in progress (open, closing, being solved), when it changed."""
         if self._journal and self.buffer is not None:
@@ -444,6 +462,15 @@ class EstimatorNode(GuardedNode):
     def destroy_node(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
         super().destroy_node()
+
+
+def default_journal_path(node_name: str) -> Path:
+    """``$WIM_STATE_DIR`` (default ``~/.local/state/wim``) / ``journal-<ROS_DOMAIN_ID>-<the
+    node's fully qualified name, / as _>.json``: two chains on one machine (domains,
+    namespaces) never share a journal."""
+    root = Path(os.environ.get("WIM_STATE_DIR") or Path.home() / ".local" / "state" / "wim")
+    domain = os.environ.get("ROS_DOMAIN_ID") or "0"
+    return root / f"journal-{domain}-{node_name.strip('/').replace('/', '_')}.json"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

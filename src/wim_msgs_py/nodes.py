@@ -335,7 +335,8 @@ def init_stoppable(program: str, argv: Sequence[str], node_name: str
 
     SIGINT and SIGTERM only raise a flag, returned as ``stopped()``, that the caller's
     own loop polls: a command such as ``wim-record`` or ``wim-replay`` must finish its
-    work (finalise a bag, print its report) before rclpy shuts down.
+    work (finalise a bag, print its report) before rclpy shuts down. The node is a
+    `GuardedNode`: its callbacks never kill the command.
     """
     import signal
 
@@ -349,7 +350,7 @@ def init_stoppable(program: str, argv: Sequence[str], node_name: str
     rclpy.init(args=[program, *argv], signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    return rclpy.create_node(node_name), lambda: flag["stop"]
+    return GuardedNode(node_name), lambda: flag["stop"]
 
 
 class BackgroundNode:

@@ -15,9 +15,14 @@ gaps between trains when ``skip_gaps``; the other nodes then run with
 (``exit_when_done``).
 
 Before streaming it waits until every streamed topic has its expected number of
-subscribers (``wait_for_subscribers.*``, up to ``wait_for_subscribers.timeout_s``)
-so that nothing is lost at start. The next train is simulated in a worker thread
-while the current one streams.
+subscribers (``wait_for_subscribers.*``: by default the conditioning on the raw
+blocks, the conditioning and the estimator on the axle counter, the estimator on the
+RFID reads, up to ``wait_for_subscribers.timeout_s`` = 30 s)
+so that nothing is lost at start; streaming without them is said in the log and on
+``/diagnostics`` (WARN, ``streamed_without``). Every callback runs under the one
+guard (`GuardedNode`): a failure is logged, counted and reported, and a train whose
+simulation fails is skipped, counted (``rejected.simulation``). The next train is
+simulated in a worker thread while the current one streams.
 """
 
 from __future__ import annotations
@@ -30,11 +35,10 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from wim_msgs_py import convert, topics
-from wim_msgs_py.nodes import Param, declare_params, run_node
+from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
 from wim_msgs_py.records import AxleDetection, SampleBlock, TrainTruth, VehicleRead
 from wim_sim.run import SimRun, iter_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
@@ -65,8 +69,9 @@ PARAMS: tuple[Param, ...] = (
     Param("traffic.gap_s", [30.0, 300.0], "traffic: min, max quiet time between trains"),
     Param("traffic.vehicle_types", ["shimmns", "passenger_coach"], "traffic: catalogue types"),
     Param("wait_for_subscribers.raw_blocks", 1, "subscribers of the raw blocks to wait for"),
-    Param("wait_for_subscribers.axle_counter", 1, "subscribers of the axle counter to wait for"),
-    Param("wait_for_subscribers.train_info", 0, "subscribers of the RFID reads to wait for"),
+    Param("wait_for_subscribers.axle_counter", 2, "subscribers of the axle counter to wait for "
+          "(the conditioning's tare and the estimator)"),
+    Param("wait_for_subscribers.train_info", 1, "subscribers of the RFID reads to wait for"),
     Param("wait_for_subscribers.truth", 0, "subscribers of the ground truth to wait for"),
     Param("wait_for_subscribers.timeout_s", 30.0, "stream anyway after this long",
           minimum=0.0),
@@ -74,6 +79,7 @@ PARAMS: tuple[Param, ...] = (
           minimum=0.0),
     Param("tail_s", 3.0, "simulated time the clock runs on after the last train", minimum=0.0),
     Param("exit_when_done", True, "exit 0 after the last train (else idle until shutdown)"),
+    Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)", minimum=0.01),
 )
 
 
@@ -113,7 +119,7 @@ def shifted(record: Any, offset_ns: int) -> Any:
     raise TypeError(f"no stamps known in {type(record).__name__}")
 
 
-class SimNode(Node):
+class SimNode(GuardedNode):
     """Streams simulated trains; see the module docstring."""
 
     def __init__(self) -> None:
@@ -148,6 +154,10 @@ class SimNode(Node):
         self._matched_at: float | None = None
         self.trains_sent = 0
         self.events_sent = 0
+        self._state = "waiting for subscribers"
+        self.diag = self.create_publisher(topics.DIAGNOSTICS.msg_class(), topics.DIAGNOSTICS.name,
+                                          topics.DIAGNOSTICS.qos_profile())
+        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
         self._timer = self.create_timer(TICK_S, self._tick)
 
     # ------------------------------------------------------------------ set-up
@@ -185,8 +195,11 @@ class SimNode(Node):
             self._waiting_since = now
         if missing and now - self._waiting_since > self.p["wait_for_subscribers.timeout_s"]:
             self.get_logger().warning(f"streaming without all subscribers: wanted {missing}")
+            self.health.values["streamed_without"] = ", ".join(
+                f"{kind} ({n} wanted)" for kind, n in missing.items())
             missing = {}
         if missing:
+            self._state = "waiting for subscribers: " + ", ".join(sorted(missing))
             return False
         # Matched: give the nodes downstream the same time to find each other.
         self._matched_at = self._matched_at or now
@@ -231,7 +244,12 @@ class SimNode(Node):
             return "done"
         if not self._next.done():
             return "waiting"
-        run = self._next.result()
+        try:
+            run = self._next.result()
+        except Exception as exc:  # this train's simulation failed: the others go on
+            self.health.reject("simulation", f"{type(exc).__name__}: {exc}")
+            self._next = self._pool.submit(next, self._runs, None)
+            return "waiting"
         if run is None:
             self._next = None
             return "done"
@@ -255,6 +273,8 @@ class SimNode(Node):
         if not keep_gap or (self.p["realtime"] and self.p["stamps_from_wall"]):
             self._anchor = (now_wall, first)
         self.trains_sent += 1
+        self._state = f"streaming train {self.trains_sent}"
+        self.health.count("trains")
         self.get_logger().info(f"train {self.trains_sent}: {run.truth.train_id}, "
                                f"{len(run.truth.axles)} axles, {run.duration_s:.2f} s")
         return "streaming"
@@ -291,10 +311,19 @@ class SimNode(Node):
             self._set_clock(self._tail[1] + min(elapsed_ns, tail_ns))
         if elapsed_ns < tail_ns:
             return
+        self._state = f"done: {self.trains_sent} train(s)"
         self.get_logger().info(f"done: {self.trains_sent} train(s), {self.events_sent} messages")
         self._timer.cancel()
         if self.p["exit_when_done"]:
             raise SystemExit(0)
+
+    def _publish_diagnostics(self) -> None:
+        self.health.values["events_sent"] = str(self.events_sent)
+        level = "warn" if (self.health.counters["rejected"]
+                           or "streamed_without" in self.health.values) else "ok"
+        own = self.health.status("wim/sim/node", self.get_fully_qualified_name(), level,
+                                 self._state)
+        self.diag.publish(convert.health_to_msg([own], self.get_clock().now().nanoseconds))
 
     def destroy_node(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

@@ -178,6 +178,7 @@ def ros_env(domain_id: int, tmp_path: Path) -> dict[str, str]:
     env.pop("ROS_LOCALHOST_ONLY", None)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_LOG_DIR"] = str(tmp_path / "ros_log")
+    env["WIM_STATE_DIR"] = str(tmp_path / "state")  # the estimator's journal, per test
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -130,3 +130,24 @@ def test_params_file_sets_the_declared_filter(procs, listener):
     assert spec.lowpass_hz == 100.0  # from -p, which overrides the file
     procs.signal("cond", signal.SIGTERM)
     assert procs.wait("cond") == 0
+
+
+def test_the_simulator_says_on_diagnostics_that_it_streamed_without_its_subscribers(
+        procs, listener):
+    listener.subscribe(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
+                       topics.DIAGNOSTICS.qos_profile())
+    procs.start("sim", ["-m", "wim_sim.node", "--ros-args", "-p", "scenario:=paper-8-ideal",
+                        "-p", "set:=['model=a']", "-p", "wait_for_subscribers.timeout_s:=0.5",
+                        "-p", "diagnostics_period_s:=0.2", "-p", "exit_when_done:=false",
+                        "-p", "speedup:=0.0"])
+
+    def status():
+        return [s for m in listener.got(topics.DIAGNOSTICS.name) for s in m.status
+                if s.name == "wim/sim/node"]
+
+    wait_until(lambda: any(kv.key == "streamed_without" for s in status() for kv in s.values),
+               20, "the simulator saying it streamed without them")
+    assert status()[-1].level == b"\x01"  # WARN, and it says which it streamed without
+    said = {kv.key: kv.value for kv in status()[-1].values}["streamed_without"]
+    assert "block" in said and "detection" in said
+    assert procs.poll_alive("sim")
