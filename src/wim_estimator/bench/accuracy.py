@@ -54,9 +54,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
+from wim_estimator.alarms import AlarmLimits, evaluate
 from wim_estimator.basis import (
     DEFAULT_SPEEDS_MPS,
     Basis,
@@ -79,6 +81,7 @@ from wim_model.vehicles import Train, paper8_train, shimmns
 from wim_msgs_py import progress
 from wim_msgs_py.cli_io import HelpFormatter
 from wim_msgs_py.records import AxleDetection, SensorDynamics
+from wim_msgs_py.vocabulary import AlarmKind, Severity
 from wim_sim.detectors import axle_counter
 from wim_sim.sensors import LoadCellSpec, disturb
 
@@ -275,6 +278,48 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
             sol = solve(sim.samples, ax, sp, basis, mode, sensitivity=sens)
         out[mode] = _errors(sol.loads_n, train)
     return out
+
+
+def run_false_overload(site_seed: int) -> tuple[int, int, float, float]:
+    """The seed's benchmark train on one site, ``best``, through the alarms with the
+    default limits (``uncertainty_k`` 4): (axles, axles with an ``axle_overload`` ERROR
+    -- every axle is under the limit, so each is false --, the smallest error (% of its
+    static load) that would have raised one, the largest |error| (%))."""
+    cond = Conditions()
+    config = basis_config(cond.bandwidth_hz, cond.zeta)
+    basis, sens = get_basis(config), get_sensitivity(config)
+    train = paper8()
+    sim = simulate_passage(train, cond, site_seed, np.random.default_rng([site_seed, 1]))
+    ax, sp = axle_positions(sim, train)
+    sol = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)
+    lim = AlarmLimits()
+    assert np.all(train.axle_n < lim.axle_load_n)  # conforming: any ERROR is false
+    load, std = 2.0 * sol.loads_n, 2.0 * sol.std_n  # one rail: the axle is twice the wheel
+    report = SimpleNamespace(passage_id="", bogies=(), vehicles=(), flags=(), axles=[
+        SimpleNamespace(index=i, load_n=float(v), std_n=float(e), left_n=None, right_n=None)
+        for i, (v, e) in enumerate(zip(load, std, strict=True))])
+    errors = sum(1 for a in evaluate(report, lim)
+                 if a.kind == AlarmKind.AXLE_OVERLOAD and a.severity == Severity.ERROR)
+    need = (lim.axle_load_n + lim.uncertainty_k * std) / train.axle_n - 1.0
+    return load.size, errors, float(100 * need.min()), float(
+        100 * np.abs(load / train.axle_n - 1).max())
+
+
+def false_overload(runs: int, camp: Campaign) -> dict[str, object]:
+    """False axle-overload ERRORs over ``runs`` sites (`run_false_overload`), with the
+    one-sided 95 % upper bound of their rate (Clopper-Pearson: 0 of n gives
+    1 - 0.05^(1/n), about 3/n)."""
+    from scipy.stats import beta
+
+    res = camp.map(run_false_overload, list(range(1, runs + 1)))
+    n = sum(r[0] for r in res)
+    k = sum(r[1] for r in res)
+    return {"runs": runs, "axles": n, "false_errors": k, "rate_pct": 100.0 * k / n,
+            "rate_upper95_pct": float(100.0 * beta.ppf(0.95, k + 1, n - k)),
+            "axles_needed_for_0.1pct": math.ceil(math.log(0.05) / math.log(1 - 0.001)),
+            "error_needed_pct_min": min(r[2] for r in res),
+            "axle_error_pct_max": max(r[3] for r in res),
+            "uncertainty_k": AlarmLimits().uncertainty_k}
 
 
 ROBUSTNESS = ("baseline", "dead_channel", "speed_error_2pct", "bandwidth_error_10pct")
@@ -582,6 +627,12 @@ def print_report(res: dict[str, object]) -> None:
         e = exp[key]
         print(f"  {key:32s} {e['median']:.3f} ({e['p5']:.3f}-{e['p95']:.3f}), "
               f"goal {e['goal']}: {100 * e['share_meeting_goal']:.1f} %")
+    f = res["false_overload"]
+    print(f"false overload ERRORs (best, uncertainty_k {f['uncertainty_k']:g}, every axle under "
+          f"the limit): {f['false_errors']} of {f['axles']} axles ({f['rate_pct']:.3f} %, "
+          f"one-sided 95 % bound {f['rate_upper95_pct']:.3f} %); the smallest error that would "
+          f"raise one {f['error_needed_pct_min']:.2f} % (largest seen "
+          f"{f['axle_error_pct_max']:.2f} %)")
     print("per axle mean / max (%):")
     for i in range(len(t3["paper"]["per_axle_mean_pct"])):
         print(f"  axle {i + 1}" + "".join(
@@ -627,6 +678,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="processes of the local Dask cluster (1: in this process)")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing Dask scheduler (tcp://host:port)")
+    p.add_argument("--false-overload-runs", type=int, default=None,
+                   help="sites for the false-overload rate (default --runs; 375 sites = "
+                        "3000 axles show <= 0.1 %% if none errs)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     progress.enable(not args.quiet)
@@ -638,6 +692,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     with Campaign(args.workers, args.scheduler) as camp:
         res: dict[str, object] = {"table3": table3(args.runs, camp)}
+        res["false_overload"] = false_overload(args.false_overload_runs or args.runs, camp)
         if not args.no_map:
             res["map"] = speed_map(args.map_runs, camp)
         if not args.no_robustness:
@@ -655,6 +710,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         doc["speed"] = res.get("speed", [])
         doc["robustness"] = res.get("robustness", {})
         doc["traffic_learning"] = res.get("traffic", {})
+        doc["false_overload"] = res["false_overload"]
         doc["vehicle_model"] = "a (superposition of one unit-load response)"
         doc["elapsed_s"] = res["elapsed_s"]
         print(json.dumps(doc, indent=1))
