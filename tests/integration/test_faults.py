@@ -188,24 +188,22 @@ def test_samples_far_over_the_range_come_out_masked_not_weighed(procs, listener)
     assert procs.stop("cond") == 0
 
 
-def test_a_block_resent_late_one_stamped_an_hour_ahead_and_a_stale_detection_lose_no_train(
-        procs, listener):
-    """paper-8 through the real conditioning and estimator, with faults on the wire."""
-    import dataclasses
-
+def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None) -> list:
+    """The train of ``run`` through the real conditioning and estimator, its events
+    published by this test at 100 a second (``edit(k, event, publish)`` may publish
+    more at event k; detections delivered ``late_detections`` blocks late); the
+    reports, 1 s after the first (a second one would come right after)."""
     from wim_sim.node import train_events
-    from wim_sim.run import run_scenario
-    from wim_sim.scenario import load_scenario
 
-    run = run_scenario(load_scenario("paper-8", {"model": "a"}))
     _diagnostics(listener)
     listener.subscribe(topics.PASSAGES.name, topics.PASSAGES.msg_class(),
                        topics.PASSAGES.qos_profile())
+    listener.subscribe(topics.ALARMS.name, topics.ALARMS.msg_class(), topics.ALARMS.qos_profile())
     pubs = {t.name: listener.publisher(t.name, t.msg_class(), t.qos_profile())
             for t in (topics.SITE, topics.RAW_BLOCKS, topics.AXLE_COUNTER, topics.TRAIN_INFO)}
     pubs[topics.SITE.name].publish(convert.site_to_msg(run.site))
     procs.start("cond", COND)
-    procs.start("est", EST)
+    procs.start("est", [*EST, *est])
     listener.wait_for_subscribers(topics.RAW_BLOCKS.name, 1)
     listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 2)
     listener.wait_for_subscribers(topics.TRAIN_INFO.name, 1)
@@ -215,31 +213,118 @@ def test_a_block_resent_late_one_stamped_an_hour_ahead_and_a_stale_detection_los
     to_msg = {"block": (topics.RAW_BLOCKS, convert.block_to_msg),
               "detection": (topics.AXLE_COUNTER, convert.detection_to_msg),
               "vehicle": (topics.TRAIN_INFO, convert.vehicle_to_msg)}
-    events = [e for e in train_events(run, 100) if e.kind in to_msg]
-    blocks = [e.record for e in events if e.kind == "block"]
-    n_blocks = 0
-    for e in events:
-        topic, conv = to_msg[e.kind]
-        pubs[topic.name].publish(conv(e.record))
+
+    def publish(kind, record):
+        topic, conv = to_msg[kind]
+        pubs[topic.name].publish(conv(record))
+
+    held: list = []  # detections on their way, (blocks to go, detection)
+    for k, e in enumerate(ev for ev in train_events(run, 100) if ev.kind in to_msg):
+        if e.kind == "detection" and late_detections:
+            held.append([late_detections, e.record])
+        else:
+            publish(e.kind, e.record)
         if e.kind == "block":
-            n_blocks += 1
-            if n_blocks == 20:
-                pubs[topic.name].publish(conv(blocks[5]))  # re-sent 1.5 s late
-                pubs[topic.name].publish(conv(dataclasses.replace(
-                    blocks[19], stamp_ns=blocks[19].stamp_ns + 3600 * 10**9)))  # +1 h
-                stale = AxleDetection(blocks[19].stamp_ns - 10 * 10**9, "entry", 0)
-                pubs[topics.AXLE_COUNTER.name].publish(convert.detection_to_msg(stale))
+            for h in held:
+                h[0] -= 1
+            for _, d in [h for h in held if h[0] <= 0]:
+                publish("detection", d)
+            held = [h for h in held if h[0] > 0]
+        if edit is not None:
+            edit(k, e, publish)
         time.sleep(0.01)
+    for _, d in held:
+        publish("detection", d)
     wait_until(lambda: listener.got(topics.PASSAGES.name), 60, "the report")
-    time.sleep(1.0)  # a second report would come right after
-    reports = [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
-    assert [(r.status, len(r.axles)) for r in reports] == [("weighed", 8)]
+    time.sleep(1.0)
+    return [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
+
+
+def _paper8(**over):
+    from wim_sim.run import run_scenario
+    from wim_sim.scenario import load_scenario
+
+    return run_scenario(load_scenario(over.pop("name", "paper-8"), {"model": "a", **over}))
+
+
+def _weighed_right(reports, run, rel: float = 0.01) -> None:
+    assert [(r.status, len(r.axles)) for r in reports] == [("weighed", len(run.truth.axles))]
     true_n = sum(a.load_n for a in run.truth.axles)
-    assert reports[0].train.load_n == pytest.approx(true_n, rel=0.01)
+    assert reports[0].train.load_n == pytest.approx(true_n, rel=rel)
+
+
+def test_a_block_resent_late_one_stamped_an_hour_ahead_and_a_stale_detection_lose_no_train(
+        procs, listener):
+    """paper-8 through the real conditioning and estimator, with faults on the wire."""
+    import dataclasses
+
+    run = _paper8()
+    blocks: list = []
+
+    def faults(k, e, publish):
+        if e.kind != "block":
+            return
+        blocks.append(e.record)
+        if len(blocks) == 20:
+            publish("block", blocks[5])  # re-sent 1.5 s late
+            publish("block", dataclasses.replace(
+                blocks[19], stamp_ns=blocks[19].stamp_ns + 3600 * 10**9))  # +1 h
+            publish("detection", AxleDetection(blocks[19].stamp_ns - 10 * 10**9, "entry", 0))
+
+    _weighed_right(_chain(procs, listener, run, edit=faults), run)
     wait_until(lambda: _rejected(listener, "detection") >= 1, 10, "the stale detection refused")
     diag = topics.DIAGNOSTICS.name
     wait_until(lambda: _counter(listener, diag, "sequencer.block_outliers") >= 1, 10,
                "the +1 h block refused as an outlier")
     assert _counter(listener, diag, "buffer.blocks_duplicate") >= 1  # the re-sent one
     assert procs.poll_alive("est") and procs.poll_alive("cond")
+    procs.stop_all()
+
+
+def test_an_entry_head_missing_an_axle_is_alarmed_and_the_train_weighed(procs, listener):
+    import dataclasses
+
+    run = _paper8()
+    entry = [d for d in run.detections if d.head == "entry" and d.axle_index != 3]
+    dets = [dataclasses.replace(d, axle_index=k) for k, d in enumerate(entry)]
+    run = dataclasses.replace(run, detections=tuple(sorted(
+        [*dets, *(d for d in run.detections if d.head != "entry")], key=lambda d: d.stamp_ns)))
+    reports = _chain(procs, listener, run)
+    _weighed_right(reports, run)
+    assert "counter_fault:entry:1" in reports[0].flags
+    wait_until(lambda: listener.got(topics.ALARMS.name), 10, "the alarms")
+    alarms = [a for m in listener.got(topics.ALARMS.name) for a in convert.alarms_from_msg(m)]
+    assert [a.subject for a in alarms if a.kind == "counter_fault"] == ["counter head entry"]
+    assert not [a for a in alarms if a.severity == "error"]
+    procs.stop_all()
+
+
+def test_a_counter_stream_0_3_s_late_does_not_tare_the_train_away(procs, listener):
+    run = _paper8()
+    _weighed_right(_chain(procs, listener, run, late_detections=3), run)
+    procs.stop_all()
+
+
+def test_one_counter_head_with_the_rfid_weighs_the_train(procs, listener):
+    run = _paper8(**{"counter.heads": {"entry": -10.0}})
+    reports = _chain(procs, listener, run)
+    _weighed_right(reports, run)
+    assert "no_exit_head" in reports[0].flags
+    procs.stop_all()
+
+
+def test_a_stop_and_go_train_is_weighed(procs, listener):
+    run = _paper8(name="paper-8-stop", **{"motion.stop_s": 2.0})
+    reports = _chain(procs, listener, run, est=["-p", "passage.timeout_s:=2.0"])
+    _weighed_right(reports, run, rel=0.005)
+    assert "stop_and_go" in reports[0].flags
+    procs.stop_all()
+
+
+def test_a_reversing_train_is_reported_reversed(procs, listener):
+    run = _paper8(name="paper-8-reverse", **{"motion.stop_s": 2.0})
+    # (it is reported timeout_s after its last axle backed over the entry head; backing
+    # off from a stand, its bogies pass the head up to 2.4 s apart)
+    reports = _chain(procs, listener, run, est=["-p", "passage.timeout_s:=4.0"])
+    assert [(r.status, r.reason) for r in reports] == [("not_weighed", "reversed")]
     procs.stop_all()
