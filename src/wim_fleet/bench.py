@@ -3,7 +3,8 @@ real zenoh (TLS, mutual authentication, access control) over loopback into a
 real PostgreSQL, with every site's link cut for a random stretch of the run and
 the central killed (SIGKILL) and restarted once. Prints what it measured:
 
-- ``passages``: reports the sites stored; ``lost``: of those, not at the central;
+- ``passages``: reports the sites stored (``impact_sites`` of the sites have impact
+  channels: their reports carry per-wheel results); ``lost``: of those, not at the central;
   ``doubled``: rows at the central beyond one per report (journal entries, passages,
   axle rows), and ``redelivered``: entries sent again and absorbed by the
   idempotent writes;
@@ -86,7 +87,8 @@ def run_sites(cfg: dict[str, Any], site_ids: list[str]) -> int:
     rng = random.Random(hash(tuple(site_ids)) & 0xFFFF)
     stores, links, entries, expected = {}, {}, {}, {}
     for s in site_ids:
-        traffic = site_traffic(s, cfg["trains"], fleet, seed=int(s[5:]))
+        traffic = site_traffic(s, cfg["trains"], fleet, seed=int(s[5:]),
+                               impact_channels=s in cfg["impact_sites"])
         entries[s] = [[*(vehicle_entry(r, s) for r in reads), passage_entry(doc)]
                       for doc, reads in traffic]
         expected[s] = {e[-1].key: len(json.loads(e[-1].body)["axles"]) for e in entries[s]}
@@ -263,6 +265,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"sites": args.sites, "trains_per_site": args.trains,
                            "workers": args.workers, "live_s": args.live_s,
                            "cut_fraction": args.cut_fraction,
+                           "impact_sites": round(args.sites * args.impact_fraction),
                            "load_average_at_start": round(os.getloadavg()[0], 1)}
     procs: list[subprocess.Popen] = []
     with PostgresServer() as pg:
@@ -276,6 +279,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         cfg = {"endpoint": f"tls/localhost:{_free_port()}", "dsn": dsn, "sites": sites,
                "ca_dir": str(work / "ca"), "workdir": str(work), "trains": args.trains,
                "fleet": args.fleet, "live_s": args.live_s, "cut_fraction": args.cut_fraction,
+               "impact_sites": sites[:round(args.sites * args.impact_fraction)],
                "batch": args.batch}
         config = work / "config.json"
         config.write_text(json.dumps(cfg))
@@ -407,6 +411,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cut-fraction", type=float, default=0.1,
                    help="share of the live phase each site's link is cut")
     p.add_argument("--fleet", type=int, default=2000, help="wagons circulating")
+    p.add_argument("--impact-fraction", type=float, default=0.1,
+                   help="share of the sites with impact channels (their reports carry "
+                   "every wheel: 112 more rows for a 56-axle train)")
     p.add_argument("--batch", type=int, default=1000, help="entries per catch-up query")
     p.add_argument("--history-axles", type=int, default=1_000_000)
     p.add_argument("--history-fleet", type=int, default=20_000)

@@ -322,6 +322,7 @@ def run_central(files: CertFiles, listen: str, dsn: str, site_ids: list[str],
     ``site_ids``) and a collector writing into the PostgreSQL at ``dsn`` (a role that
     owns the schema; each site's role is created if missing), until ``stop`` is set.
     ``on_status(counters)`` is called every ``period_s``."""
+    import gc
     import secrets
 
     import zenoh
@@ -329,6 +330,11 @@ def run_central(files: CertFiles, listen: str, dsn: str, site_ids: list[str],
     from wim_fleet.central import CentralStore
     from wim_fleet.links import router_config
 
+    # A report projects to ~100 dicts, none in a cycle: with the default thresholds the
+    # cyclic collector ran every few reports over every batch in flight (a fifth of
+    # the collector's time, measured); what is loaded by now is never collected.
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
     store = CentralStore(dsn)
     for s in site_ids:
         if s not in store.sites():
