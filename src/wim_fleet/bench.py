@@ -137,8 +137,9 @@ def _count(conn: Any, sql: str) -> int:
     return int(conn.execute(sql).fetchone()[0])
 
 
-def _cpu_s(pids: list[int]) -> float:
-    """CPU seconds (user + system) the processes ``pids`` have used so far."""
+def _cpu_s(pids: list[int], reaped: bool = False) -> float:
+    """CPU seconds (user + system) the processes ``pids`` have used so far; ``reaped``:
+    with their children that exited and were waited for."""
     tick = os.sysconf("SC_CLK_TCK")
     total = 0.0
     for pid in pids:
@@ -146,8 +147,24 @@ def _cpu_s(pids: list[int]) -> float:
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        total += (int(fields[11]) + int(fields[12])) / tick
+        total += sum(int(f) for f in fields[11:15 if reaped else 13]) / tick
     return total
+
+
+def _postgres_cpu_s(pg: Any) -> float:
+    """CPU seconds of the whole PostgreSQL cluster so far: its postmaster, the backends
+    it reaped and those still running."""
+    postmaster = int((pg.data / "postmaster.pid").read_text().split()[0])
+    children = [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit()
+                and _ppid(int(p.name)) == postmaster]
+    return _cpu_s([postmaster], reaped=True) + _cpu_s(children, reaped=True)
+
+
+def _ppid(pid: int) -> int:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return -1
 
 
 def _central_pids(conn: Any, central: subprocess.Popen) -> list[int]:
@@ -248,6 +265,8 @@ def _p95_ms(samples: list[float]) -> float:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    import resource
+
     import psycopg
 
     from wim_fleet import queries, security
@@ -257,6 +276,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from wim_fleet.pgserver import PostgresServer
     from wim_fleet.queries import Db
 
+    wall0 = time.monotonic()
     work = Path(tempfile.mkdtemp(prefix="wim-fleet-bench-"))
     sites = _site_ids(args.sites)
     ca = CertAuthority(work / "ca")
@@ -392,6 +412,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out["security_checks_passed"] = sum(c.passed for c in checks)
         out["security_checks_total"] = len(checks)
         out["security_failed"] = [c.name for c in checks if not c.passed]
+        out["cpu_s_postgres"] = round(_postgres_cpu_s(pg), 1)
+    usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    out["cpu_s_bench_processes"] = round(sum(u.ru_utime + u.ru_stime for u in usage), 1)
+    out["wall_s"] = round(time.monotonic() - wall0, 1)
     out["load_average_at_end"] = round(os.getloadavg()[0], 1)
     shutil.rmtree(work, ignore_errors=True)
     return out

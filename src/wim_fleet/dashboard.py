@@ -9,8 +9,10 @@
     /health[?site=S]       the sites' health statuses over time
     /static/plotly.min.js  the plotting library (plotly, served from its package)
 
-Plots are plotly figures; every text from the database is HTML-escaped (a
-vehicle id comes from an RFID tag: anyone can write one).
+Plots are plotly figures, written as plotly's figure dicts and serialized by
+``plotly.io`` without the ``graph_objects`` layer (which validates every call:
+~15 ms a figure, most of a train page's time); every text from the database is
+HTML-escaped (a vehicle id comes from an RFID tag: anyone can write one).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from typing import Any
 
-import plotly.graph_objects as go
+import plotly.io as pio
 
 from wim_fleet import queries
 from wim_fleet.queries import Db, Table, iso_utc
@@ -82,9 +84,21 @@ def _page(title: str, body: str) -> str:
             f"<h1>{html.escape(title)}</h1>{body}</body></html>")
 
 
-def _plot(fig: go.Figure, div_id: str) -> str:
-    fig.update_layout(height=320, margin={"l": 50, "r": 20, "t": 30, "b": 40})
-    return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id)
+Figure = dict[str, Any]  # a plotly figure: {"data": [trace, ...], "layout": {...}}
+
+
+def _figure(traces: list[dict[str, Any]], title: str, x: str = "", y: str = "",
+            **layout: Any) -> Figure:
+    """A plotly figure of ``traces`` (plotly trace dicts) with its titles."""
+    return {"data": traces, "layout": {"title": {"text": title},
+                                       "xaxis": {"title": {"text": x}},
+                                       "yaxis": {"title": {"text": y}}, **layout}}
+
+
+def _plot(fig: Figure, div_id: str) -> str:
+    fig["layout"].update(height=320, margin={"l": 50, "r": 20, "t": 30, "b": 40})
+    return pio.to_html(fig, validate=False, full_html=False, include_plotlyjs=False,
+                       div_id=div_id)
 
 
 def _url(prefix: str) -> Callable[[Any], str]:
@@ -94,12 +108,12 @@ def _url(prefix: str) -> Callable[[Any], str]:
 def home_page(db: Db) -> str:
     trains = queries.latest_trains(db, limit=50)
     day = queries.tonnage(db, queries.NS_PER_DAY).dicts()
-    fig = go.Figure()
+    bars = []
     for site in sorted({r["site_id"] for r in day}):
         rows = [r for r in day if r["site_id"] == site]
-        fig.add_bar(x=[_iso(r["period_start_ns"]) for r in rows],
-                    y=[r["tonnes"] for r in rows], name=site)
-    fig.update_layout(barmode="stack", yaxis_title="t per day", title="tonnage")
+        bars.append({"type": "bar", "x": [_iso(r["period_start_ns"]) for r in rows],
+                     "y": [r["tonnes"] for r in rows], "name": site})
+    fig = _figure(bars, "tonnage", y="t per day", barmode="stack")
     return _page("latest trains", _plot(fig, "tonnage") + table_html(
         trains, {"passage_id": _url("/train/")}, "trains") + "<h2>sites</h2>" + table_html(
         queries.sites(db), {"site_id": lambda s: f"/health?site={urllib.parse.quote(s)}"}))
@@ -110,11 +124,11 @@ def train_page(db: Db, passage_id: str) -> tuple[int, str]:
     if not page.passage.rows:
         return 404, _page("no such train", f"<p>no passage {html.escape(passage_id)}</p>")
     axles = page.axles.dicts()
-    fig = go.Figure(go.Bar(
-        x=[a["axle_index"] for a in axles], y=[a["load_t"] for a in axles],
-        error_y={"type": "data", "array": [2 * (a["std_t"] or 0) for a in axles]},
-        name="axle load (±2σ)"))
-    fig.update_layout(xaxis_title="axle", yaxis_title="t", title="axle loads")
+    fig = _figure([{"type": "bar", "x": [a["axle_index"] for a in axles],
+                    "y": [a["load_t"] for a in axles], "name": "axle load (±2σ)",
+                    "error_y": {"type": "data",
+                                "array": [2 * (a["std_t"] or 0) for a in axles]}}],
+                  "axle loads", "axle", "t")
     impact = page.passage.dicts()[0].get("impact_status", "")
     wheels = (table_html(page.wheels, table_id="wheels") if page.wheels.rows else
               f"<p id='wheels'>wheels {queries.NOT_MEASURED} ({html.escape(impact)})</p>")
@@ -129,66 +143,70 @@ def train_page(db: Db, passage_id: str) -> tuple[int, str]:
     return 200, _page(f"train {passage_id}", body)
 
 
-def passage_figure(page: queries.TrainPage) -> go.Figure:
+def passage_figure(page: queries.TrainPage) -> Figure:
     """The passage along the train: each wheel's static load (kN) at the time its axle
     crossed the site (s from the first axle), the impact channels' peak force of each
     measured wheel above it, the vehicles as bands. From the report: the raw signals
     are not kept by the store."""
     axles = page.axles.dicts()
-    fig = go.Figure()
+    title = "the passage: wheel loads and impact peaks"
     if not axles:
-        return fig
+        return _figure([], title)
     t0 = min(a["stamp_ns"] for a in axles)
     at_s = {a["axle_index"]: (a["stamp_ns"] - t0) / 1e9 for a in axles}
     kn = G_MPS2  # a tonne-force in kN
+    traces = []
     for rail in ("left", "right"):
         mine = [a for a in axles if a[f"{rail}_t"] is not None]
-        fig.add_scatter(x=[at_s[a["axle_index"]] for a in mine],
-                        y=[a[f"{rail}_t"] * kn for a in mine], mode="markers",
-                        marker={"symbol": "line-ew-open", "size": 14}, name=f"{rail} static")
+        traces.append({"type": "scatter", "x": [at_s[a["axle_index"]] for a in mine],
+                       "y": [a[f"{rail}_t"] * kn for a in mine], "mode": "markers",
+                       "marker": {"symbol": "line-ew-open", "size": 14},
+                       "name": f"{rail} static"})
     if not any(a["left_t"] is not None for a in axles):  # one rail: the axle loads
-        fig.add_scatter(x=[at_s[a["axle_index"]] for a in axles],
-                        y=[a["load_t"] * kn for a in axles], mode="markers", name="axle load")
+        traces.append({"type": "scatter", "x": [at_s[a["axle_index"]] for a in axles],
+                       "y": [a["load_t"] * kn for a in axles], "mode": "markers",
+                       "name": "axle load"})
     wheels = page.wheels.dicts()
     for rail in ("left", "right"):
         mine = [w for w in wheels if w["rail"] == rail and w["peak_kn"] is not None]
         if mine:
-            fig.add_scatter(x=[at_s.get(w["axle_index"]) for w in mine],
-                            y=[w["peak_kn"] for w in mine], mode="markers",
-                            text=[w["wheel_class"] for w in mine], name=f"{rail} impact peak")
+            traces.append({"type": "scatter", "x": [at_s.get(w["axle_index"]) for w in mine],
+                           "y": [w["peak_kn"] for w in mine], "mode": "markers",
+                           "text": [w["wheel_class"] for w in mine],
+                           "name": f"{rail} impact peak"})
     by_vehicle: dict[int, list[float]] = {}
     for a in axles:
         by_vehicle.setdefault(a["vehicle_index"], []).append(at_s[a["axle_index"]])
-    for k, (_, times) in enumerate(sorted(by_vehicle.items())):
-        fig.add_vrect(x0=min(times) - 0.1, x1=max(times) + 0.1, line_width=0, opacity=0.08,
-                      fillcolor="#444" if k % 2 else "#48c")
-    fig.update_layout(xaxis_title="s from the first axle", yaxis_title="kN",
-                      title="the passage: wheel loads and impact peaks")
-    return fig
+    bands = [{"type": "rect", "xref": "x", "yref": "paper", "x0": min(times) - 0.1,
+              "x1": max(times) + 0.1, "y0": 0, "y1": 1, "line": {"width": 0},
+              "opacity": 0.08, "fillcolor": "#444" if k % 2 else "#48c"}
+             for k, (_, times) in enumerate(sorted(by_vehicle.items()))]
+    return _figure(traces, title, "s from the first axle", "kN", shapes=bands)
 
 
 def vehicle_page(db: Db, vehicle_id: str) -> str:
     hist = queries.vehicle_history(db, vehicle_id)
     rows = hist.dicts()
-    fig = go.Figure()
+    masses = []
     for site in sorted({r["site_id"] for r in rows}):
         mine = [r for r in rows if r["site_id"] == site]
-        fig.add_scatter(x=[_iso(r["stamp_ns"]) for r in mine], y=[r["mass_t"] for r in mine],
-                        error_y={"type": "data", "array": [2 * (r["std_t"] or 0) for r in mine]},
-                        mode="markers", name=site)
-    fig.update_layout(yaxis_title="gross mass, t", title="gross mass (±2σ) per passage")
+        masses.append({"type": "scatter", "x": [_iso(r["stamp_ns"]) for r in mine],
+                       "y": [r["mass_t"] for r in mine], "mode": "markers", "name": site,
+                       "error_y": {"type": "data",
+                                   "array": [2 * (r["std_t"] or 0) for r in mine]}})
+    fig = _figure(masses, "gross mass (±2σ) per passage", y="gross mass, t")
     trend = queries.wheel_trend(db, vehicle_id)
-    wheels = go.Figure()
+    lines = []
     measured: dict[tuple[int, str], list[dict[str, Any]]] = {}
     for r in trend.dicts():
         if r["wheel_class"] != queries.NOT_MEASURED:
             measured.setdefault((r["vehicle_axle"], r["rail"]), []).append(r)
     for (axle, rail), mine in sorted(measured.items()):
-        wheels.add_scatter(x=[_iso(r["stamp_ns"]) for r in mine],
-                           y=[r["dynamic_ratio"] for r in mine], mode="lines+markers",
-                           text=[f"{r['site_id']} {r['wheel_class']}" for r in mine],
-                           name=f"axle {axle} {rail}")
-    wheels.update_layout(yaxis_title="peak / static", title="wheel impacts: dynamic ratio")
+        lines.append({"type": "scatter", "x": [_iso(r["stamp_ns"]) for r in mine],
+                      "y": [r["dynamic_ratio"] for r in mine], "mode": "lines+markers",
+                      "text": [f"{r['site_id']} {r['wheel_class']}" for r in mine],
+                      "name": f"axle {axle} {rail}"})
+    wheels = _figure(lines, "wheel impacts: dynamic ratio", y="peak / static")
     return _page(f"vehicle {vehicle_id}", _plot(fig, "history") + table_html(
         hist, {"passage_id": _url("/train/")}, "history") + "<h2>wheels</h2>"
         + _plot(wheels, "wheel-trend")
@@ -201,20 +219,20 @@ _LEVEL = {"ok": 0, "warn": 1, "error": 2, "stale": 3}
 def health_page(db: Db, site_id: str) -> str:
     site_ids = [r[0] for r in queries.sites(db).rows]
     chosen = [site_id] if site_id else site_ids
-    fig = go.Figure()
+    traces = []
     tables = []
     for site in chosen:
         statuses = queries.site_health(db, site).dicts()
         for name in sorted({s["name"] for s in statuses}):
             mine = [s for s in statuses if s["name"] == name]
-            fig.add_scatter(x=[_iso(s["stamp_ns"]) for s in mine],
-                            y=[_LEVEL.get(s["level"], 3) for s in mine], mode="lines+markers",
-                            line={"shape": "hv"}, name=name)
+            traces.append({"type": "scatter", "x": [_iso(s["stamp_ns"]) for s in mine],
+                           "y": [_LEVEL.get(s["level"], 3) for s in mine],
+                           "mode": "lines+markers", "line": {"shape": "hv"}, "name": name})
         latest = queries.site_health(db, site, since_ns=0)
         tables.append(f"<h2>{html.escape(site)}</h2>" + table_html(
             Table(latest.columns, latest.rows[-50:]), table_id=f"health-{html.escape(site)}"))
-    fig.update_layout(yaxis={"tickvals": [0, 1, 2, 3], "ticktext": list(_LEVEL)},
-                      title="health level over time")
+    fig = _figure(traces, "health level over time")
+    fig["layout"]["yaxis"].update(tickvals=[0, 1, 2, 3], ticktext=list(_LEVEL))
     return _page("health", _plot(fig, "health") + "".join(tables))
 
 
