@@ -47,6 +47,14 @@ def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]]) -
     cur.execute(statement, [orjson.dumps(batch).decode()])
 
 
+# The journal's few rows carry whole reports: as JSON strings the server would unescape
+# every quote of them, so one binary array a column (text arrays would be quoted in
+# Python): 0.18 -> 0.14 ms client and 1.05 -> 0.88 ms server CPU per passage, measured.
+_INSERT_JOURNAL = ("INSERT INTO journal (site_id, seq, kind, key, stamp_ns, body) SELECT * "
+                   "FROM unnest(%b::text[], %b::bigint[], %b::text[], %b::text[], %b::bigint[],"
+                   " %b::text[]) ON CONFLICT DO NOTHING")
+
+
 def migrate_postgres(conn: psycopg.Connection) -> list[int]:
     """Apply the pending migrations, each in its own transaction; the versions applied."""
     with conn.transaction():
@@ -109,12 +117,13 @@ class CentralStore:
         if not new:
             return 0
         rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        for e in new:  # filed under their own site_id: the database refuses a foreign one
-            rows["journal"].append({c: getattr(e, c) for c in _JOURNAL_COLUMNS})
+        for e in new:
             for table, row in rows_of[e.key]:
                 rows[table].append(row)
         with self.conn.transaction(), self.conn.cursor() as cur:
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
+            # Filed under their own site_id: the database refuses a foreign one.
+            cur.execute(_INSERT_JOURNAL, [[getattr(e, c) for e in new] for c in _JOURNAL_COLUMNS])
             for table, batch in rows.items():
                 _insert_rows(cur, table, batch)
         return len(new)
