@@ -140,8 +140,8 @@ class ConditioningNode(GuardedNode):
                                  topics.SITE.qos_profile())
         self.create_subscription(topics.RAW_BLOCKS.msg_class(), topics.RAW_BLOCKS.name,
                                  self._on_block, topics.RAW_BLOCKS.qos_profile())
-        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
-        self.create_timer(0.05, self._publish_held)
+        self.create_wall_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+        self.create_wall_timer(0.05, self._publish_held)
 
     def _on_site(self, msg: object) -> None:
         try:

@@ -172,8 +172,8 @@ class EstimatorNode(GuardedNode):
                 lambda msg, kind=kind, decode=decode: self._on_input(kind, decode, msg),
                 t.qos_profile())
         if self.p["poll_with_clock"]:
-            self.create_timer(self.p["poll_period_s"], self._poll_clock)
-        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+            self.create_wall_timer(self.p["poll_period_s"], self._poll_clock)
+        self.create_wall_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
 
     # ------------------------------------------------------------- set-up
     def _on_site(self, msg: object) -> None:

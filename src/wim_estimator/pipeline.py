@@ -263,7 +263,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
     chain = Chain(ros_args, node_arguments(args),
                   cli_args={"record": ["--all-wim", "--out", str(args.record)]})
-    rclpy.init(args=[])
+    from wim_msgs_py.nodes import init_with_stop_flag
+
+    stopped = init_with_stop_flag([])  # Ctrl-C: stop the chain, no traceback anywhere
     node = rclpy.create_node("wim_pipeline", namespace=args.namespace or "")
     reports: list[PassageReport] = []
     truths: list[TrainTruth] = []
@@ -290,14 +292,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         heard_by = time.monotonic() + DISCOVERY_TIMEOUT_S
         failed: dict[str, int] = {}
         while (node.count_publishers(topics.PASSAGES.name) < 1
-               and time.monotonic() < heard_by and not failed):
+               and time.monotonic() < heard_by and not failed and not stopped()):
             rclpy.spin_once(node, timeout_sec=0.05)
             failed = failed_nodes(chain.poll())
-        if not failed:
+        if not failed and not stopped():
             chain.start(["sim"])
         deadline = time.monotonic() + (args.timeout if args.once else math.inf)
         sim_done_at = None
         while time.monotonic() < deadline:
+            if stopped():
+                break
             if not failed:
                 rclpy.spin_once(node, timeout_sec=0.1)
                 state = chain.poll()
@@ -314,7 +318,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             print(f"wim-pipeline: timed out after {args.timeout} s", file=sys.stderr)
             code = 1
-        if args.once and len(reports) != len(truths):
+        if args.once and len(reports) != len(truths) and not stopped():
             print(f"wim-pipeline: {len(reports)} report(s) for {len(truths)} train(s)",
                   file=sys.stderr)
             code = 1

@@ -262,6 +262,14 @@ class GuardedNode(Node):
         return super().create_timer(
             timer_period_sec, guard(self.health, f"callback:{name}", callback), *args, **kwargs)
 
+    def create_wall_timer(self, timer_period_sec: float, callback: Callable[..., Any]) -> Any:
+        """A guarded timer on the steady (wall) clock, whatever ``use_sim_time``: one that
+        must fire when ``/clock`` stops (``/diagnostics``, noticing that the data stopped)."""
+        from rclpy.clock import Clock, ClockType
+
+        return self.create_timer(timer_period_sec, callback,
+                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
 
 def params_file_problem(argv: Sequence[str]) -> str | None:
     """Why a ``--params-file`` of the ROS arguments cannot be used (missing, unreadable,
@@ -310,11 +318,17 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None,
     if problem:
         print(f"{program}: {problem}", file=sys.stderr)
         return 2
-    rclpy.init(args=args)
+    # Our own SIGINT/SIGTERM handler raises a flag the spin loop polls: rclpy's would
+    # also raise KeyboardInterrupt wherever the main thread happens to be (a node's
+    # destroy, a finally), and print its traceback.
+    stopped = init_with_stop_flag(args)
     node = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        executor = rclpy.get_global_executor()
+        executor.add_node(node)
+        while not stopped() and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as done:
@@ -329,15 +343,13 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None,
     return 0
 
 
-def init_stoppable(program: str, argv: Sequence[str], node_name: str
-                   ) -> tuple[Node, Callable[[], bool]]:
-    """``rclpy.init`` without rclpy's signal handlers, and a node.
+SPIN_POLL_S = 0.1
+"""How often a node's spin loop looks at the stop flag (s)."""
 
-    SIGINT and SIGTERM only raise a flag, returned as ``stopped()``, that the caller's
-    own loop polls: a command such as ``wim-record`` or ``wim-replay`` must finish its
-    work (finalise a bag, print its report) before rclpy shuts down. The node is a
-    `GuardedNode`: its callbacks never kill the command.
-    """
+
+def init_with_stop_flag(args: Sequence[str]) -> Callable[[], bool]:
+    """``rclpy.init(args)`` without rclpy's signal handlers; SIGINT and SIGTERM only raise
+    a flag, returned as ``stopped()``, that the caller's loop polls."""
     import signal
 
     from rclpy.signals import SignalHandlerOptions
@@ -347,10 +359,23 @@ def init_stoppable(program: str, argv: Sequence[str], node_name: str
     def request_stop(_sig: int, _frame: object) -> None:
         flag["stop"] = True
 
-    rclpy.init(args=[program, *argv], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=list(args), signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    return GuardedNode(node_name), lambda: flag["stop"]
+    return lambda: flag["stop"]
+
+
+def init_stoppable(program: str, argv: Sequence[str], node_name: str
+                   ) -> tuple[Node, Callable[[], bool]]:
+    """``rclpy.init`` without rclpy's signal handlers, and a node.
+
+    SIGINT and SIGTERM only raise a flag, returned as ``stopped()``, that the caller's
+    own loop polls: a command such as ``wim-record`` or ``wim-replay`` must finish its
+    work (finalise a bag, print its report) before rclpy shuts down. The node is a
+    `GuardedNode`: its callbacks never kill the command.
+    """
+    stopped = init_with_stop_flag([program, *argv])
+    return GuardedNode(node_name), stopped
 
 
 class BackgroundNode:

@@ -67,13 +67,16 @@ def message_class(type_name: str) -> type:
         raise RecordError("type_name", f"{type_name}: {e}") from e
 
 
+# Blocks: 1000 = 100 s of the stream at real time, 10 s at the soak's 10x, 5 s at the
+# tests' 20x: a reader on a loaded machine may stall that long without losing one
+# (keep-last 100 overflowed at 20-50x under load).
 RAW_BLOCKS = Topic(
-    "wim/load_cells/raw", "sensor_msgs/msg/PointCloud2", reliable(100), "SampleBlock",
+    "wim/load_cells/raw", "sensor_msgs/msg/PointCloud2", reliable(1000), "SampleBlock",
     "t: s after header.stamp; channels: their ChannelInfo.unit (N for load cells)",
     SITE_FRAME, SENSOR_DATA,
 )
 CONDITIONED_BLOCKS = Topic(
-    "wim/load_cells/conditioned", "sensor_msgs/msg/PointCloud2", reliable(100), "SampleBlock",
+    "wim/load_cells/conditioned", "sensor_msgs/msg/PointCloud2", reliable(1000), "SampleBlock",
     "as raw, filtered, tared and calibrated", SITE_FRAME, SENSOR_DATA,
 )
 AXLE_COUNTER = Topic(

@@ -157,7 +157,7 @@ class SimNode(GuardedNode):
         self._state = "waiting for subscribers"
         self.diag = self.create_publisher(topics.DIAGNOSTICS.msg_class(), topics.DIAGNOSTICS.name,
                                           topics.DIAGNOSTICS.qos_profile())
-        self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
+        self.create_wall_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
         self._timer = self.create_timer(TICK_S, self._tick)
 
     # ------------------------------------------------------------------ set-up

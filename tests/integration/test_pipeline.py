@@ -210,17 +210,22 @@ def test_a_day_of_traffic_gives_exactly_one_report_per_train(procs, listener):
     assert sorted(matched) == sorted(t.train_id for t in truths)
     for r in reports:
         assert len(r.axles) == len(_train_of(r, truths).axles)
-    # Nothing lost on the way: the only gaps in time are the n - 1 between trains.
-    time.sleep(1.5)  # the last /diagnostics
+    # Nothing lost on the way: the only gaps in time are the n - 1 between trains. The
+    # statuses that say so are those after the last report (on a loaded machine the
+    # estimator's status may come seconds after its reports).
+    wait_until(lambda: _latest(listener, "estimator", "passages_reported") == n, 30,
+               "the estimator's status after its last report")
+    time.sleep(1.5)  # and the conditioning's after its last block
     assert _latest(listener, "conditioning", "gaps") == n - 1
     assert _latest(listener, "estimator", "buffer.gaps") == n - 1
 
 
 def _latest(listener: Listener, status_suffix: str, key: str) -> int:
-    """The last value of ``key`` in the /diagnostics statuses whose name ends so."""
+    """The last value of ``key`` in the /diagnostics statuses whose name ends so (-1:
+    none yet)."""
     values = [int(kv.value) for m in listener.got(topics.DIAGNOSTICS.name) for s in m.status
               if s.name.endswith(status_suffix) for kv in s.values if kv.key == key]
-    return values[-1]
+    return values[-1] if values else -1
 
 
 def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listener):
