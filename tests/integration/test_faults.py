@@ -328,3 +328,24 @@ def test_a_reversing_train_is_reported_reversed(procs, listener):
     reports = _chain(procs, listener, run, est=["-p", "passage.timeout_s:=4.0"])
     assert [(r.status, r.reason) for r in reports] == [("not_weighed", "reversed")]
     procs.stop_all()
+
+
+def test_a_simulator_started_before_the_chain_waits_for_it_and_loses_no_train(procs, listener):
+    """Readiness with the nodes' defaults: the simulator first, the chain 3 s later."""
+    listener.subscribe(topics.PASSAGES.name, topics.PASSAGES.msg_class(),
+                       topics.PASSAGES.qos_profile())
+    listener.subscribe(topics.TRUTH.name, topics.TRUTH.msg_class(), topics.TRUTH.qos_profile())
+    procs.start("sim", ["-m", "wim_sim.node", "--ros-args", "-p", "set:=['model=a']",
+                        "-p", "speedup:=5.0", "-p", "use_sim_time:=true"])
+    time.sleep(3.0)
+    assert not listener.got(topics.TRUTH.name)  # it streams nothing into the void
+    procs.start("cond", [*COND, "-p", "use_sim_time:=true"])
+    procs.start("est", [*EST, "-p", "use_sim_time:=true"])
+    wait_until(lambda: listener.got(topics.PASSAGES.name), 90, "the report")
+    assert procs.wait("sim", 30) == 0
+    truth = convert.truth_from_msg(listener.got(topics.TRUTH.name)[0])
+    reports = [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
+    assert [r.status for r in reports] == ["weighed"]
+    assert reports[0].train.load_n == pytest.approx(sum(a.load_n for a in truth.axles),
+                                                    rel=0.01)
+    procs.stop_all()
