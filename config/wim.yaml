@@ -28,6 +28,7 @@
       settle_s: 0.5
     tail_s: 3.0
     exit_when_done: true
+    diagnostics_period_s: 1.0
 
 /**/wim_conditioning:
   ros__parameters:
@@ -46,6 +47,8 @@
       saturation_fraction: 1.0
       hold_s: 2.0
     mask_bad_channels: false
+    wait_for_subscribers: 1    # hold the conditioned blocks until the estimator subscribes
+    wait_for_subscribers_timeout_s: 30.0
     diagnostics_period_s: 1.0
 
 /**/wim_estimator:
@@ -54,11 +57,13 @@
     site_fit: true             # best: fit the sleepers' support stiffnesses per passage
     site_learning: true        # best: start each site fit from what earlier trains found
     site_state_file: ""        # keep the learnt stiffnesses in this JSON file ("": memory)
+    journal_file: auto         # passages in progress on disk ("auto": $WIM_STATE_DIR; "": off)
     passage:
       influence_m: 4.0
       margin_s: 0.25
       pre_roll_s: 0.5
       timeout_s: 10.0
+      max_stop_s: 300.0        # how long a train standing between the heads is waited for
       data_wait_s: 2.0
     alarms:
       axle_load_t: 22.5
@@ -67,7 +72,7 @@
       axle_ratio: 1.5
       lateral_ratio: 1.25
       warn_fraction: 0.95
-      uncertainty_k: 0.0
+      uncertainty_k: 4.0       # an ERROR only when value - k * std exceeds the limit
     basis_cache: ""            # "": the core's default cache directory
     poll_with_clock: true
     poll_period_s: 0.05
