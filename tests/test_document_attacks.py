@@ -90,13 +90,44 @@ def test_a_load_cell_off_the_declared_sleepers_is_named():
 
 def test_every_documented_version_reads_and_others_do_not():
     d = json.loads(to_json(site()))
-    assert d["schema"] == "wim/site_info/2" and d["track"] is None
-    v1 = {k: v for k, v in d.items() if k != "track"} | {"schema": "wim/site_info/1"}
+    assert d["schema"] == "wim/site_info/3" and d["track"] is None
+    v2 = {k: v for k, v in d.items() if k != "impacts"} | {"schema": "wim/site_info/2"}
+    assert from_json(SiteInfo, json.dumps(v2)) == site()
+    with pytest.raises(RecordError, match=r"site_info\.impacts: is not a key of "
+                                          r"wim/site_info/2"):
+        from_json(SiteInfo, json.dumps({**v2, "impacts": None}))
+    v1 = {k: v for k, v in v2.items() if k != "track"} | {"schema": "wim/site_info/1"}
     assert from_json(SiteInfo, json.dumps(v1)) == site()
     with pytest.raises(RecordError, match=r"site_info\.track: is not a key of wim/site_info/1"):
         from_json(SiteInfo, json.dumps({**v1, "track": None}))
     with pytest.raises(RecordError, match=r"site_info\.schema: expected one of"):
-        from_json(SiteInfo, json.dumps({**d, "schema": "wim/site_info/3"}))
+        from_json(SiteInfo, json.dumps({**d, "schema": "wim/site_info/4"}))
+
+
+def test_impact_channels_are_checked_and_must_share_a_crib():
+    from wim_msgs_py.records import ImpactChannels, ShearBridge
+
+    bridges = (ShearBridge("sb_l_00", "left", 0.05, 0.55), ShearBridge("sb_r_00", "right",
+                                                                        0.05, 0.55))
+    imp = ImpactChannels(bridges, 10_000.0, 2_000.0)
+    with_impacts = site(track_preset=None, track=TrackInfo(), impacts=imp)
+    assert from_json(SiteInfo, to_json(with_impacts)) == with_impacts
+    assert imp.on_rail("right") == bridges[1:] and imp.channel_names == ("sb_l_00", "sb_r_00")
+    d = json.loads(to_json(with_impacts))
+    d["impacts"]["bridges"][0]["x_b_m"] = 0.65  # past the sleeper at 0.6 m
+    with pytest.raises(RecordError, match=r"impacts\.bridges\[0\]\.x_b_m.*share a crib"):
+        from_json(SiteInfo, json.dumps(d))
+    for bad, field in (({"bandwidth_hz": 6000.0}, "impacts.bandwidth_hz"),
+                       ({"sample_rate_hz": "NaN"}, "impacts.sample_rate_hz"),
+                       ({"bridges": []}, "impacts.bridges")):
+        d = json.loads(to_json(with_impacts))
+        d["impacts"].update(bad)
+        with pytest.raises(RecordError, match=field.replace(".", r"\.")):
+            from_json(SiteInfo, json.dumps(d))
+    d = json.loads(to_json(with_impacts))
+    d["impacts"]["bridges"][1]["name"] = d["channels"][0]["name"]
+    with pytest.raises(RecordError, match=r"also load-cell stream channels"):
+        from_json(SiteInfo, json.dumps(d))
 
 
 @pytest.mark.parametrize(("key", "value"), [

@@ -20,6 +20,7 @@ passage not weighed (or none found), 2 bad input.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import heapq
 import sys
 from collections import Counter
@@ -40,8 +41,9 @@ from wim_estimator.estimate import (
 )
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
-from wim_estimator.sequencer import StreamSequencer, stream_time_ns
+from wim_estimator.sequencer import StreamRestart, StreamSequencer, stream_time_ns
 from wim_estimator.solver import SolverOptions
+from wim_estimator.wheels import StrainBuffer, is_strain_block, with_strain
 from wim_msgs_py import progress
 from wim_msgs_py.bagio import BagRecords, is_bag, read_records_bag
 from wim_msgs_py.cli_io import HelpFormatter, pipe_safe
@@ -59,7 +61,7 @@ from wim_msgs_py.records import (
 )
 from wim_msgs_py.vocabulary import ImpactStatus, PassageStatus, WheelClass
 from wim_sim.io import read_run
-from wim_sim.run import SimRun, iter_blocks
+from wim_sim.run import SimRun, iter_blocks, iter_strain_blocks
 
 
 def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> list[Passage]:
@@ -70,17 +72,29 @@ def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> l
     counter (``SectionOccupancy``) tells the tare when the section is clear, so the
     loads equal the live pipeline's on the same data. An input the sequencer
     refuses (stamped far outside the stream) is left out, as the node leaves it.
+    The impact channels' blocks (``wim/rail_strain/raw``), in the same stream-time
+    order, go to a `StrainBuffer`, and each passage carries its window of them.
     """
     cond = Conditioner(run.site, conditioning)
     occupancy = SectionOccupancy(run.site)
     buf = PassageBuffer(run.site)
     seq = StreamSequencer()
-    blocks = run.blocks if isinstance(run, BagRecords) else iter_blocks(run)
+    imp = run.site.impacts
+    strain = StrainBuffer(imp) if imp is not None else None
+    if isinstance(run, BagRecords):
+        blocks, strain_blocks = run.blocks, run.strain_blocks
+    else:
+        blocks, strain_blocks = iter_blocks(run), iter_strain_blocks(run)
     events = sorted([*run.detections, *run.vehicle_reads], key=stream_time_ns)
     out: list[Passage] = []
     # in stream time; at equal times the block first, as a live block ends before
     # the detection stamped at its end
-    for record in heapq.merge(blocks, events, key=stream_time_ns):
+    for record in heapq.merge(blocks, strain_blocks if strain else (), events,
+                              key=stream_time_ns):
+        if strain is not None and is_strain_block(record, imp):
+            with contextlib.suppress(RecordError):  # refused: counted, as the node does
+                strain.add(record)
+            continue
         try:
             items = seq.push(record)
         except RecordError:
@@ -91,12 +105,14 @@ def passages_of(run: SimRun | BagRecords, conditioning: ConditioningConfig) -> l
             elif isinstance(item, SampleBlock):
                 clear = occupancy.clear(item.stamp_ns, item.end_ns)
                 item = cond.process(item, section_clear=clear)
+            elif isinstance(item, StreamRestart) and strain is not None:
+                strain.restart()
             buf.add(item)
             if isinstance(item, SampleBlock):
-                out += buf.poll(item.end_ns)
+                out += with_strain(buf.poll(item.end_ns), strain)
     for item in seq.flush():
         buf.add(item)
-    return out + buf.flush()
+    return out + with_strain(buf.flush(), strain)
 
 
 def _t(load_n: float) -> float:

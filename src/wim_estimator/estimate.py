@@ -34,12 +34,12 @@ True
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from wim_estimator.alarms import AlarmLimits
+from wim_estimator.alarms import AlarmLimits, FlatLimits, wheel_flat_alarms
 from wim_estimator.basis import DEFAULT_SPEEDS_MPS, Basis, BasisConfig, RigidAxles, get_basis
 from wim_estimator.calibration import (
     ReferencePassage,
@@ -62,6 +62,7 @@ from wim_estimator.passage import Passage, passage_kinematics, sound_head
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
+from wim_estimator.wheels import WheelConfig, passage_wheels
 from wim_model.track import TrackParams
 from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
@@ -96,6 +97,8 @@ class EstimatorConfig:
         load; the field benchmark's sites learn 0.01-0.03 on FRA class 6-5 rails) and
         learning the site's own from locomotives of known mass (`DynamicLearning`).
         None: the loads are the zone's mean forces, the errors the noise's alone.
+    flat_limits, wheels : the ``wheel_flat`` alarm limits and how wheels are judged from
+        the site's impact channels (`wim_estimator.wheels`).
     """
 
     mode: str = "best"
@@ -107,6 +110,8 @@ class EstimatorConfig:
     speeds_mps: tuple[float, ...] = DEFAULT_SPEEDS_MPS
     cache_dir: Path | None = None
     dynamic_k0: float | None = None
+    flat_limits: FlatLimits = field(default_factory=FlatLimits)
+    wheels: WheelConfig = field(default_factory=WheelConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -277,7 +282,21 @@ def fit_passage(
                        flags=tuple(flags))
     report = build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
                           alarm_limits=cfg.alarms)
-    return PassageFit(report, fits)
+    return PassageFit(with_wheels(report, kin, passage, site, cfg), fits)
+
+
+def with_wheels(report: PassageReport, kin: AxleKinematics, passage: Passage, site: SiteInfo,
+                config: EstimatorConfig) -> PassageReport:
+    """``report`` with its wheels judged from the passage's strain window and their
+    ``wheel_flat`` alarms; a fault there costs the wheels (``impact_status`` ``failed``),
+    never the loads."""
+    try:
+        status, wheels = passage_wheels(report, kin, passage.layout(), passage.strain, site,
+                                        config.wheels)
+    except (EstimatorError, RecordError, ValueError, FloatingPointError):
+        status, wheels = ImpactStatus.FAILED, ()
+    flat = wheel_flat_alarms(wheels, config.flat_limits, report.passage_id)
+    return replace(report, impact_status=status, wheels=wheels, alarms=report.alarms + flat)
 
 
 STAND_SAMPLES = 2000

@@ -22,6 +22,13 @@ passage holds does not depend on transport timing. The buffer is polled on every
 input and, once blocks have stopped for ``idle_s``, on the node's clock (the
 simulator's ``/clock`` with ``use_sim_time``, or the wall clock for live stamps),
 so the last train closes even when the data stop (``poll_with_clock``).
+
+Wheels: when the site declares impact channels (``impacts``), the node also takes
+``wim/rail_strain/raw`` into a bounded `wim_estimator.wheels.StrainBuffer`
+(``strain.max_hold_s``); a closed passage waits for the strain samples up to its end
+(at most ``strain.wait_s`` of wall time), then is estimated with its window of them:
+its report carries each wheel's result and its ``wheel_flat`` alarms (limits
+``flat_alarms.*``, `wim_estimator.alarms.FlatLimits`) go out with the others.
 """
 
 from __future__ import annotations
@@ -41,8 +48,9 @@ from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.journal import Journal
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
-from wim_estimator.sequencer import StreamInput, StreamItem, StreamSequencer
+from wim_estimator.sequencer import StreamInput, StreamItem, StreamRestart, StreamSequencer
 from wim_estimator.solver import SolverOptions
+from wim_estimator.wheels import MAX_STRAIN_BLOCK_S, StrainBuffer, with_strain
 from wim_model.track import TrackParams
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
@@ -72,6 +80,7 @@ from wim_msgs_py.vocabulary import (
 )
 
 PENDING_INPUTS = 2000
+_FLAT = alarms.FlatLimits()
 # the core's defaults, so the node's cannot drift from them
 _PASSAGE = {k: v.default for k, v in inspect.signature(PassageBuffer).parameters.items()
             if v.kind is inspect.Parameter.KEYWORD_ONLY}
@@ -108,6 +117,18 @@ PARAMS = (
     Param("alarms.uncertainty_k", _LIMITS.uncertainty_k, "error only when value - k*std > limit"),
     Param("alarms.locomotive_types", list(_LIMITS.locomotive_types),
           "RFID vehicle types that are not wagons (no wagon_overload)"),
+    Param("flat_alarms.peak_warn_n", _FLAT.peak_warn_n, "wheel_flat: warn above this peak (N)"),
+    Param("flat_alarms.peak_error_n", _FLAT.peak_error_n, "wheel_flat: error above this peak (N)"),
+    Param("flat_alarms.length_warn_m", _FLAT.length_warn_m, "wheel_flat: warn above this flat "
+          "length (m)"),
+    Param("flat_alarms.length_error_m", _FLAT.length_error_m, "wheel_flat: error above this "
+          "flat length (m)"),
+    Param("flat_alarms.ratio_warn", _FLAT.ratio_warn, "wheel_flat: warn above this dynamic ratio"),
+    Param("flat_alarms.ratio_error", _FLAT.ratio_error, "wheel_flat: error above this ratio"),
+    Param("strain.max_hold_s", 120.0, "impact channels: hold at most this much of the latest "
+          "samples (memory: bridges x rate x 4 B x this)", minimum=1.0),
+    Param("strain.wait_s", 2.0, "a closed passage waits this long (wall) for its strain samples",
+          minimum=0.0),
     Param("basis_cache", "", "basis cache directory ('' : the core's default)"),
     Param("hold_s", 0.5, "detections/reads wait for the blocks of their time at most this "
           "long on the node's clock once blocks stop (s)"),
@@ -140,6 +161,10 @@ class EstimatorNode(GuardedNode):
         self.p = declare_params(self, PARAMS)
         self.limits = alarms.AlarmLimits.from_mapping(
             {k.split(".", 1)[1]: v for k, v in self.p.items() if k.startswith("alarms.")})
+        self.flat_limits = alarms.FlatLimits.from_mapping(
+            {k.split(".", 1)[1]: v for k, v in self.p.items() if k.startswith("flat_alarms.")})
+        self.strain: StrainBuffer | None = None
+        self._awaiting_strain: list[tuple[Passage, float]] = []  # (passage, wall s closed)
         self.site: SiteInfo | None = None
         self.filter: FilterSpec | None = None
         self.buffer: PassageBuffer | None = None
@@ -171,6 +196,8 @@ class EstimatorNode(GuardedNode):
                 t.msg_class(), t.name,
                 lambda msg, kind=kind, decode=decode: self._on_input(kind, decode, msg),
                 t.qos_profile())
+        self.create_subscription(topics.RAIL_STRAIN.msg_class(), topics.RAIL_STRAIN.name,
+                                 self._on_strain, topics.RAIL_STRAIN.qos_profile())
         if self.p["poll_with_clock"]:
             self.create_wall_timer(self.p["poll_period_s"], self._poll_clock)
         self.create_wall_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
@@ -196,6 +223,8 @@ class EstimatorNode(GuardedNode):
             self.health.reject("site", str(exc))
             return
         self.site, self.buffer = site, buffer
+        self.strain = (StrainBuffer(site.impacts, self.p["strain.max_hold_s"])
+                       if site.impacts is not None else None)
         self._missed = self._journal.read(site.site_id) if self._journal else []
         self.get_logger().info(f"site {site.site_id}: {len(site.channels)} channels")
         self._configure()
@@ -219,6 +248,7 @@ class EstimatorNode(GuardedNode):
         try:
             config = estimate.EstimatorConfig(
                 mode=self.p["mode"], filter_spec=self.filter, alarms=self.limits,
+                flat_limits=self.flat_limits,
                 solver=SolverOptions(site_fit=bool(self.p["site_fit"])),
                 cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None)
         except RecordError as exc:
@@ -228,7 +258,7 @@ class EstimatorNode(GuardedNode):
         self._basis_ready = False
         self._pool.submit(self._warm_up, self.site, config)
         waiting, self._unconfigured = self._unconfigured, []
-        self._hand_over(waiting)
+        self._submit(waiting)  # they have had their wait for strain
 
     def _warm_up(self, site: SiteInfo, config: estimate.EstimatorConfig) -> None:
         """In the worker: load (or compute once and cache) the basis (and the sleeper
@@ -265,9 +295,42 @@ class EstimatorNode(GuardedNode):
             self._lag_ns = self.get_clock().now().nanoseconds - record.end_ns
         self._feed(items)
 
+    def _on_strain(self, msg: object) -> None:
+        """One block of the impact channels, into the strain buffer (refused: counted)."""
+        if self.strain is None:
+            if self.site is not None:  # a site without impact channels: not ours to read
+                self.health.count("strain_blocks_ignored")
+            return
+        imp = self.strain.impacts
+        try:
+            block = convert.block_from_msg(
+                msg, channels=imp.channel_names, rate_hz=imp.sample_rate_hz,
+                max_samples=max(1, round(MAX_STRAIN_BLOCK_S * imp.sample_rate_hz)))
+            self.strain.add(block)
+        except RecordError as exc:
+            self.health.reject("strain_block", str(exc))
+            return
+        self.health.count("strain_blocks_in")
+        self._release_strain()
+
+    def _release_strain(self, timed_out: bool = False) -> None:
+        """Estimate the passages whose strain samples have come (or waited long enough)."""
+        if not self._awaiting_strain or self.strain is None:
+            return
+        end = self.strain.data_end_ns()
+        now = time.monotonic()
+        ready = [p for p, since in self._awaiting_strain
+                 if (end is not None and end >= p.end_ns)
+                 or now - since >= self.p["strain.wait_s"] or timed_out]
+        if ready:
+            self._awaiting_strain = [(p, t) for p, t in self._awaiting_strain if p not in ready]
+            self._submit(with_strain(ready, self.strain))
+
     def _feed(self, items: list[StreamItem]) -> None:
         assert self.buffer is not None
         for item in items:
+            if isinstance(item, StreamRestart) and self.strain is not None:
+                self.strain.restart()
             try:
                 self.buffer.add(item)
             except RecordError as exc:
@@ -296,10 +359,21 @@ class EstimatorNode(GuardedNode):
                 now, timeouts=stalled_s >= self.p["passage.timeout_s"]))
         elif self._missed and self.buffer is not None:
             self._hand_over([])
+        self._release_strain()
 
     def _hand_over(self, passages: list[Passage]) -> None:
         if self._missed and (passages or self._quiet()):
             passages = self._report_missed(passages)
+        if self.strain is not None and passages:  # the wheels need the strain up to the end
+            now = time.monotonic()
+            self._awaiting_strain += [(p, now) for p in passages]
+            self._release_strain()
+            self._keep_journal()
+            return
+        self._submit(passages)
+
+    def _submit(self, passages: list[Passage]) -> None:
+        """Hand closed passages (with their strain windows) to the worker to estimate."""
         for passage in passages:
             if self.config is None:
                 self._unconfigured.append(passage)
@@ -453,6 +527,9 @@ class EstimatorNode(GuardedNode):
                 {f"buffer.{k}": str(v) for k, v in vars(self.buffer.stats).items()})
             self.health.values.update(
                 {f"sequencer.{k}": str(v) for k, v in vars(self.sequencer.stats).items()})
+        if self.strain is not None:
+            self.health.values.update(
+                {f"strain.{k}": str(v) for k, v in vars(self.strain.stats).items()})
         with self._lock:
             own = self.health.status(f"wim/{site_id}/estimator", self.get_fully_qualified_name(),
                                      level, message)

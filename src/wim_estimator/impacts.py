@@ -37,10 +37,12 @@ cepstrum of P_j - Q_j at the quefrency of one revolution) and `wavelet_statistic
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +54,8 @@ from wim_msgs_py.vocabulary import WheelClass
 
 __all__ = [
     "CribBridge", "DetectionLimits", "ImpactSite", "ImpactTable", "WheelClass", "WheelId",
-    "WheelResult", "bridge_forces", "cepstrum_statistic", "detect_wheel", "flat_length",
-    "not_read", "wavelet_statistic",
+    "WheelResult", "bridge_forces", "bridge_forces_of", "cepstrum_statistic", "default_table",
+    "detect_wheel", "flat_length", "not_read", "table_path", "wavelet_statistic",
     "wheel_force",
 ]
 
@@ -141,15 +143,27 @@ def bridge_forces(site: ImpactSite, shear_strain: np.ndarray, speed_mps: float) 
         sampled at ``site.sample_rate_hz``.
     speed_mps : the train's speed over the zone (m/s), sets the bandwidth.
     """
-    if not (math.isfinite(speed_mps) and speed_mps > 0):
-        raise ConfigError("speed_mps", f"must be finite and > 0, got {speed_mps}")
     g = np.asarray(shear_strain, dtype=float)
     if g.ndim != 2 or g.shape[0] != 2 * len(site.bridges):
         raise ConfigError("shear_strain", f"must have shape ({2 * len(site.bridges)}, n_t), "
                           f"got {g.shape}")
-    if not np.all(np.isfinite(g)):
+    return bridge_forces_of(site, g[0::2] - g[1::2], speed_mps)
+
+
+def bridge_forces_of(site: ImpactSite, strain_difference: np.ndarray, speed_mps: float
+                     ) -> np.ndarray:
+    """(n_bridges, n_t) the bridges' forces (N) from what a full bridge reads: the
+    difference gamma(x_a) - gamma(x_b) of its web shear strains, (n_bridges, n_t) at
+    ``site.sample_rate_hz`` (`bridge_forces` from the gauges themselves)."""
+    if not (math.isfinite(speed_mps) and speed_mps > 0):
+        raise ConfigError("speed_mps", f"must be finite and > 0, got {speed_mps}")
+    d = np.asarray(strain_difference, dtype=float)
+    if d.ndim != 2 or d.shape[0] != len(site.bridges):
+        raise ConfigError("strain_difference", f"must have shape ({len(site.bridges)}, n_t), "
+                          f"got {d.shape}")
+    if not np.all(np.isfinite(d)):
         raise ConfigError("shear_strain", "must be finite")
-    d = (g[0::2] - g[1::2]) * site.shear_n_per_strain
+    d = d * site.shear_n_per_strain
     if d.shape[1] > 15:
         f_c = min(site.bandwidth_hz, site.bandwidth_hz_per_mps * speed_mps)
         sos = butter(4, f_c, fs=site.sample_rate_hz, output="sos")
@@ -228,6 +242,18 @@ class ImpactTable:
         if t.ratio.shape != shape or t.spread.shape != shape:
             raise ConfigError("impact_table.ratio", f"must have shape {shape}")
         return t
+
+
+def table_path() -> Path:
+    """The shipped `ImpactTable` (JSON; ``wim-bench flats --calibrate`` computes it on the
+    ``paper`` track, Shimmns wagons empty and loaded, 5-40 m/s)."""
+    return Path(str(resources.files("wim_estimator") / "data" / "impact_table.json"))
+
+
+@functools.cache
+def default_table() -> ImpactTable:
+    """The shipped `ImpactTable`, read once."""
+    return ImpactTable.from_json(table_path())
 
 
 # Relative 1-sigma of a length read from the nominal site's table on a real one (track

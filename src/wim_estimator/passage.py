@@ -56,6 +56,7 @@ import numpy as np
 from wim_estimator.errors import ConfigError, KinematicsError
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_estimator.sequencer import StreamItem, StreamRestart
+from wim_estimator.wheels import StrainWindow
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import AxleDetection, SampleBlock, SiteInfo, VehicleRead
 from wim_msgs_py.vocabulary import PassageFlag
@@ -92,6 +93,8 @@ class Passage:
     detections : head id -> that head's detections of this train, by time.
     vehicle_reads : RFID reads attributed to this train, by position.
     flags : why the passage may be less trustworthy (see module doc).
+    strain : the impact channels over the window (`wim_estimator.wheels.StrainWindow`),
+        given by the caller that holds the strain stream; None when none came.
     """
 
     passage_id: str
@@ -105,6 +108,7 @@ class Passage:
     detections: dict[str, tuple[AxleDetection, ...]]
     vehicle_reads: tuple[VehicleRead, ...]
     flags: tuple[str, ...] = ()
+    strain: StrainWindow | None = None
 
     @property
     def n_samples(self) -> int:

@@ -52,7 +52,7 @@ MAX_REASONS_PER_TOPIC = 5
 # Topics this layer reads and writes, in the order they are declared in a bag.
 _RECORD_TOPICS = (
     topics.SITE, topics.CONDITIONING, topics.RAW_BLOCKS, topics.CONDITIONED_BLOCKS,
-    topics.AXLE_COUNTER, topics.TRAIN_INFO, topics.TRUTH, topics.PASSAGES,
+    topics.RAIL_STRAIN, topics.AXLE_COUNTER, topics.TRAIN_INFO, topics.TRUTH, topics.PASSAGES,
 )
 
 
@@ -72,6 +72,8 @@ class BagRecords:
     namespace : the namespace of the site's topics (``""`` or e.g. ``/site_a``).
     rejected : bag topic -> messages that did not decode or broke the contract.
     problems : damage skipped and rejected messages, each naming topic and reason.
+    strain_blocks : blocks of the impact channels (``wim/rail_strain/raw``, channels in
+        ``site.impacts`` order) by stamp; empty when the site declares none.
     """
 
     site: SiteInfo
@@ -85,6 +87,7 @@ class BagRecords:
     namespace: str = ""
     rejected: dict[str, int] = field(default_factory=dict)
     problems: tuple[str, ...] = ()
+    strain_blocks: tuple[SampleBlock, ...] = ()
 
     @property
     def conditioned(self) -> bool:
@@ -125,6 +128,7 @@ def write_records_bag(
     namespace: str = "",
     conditioned: FilterSpec | None = None,
     compression: str = "zstd",
+    strain_blocks: Iterable[SampleBlock] = (),
 ) -> BagInfo:
     """Write one site's records as a rosbag2 MCAP bag directory.
 
@@ -141,6 +145,8 @@ def write_records_bag(
         spec: they go to ``wim/load_cells/conditioned`` and the spec to
         ``wim/conditioning``; else the blocks go to ``wim/load_cells/raw``.
     compression : chunk compression, ``zstd``, ``lz4`` or ``none``.
+    strain_blocks : blocks of the site's impact channels in stamp order (consumed
+        lazily), to ``wim/rail_strain/raw``; a topic only when the site declares them.
 
     Returns
     -------
@@ -163,15 +169,20 @@ def write_records_bag(
     )):
         events += [(stamp(r), order + 1, t, r) for r in records]
     events.sort(key=lambda e: (e[0], e[1]))
+    strain = () if site.impacts is None else (
+        (b.stamp_ns, 0, topics.RAIL_STRAIN, b)
+        for b in _checked_blocks(strain_blocks, site.impacts.channel_names))
     stream = heapq.merge(
-        ((b.stamp_ns, 0, block_topic, b) for b in _checked_blocks(blocks, site)),
-        events, key=lambda e: (e[0], e[1]),
+        ((b.stamp_ns, 0, block_topic, b) for b in _checked_blocks(blocks, site.channel_names)),
+        strain, events, key=lambda e: (e[0], e[1]),
     )
     first = next(stream, None)
     latched = [(topics.SITE, site)] + ([] if conditioned is None else
                                        [(topics.CONDITIONING, conditioned)])
     present = {t.name for _, _, t, _ in events} | {t.name for t, _ in latched}
     present.add(block_topic.name)
+    if site.impacts is not None:
+        present.add(topics.RAIL_STRAIN.name)
     with BagWriter(path, compression=compression) as writer:
         for t in _RECORD_TOPICS:
             if t.name in present:
@@ -188,11 +199,12 @@ def write_records_bag(
     return writer.info()
 
 
-def _checked_blocks(blocks: Iterable[SampleBlock], site: SiteInfo) -> Iterator[SampleBlock]:
+def _checked_blocks(blocks: Iterable[SampleBlock], channels: tuple[str, ...]
+                    ) -> Iterator[SampleBlock]:
     last = None
     for k, b in enumerate(blocks):
-        if b.channels != site.channel_names:
-            raise RecordError(f"blocks[{k}].channels", f"must be the site's {site.channel_names}")
+        if b.channels != channels:
+            raise RecordError(f"blocks[{k}].channels", f"must be the site's {channels}")
         if last is not None and b.stamp_ns < last:
             raise RecordError(f"blocks[{k}].stamp_ns", f"{b.stamp_ns} is before the previous "
                               f"block's {last}: blocks must come in stamp order")
@@ -266,7 +278,7 @@ def _zero_item(buf: bytearray, pos: int, slot: Any) -> int:
 
 
 def _to_msg(t: topics.Topic, record: Any) -> Any:
-    if t in (topics.RAW_BLOCKS, topics.CONDITIONED_BLOCKS):
+    if t in (topics.RAW_BLOCKS, topics.CONDITIONED_BLOCKS, topics.RAIL_STRAIN):
         return convert.block_to_msg(record)
     if t is topics.AXLE_COUNTER:
         return convert.detection_to_msg(record)
@@ -406,6 +418,9 @@ def read_records_bag(
     rate = site.sample_rate_hz
     block_records = [] if block_t is None else read(
         block_t, lambda m: convert.block_from_msg(m, channels=chans, rate_hz=rate))
+    imp = site.impacts
+    strain = [] if imp is None else read(topics.RAIL_STRAIN, lambda m: convert.block_from_msg(
+        m, channels=imp.channel_names, rate_hz=imp.sample_rate_hz))
     return BagRecords(
         site=site,
         blocks=tuple(sorted(block_records, key=lambda b: b.stamp_ns)),
@@ -420,6 +435,7 @@ def read_records_bag(
         namespace=ns,
         rejected=dict(rejects.counts),
         problems=(*reader.problems, *problems, *rejects.summary()),
+        strain_blocks=tuple(sorted(strain, key=lambda b: b.stamp_ns)),
     )
 
 

@@ -1,6 +1,6 @@
 """Records <-> JSON documents with a schema id, exact and validated (no ROS).
 
-A document is one JSON object: ``"schema"`` first (e.g. ``wim/site_info/2``),
+A document is one JSON object: ``"schema"`` first (e.g. ``wim/site_info/3``),
 then every field of the record under its own name (units are in the names).
 Nested records are objects, tuples are arrays, ``dict[str, float]`` fields
 are objects, ``None`` is ``null``. Floats are written in the shortest form
@@ -30,10 +30,10 @@ Example
 >>> site = SiteInfo("km_1", (ChannelInfo("lc_l_00", 0.0),), 1000.0)
 >>> text = to_json(site)
 >>> text[:60]
-'{"schema":"wim/site_info/2","site_id":"km_1","channels":[{"n'
+'{"schema":"wim/site_info/3","site_id":"km_1","channels":[{"n'
 >>> from_json(SiteInfo, text) == site
 True
->>> old = text.replace("site_info/2", "site_info/1").replace(',"track":null', "")
+>>> old = text.replace("site_info/3", "site_info/1").replace(',"track":null,"impacts":null', "")
 >>> from_json(SiteInfo, old) == site   # an older version is upgraded
 True
 >>> from_json(SiteInfo, "[" * 100_000)
@@ -61,7 +61,7 @@ from wim_msgs_py.records import FilterSpec, PassageReport, SiteInfo, TrainTruth,
 
 SCHEMAS: dict[type, str] = {  # the version every writer writes: the newest
     VehicleRead: "wim/vehicle_read/1",
-    SiteInfo: "wim/site_info/2",
+    SiteInfo: "wim/site_info/3",
     PassageReport: "wim/passage_report/3",
     TrainTruth: "wim/train_truth/1",
     FilterSpec: "wim/filter_spec/1",
@@ -77,6 +77,13 @@ def _site_info_1_to_2(doc: dict) -> dict:
     if "track" in doc:
         raise RecordError("site_info.track", "is not a key of wim/site_info/1")
     return {**doc, "track": None}
+
+
+def _site_info_2_to_3(doc: dict) -> dict:
+    """site_info/2 had no impact channels (``impacts``)."""
+    if "impacts" in doc:
+        raise RecordError("site_info.impacts", "is not a key of wim/site_info/2")
+    return {**doc, "impacts": None}
 
 
 def _passage_report_1_to_2(doc: dict) -> dict:
@@ -98,6 +105,7 @@ def _passage_report_2_to_3(doc: dict) -> dict:
 # Every documented older version: -> (the next version, old document -> that version's).
 UPGRADES: dict[str, tuple[str, Callable[[dict], dict]]] = {
     "wim/site_info/1": ("wim/site_info/2", _site_info_1_to_2),
+    "wim/site_info/2": ("wim/site_info/3", _site_info_2_to_3),
     "wim/passage_report/1": ("wim/passage_report/2", _passage_report_1_to_2),
     "wim/passage_report/2": ("wim/passage_report/3", _passage_report_2_to_3),
 }

@@ -248,6 +248,91 @@ def check_on_sleepers(channels: tuple[ChannelInfo, ...], sleeper_spacing_m: floa
                 f"x = k * {sleeper_spacing_m} m, k = 0, 1, ... (track.sleeper_spacing_m)")
 
 
+def check_in_cribs(bridges: tuple[ShearBridge, ...], sleeper_spacing_m: float) -> None:
+    """Raise RecordError naming the bridge unless both its gauges lie in one crib: no
+    sleeper centre x = k a (a = ``sleeper_spacing_m``) in [x_a, x_b]."""
+    def on_sleeper(k: float) -> bool:
+        return abs(k - round(k)) < 1e-9
+
+    for i, b in enumerate(bridges):
+        ka, kb = b.x_a_m / sleeper_spacing_m, b.x_b_m / sleeper_spacing_m
+        if math.floor(ka) != math.floor(kb) or on_sleeper(ka) or on_sleeper(kb):
+            raise RecordError(f"site.impacts.bridges[{i}].x_b_m",
+                              f"bridge {b.name} ({b.x_a_m} .. {b.x_b_m} m) spans a sleeper "
+                              f"(every {sleeper_spacing_m} m): its gauges must share a crib")
+
+
+@dataclass(frozen=True)
+class ShearBridge:
+    """One rail shear bridge: web shear gauges at ``x_a_m`` < ``x_b_m`` (m, site frame) in
+    ONE crib (no sleeper between them), wired as one full bridge whose channel ``name``
+    reads the difference of the web shear strains, gamma(x_a) - gamma(x_b) (1). With no
+    support between the gauges, the statics of that piece of rail make the difference
+    proportional to the force of the wheel between them (downward positive).
+    ``range`` is the channel's full scale (1)."""
+
+    name: str
+    rail: str
+    x_a_m: float
+    x_b_m: float
+    range: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.name or "," in self.name or " " in self.name:
+            raise RecordError("bridge.name", f"must be a non-empty word, got {self.name!r}")
+        path = f"bridge {self.name}"
+        if self.rail not in RAILS:
+            raise RecordError(f"{path}.rail", f"must be one of {RAILS}")
+        if not (abs(self.x_a_m) <= MAX_SITE_EXTENT_M and abs(self.x_b_m) <= MAX_SITE_EXTENT_M
+                and self.x_a_m < self.x_b_m):
+            raise RecordError(f"{path}.x_a_m", f"needs finite x_a_m < x_b_m within "
+                              f"+-{MAX_SITE_EXTENT_M:g} m, got {self.x_a_m}, {self.x_b_m}")
+        if not (math.isfinite(self.range) and self.range > 0):
+            raise RecordError(f"{path}.range", f"must be finite and > 0, got {self.range}")
+
+
+@dataclass(frozen=True)
+class ImpactChannels:
+    """The site's impact channels: rail shear bridges sampled fast enough to see a
+    wheel's 2-5 ms strike, on their own block stream (``wim/rail_strain/raw``).
+
+    Attributes
+    ----------
+    bridges : the bridges, in the order of the block's channels (1..MAX_CHANNELS).
+    sample_rate_hz : their sample rate (Hz), e.g. 10 kHz.
+    bandwidth_hz : the measuring chain's -3 dB bandwidth (Hz, below half the rate):
+        what the samples can hold; the estimator low-passes no higher.
+    """
+
+    bridges: tuple[ShearBridge, ...]
+    sample_rate_hz: float
+    bandwidth_hz: float
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.bridges) <= MAX_CHANNELS:
+            raise RecordError("impacts.bridges", f"must hold 1..{MAX_CHANNELS} bridges, got "
+                              f"{len(self.bridges)}")
+        names = [b.name for b in self.bridges]
+        if len(set(names)) != len(names):
+            raise RecordError("impacts.bridges", f"bridge names must be unique, got {names}")
+        if not (0 < self.sample_rate_hz <= MAX_SAMPLE_RATE_HZ):
+            raise RecordError("impacts.sample_rate_hz", f"must be in (0, "
+                              f"{MAX_SAMPLE_RATE_HZ:g}] Hz, got {self.sample_rate_hz}")
+        if not (math.isfinite(self.bandwidth_hz)
+                and 0 < self.bandwidth_hz < 0.5 * self.sample_rate_hz):
+            raise RecordError("impacts.bandwidth_hz", f"must be > 0 and below half the "
+                              f"sample rate, got {self.bandwidth_hz}")
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        """The block channels of ``wim/rail_strain/raw``, in order."""
+        return tuple(b.name for b in self.bridges)
+
+    def on_rail(self, rail: str) -> tuple[ShearBridge, ...]:
+        """The bridges of ``rail``, in increasing x."""
+        return tuple(sorted((b for b in self.bridges if b.rail == rail), key=lambda b: b.x_a_m))
+
+
 @dataclass(frozen=True)
 class SiteInfo:
     """Static description of one measuring site (published transient-local).
@@ -257,6 +342,8 @@ class SiteInfo:
     The track is given either by its physical parameters ``track`` or, as a
     shorthand, by the name ``track_preset`` of a documented parameter set
     (``wim_model.track.track_preset``): exactly one of the two is not None.
+    ``impacts`` declares the impact channels (rail shear bridges on their own stream),
+    None when the site has none: then no wheel is measured (which is not "round").
     """
 
     site_id: str
@@ -267,6 +354,7 @@ class SiteInfo:
     rfid_x_m: float = 0.0
     track_preset: str | None = "paper"
     track: TrackInfo | None = None
+    impacts: ImpactChannels | None = None
 
     def __post_init__(self) -> None:
         if not self.site_id or "/" in self.site_id or " " in self.site_id:
@@ -293,6 +381,13 @@ class SiteInfo:
                               "parameters) and track_preset (a preset name)")
         if self.track is not None:
             check_on_sleepers(self.channels, self.track.sleeper_spacing_m)
+        if self.impacts is not None:
+            clash = set(self.impacts.channel_names) & set(names)
+            if clash:
+                raise RecordError("site.impacts.bridges", f"names {sorted(clash)} are also "
+                                  "load-cell stream channels")
+            if self.track is not None:
+                check_in_cribs(self.impacts.bridges, self.track.sleeper_spacing_m)
 
     @property
     def channel_names(self) -> tuple[str, ...]:

@@ -75,6 +75,11 @@ RAW_BLOCKS = Topic(
     "t: s after header.stamp; channels: their ChannelInfo.unit (N for load cells)",
     SITE_FRAME, SENSOR_DATA,
 )
+RAIL_STRAIN = Topic(
+    "wim/rail_strain/raw", "sensor_msgs/msg/PointCloud2", reliable(50), "SampleBlock",
+    "t: s after header.stamp; channels: the site's impacts.bridges, shear-strain "
+    "difference (1)", SITE_FRAME, SENSOR_DATA,
+)
 CONDITIONED_BLOCKS = Topic(
     "wim/load_cells/conditioned", "sensor_msgs/msg/PointCloud2", reliable(1000), "SampleBlock",
     "as raw, filtered, tared and calibrated", SITE_FRAME, SENSOR_DATA,
@@ -89,7 +94,7 @@ TRAIN_INFO = Topic(
 )
 SITE = Topic(
     "wim/site", "std_msgs/msg/String", reliable(1, transient_local=True), "SiteInfo",
-    "JSON wim/site_info/2: m, Hz, N",
+    "JSON wim/site_info/3: m, Hz, N",
 )
 CONDITIONING = Topic(
     "wim/conditioning", "std_msgs/msg/String", reliable(1, transient_local=True), "FilterSpec",
@@ -116,8 +121,8 @@ CLOCK_TOPIC = Topic(
 )
 
 TOPICS: tuple[Topic, ...] = (
-    RAW_BLOCKS, CONDITIONED_BLOCKS, AXLE_COUNTER, TRAIN_INFO, SITE, CONDITIONING, PASSAGES,
-    ALARMS, TRUTH, DIAGNOSTICS, CLOCK_TOPIC,
+    RAW_BLOCKS, CONDITIONED_BLOCKS, RAIL_STRAIN, AXLE_COUNTER, TRAIN_INFO, SITE, CONDITIONING,
+    PASSAGES, ALARMS, TRUTH, DIAGNOSTICS, CLOCK_TOPIC,
 )
 
 

@@ -112,6 +112,7 @@ class ImpactStatus(StrEnum):
     NO_IMPACT_CHANNELS = "no_impact_channels"  # the site declares none: nothing measured
     NO_STRAIN_DATA = "no_strain_data"  # the site has them, no strain sample of the train came
     NOT_WEIGHED = "not_weighed"  # the train was not weighed: no static loads to compare
+    FAILED = "failed"  # the strain data came but could not be judged (a fault: /diagnostics)
 
 
 class PassageFlag(StrEnum):

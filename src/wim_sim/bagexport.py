@@ -1,8 +1,9 @@
 """Simulated runs -> rosbag2 MCAP bags, with the pipeline's topics (``wim_msgs_py.bagio``).
 
 ``write_run_bag(run, path)`` writes one run as the site would stream it: the
-raw blocks, axle detections, RFID reads, the site (latched) and the ground
-truth. ``write_runs_bag(runs, path)`` writes several runs of one site back to
+raw blocks, the impact channels' blocks (when the site has shear bridges: 0.1 s
+each, nothing between runs), axle detections, RFID reads, the site (latched) and the
+ground truth. ``write_runs_bag(runs, path)`` writes several runs of one site back to
 back as one continuous acquisition: the samples between two runs are the
 empty track (zero load through each channel's sensor chain: bias and noise),
 so blocks follow each other without a gap in time. ``back_to_back(scenarios,
@@ -23,7 +24,7 @@ from wim_msgs_py.bagio import write_records_bag
 from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import SampleBlock
 from wim_sim import sensors
-from wim_sim.run import SimRun, run_scenario
+from wim_sim.run import SimRun, iter_strain_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_scenario
 from wim_sim.traffic import run_end_ns
 
@@ -76,6 +77,7 @@ def write_runs_bag(
         [v for r in runs for v in r.vehicle_reads],
         [r.truth for r in runs],
         namespace=namespace, compression=compression,
+        strain_blocks=(b for r in runs for b in iter_strain_blocks(r)),
     )
 
 

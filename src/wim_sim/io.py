@@ -20,6 +20,9 @@ files). Every file, column and unit is documented in ``docs/sim-output.md``.
     truth_channels.csv   time_s, one column per channel: the true (pre-sensor) values
     truth_contact.csv    time_s, axle, rail, x_m, contact_force_n: long form, only the
                          samples while the axle is on the modelled track
+    rail_strain.npz      data (n_bridges, n_i), names (n_bridges,): the impact channels
+                         (site.impacts), sample k at start_ns + k / impacts.sample_rate_hz;
+                         only when the site has shear bridges
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ FILES = (
     "truth_channels.csv",
     "truth_contact.csv",
 )
+STRAIN_FILE = "rail_strain.npz"
 _AXLE_FIELDS = (
     "index",
     "vehicle_index",
@@ -121,7 +125,12 @@ def write_run(run: SimRun, out_dir: str | Path) -> list[Path]:
     _write_channels(out, run)
     _write_events(out, run)
     _write_truth(out, run)
-    return [out / f for f in FILES]
+    written = [out / f for f in FILES]
+    if run.impact_samples is not None and run.site.impacts is not None:
+        np.savez_compressed(out / STRAIN_FILE, data=run.impact_samples,
+                            names=np.array(run.site.impacts.channel_names))
+        written.append(out / STRAIN_FILE)
+    return written
 
 
 def _write_site(out: Path, run: SimRun) -> None:
@@ -259,6 +268,12 @@ def read_run(out_dir: str | Path) -> SimRun:
         for r in _read_csv(src / "axle_counter.csv")
     )
     site = site_from_dict(site_d)
+    strain = None
+    if site.impacts is not None and (src / STRAIN_FILE).is_file():
+        with np.load(src / STRAIN_FILE) as z:
+            if tuple(str(n) for n in z["names"]) != site.impacts.channel_names:
+                raise RecordError(str(src / STRAIN_FILE), "names are not the site's bridges")
+            strain = z["data"]
     return SimRun(
         scenario_yaml=(src / "scenario.yaml").read_text(encoding="utf-8"),
         site=site,
@@ -282,4 +297,5 @@ def read_run(out_dir: str | Path) -> SimRun:
         contact_rails=tuple(str(r) for r in tr["contact_rails"]),
         contact_force_n=tr["contact_force_n"],
         track_x_m=(float(track_x[0]), float(track_x[1])),
+        impact_samples=strain,
     )

@@ -2,7 +2,9 @@
 
 Runs a scenario (or a day of traffic, ``trains`` > 1) through the simulator core
 and publishes, each at its own time, the raw load-cell blocks (a block is sent
-when its last sample has been acquired), the axle detections, the RFID reads,
+when its last sample has been acquired), the impact channels' blocks on
+``wim/rail_strain/raw`` when the site has shear bridges (``strain_block_s`` each, due
+at their end likewise), the axle detections, the RFID reads,
 the ground truth of each train (when the train starts) and the site description
 (transient-local, once).
 
@@ -40,7 +42,7 @@ from rclpy.parameter import Parameter
 from wim_msgs_py import convert, topics
 from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
 from wim_msgs_py.records import AxleDetection, SampleBlock, TrainTruth, VehicleRead
-from wim_sim.run import SimRun, iter_blocks, run_scenario
+from wim_sim.run import SimRun, iter_blocks, iter_strain_blocks, run_scenario
 from wim_sim.scenario import load_scenario, parse_override
 from wim_sim.traffic import TrafficSpec, run_traffic
 
@@ -57,6 +59,7 @@ PARAMS: tuple[Param, ...] = (
     Param("set", [""], "scenario overrides, 'dotted.path=value' (YAML scalar/list) each"),
     Param("seed", -1, "scenario seed (-1: the scenario's; traffic: the plan's seed)"),
     Param("block_samples", 100, "samples per published block (per channel)", minimum=1),
+    Param("strain_block_s", 0.1, "seconds per block of the impact channels", minimum=1e-4),
     Param("realtime", False, "pace on the wall clock; false: publish /clock, run `speedup`x"),
     Param("speedup", 20.0, "simulated s per wall s when not realtime (0: as fast as possible)",
           unit="1", minimum=0.0),
@@ -73,6 +76,8 @@ PARAMS: tuple[Param, ...] = (
           "(the conditioning's tare and the estimator)"),
     Param("wait_for_subscribers.train_info", 1, "subscribers of the RFID reads to wait for"),
     Param("wait_for_subscribers.truth", 0, "subscribers of the ground truth to wait for"),
+    Param("wait_for_subscribers.rail_strain", 0,
+          "subscribers of the impact channels to wait for (sites with shear bridges)"),
     Param("wait_for_subscribers.timeout_s", 30.0, "stream anyway after this long",
           minimum=0.0),
     Param("wait_for_subscribers.settle_s", 0.5, "then wait this long for the rest of the graph",
@@ -93,13 +98,14 @@ class Event:
     record: Any
 
 
-def train_events(run: SimRun, block_samples: int) -> list[Event]:
+def train_events(run: SimRun, block_samples: int, strain_block_s: float = 0.1) -> list[Event]:
     """Everything one train publishes, by due time.
 
-    The truth is due first; a block is due when its last sample is taken (its
-    ``end_ns``); detections and reads at their stamps.
+    The truth is due first; a block (load cells or impact channels) is due when its last
+    sample is taken (its ``end_ns``); detections and reads at their stamps.
     """
     events = [Event(b.end_ns, 1, "block", b) for b in iter_blocks(run, block_samples)]
+    events += [Event(b.end_ns, 1, "strain", b) for b in iter_strain_blocks(run, strain_block_s)]
     events += [Event(d.stamp_ns, 2, "detection", d) for d in run.detections if d.stamp_ns >= 0]
     events += [Event(r.stamp_ns, 3, "vehicle", r) for r in run.vehicle_reads]
     events.sort(key=lambda e: (e.due_ns, e.order))
@@ -129,7 +135,8 @@ class SimNode(GuardedNode):
             # This node is the clock: it must not wait for its own /clock.
             self.set_parameters([Parameter("use_sim_time", value=False)])
         streams = {"block": topics.RAW_BLOCKS, "detection": topics.AXLE_COUNTER,
-                   "vehicle": topics.TRAIN_INFO, "truth": topics.TRUTH}
+                   "vehicle": topics.TRAIN_INFO, "truth": topics.TRUTH,
+                   "strain": topics.RAIL_STRAIN}
         self.pub = {kind: self.create_publisher(t.msg_class(), t.name, t.qos_profile())
                     for kind, t in streams.items()}
         self.site_pub = self.create_publisher(topics.SITE.msg_class(), topics.SITE.name,
@@ -186,7 +193,7 @@ class SimNode(GuardedNode):
 
     def _subscribers_ready(self) -> bool:
         need = {"block": "raw_blocks", "detection": "axle_counter", "vehicle": "train_info",
-                "truth": "truth"}
+                "truth": "truth", "strain": "rail_strain"}
         wanted = {kind: self.p[f"wait_for_subscribers.{key}"] for kind, key in need.items()}
         missing = {kind: n for kind, n in wanted.items()
                    if self.pub[kind].get_subscription_count() < n}
@@ -260,7 +267,8 @@ class SimNode(GuardedNode):
         if self.trains_sent == 0 and not self._subscribers_ready():
             return "waiting"
         self._next = self._pool.submit(next, self._runs, None)
-        self._events, self._i = train_events(run, int(self.p["block_samples"])), 0
+        self._events, self._i = train_events(run, int(self.p["block_samples"]),
+                                             float(self.p["strain_block_s"])), 0
         first = self._events[0].due_ns
         now_wall = time.monotonic()
         if self.p["realtime"] and self.p["stamps_from_wall"]:
@@ -281,7 +289,7 @@ class SimNode(GuardedNode):
 
     def _publish(self, ev: Event) -> None:
         record = shifted(ev.record, self._offset_ns)
-        if ev.kind == "block":
+        if ev.kind in ("block", "strain"):
             msg = convert.block_to_msg(record)
         elif ev.kind == "detection":
             msg = convert.detection_to_msg(record)

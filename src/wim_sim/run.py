@@ -7,8 +7,8 @@ samples as ``SampleBlock`` records.
 Seeds: the scenario seed feeds a ``numpy.random.SeedSequence`` whose children seed,
 in this order, the track perturbation (one child per rail, left then right), the
 irregularity (unless it has its own seed; the right rail's profile uses seed + 1),
-the load cells, the strain gauges, the axle counter and the RFID reader, so changing
-one disturbance does not reshuffle the others.
+the load cells, the strain gauges, the axle counter, the RFID reader and the impact
+bridges, so changing one disturbance does not reshuffle the others.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ from wim_msgs_py.records import (
     AxleDetection,
     AxleTruth,
     ChannelInfo,
+    ImpactChannels,
     SampleBlock,
+    ShearBridge,
     SiteInfo,
     TrainTruth,
     VehicleRead,
@@ -63,6 +65,9 @@ class SimRun:
     contact_force_n : (n_rails, n_axles, n_s) wheel-rail contact force of each wheel (N);
         for model (a) a read-only broadcast of the static wheel loads (no memory).
     track_x_m : (start, end) of the modelled rail (m).
+    impact_samples : (n_bridges, n_i) the impact channels (``site.impacts``: shear
+        bridges, strain difference), sample k at start_ns + k / impacts.sample_rate_hz;
+        None without impact bridges.
     """
 
     scenario_yaml: str
@@ -79,6 +84,7 @@ class SimRun:
     contact_rails: tuple[str, ...]
     contact_force_n: np.ndarray
     track_x_m: tuple[float, float]
+    impact_samples: np.ndarray | None = None
 
     @property
     def axle_x_m(self) -> np.ndarray:
@@ -111,7 +117,10 @@ class SimRun:
             "contact_rails",
             "track_x_m",
         )
-        return all(getattr(self, k) == getattr(other, k) for k in plain) and all(
+        same_impacts = (self.impact_samples is None) == (other.impact_samples is None) and (
+            self.impact_samples is None
+            or np.array_equal(self.impact_samples, other.impact_samples))
+        return same_impacts and all(getattr(self, k) == getattr(other, k) for k in plain) and all(
             np.array_equal(getattr(self, k), getattr(other, k)) for k in arrays
         )
 
@@ -131,6 +140,36 @@ def iter_blocks(run: SimRun, block_samples: int = 100) -> Iterator[SampleBlock]:
             channels=names,
             data=run.samples[:, k : k + block_samples],
         )
+
+
+def iter_strain_blocks(run: SimRun, block_s: float = 0.1) -> Iterator[SampleBlock]:
+    """The impact channels (``wim/rail_strain/raw``) as consecutive blocks of ``block_s``
+    seconds (the last may be short); none without impact bridges."""
+    imp = run.site.impacts
+    if imp is None or run.impact_samples is None:
+        return
+    n = max(1, round(block_s * imp.sample_rate_hz))
+    for k in range(0, run.impact_samples.shape[1], n):
+        yield SampleBlock(stamp_ns=run.start_ns + round(k * 1e9 / imp.sample_rate_hz),
+                          rate_hz=imp.sample_rate_hz, channels=imp.channel_names,
+                          data=run.impact_samples[:, k:k + n])
+
+
+def impact_channels(scenario: Scenario) -> ImpactChannels | None:
+    """The site's shear bridges (``sb_<rail>_<crib>``) of the scenario, None without."""
+    spec = scenario.sensors.impact_bridges
+    if spec is None:
+        return None
+    from wim_model.track import track_preset
+
+    a = track_preset(scenario.track.preset).sleeper_spacing_m
+    bridges = tuple(
+        ShearBridge(name=f"sb_{rail[0]}_{i:02d}", rail=rail,
+                    x_a_m=float(spec.first_sleeper_x_m + i * a + spec.inset_m),
+                    x_b_m=float(spec.first_sleeper_x_m + (i + 1) * a - spec.inset_m),
+                    range=spec.range_strain)
+        for rail in scenario.sensors.rails for i in range(spec.n_cribs))
+    return ImpactChannels(bridges, spec.sample_rate_hz, spec.bandwidth_hz)
 
 
 # --- the train ---------------------------------------------------------------------------
@@ -189,7 +228,8 @@ def axle_table(train: Train) -> AxleTable:
 
 
 def _seeds(scenario: Scenario) -> list[np.random.SeedSequence]:
-    return np.random.SeedSequence(scenario.seed).spawn(6)
+    # the 7th child (the impact bridges) came later: children 0-5 are what they were
+    return np.random.SeedSequence(scenario.seed).spawn(7)
 
 
 def _int_seed(seq: np.random.SeedSequence) -> int:
@@ -295,6 +335,7 @@ class _Physics:
     true: np.ndarray  # (n_ch, n_t), channel order
     front_m: np.ndarray  # (n_t,) front buffer position
     contact_n: list[np.ndarray]  # per rail (n_axles, n_t); empty for model (a)
+    impacts: np.ndarray | None = None  # (n_bridges, n_t) true strain differences
 
 
 def _simulate_rails(
@@ -313,13 +354,20 @@ def _simulate_rails(
     rails = scenario.sensors.rails
     rows: dict[str, np.ndarray] = {}
     contact = []
+    imp = impact_channels(scenario)
+    dt_s, step_s = scenario.sim.dt_s, None
+    if imp is not None:  # the bridges' rate out; the usual step where no strike is near
+        dt_s = 1.0 / imp.sample_rate_hz
+        step_s = None if scenario.model == "a" else max(dt_s, scenario.sim.dt_s or 1e-3)
     for r, rail in enumerate(rails):
         mine = [c for c in chans if c.rail == rail]
         by_kind = {k: [c for c in mine if c.kind == k] for k in CHANNEL_KINDS}
+        bridges = () if imp is None else imp.on_rail(rail)
+        gauges = [c.x_m for c in by_kind["shear_strain"]]
         probes = Probes(
             sleeper_x_m=tuple(c.x_m for c in by_kind["load_cell"]),
             bending_x_m=tuple(c.x_m for c in by_kind["bending_strain"]),
-            shear_x_m=tuple(c.x_m for c in by_kind["shear_strain"]),
+            shear_x_m=(*gauges, *(x for b in bridges for x in (b.x_a_m, b.x_b_m))),
         )
         resp = simulate(
             tracks[rail],
@@ -327,18 +375,22 @@ def _simulate_rails(
             motion,
             model=scenario.model,
             probes=probes,
-            dt_s=scenario.sim.dt_s,
+            dt_s=dt_s,
+            step_s=step_s,
             t_end_s=t_end_s,
             profile=_profile(scenario, profile_seed, tracks[rail], rail),
             side=rail,
             progress=lambda f, r=r: report(0.02 + 0.9 * (r + f) / len(rails)),
         )
+        shear = np.asarray(resp.shear_strain)
         for kind, values in (
             ("load_cell", resp.sleeper_force_n),
             ("bending_strain", resp.bending_strain),
-            ("shear_strain", resp.shear_strain),
+            ("shear_strain", shear[:len(gauges)]),
         ):
             rows.update(zip((c.name for c in by_kind[kind]), np.asarray(values), strict=True))
+        pairs = shear[len(gauges):]
+        rows.update(zip((b.name for b in bridges), pairs[0::2] - pairs[1::2], strict=True))
         if scenario.model != "a":  # (a): the static loads, no need to keep the copy
             contact.append(np.asarray(resp.contact_force_n))
     return _Physics(
@@ -346,7 +398,22 @@ def _simulate_rails(
         true=np.array([rows[c.name] for c in chans]),
         front_m=np.asarray(resp.front_m),
         contact_n=contact,
+        impacts=None if imp is None else np.array([rows[n] for n in imp.channel_names]),
     )
+
+
+def _record_impacts(scenario: Scenario, phys: _Physics, imp: ImpactChannels,
+                    rng: np.random.Generator) -> np.ndarray:
+    """The bridges' samples: the chain's second-order G(s) (zeta 0.7), then the noise of
+    two gauges (sqrt(2) x ``noise_ue`` rms)."""
+    from wim_model.sensor import apply_bandwidth
+    from wim_msgs_py.records import SensorDynamics
+
+    spec = scenario.sensors.impact_bridges
+    _, true = sensors.resample(phys.t_s, phys.impacts, imp.sample_rate_hz)
+    out = apply_bandwidth(true, 1.0 / imp.sample_rate_hz,
+                          SensorDynamics(bandwidth_hz=imp.bandwidth_hz, zeta=0.7))
+    return out + rng.normal(0.0, math.sqrt(2.0) * spec.noise_ue * 1e-6, out.shape)
 
 
 def _record(
@@ -388,7 +455,7 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
     t_end = end_time_s(scenario, motion, layout, float(cells_x[-1]))
     report(0.02)
     phys = _simulate_rails(scenario, tracks, train, motion, chans, t_end, seeds[1], report)
-    rngs = [np.random.default_rng(q) for q in seeds[2:]]
+    rngs = [np.random.default_rng(q) for q in seeds[2:6]]
     sample_t, samples, true_out = _record(scenario, phys, chans, rngs[0], rngs[1])
     rate = s.sample_rate_hz
     _, front_x = sensors.resample(phys.t_s, phys.front_m[None, :], rate)
@@ -425,7 +492,10 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
         counter_heads_x_m=dict(scenario.counter.heads_x_m),
         rfid_x_m=scenario.rfid.x_m,
         track_preset=scenario.track.preset,
+        impacts=impact_channels(scenario),
     )
+    impacts = None if site.impacts is None else _record_impacts(
+        scenario, phys, site.impacts, np.random.default_rng(seeds[6]))
     run = SimRun(
         scenario_yaml=scenario.to_yaml(),
         site=site,
@@ -441,6 +511,7 @@ def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimRun
         contact_rails=s.rails,
         contact_force_n=contact_out,
         track_x_m=(float(track.x_start_m), float(track.x_end_m)),
+        impact_samples=impacts,
     )
     report(1.0)
     return run

@@ -120,6 +120,25 @@ class GaugeSpec:
 
 
 @dataclass(frozen=True)
+class ImpactBridgesSpec:
+    """Rail shear bridges for wheel impacts, on every instrumented rail: one in each of
+    ``n_cribs`` consecutive cribs from the sleeper at ``first_sleeper_x_m`` (m, site frame),
+    gauges ``inset_m`` from the sleepers, sampled at ``sample_rate_hz`` through a
+    second-order chain of ``bandwidth_hz`` (zeta 0.7), Gaussian noise of ``noise_ue``
+    microstrain rms per gauge (a bridge reads the difference of two: sqrt(2) of it).
+    The defaults are the ones ``wim-bench flats`` measures: 15 cribs (9 m, three wheel
+    circumferences) from x = -1.8 m, 5 cm, 10 kHz, 1 microstrain."""
+
+    n_cribs: int = 15
+    first_sleeper_x_m: float = -1.8
+    inset_m: float = 0.05
+    sample_rate_hz: float = 10_000.0
+    bandwidth_hz: float = 2_000.0
+    noise_ue: float = 1.0
+    range_strain: float = 1e-3
+
+
+@dataclass(frozen=True)
 class SensorsSpec:
     """Sensor layout and the measuring chain of each channel kind."""
 
@@ -129,6 +148,7 @@ class SensorsSpec:
     load_cell: LoadCellSpec = field(default_factory=LoadCellSpec)
     strain_gauge: StrainGaugeSpec = field(default_factory=StrainGaugeSpec)
     strain_gauges: tuple[GaugeSpec, ...] = ()
+    impact_bridges: ImpactBridgesSpec | None = None
 
     @property
     def rails(self) -> tuple[str, ...]:
@@ -494,6 +514,24 @@ def _sensors(f: _Fields) -> SensorsSpec:
         load_cell=_chain(f.sub("load_cell"), LoadCellSpec, "range_n", rate),
         strain_gauge=_chain(f.sub("strain_gauge"), StrainGaugeSpec, "range_strain", rate),
         strain_gauges=tuple(_gauge(_Fields(item, path)) for path, item in f.items("strain_gauges")),
+        impact_bridges=(None if f.raw("impact_bridges") is None
+                        else _bridges(f.sub("impact_bridges"))),
+    )
+    f.close()
+    return spec
+
+
+def _bridges(f: _Fields) -> ImpactBridgesSpec:
+    d = ImpactBridgesSpec()
+    rate = f.number("sample_rate_hz", d.sample_rate_hz, gt=0.0, le=1e6)
+    spec = ImpactBridgesSpec(
+        n_cribs=f.number("n_cribs", d.n_cribs, ge=1, le=200, integer=True),
+        first_sleeper_x_m=f.number("first_sleeper_x_m", d.first_sleeper_x_m),
+        inset_m=f.number("inset_m", d.inset_m, ge=0.0),
+        sample_rate_hz=rate,
+        bandwidth_hz=f.number("bandwidth_hz", d.bandwidth_hz, gt=0.0, le=0.45 * rate),
+        noise_ue=f.number("noise_ue", d.noise_ue, ge=0.0),
+        range_strain=f.number("range_strain", d.range_strain, gt=0.0),
     )
     f.close()
     return spec

@@ -22,7 +22,15 @@ ratio, cepstrum and wavelet; and the ROC of the seed's 20 Hz load cells alone, p
 (`load_cell_statistic`).
 
     wim-bench flats [--json] [--reps N] [--round-wagons N] [--workers N]
-                    [--plot DIR] [--calibrate]
+                    [--lengths-mm L ...] [--no-load-cells] [--plot DIR] [--calibrate]
+
+Confidence: besides the point rates, the one-sided 95 % Clopper-Pearson bounds
+(``detection_rate_ge_30mm_lower95_min``: the lowest over speeds of the lower bound of the
+detection of flats >= 30 mm; ``false_alarm_rate_upper95``). With no miss, the lower bound
+reaches 99 % from 299 flats per speed; with no false alarm, the upper bound reaches 0.1 %
+from 2995 round wheels. ``--lengths-mm 30 40 50 60 80 --no-load-cells`` spends the
+campaign on what those bounds need (the seed load cells' comparison is a second,
+model (a) simulation per rail).
 
 ``--calibrate`` recomputes the shipped length table (`ImpactTable`, nominal track,
 smooth rail, no noise, three flat angles per cell) instead of the benchmark.
@@ -36,7 +44,6 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +57,9 @@ from wim_estimator.impacts import (
     WheelId,
     bridge_forces,
     cepstrum_statistic,
+    default_table,
     detect_wheel,
+    table_path,
     wavelet_statistic,
     wheel_force,
 )
@@ -81,15 +90,6 @@ FLAGGED = (WheelClass.FLAT, WheelClass.OUT_OF_ROUND)  # a detection (not_read is
 TABLE_LENGTHS_MM = (5, 10, 20, 30, 40, 50, 60, 80, 100)
 TABLE_SPEEDS_MPS = SPEEDS_MPS
 TABLE_ANGLES = 3
-
-
-def table_path() -> Path:
-    """The shipped `ImpactTable` (JSON)."""
-    return Path(str(resources.files("wim_estimator") / "data" / "impact_table.json"))
-
-
-def default_table() -> ImpactTable:
-    return ImpactTable.from_json(table_path())
 
 
 def _track(seed: int | None, perturb: bool) -> TrackModel:
@@ -174,7 +174,8 @@ def run_case(item: dict) -> list[dict]:
                                              (resp.wheel_x_m.shape[0], 1))
         p = wheel_force(site, forces, x_meas)
         veh = train.vehicles[0]
-        lc_stat = load_cell_statistic(track, train, resp, rng)
+        lc_stat = (load_cell_statistic(track, train, resp, rng) if item.get("load_cells", True)
+                   else math.nan)
         noise_n = item["noise_ue"] * 1e-6 * site.shear_n_per_strain * math.sqrt(2)
         for j in range(p.shape[0]):
             q_true = float(resp.static_wheel_load_n[j])
@@ -202,11 +203,12 @@ def run_case(item: dict) -> list[dict]:
     return rows
 
 
-def cases(reps: int, round_wagons: int, noise_ue: float, seed: int = 11) -> list[dict]:
+def cases(reps: int, round_wagons: int, noise_ue: float, seed: int = 11,
+          lengths_mm: Sequence[int] = LENGTHS_MM, load_cells: bool = True) -> list[dict]:
     """The benchmark's items: reps per length x speed, then the round-only wagons."""
     rng = np.random.default_rng(seed)
     items = []
-    grid = [(length, v) for length in LENGTHS_MM for v in SPEEDS_MPS]
+    grid = [(length, v) for length in lengths_mm for v in SPEEDS_MPS]
     plan = [(length, v) for _ in range(reps) for length, v in grid]
     plan += [(0, float(SPEEDS_MPS[i % len(SPEEDS_MPS)])) for i in range(round_wagons)]
     for i, (length, v) in enumerate(plan):
@@ -216,7 +218,7 @@ def cases(reps: int, round_wagons: int, noise_ue: float, seed: int = 11) -> list
             "side": ("left", "right")[int(rng.integers(0, 2))],
             "angle_rad": float(rng.uniform(0, 2 * math.pi)),
             "load": ("empty", "loaded")[i % 2], "psd": PSDS[(i // 2) % 2],
-            "noise_ue": noise_ue, "perturb": True,
+            "noise_ue": noise_ue, "perturb": True, "load_cells": load_cells,
         })
     return items
 
@@ -240,14 +242,20 @@ def summarise(rows: list[dict]) -> dict:
     rounds = [r for r in rows if not r["flat"]]
     detected = {(r["case"]) for r in flats if r["class"] in FLAGGED}
     grid = {}
-    for length in LENGTHS_MM:
+    lengths = sorted({r["length_mm"] for r in flats})
+    for length in lengths:
         for v in SPEEDS_MPS:
             cell = [r for r in flats if r["length_mm"] == length and r["speed_mps"] == v]
             if cell:
                 grid[f"{length}mm@{v:g}mps"] = float(np.mean([r["class"] in FLAGGED
                                                               for r in cell]))
-    ge30 = [min(grid[f"{length}mm@{v:g}mps"] for length in LENGTHS_MM if length >= 30)
+    ge30 = [min(grid[f"{length}mm@{v:g}mps"] for length in lengths if length >= 30)
             for v in SPEEDS_MPS]
+    ge30_lower = []
+    for v in SPEEDS_MPS:
+        cell = [r["class"] in FLAGGED for r in flats
+                if r["length_mm"] >= 30 and r["speed_mps"] == v]
+        ge30_lower.append(clopper_pearson(sum(cell), len(cell))[0])
     false_alarms = sum(r["class"] in FLAGGED for r in rounds)
     flagged_by_case: dict[int, list[dict]] = {}
     for r in rows:
@@ -268,13 +276,17 @@ def summarise(rows: list[dict]) -> dict:
                         if any(r["flat"] and r["length_mm"] >= 30 for r in rs)])
     lc_round = np.array([rs[0]["load_cell"] for rs in rails.values()
                          if not any(r["flat"] for r in rs)])
-    lc_roc = _roc(lc_flat, lc_round)
+    lc_roc = _roc(lc_flat, lc_round) if np.isfinite(lc_flat).all() and lc_flat.size else None
     round_ratio = np.array([r["ratio"] for r in rounds if math.isfinite(r["ratio"])])
     return {
         "detection_rate_ge_30mm_min": float(min(ge30)),
         "detection_rate_ge_30mm_by_speed": dict(zip([f"{v:g}" for v in SPEEDS_MPS], ge30,
                                                     strict=True)),
         "false_alarm_rate": false_alarms / max(1, len(rounds)),
+        "detection_rate_ge_30mm_lower95_min": float(min(ge30_lower)),
+        "flats_ge_30mm_per_speed": min(sum(r["length_mm"] >= 30 and r["speed_mps"] == v
+                                           for r in flats) for v in SPEEDS_MPS),
+        "false_alarm_rate_upper95": clopper_pearson(int(false_alarms), len(rounds))[1],
         "false_alarms": int(false_alarms),
         "round_wheels": len(rounds),
         "flat_wheels": len(flats),
@@ -289,13 +301,26 @@ def summarise(rows: list[dict]) -> dict:
         "grid": grid,
         "roc": {k: {"auc": v["auc"], "tpr_at_fpr_0.1pct": v["tpr_at_fpr_0.1pct"]}
                 for k, v in roc.items()},
-        "load_cells_20hz": {"rails_with_flat_ge_30mm": int(lc_flat.size),
-                            "round_rails": int(lc_round.size), "auc": lc_roc["auc"],
-                            "tpr_at_fpr_0.1pct": lc_roc["tpr_at_fpr_0.1pct"],
-                            "statistic_round_max": float(lc_round.max()),
-                            "statistic_flat_median": float(np.median(lc_flat))},
-        "_roc_curves": {**roc, "load_cell": lc_roc},
+        "load_cells_20hz": None if lc_roc is None else {
+            "rails_with_flat_ge_30mm": int(lc_flat.size), "round_rails": int(lc_round.size),
+            "auc": lc_roc["auc"], "tpr_at_fpr_0.1pct": lc_roc["tpr_at_fpr_0.1pct"],
+            "statistic_round_max": float(lc_round.max()),
+            "statistic_flat_median": float(np.median(lc_flat))},
+        "_roc_curves": {**roc, **({} if lc_roc is None else {"load_cell": lc_roc})},
     }
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """One-sided exact binomial bounds of a rate seen k times in n: (the lower bound,
+    the upper bound), each at ``confidence`` on its own side."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return 0.0, 1.0
+    a = 1.0 - confidence
+    lower = 0.0 if k == 0 else float(beta.ppf(a, k, n - k + 1))
+    upper = 1.0 if k == n else float(beta.ppf(1.0 - a, k + 1, n - k))
+    return lower, upper
 
 
 def calibrate(workers: int) -> ImpactTable:
@@ -346,7 +371,9 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
                         ("ratio", "bridges: peak ratio P/Q"), ("cepstrum", "bridges: cepstrum"),
                         ("wavelet", "bridges: wavelet"),
                         ("load_cell", "20 Hz load cells (per rail)")):
-        c = summary["_roc_curves"][name]
+        c = summary["_roc_curves"].get(name)
+        if c is None:
+            continue
         ax.plot(np.maximum(c["fpr"], 1e-4), c["tpr"], label=f"{label} (AUC {c['auc']:.3f})")
     ax.set_xscale("log")
     ax.set_xlim(1e-4, 1)
@@ -359,15 +386,16 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
     fig.tight_layout()
     fig.savefig(roc_png, dpi=110)
     plt.close(fig)
+    lengths = sorted({int(k.split("mm@")[0]) for k in summary["grid"]})
     m = np.array([[summary["grid"][f"{length}mm@{v:g}mps"] for v in SPEEDS_MPS]
-                  for length in LENGTHS_MM])
+                  for length in lengths])
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
     im = ax.imshow(m * 100, origin="lower", cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             ax.text(j, i, f"{m[i, j] * 100:.0f}", ha="center", va="center", fontsize=8)
     ax.set_xticks(range(len(SPEEDS_MPS)), [f"{v:g}" for v in SPEEDS_MPS])
-    ax.set_yticks(range(len(LENGTHS_MM)), [str(length) for length in LENGTHS_MM])
+    ax.set_yticks(range(len(lengths)), [str(length) for length in lengths])
     ax.set_xlabel("speed (m/s)")
     ax.set_ylabel("flat length (mm)")
     ax.set_title("Detection rate (%) per flat length x speed")
@@ -391,6 +419,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--round-wagons", type=int, default=20, help="wagons with round wheels")
     p.add_argument("--noise-ue", type=float, default=1.0, help="gauge noise, microstrain rms")
     p.add_argument("--workers", type=int, default=2, help="campaign processes")
+    p.add_argument("--lengths-mm", type=int, nargs="+", default=list(LENGTHS_MM),
+                   help="flat lengths of the campaign (mm)")
+    p.add_argument("--no-load-cells", action="store_true",
+                   help="skip the seed load cells' comparison (a model (a) run per rail)")
     p.add_argument("--plot", type=Path, default=None, help="write the ROC and map PNGs here")
     p.add_argument("--calibrate", action="store_true", help="recompute the length table")
     args = p.parse_args(argv)
@@ -400,7 +432,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote {table_path()}")
         return 0
     table = default_table()
-    items = [dict(it, table=table) for it in cases(args.reps, args.round_wagons, args.noise_ue)]
+    items = [dict(it, table=table) for it in cases(args.reps, args.round_wagons, args.noise_ue,
+                                                   lengths_mm=args.lengths_mm,
+                                                   load_cells=not args.no_load_cells)]
     out, stats = run(run_case, items, workers=args.workers)
     rows = [r for case_rows in out for r in case_rows]
     summary = summarise(rows)
@@ -423,7 +457,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{k:32s} {summary[k]:10.4g} {op}{g:g}  {'yes' if met[k] else 'NO'}")
         print("roc:", json.dumps(summary["roc"]))
         print("grid (detection rate):", json.dumps(summary["grid"]))
-        print(f"campaign {summary['campaign_s']:.0f} s wall, {summary['cases']} cases")
+        print(f"one-sided 95 %: detection >= 30 mm >= "
+              f"{summary['detection_rate_ge_30mm_lower95_min']:.4f} (worst speed, "
+              f"{summary['flats_ge_30mm_per_speed']} flats each), false alarms <= "
+              f"{summary['false_alarm_rate_upper95']:.5f}")
+        print(f"campaign {summary['campaign_s']:.0f} s wall, {summary['campaign_cpu_s']:.0f} "
+              f"CPU-s, {summary['cases']} cases")
     return 0
 
 
