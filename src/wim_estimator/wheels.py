@@ -149,8 +149,8 @@ class StrainBuffer:
         buffer holds none of them."""
         if self._grid0_ns is None or end_ns <= start_ns:
             return None
-        k_a = math.ceil((start_ns - self._grid0_ns) * self.rate_hz * 1e-9)
-        k_b = max(k_a, math.ceil((end_ns - self._grid0_ns) * self.rate_hz * 1e-9))
+        k_a = self._first_k_at(start_ns)
+        k_b = max(k_a, self._first_k_at(end_ns))
         data = np.full((len(self.channels), k_b - k_a), np.nan, dtype=np.float32)
         any_held = False
         for k0, b in self._blocks:
@@ -169,7 +169,7 @@ class StrainBuffer:
     def forget_before(self, stamp_ns: int) -> None:
         """Drop the samples before ``stamp_ns`` (no passage needs them any more)."""
         if self._grid0_ns is not None:
-            self._trim(math.floor((stamp_ns - self._grid0_ns) * self.rate_hz * 1e-9))
+            self._trim(self._first_k_at(stamp_ns))
 
     def restart(self) -> None:
         """The stream's clock went back: forget everything held."""
@@ -190,6 +190,12 @@ class StrainBuffer:
             else:
                 kept.append((k0, b))
         self._blocks = kept
+
+    def _first_k_at(self, stamp_ns: int) -> int:
+        """The first grid index at or after ``stamp_ns`` (a stamp rounded to the ns on the
+        grid counts as on it)."""
+        assert self._grid0_ns is not None
+        return math.ceil((stamp_ns - self._grid0_ns) * self.rate_hz / 1e9 - 1e-6)
 
     def _index(self, stamp_ns: int) -> int:
         assert self._grid0_ns is not None
