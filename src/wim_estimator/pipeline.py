@@ -235,7 +235,10 @@ def node_arguments(args: argparse.Namespace) -> dict[str, list[str]]:
            f"wait_for_subscribers.raw_blocks:={1 + rec}",
            f"wait_for_subscribers.axle_counter:={2 + rec}",
            f"wait_for_subscribers.train_info:={1 + rec}",
-           f"wait_for_subscribers.truth:={1 + rec}"]
+           f"wait_for_subscribers.truth:={1 + rec}",
+           # the estimator takes the impact channels (at a site that has none, the
+           # sim node's topic stays empty but is matched all the same)
+           f"wait_for_subscribers.rail_strain:={1 + rec}"]
     sim_time = [] if args.realtime else ["use_sim_time:=true"]
     return {"sim": sim, "conditioning": [*sim_time, "wait_for_subscribers:=1"],
             "estimator": sim_time}
