@@ -76,7 +76,7 @@ RAW_BLOCKS = Topic(
     SITE_FRAME, SENSOR_DATA,
 )
 RAIL_STRAIN = Topic(
-    "wim/rail_strain/raw", "sensor_msgs/msg/PointCloud2", reliable(50), "SampleBlock",
+    "wim/rail_strain/raw", "sensor_msgs/msg/PointCloud2", reliable(100), "SampleBlock",
     "t: s after header.stamp; channels: the site's impacts.bridges, shear-strain "
     "difference (1)", SITE_FRAME, SENSOR_DATA,
 )
