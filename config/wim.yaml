@@ -9,6 +9,7 @@
     set: [""]                  # scenario overrides "dotted.path=value"
     seed: -1                   # -1: the scenario's own seed
     block_samples: 100         # samples per channel per block (0.1 s at 1 kHz)
+    strain_block_s: 0.1        # seconds per block of the impact channels (wim/rail_strain/raw)
     realtime: false            # false: publish /clock, run `speedup` x real time
     speedup: 20.0              # 0: as fast as possible
     skip_gaps: true
@@ -24,6 +25,7 @@
       axle_counter: 2          # conditioning (tare) + estimator
       train_info: 1
       truth: 0
+      rail_strain: 0           # 1: the estimator, at a site with shear bridges
       timeout_s: 30.0
       settle_s: 0.5
     tail_s: 3.0
@@ -73,6 +75,16 @@
       lateral_ratio: 1.25
       warn_fraction: 0.95
       uncertainty_k: 4.0       # an ERROR only when value - k * std exceeds the limit
+    flat_alarms:               # wheel_flat (docs/interfaces.md): warn / error above these
+      peak_warn_n: 356000.0    # 80 kips: the US regulator's shop limit
+      peak_error_n: 400000.0   # 90 kips: out of service
+      length_warn_m: 0.040
+      length_error_m: 0.060    # the Swedish infrastructure manager's removal limit
+      ratio_warn: 2.0
+      ratio_error: 3.0
+    strain:
+      max_hold_s: 120.0        # impact channels held at most (30 bridges, 10 kHz: 144 MB)
+      wait_s: 2.0              # a closed passage waits this long (wall) for its strain
     basis_cache: ""            # "": the core's default cache directory
     poll_with_clock: true
     poll_period_s: 0.05
