@@ -9,14 +9,18 @@ from wim_estimator import basis as basis_mod
 from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.dynamic import (
     DynamicLearning,
+    DynamicTable,
     StaticSolution,
+    ZoneTable,
     static_loads,
+    vehicle_kind,
     vehicle_modes,
-    with_dynamics,
+    weigh_dynamic,
 )
-from wim_estimator.solver import SolverOptions, group_std, solve
+from wim_estimator.solver import COV_BAND, Solution, SolverOptions, group_std, solve
 from wim_model.track import track_preset
 from wim_model.vehicles import Train, shimmns
+from wim_msgs_py.errors import RecordError
 from wim_msgs_py.records import SensorDynamics
 
 RATE = 1000.0
@@ -70,31 +74,84 @@ def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
     assert np.all(st.std_n > 0)
 
 
-def test_dynamic_covariance_reaches_every_group(basis):
-    """with_dynamics: the axle variance gains the dynamic variance; a vehicle's the sum
-    over its axles with the within-vehicle correlation; the train's the whole sum."""
-    rng = np.random.default_rng(5)
-    train = Train((shimmns("loaded", "a"), shimmns("part", "b")))
-    y, ax, sp, _, q = _passage(basis, train, 20.0, 0.0, rng)
-    sol = solve(y, ax, sp, basis, "best", SolverOptions(site_fit=False))
+def _solution(q: np.ndarray, std_n: float) -> Solution:
+    """A solver's result with independent errors of ``std_n`` on loads ``q``."""
     n = q.size
-    st = StaticSolution(q.copy(), np.full(n, 100.0), np.eye(n) * 100.0**2, np.zeros(0))
-    learning = DynamicLearning(k0=0.01)
-    d = learning.dynamic_std_n(q, 20.0)
-    np.testing.assert_allclose(d, 0.01 * q)  # at the reference speed: k x load
-    out = with_dynamics(sol, st, d, train.vehicle_index, rho=0.5)
-    np.testing.assert_allclose(out.std_n**2, 100.0**2 + d**2)
-    m = np.arange(4)
-    want = 4 * 100.0**2 + d[m].sum() ** 2 * 0.5 + 0.5 * (d[m] ** 2).sum()
-    assert group_std(out.cov_band, m) ** 2 == pytest.approx(want)
-    assert out.train_std_n > group_std(out.cov_band, m)
+    band = np.zeros((n, 2 * COV_BAND + 1))
+    band[:, COV_BAND] = std_n**2
+    return Solution(q.copy(), np.full(n, std_n), band, float(np.sqrt(n) * std_n), np.zeros(3),
+                    np.ones(3), np.ones(3, dtype=bool), 1.0, 1.0)
 
 
-def test_learning_from_reference_loads_finds_the_sites_dynamic_level():
+def _levels(axle: tuple[float, float], vehicle: tuple[float, float]) -> dict:
+    return {"axle": axle, "vehicle": vehicle}
+
+
+TABLE = DynamicTable((10.0, 30.0), {10: ZoneTable(
+    {"a": {"constant": _levels((0.02, 0.04), (0.015, 0.03)),
+           "modes": _levels((0.01, 0.01), (0.008, 0.008))},
+     "b": {"constant": _levels((0.01, 0.02), (0.005, 0.01)),
+           "modes": _levels((0.05, 0.05), (0.04, 0.04))}}, 0.8)})
+
+
+def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
+    """Closed forms: vehicle 0 (kind a) takes the modal loads, whose table error of the
+    mass is smaller; vehicle 1 (kind b) keeps the constant ones; every axle's variance
+    is the fit's plus (k T Q)^2, a vehicle's mass has the fit's plus the table's (k W M)^2,
+    two vehicles of one kind are correlated by the table's kind_rho; the speed
+    interpolates log-linearly."""
+    q = np.full(8, 100e3)
+    veh = np.repeat([0, 1], 4)
+    sol = _solution(q * 1.01, 200.0)
+    st = StaticSolution(q * 0.99, np.full(8, 300.0), np.eye(8) * 300.0**2, np.zeros(0))
+    zone, k, v = TABLE.zone(10), 0.5, 20.0
+    t_b, w_b = np.sqrt(0.01 * 0.02), np.sqrt(0.005 * 0.01)  # log-linear half way
+    assert TABLE.rel_std(zone, "b", "constant", v) == pytest.approx(t_b)
+    assert TABLE.rel_std(zone, "b", "constant", v, "vehicle") == pytest.approx(w_b)
+    w = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k)
+    assert w.estimator == ("modes", "constant")
+    np.testing.assert_allclose(w.solution.loads_n, np.r_[st.loads_n[:4], sol.loads_n[4:]])
+    d = np.r_[np.full(4, k * 0.01 * 99e3), np.full(4, k * t_b * 101e3)]
+    fit = np.r_[np.full(4, 300.0), np.full(4, 200.0)]
+    np.testing.assert_allclose(w.solution.std_n**2, fit**2 + d**2)
+    mass = 4 * 101e3  # the table's mass error is relative to the constant fit's mass
+    for m, w_rel in ((np.arange(4), 0.008), (np.arange(4, 8), w_b)):
+        want = (fit[m] ** 2).sum() + (k * w_rel * mass) ** 2
+        assert group_std(w.solution.cov_band, m) ** 2 == pytest.approx(want)
+    same = weigh_dynamic(sol, st, veh, ["a", "a"], v, TABLE, zone, k).solution
+    dd = k * 0.01 * 99e3
+    # each vehicle's mass variance from the table, plus 0.8 dd^2 for each of the 2 x 16
+    # axle pairs across the two vehicles
+    want = 8 * 300.0**2 + 2 * (k * 0.008 * mass) ** 2 + 2 * 16 * 0.8 * dd**2
+    assert same.train_std_n**2 == pytest.approx(want)
+    # a type the table does not know keeps constant loads with the largest error
+    unknown = weigh_dynamic(sol, st, veh, [None, "b"], v, TABLE, zone, k)
+    assert unknown.estimator[0] == "constant"
+    assert unknown.table_rel_std[0] == pytest.approx(np.sqrt(0.02 * 0.04))
+
+
+def test_learning_finds_the_sites_roughness():
+    """Reference axles whose errors are k T x N(0, 1) plus the fit's noise, T varying by
+    kind and speed: the learnt k is the site's."""
     rng = np.random.default_rng(6)
-    q = np.full(400, 100e3)
-    learning = DynamicLearning(k0=0.05, n0=4.0)
-    for v in (10.0, 20.0, 30.0):  # errors of 2 % x (v / 20)^1.5: k = 0.02
-        est = q * (1.0 + 0.02 * (v / 20.0) ** 1.5 * rng.standard_normal(q.size))
-        learning.learn(est, np.zeros(q.size), v, q, np.ones(q.size, dtype=bool))
-    assert learning.k == pytest.approx(0.02, rel=0.1)
+    learning = DynamicLearning(k0=0.63, n0=4.0)
+    for _ in range(100):
+        t = rng.uniform(0.005, 0.05, 5)
+        f = np.full(5, 0.002)
+        learning.learn(0.3 * t * rng.standard_normal(5) + f * rng.standard_normal(5), f, t)
+    assert learning.k == pytest.approx(0.3, rel=0.1)
+
+
+def test_table_round_trip_and_bad_tables(tmp_path):
+    path = tmp_path / "t.json"
+    TABLE.save(path)
+    again = DynamicTable.load(path)
+    assert again.zone(12).kinds == TABLE.zone(10).kinds and again.zone(10).kind_rho == 0.8
+    doc = TABLE.to_dict()
+    doc["zones"]["10"]["kinds"]["a"]["modes"]["axle"] = [0.01, -1.0]
+    with pytest.raises(RecordError, match="dynamic_table"):
+        DynamicTable.from_dict(doc)
+    assert DynamicTable.load().zone(10).kinds  # the shipped table reads
+    assert TABLE.kind(TABLE.zone(10), "shimmns", 80.0) is None
+    assert vehicle_kind("shimmns", 80.0) == "shimmns:loaded"
+    assert vehicle_kind("sgns", 20.0) == "sgns:empty" and vehicle_kind("coach", 50.0) == "coach"

@@ -7,7 +7,7 @@ import pytest
 
 from wim_estimator import cli
 from wim_estimator.conditioning import ConditioningConfig
-from wim_estimator.estimate import EstimatorConfig
+from wim_estimator.estimate import EstimatorConfig, dynamic_table
 from wim_msgs_py.jsoncodec import reports_from_json
 from wim_sim import cli as sim_cli
 from wim_sim.io import read_run
@@ -135,15 +135,18 @@ def test_static_loads_with_dynamic_errors_through_the_estimator(run_dir, fast_co
     """dynamic_k0: the report's standard errors (axle, vehicle, train) hold the dynamic
     part on top of the noise's; a constant-force run stays weighed as before."""
     _, plain = cli.run(run_dir, fast_config(mode="best"), ConditioningConfig())
-    sim, dyn = cli.run(run_dir, fast_config(mode="best", dynamic_k0=0.01),
+    sim, dyn = cli.run(run_dir, fast_config(mode="best", dynamic_k0=0.5),
                        ConditioningConfig())
     a, b = plain[0], dyn[0]
     truth = {x.index: x.load_n for x in sim.truth.axles}
     assert max(abs(x.load_n / truth[x.index] - 1) for x in b.axles) < 0.03
-    speed = b.speed_mps
+    table = dynamic_table()
+    zone = table.zone(10)
     for x, y in zip(a.axles, b.axles, strict=True):
-        dyn_std = 0.01 * y.load_n * (speed / 20.0) ** 1.5
-        assert y.std_n > x.std_n and y.std_n >= 0.9 * dyn_std
+        mass_t = sum(v.load_n for v in b.vehicles if v.index == y.vehicle_index) / 9.81e3
+        kind = table.kind(zone, "shimmns", mass_t)  # no locomotive: k stays at k0
+        rel = min(table.rel_std(zone, kind, e, b.speed_mps) for e in ("constant", "modes"))
+        assert y.std_n > x.std_n and y.std_n >= 0.99 * 0.5 * rel * y.load_n
     assert all(y.std_n > x.std_n for x, y in zip(a.vehicles, b.vehicles, strict=True))
     assert b.train.std_n > a.train.std_n
     with pytest.raises(Exception, match="dynamic_k0"):

@@ -5,6 +5,8 @@ import pytest
 
 from wim_estimator import basis as basis_mod
 from wim_estimator.bench import field
+from wim_estimator.dynamic import DynamicTable, StaticSolution
+from wim_estimator.solver import COV_BAND, Solution
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -18,13 +20,15 @@ def _cache(tmp_path_factory):
 
 
 def test_one_site_measures_the_zone_mean_and_reports_the_dynamics():
-    (rec,) = field.run_site(("fra-class-5", 3, (20.0,)))
+    recs = field.run_site(("fra-class-5", 3, (20.0,)))
+    field.weigh_site(recs, DynamicTable.load())
+    rec = recs[0]
     q, mean = rec["static_n"], rec["zone_mean_n"][10]
     assert rec["loco"][0] and not rec["loco"][-1]
     # the rail profile makes the zone's mean force differ from the static load
     assert np.max(np.abs(mean / q - 1.0)) > 0.005
-    base, base_std, _ = rec["est"]["real", 10]["baseline"]
-    best, best_std, _ = rec["est"]["real", 10]["best"]
+    base, base_std, _, _ = rec["est"]["real", 10]["baseline"]
+    best, best_std, _, _ = rec["est"]["real", 10]["best"]
     # constant-load fitting measures the zone's mean force (realistic load cells) ...
     assert np.median(np.abs(base / mean - 1.0)) < 0.01
     # ... and its standard errors are the noise's; best's include the dynamic part
@@ -36,3 +40,67 @@ def test_lead_in_covers_three_decays_of_the_slowest_vehicle():
     slowest = max(field.slowest_decay_s(v) for v in field.CATALOGUE)
     assert 1.0 < slowest < 3.0  # body modes of 1-3 Hz, 5-20 % of critical damping
     assert field.lead_in_s() == pytest.approx(3.0 * slowest)
+
+
+# Synthetic field records: the fits' errors drawn from a known law, so that the table
+# `calibrate` finds and the coverage `weigh_site` gives can be checked against it.
+TRUE_T = {"loco_bobo": (0.01, 0.03), "shimmns:loaded": (0.02, 0.008), "sgns:empty": (0.015, 0.03)}
+TRAIN = (("loco_bobo", 105e3), ("shimmns", 110e3), ("sgns", 23e3), ("shimmns", 110e3))
+RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard error
+
+
+def _records(rng: np.random.Generator, first_site: int, sites: int) -> list[list[dict]]:
+    out = []
+    for s in range(sites):
+        rail = "fra-class-6" if s % 2 else "fra-class-5"
+        rough = field.amplitude(rail) * float(np.exp(0.2 * rng.standard_normal()))
+        site = []
+        for v in (10.0, 20.0, 40.0):
+            veh = np.repeat(np.arange(len(TRAIN)), 4)
+            q = np.repeat([w for _, w in TRAIN], 4)
+            kinds = ["loco_bobo", "shimmns:loaded", "sgns:empty", "shimmns:loaded"]
+            fits = []
+            for est in (0, 1):
+                t = np.array([TRUE_T[kinds[k]][est] for k in veh]) * (v / 20.0) ** 1.5 * rough
+                shared = np.repeat(rng.standard_normal(len(TRAIN)), 4)
+                z = np.sqrt(RHO) * shared + np.sqrt(1 - RHO) * rng.standard_normal(q.size)
+                fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size)))
+            band = np.zeros((q.size, 2 * COV_BAND + 1))
+            band[:, COV_BAND] = (FIT * q) ** 2
+            sol = Solution(fits[0], FIT * q, band, float(np.sqrt(band[:, COV_BAND].sum())),
+                           np.zeros(1), np.ones(1), np.ones(1, dtype=bool), 1.0, 1.0)
+            st = StaticSolution(fits[1], FIT * q, np.diag((FIT * q) ** 2), np.zeros(0))
+            site.append({"rail_class": rail, "site": first_site + s, "speed_mps": v,
+                         "static_n": q, "vehicle": veh, "types": tuple(t for t, _ in TRAIN),
+                         "loco": veh == 0, "zone_mean_n": {10: q},
+                         "fits": {("real", 10): (sol, st)}})
+        out.append(site)
+    return out
+
+
+def test_the_calibrated_table_tells_the_truth_on_other_sites():
+    """`calibrate` on 60 sites finds each kind's error law (Gaussian here: the factor
+    that makes 2 sigma cover 95 % is 1, so the table is the rms; a vehicle's mass error
+    the mean of 4 axles' errors correlated by RHO); on 60 other sites the errors
+    `weigh_site` reports (the table, scaled by the roughness each site learns from its
+    locomotives) cover 2 sigma as a calibrated Gaussian does, for axles and for wagons,
+    and `best` takes the better estimate of each kind (modes for the loaded Shimmns)."""
+    rng = np.random.default_rng(11)
+    table = field.calibrate([r for s in _records(rng, 0, 60) for r in s], "test")
+    zone = table.zone(10)
+    for kind, (t_const, t_modes) in TRUE_T.items():
+        for level, share in (("axle", 1.0), ("vehicle", np.sqrt(RHO + (1 - RHO) / 4))):
+            got = zone.kinds[kind]["constant"][level][1], zone.kinds[kind]["modes"][level][1]
+            # the sites' rms roughness over their rails' reference amplitudes is ~1.02
+            assert got == pytest.approx((t_const * share, t_modes * share), rel=0.2), kind
+    assert zone.kind_rho < 0.1  # the synthetic vehicles are independent
+    test = _records(rng, 1000, 60)
+    for site in test:
+        field.weigh_site(site, table)
+    recs = [r for s in test for r in s]
+    stats = {e: field._stats(field._errors(recs, ("real", 10), e)) for e in field.ESTIMATORS}
+    assert 0.92 <= stats["best"]["coverage_2sigma"] <= 0.98
+    assert 0.90 <= stats["best"]["wagon_coverage_2sigma"] <= 0.98
+    assert stats["baseline"]["coverage_2sigma"] < 0.3  # the fit's errors alone
+    assert stats["best"]["wagon_mass_error_pct_p95"] < stats["baseline"][
+        "wagon_mass_error_pct_p95"]

@@ -20,8 +20,12 @@ from traffic (`DynamicLearning`) the rest (the modes left out).
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -29,6 +33,7 @@ from wim_estimator.basis import AxlePositions, Basis, Windows
 from wim_estimator.solver import COV_BAND, Solution
 from wim_model.dynamics import vehicle_system
 from wim_model.vehicles import Train, Vehicle
+from wim_msgs_py.errors import RecordError
 
 
 @dataclass(frozen=True)
@@ -183,68 +188,243 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c])
 
 
-VEHICLE_CORRELATION = 0.5  # of the residual dynamic errors of one vehicle's axles
+REFERENCE_PSD = "fra-class-5"  # the table's roughness: the site's level is relative to it
+TABLE_SCHEMA = "wim/dynamic_table/1"
+Estimator = Literal["constant", "modes"]
+ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")
+Level = Literal["axle", "vehicle"]
+LEVELS: tuple[Level, ...] = ("axle", "vehicle")
+
+
+FREIGHT_TYPES = ("shimmns", "sgns")  # wagons whose load varies: their kinds by load class
+
+
+def vehicle_kind(vehicle_type: str, mass_t: float,
+                 load_classes_t: tuple[float, float] = (35.0, 70.0)) -> str:
+    """``<type>``, or for a freight wagon ``<type>:empty|part|loaded`` by its mass (t):
+    an empty and a loaded wagon of one type have different suspensions' responses."""
+    if vehicle_type not in FREIGHT_TYPES:
+        return vehicle_type
+    lo, hi = load_classes_t
+    return f"{vehicle_type}:{'empty' if mass_t < lo else 'part' if mass_t < hi else 'loaded'}"
+
+
+@dataclass(frozen=True)
+class ZoneTable:
+    """The residual dynamic error of each vehicle kind over one zone length.
+
+    kinds : kind (`DynamicTable.kind`) -> estimator (``constant``: the solver's loads,
+        ``modes``: `static_loads`) -> level (``axle``: an axle's load, ``vehicle``: the
+        vehicle's mass) -> (n_v,) error scale relative to the static load or mass (1) at
+        each of the table's speeds, on a rail of the reference roughness, beyond what
+        the fit's own covariance says.
+    kind_rho : correlation of the axles' errors between two vehicles of the same kind
+        in one train (the same suspension over the same rail at the same speed: nearly
+        the same response); within a vehicle it follows from its two levels.
+    """
+
+    kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
+    kind_rho: float
+
+
+@dataclass(frozen=True)
+class DynamicTable:
+    """What the dynamics leave in each vehicle kind's loads, by speed and zone length.
+
+    A vehicle's dynamic wheel forces are those of a linear system (its suspension on
+    the track) driven by the rail's profile: for profiles of one spectral shape they
+    scale with the profile's amplitude, and their share in the zone's estimate depends
+    on the kind of vehicle (type and load: its modes), the speed (which wavelengths
+    excite them, how many periods the zone averages) and the zone's length. The table
+    holds that share for a rail of the reference roughness (`REFERENCE_PSD`, FRA class
+    5; class 6 has the same shape at 0.40 of its amplitude), measured on simulated
+    traffic (`wim-bench field --calibrate`, model e, sites other than the benchmark's);
+    the site's own roughness relative to it is learnt from locomotives
+    (`DynamicLearning`).
+
+    speeds_mps : (n_v,) the table's speeds, increasing. zones : zone length
+    (instrumented sleepers) -> `ZoneTable`. load_classes_t : a freight wagon of the
+    table is ``<type>:empty`` below the first mass (t), ``:part`` below the second,
+    else ``:loaded``. source : how the table was made.
+    """
+
+    speeds_mps: tuple[float, ...]
+    zones: dict[int, ZoneTable]
+    load_classes_t: tuple[float, float] = (35.0, 70.0)
+    source: str = ""
+
+    SPEED_EXPONENT = 1.5  # beyond the table's speeds (the class-5 trend of the error)
+
+    def zone(self, n_sleepers: int) -> ZoneTable:
+        """The table of the zone length nearest ``n_sleepers``."""
+        return self.zones[min(self.zones, key=lambda n: (abs(n - n_sleepers), n))]
+
+    def kind(self, zone: ZoneTable, vehicle_type: str, mass_t: float) -> str | None:
+        """The table's kind of a vehicle of ``vehicle_type`` weighing ``mass_t`` (the
+        estimate, t), None when the table does not know it."""
+        kind = vehicle_kind(vehicle_type, mass_t, self.load_classes_t)
+        return kind if kind in zone.kinds else None
+
+    def rel_std(self, zone: ZoneTable, kind: str | None, estimator: Estimator,
+                speed_mps: float, level: Level = "axle") -> float:
+        """Relative error scale (1) of ``kind``'s axles or mass (``level``) at
+        ``speed_mps`` on the reference rail, log-linear between the table's speeds,
+        ∝ v^1.5 beyond; an unknown kind (None) gets the largest of every kind's (its
+        loads are constant forces)."""
+        v = np.asarray(self.speeds_mps)
+        if kind is None:
+            return max(self.rel_std(zone, k, "constant", speed_mps, level) for k in zone.kinds)
+        table = np.log(np.maximum(np.asarray(zone.kinds[kind][estimator][level]), 1e-6))
+        u = float(np.clip(speed_mps, v[0], v[-1]))
+        out = float(np.exp(np.interp(u, v, table)))
+        return out * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
+
+    def to_dict(self) -> dict[str, object]:
+        return {"schema": TABLE_SCHEMA, "reference_psd": REFERENCE_PSD,
+                "speeds_mps": list(self.speeds_mps), "load_classes_t": list(self.load_classes_t),
+                "source": self.source,
+                "zones": {str(n): {"kinds": z.kinds, "kind_rho": z.kind_rho}
+                          for n, z in self.zones.items()}}
+
+    @classmethod
+    def from_dict(cls, doc: dict, path: str = "dynamic_table") -> DynamicTable:
+        try:
+            if doc["schema"] != TABLE_SCHEMA or doc["reference_psd"] != REFERENCE_PSD:
+                raise ValueError(f"schema {doc['schema']!r}, rail {doc['reference_psd']!r}")
+            speeds = tuple(float(v) for v in doc["speeds_mps"])
+            zones = {int(n): ZoneTable(
+                {k: {e: {lv: tuple(float(x) for x in z["kinds"][k][e][lv]) for lv in LEVELS}
+                     for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]))
+                for n, z in doc["zones"].items()}
+            lo, hi = (float(x) for x in doc["load_classes_t"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordError(path, f"not a dynamic table ({exc})") from exc
+        bad = [k for z in zones.values() for k, e in z.kinds.items()
+               if any(len(t) != len(speeds) or not all(math.isfinite(x) and x > 0 for x in t)
+                      for lv in e.values() for t in lv.values())]
+        if not zones or len(speeds) < 2 or list(speeds) != sorted(speeds) or bad:
+            raise RecordError(path, f"needs increasing speeds and positive errors per speed "
+                              f"(kinds {bad})")
+        return cls(speeds, zones, (lo, hi), str(doc.get("source", "")))
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> DynamicTable:
+        """The table at ``path``; the one shipped with the package when None."""
+        src = Path(path) if path is not None else Path(__file__).parent / "data" / TABLE_FILE
+        try:
+            doc = json.loads(src.read_text())
+        except (OSError, ValueError) as exc:
+            raise RecordError(str(src), f"cannot read the dynamic table ({exc})") from exc
+        return cls.from_dict(doc, str(src))
+
+
+TABLE_FILE = "dynamic_table.json"
 
 
 class DynamicLearning:
-    """The site's residual dynamic error, learnt from reference loads in the traffic.
+    """The site's rail roughness relative to the table's reference, learnt from the
+    locomotives of known mass in the traffic (a practice of commercial systems).
 
-    What `static_loads` leaves of the dynamics (modes above its band, the part of the
-    modes the zone cannot separate from the loads, forced response off resonance)
-    grows with speed: its variance per axle is modelled as
-
-        var_i = (k Q_i)^2 (v / V_REF_MPS)^3
-
-    (the profile's excitation of the suspension grows with the speed; on the field
-    benchmark's class-5 development sites the rms error after `static_loads` is 0.5, 1.8
-    and 3.2 % at 10, 20 and 30 m/s: v^1.5 in amplitude). ``k`` is the site's own:
-    every axle of known static load Q (a locomotive of known mass, identified by its
-    RFID) at speed v gives e^2 = (error^2 - fit variance) / Q^2, whose expectation is
-    k^2 w with w = (v / V_REF)^3, and k^2 = sum e^2 / sum w (the maximum likelihood
-    estimate for variances proportional to w: a slow train, whose dynamic error is
-    small beside its noise, weighs little), started from a prior ``k0`` worth ``n0``
-    axles at V_REF. A rougher rail learns a larger k.
+    The dynamic error of a vehicle scales with the profile's amplitude (a linear
+    system), so every reference axle of static load Q, estimated with relative error x
+    and fit variance f^2 (relative), whose kind the table gives the relative error T at
+    this speed, has E[x^2 - f^2] = (k T)^2, and k^2 = sum (x^2 - f^2) / T^2 / n (maximum
+    likelihood for a common scale), from a prior ``k0`` worth ``n0`` axles. A
+    passage's own locomotive teaches before its wagons are weighed: it crossed the
+    same rail at the same speed.
     """
 
-    V_REF_MPS = 20.0
-
-    def __init__(self, k0: float = 0.02, n0: float = 4.0) -> None:
+    def __init__(self, k0: float = 0.63, n0: float = 4.0) -> None:
+        # k0: between FRA class 6 (0.40) and class 5 (1): their geometric mean
         self.sum_e2 = n0 * k0**2
-        self.sum_w = n0
+        self.n = n0
 
     @property
     def k(self) -> float:
-        """Residual dynamic error at V_REF_MPS, relative to the load (1)."""
-        return float(np.sqrt(max(self.sum_e2, 0.0) / self.sum_w))
+        """The site's roughness relative to the reference rail (1)."""
+        return float(np.sqrt(max(self.sum_e2, 0.0) / self.n))
 
-    def dynamic_std_n(self, loads_n: np.ndarray, speed_mps: float) -> np.ndarray:
-        """(n_axles,) the dynamic standard error of each load (N)."""
-        return self.k * np.abs(loads_n) * (speed_mps / self.V_REF_MPS) ** 1.5
-
-    def learn(self, loads_n: np.ndarray, fit_std_n: np.ndarray, speed_mps: float,
-              known_n: np.ndarray, reference: np.ndarray) -> None:
-        """Learn from the axles ``reference`` (bool, (n_axles,)) of known static loads
-        ``known_n`` (N): their estimates ``loads_n`` with the fit's own standard errors."""
-        ref = np.asarray(reference, dtype=bool)
-        if not ref.any():
-            return
-        e2 = ((loads_n[ref] - known_n[ref]) ** 2 - fit_std_n[ref] ** 2) / known_n[ref] ** 2
-        self.sum_e2 += float(np.sum(e2))
-        self.sum_w += float(ref.sum()) * (speed_mps / self.V_REF_MPS) ** 3
+    def learn(self, rel_error: np.ndarray, rel_fit_std: np.ndarray, rel_table: np.ndarray
+              ) -> None:
+        """Learn from reference axles: their relative errors, fit standard errors and
+        table errors (each (n,), relative to the known static loads)."""
+        t2 = np.asarray(rel_table, dtype=float) ** 2
+        self.sum_e2 += float(np.sum((np.asarray(rel_error) ** 2
+                                     - np.asarray(rel_fit_std) ** 2) / t2))
+        self.n += t2.size
 
 
-def with_dynamics(sol: Solution, st: StaticSolution, dynamic_std_n: np.ndarray,
-                  vehicle_of: np.ndarray, rho: float = VEHICLE_CORRELATION) -> Solution:
-    """``sol`` with the static loads of ``st`` and a covariance that holds the dynamic
-    part: ``dynamic_std_n`` (n_axles,) per axle, correlated by ``rho`` between the axles
-    of one vehicle (they ride on one suspension), independent between vehicles. Every
-    standard error derived from it (axle, wheel, bogie, vehicle, train) includes it."""
-    same = vehicle_of[:, None] == vehicle_of[None, :]
-    d = np.outer(dynamic_std_n, dynamic_std_n) * np.where(same, rho, 0.0)
-    np.fill_diagonal(d, dynamic_std_n**2)
-    cov = st.cov + d
-    return replace(sol, loads_n=st.loads_n, std_n=np.sqrt(np.diag(cov)),
-                   cov_band=cov_band(cov), train_std_n=float(np.sqrt(cov.sum())))
+@dataclass(frozen=True, eq=False)
+class Weighed:
+    """`weigh_dynamic`'s result: the solution to report, each vehicle's estimator, the
+    fit's standard error of each load (N) and each vehicle's table error (relative, on
+    the reference rail: times the site's roughness k, the dynamic part)."""
+
+    solution: Solution
+    estimator: tuple[str, ...]
+    fit_std_n: np.ndarray
+    table_rel_std: np.ndarray
+
+
+def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
+                  kinds: Sequence[str | None], speed_mps: float, table: DynamicTable,
+                  zone: ZoneTable, k: float) -> Weighed:
+    """Per vehicle, the constant loads of ``sol`` or the static loads of ``st``, whichever
+    the table at the site's roughness ``k`` and the fit's variance say weighs the
+    vehicle's mass the more accurately (the modes help some kinds at some speeds and
+    hurt others), with a covariance that holds the dynamic part: per axle (k T Q)^2,
+    correlated within the vehicle so that its mass has the table's vehicle error, and
+    by ``zone.kind_rho`` between vehicles of one kind; the fit's correlations kept.
+    Every standard error derived from it (axle, wheel, bogie, vehicle, train) includes
+    it."""
+    n = sol.loads_n.size
+    loads = sol.loads_n.copy()
+    fit_std = sol.std_n.copy()
+    d = np.zeros(n)
+    rho = np.zeros((n, n))
+    chosen: list[str] = []
+    rel: list[float] = []
+    fit_var = {"constant": sol.std_n**2, "modes": np.diag(st.cov)}
+    est_loads = {"constant": sol.loads_n, "modes": st.loads_n}
+    for v_idx, kind in enumerate(kinds):
+        m = vehicle_of == v_idx
+        mass = abs(float(sol.loads_n[m].sum()))
+        cost = {e: float(fit_var[e][m].sum())
+                + (k * table.rel_std(zone, kind, e, speed_mps, "vehicle") * mass) ** 2
+                for e in ESTIMATORS}
+        est: Estimator = "modes" if kind is not None and cost["modes"] < cost["constant"] \
+            else "constant"
+        loads[m], fit_std[m] = est_loads[est][m], np.sqrt(fit_var[est][m])
+        t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
+        d[m] = k * t_axle * np.abs(loads[m])
+        # the within-vehicle correlation that gives the mass its table error
+        s1, s2 = float(d[m].sum()), float((d[m] ** 2).sum())
+        target = (k * table.rel_std(zone, kind, est, speed_mps, "vehicle") * mass) ** 2
+        n_v = int(m.sum())
+        r = (target - s2) / (s1**2 - s2) if n_v > 1 and s1**2 > s2 else 0.0
+        rho[np.ix_(m, m)] = float(np.clip(r, -1.0 / max(n_v - 1, 1), 1.0))
+        chosen.append(est)
+        rel.append(t_axle)
+    kind_of = np.array([kinds[v] or f"?{v}" for v in vehicle_of])
+    other = (vehicle_of[:, None] != vehicle_of[None, :]) & (kind_of[:, None] == kind_of[None, :])
+    rho[other] = zone.kind_rho
+    np.fill_diagonal(rho, 1.0)
+    dyn = np.outer(d, d) * rho
+    # the fit's part: its correlations (band) with each axle's chosen standard error
+    ratio = fit_std / np.where(sol.std_n > 0, sol.std_n, 1.0)
+    band = sol.cov_band.copy()
+    for off in range(-COV_BAND, COV_BAND + 1):
+        i = np.arange(max(0, -off), min(n, n - off))
+        band[i, COV_BAND + off] = band[i, COV_BAND + off] * ratio[i] * ratio[i + off]
+    band += cov_band(dyn)
+    var_train = (sol.train_std_n ** 2 + float(np.sum(fit_std**2 - sol.std_n**2))
+                 + float(dyn.sum()))
+    out = replace(sol, loads_n=loads, std_n=np.sqrt(fit_std**2 + d**2), cov_band=band,
+                  train_std_n=float(np.sqrt(max(var_train, 0.0))))
+    return Weighed(out, tuple(chosen), fit_std, np.array(rel))
 
 
 def cov_band(cov: np.ndarray) -> np.ndarray:
@@ -257,5 +437,6 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
     return band
 
 
-__all__ = ["VEHICLE_CORRELATION", "DynamicLearning", "DynamicPrior", "Mode", "StaticSolution",
-           "cov_band", "static_loads", "vehicle_modes", "with_dynamics"]
+__all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning", "DynamicPrior", "DynamicTable",
+           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "static_loads",
+           "vehicle_kind", "vehicle_modes", "weigh_dynamic"]

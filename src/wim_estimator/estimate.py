@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,7 @@ from wim_estimator.calibration import (
     calibrated_basis,
     fit_calibration,
 )
-from wim_estimator.dynamic import DynamicLearning, static_loads, with_dynamics
+from wim_estimator.dynamic import DynamicLearning, DynamicTable, static_loads, weigh_dynamic
 from wim_estimator.errors import (
     ConfigError,
     CounterMismatchError,
@@ -66,7 +67,7 @@ from wim_estimator.wheels import WheelConfig, passage_wheels
 from wim_model.track import TrackParams
 from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import FilterSpec, GroupResult, PassageReport, SiteInfo
+from wim_msgs_py.records import G_MPS2, FilterSpec, GroupResult, PassageReport, SiteInfo
 from wim_msgs_py.vocabulary import (
     ImpactStatus,
     NotWeighedReason,
@@ -91,12 +92,13 @@ class EstimatorConfig:
     speeds_mps : speed grid of the basis.
     cache_dir : basis cache directory (None: ``$WIM_CACHE_DIR`` or ``~/.cache/wim``).
     dynamic_k0 : ``best`` only: weigh the STATIC loads of a bouncing train
-        (`wim_estimator.dynamic`: each vehicle's suspension modes, by its RFID type,
-        fitted with the loads) and report standard errors that include the dynamic
-        part, starting from this residual dynamic error at 20 m/s (relative to the
-        load; the field benchmark's sites learn 0.01-0.03 on FRA class 6-5 rails) and
-        learning the site's own from locomotives of known mass (`DynamicLearning`).
-        None: the loads are the zone's mean forces, the errors the noise's alone.
+        (`wim_estimator.dynamic`: per vehicle, by its RFID type, the constant loads or
+        its suspension's modes fitted with them, whichever the shipped `DynamicTable`
+        says is the more accurate) and report standard errors that include the dynamic
+        part, starting from this rail roughness relative to FRA class 5 (class 6 is
+        0.40; 0.63 lies between) and learning the site's own from locomotives of known
+        mass (`DynamicLearning`). None: the loads are the zone's mean forces, the
+        errors the noise's and the fit's alone.
     flat_limits, wheels : the ``wheel_flat`` alarm limits and how wheels are judged from
         the site's impact channels (`wim_estimator.wheels`).
     """
@@ -117,8 +119,8 @@ class EstimatorConfig:
         if self.mode not in MODES:
             raise ConfigError("estimator.mode", f"must be one of {MODES}, got {self.mode!r}")
         k0 = self.dynamic_k0
-        if k0 is not None and not (isinstance(k0, (int, float)) and 0 <= k0 < 1):
-            raise ConfigError("estimator.dynamic_k0", f"must be in [0, 1), got {k0!r}")
+        if k0 is not None and not (isinstance(k0, (int, float)) and 0 < k0 <= 10):
+            raise ConfigError("estimator.dynamic_k0", f"must be in (0, 10], got {k0!r}")
 
 
 def rail_channels(site: SiteInfo) -> dict[str, np.ndarray]:
@@ -463,8 +465,8 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                  sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
                  dyn: DynamicLearning, rail: str) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
-    dynamics (`static_loads`, `with_dynamics`); the site learns its dynamic level from
-    the axles of reference vehicles (locomotives of known mass)."""
+    dynamics (`static_loads`, `weigh_dynamic`); the site learns its roughness from the
+    passage's reference vehicles (locomotives of known mass) before the rest is weighed."""
     n = sol.loads_n.size
     if layout is None or layout.n_axles != n:
         vehicle_of, vehicles = np.zeros(n, dtype=int), [None]
@@ -475,7 +477,10 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         vehicles = [catalogue_vehicle(vt) for vt in types]
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
     speed = float(np.mean(speeds))
-    out = with_dynamics(sol, st, dyn.dynamic_std_n(st.loads_n, speed), vehicle_of)
+    table = dynamic_table()
+    zone = table.zone(basis.n_channels)
+    kinds = [table.kind(zone, vt, 2.0 * float(sol.loads_n[vehicle_of == k].sum())
+                        / (G_MPS2 * 1e3)) for k, vt in enumerate(types)]
     ref = np.array([types[k] in REFERENCE_TYPES and vehicles[k] is not None
                     and vehicles[k].n_axles == int((vehicle_of == k).sum())
                     for k in vehicle_of])
@@ -483,8 +488,16 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         known = np.zeros(n)
         for k in np.unique(vehicle_of[ref]):
             known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
-        dyn.learn(st.loads_n, st.std_n, speed, known, ref)
-    return out
+        first = weigh_dynamic(sol, st, vehicle_of, kinds, speed, table, zone, dyn.k)
+        dyn.learn(first.solution.loads_n[ref] / known[ref] - 1.0,
+                  first.fit_std_n[ref] / known[ref], first.table_rel_std[vehicle_of][ref])
+    return weigh_dynamic(sol, st, vehicle_of, kinds, speed, table, zone, dyn.k).solution
+
+
+@lru_cache(maxsize=1)
+def dynamic_table() -> DynamicTable:
+    """The `DynamicTable` shipped with the package."""
+    return DynamicTable.load()
 
 
 def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:

@@ -73,7 +73,7 @@ from wim_estimator.estimate import learn_from
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
-from wim_estimator.solver import SolverOptions, group_std, solve
+from wim_estimator.solver import Solution, SolverOptions, group_std, solve
 from wim_model.sensor import apply_bandwidth
 from wim_model.simulate import Motion
 from wim_model.track import build_track, track_preset
@@ -212,14 +212,21 @@ def axle_positions(sim: SimPassage, train: TrainDef) -> tuple[RigidAxles, np.nda
 # --- one run: a site, every mode ---------------------------------------------------------
 
 
-def _errors(est_wheel_n: np.ndarray, train: TrainDef) -> dict[str, object]:
+def _errors(est_wheel_n: np.ndarray, train: TrainDef, sol: Solution | None = None
+            ) -> dict[str, object]:
+    """|errors| (%) of axles, wagons and train; with ``sol``, each error over its reported
+    standard error (``z_axle``, ``z_train``)."""
     axle = 2.0 * est_wheel_n
     e_axle = (axle / train.axle_n - 1.0) * 100.0
     n_veh = int(train.vehicle.max()) + 1
     wagon = [(axle[train.vehicle == k].sum() / train.axle_n[train.vehicle == k].sum() - 1) * 100
              for k in range(n_veh)]
-    return {"axle": np.abs(e_axle).tolist(), "wagon": np.abs(wagon).tolist(),
-            "train": abs((axle.sum() / train.axle_n.sum() - 1) * 100)}
+    out = {"axle": np.abs(e_axle).tolist(), "wagon": np.abs(wagon).tolist(),
+           "train": abs((axle.sum() / train.axle_n.sum() - 1) * 100)}
+    if sol is not None:
+        out["z_axle"] = np.abs((est_wheel_n - train.wheel_n) / sol.std_n).tolist()
+        out["z_train"] = abs(float(est_wheel_n.sum() - train.wheel_n.sum()) / sol.train_std_n)
+    return out
 
 
 def reference_runs(site_seed: int, cond: Conditions
@@ -276,7 +283,7 @@ def run_site(args: tuple[int, Conditions, tuple[str, ...]]) -> dict[str, dict[st
             sol = solve(sim.samples, ax, sp, basis, "best", KNOWN_SITE)
         else:
             sol = solve(sim.samples, ax, sp, basis, mode, sensitivity=sens)
-        out[mode] = _errors(sol.loads_n, train)
+        out[mode] = _errors(sol.loads_n, train, sol)
     return out
 
 
@@ -436,6 +443,10 @@ def _summary(results: list[dict], mode: str, ideal_max_pct: float) -> dict[str, 
         "wagon_mass_error_pct_max": float(wagon.max()),
         "train_mass_error_pct_max": float(train.max()),
         "train_mass_error_pct_rms": float(np.sqrt(np.mean(train ** 2))),
+        # the share of axle loads (and of train masses) within 2 reported sigma
+        "coverage_2sigma": float(np.mean(np.array([r[mode]["z_axle"] for r in results]) <= 2)),
+        "train_coverage_2sigma": float(np.mean(np.array([r[mode]["z_train"]
+                                                         for r in results]) <= 2)),
         "per_axle_mean_pct": axle.mean(axis=0).tolist(),
         "per_axle_max_pct": axle.max(axis=0).tolist(),
     }
@@ -615,7 +626,9 @@ def print_report(res: dict[str, object]) -> None:
             ("ideal twin max", "ideal_axle_error_pct_max"),
             ("wagon mass max", "wagon_mass_error_pct_max"),
             ("train mass max", "train_mass_error_pct_max"),
-            ("train mass rms", "train_mass_error_pct_rms")]
+            ("train mass rms", "train_mass_error_pct_rms"),
+            ("axles within 2 sigma", "coverage_2sigma"),
+            ("trains within 2 sigma", "train_coverage_2sigma")]
     for label, key in rows:
         print(f"{label:24s}" + "".join(f"{t3[m][key]:12.3f}" for m in cols))
     print("(floor: best on sites that are the nominal track, same noise: the noise alone)")

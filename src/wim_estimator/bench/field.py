@@ -52,7 +52,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -60,16 +60,27 @@ import numpy as np
 
 from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
-from wim_estimator.dynamic import DynamicLearning, static_loads, with_dynamics
+from wim_estimator.dynamic import ESTIMATORS as TABLE_ESTIMATORS
+from wim_estimator.dynamic import (
+    LEVELS,
+    REFERENCE_PSD,
+    DynamicLearning,
+    DynamicTable,
+    ZoneTable,
+    static_loads,
+    vehicle_kind,
+    weigh_dynamic,
+)
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.sensitivity import get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
-from wim_model.irregularity import Profile, random_profile
+from wim_model.irregularity import Profile, psd_function, random_profile
 from wim_model.sensor import apply_bandwidth
 from wim_model.simulate import Motion, Probes, simulate
 from wim_model.track import build_track, track_preset
 from wim_model.vehicles import (
+    REFERENCE_TYPES,
     Train,
     Vehicle,
     locomotive_bobo,
@@ -78,10 +89,12 @@ from wim_model.vehicles import (
     sgns,
     shimmns,
 )
-from wim_msgs_py.records import SensorDynamics
+from wim_msgs_py.records import G_MPS2, SensorDynamics
 from wim_sim.detectors import axle_counter
 from wim_sim.sensors import LoadCellSpec, disturb
 
+FIRST_SITE = 1000  # the benchmark's sites: seeds 1000, 1001, ...
+CALIBRATION_FIRST_SITE = 3000  # the dynamic table's: others
 RATE_HZ = 1000.0
 DT_S = 1.0 / RATE_HZ
 N_SLEEPERS_MAX = 30
@@ -92,6 +105,7 @@ SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
 ZONE_LOAD_CELL = "real"  # the zone-length comparison: the realistic load cells
 LOAD_CELLS = ("seed", "real")
 ESTIMATORS = ("baseline", "best")
+COVERAGE_GOAL = (0.90, 0.98)
 HEADS_X_M = {"entry": -10.0, "exit": 15.4}
 INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
 LEAD_IN_DECAYS = 3.0
@@ -229,24 +243,24 @@ def _kinematics(p: FieldPassage, rng: np.random.Generator, n_zone: int, n_s: int
 
 
 def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]]:
-    """One site's day: a train at each speed, in order. Per passage and (load cell, zone,
-    estimator): the wheel-load estimates and reported standard errors (N), with the
-    static loads, the zone means of the contact forces and the vehicle of every axle."""
+    """One site's day: a train at each speed, in order. Per passage and (load cell, zone)
+    the two fits, the solver's constant loads and `static_loads` (``fits``), with the
+    static loads, the zone means of the contact forces, every vehicle's type and the
+    vehicle of every axle; `weigh_site` turns them into what the estimators report."""
     rail_class, site_seed, speeds = args
     bases = {n: (get_basis(basis_config(n)), get_sensitivity(basis_config(n))) for n in ZONES}
-    learning = {(lc, n): DynamicLearning() for lc in LOAD_CELLS for n in ZONES}
     out = []
     for k, v in enumerate(speeds):
         rng = np.random.default_rng([site_seed, k, 1])
         train = draw_train(rng)
         p = simulate_passage(rail_class, site_seed, v, train)
-        static = train.static_wheel_loads_n("left")
-        loco = np.array([train.vehicles[i].vehicle_type.startswith("loco")
+        loco = np.array([train.vehicles[i].vehicle_type in REFERENCE_TYPES
                          for i in train.vehicle_index])
         rec: dict[str, object] = {
             "rail_class": rail_class, "site": site_seed, "speed_mps": v,
-            "static_n": static, "vehicle": train.vehicle_index, "loco": loco,
-            "zone_mean_n": p.zone_mean_n, "est": {}}
+            "static_n": train.static_wheel_loads_n("left"), "vehicle": train.vehicle_index,
+            "types": tuple(veh.vehicle_type for veh in train.vehicles), "loco": loco,
+            "zone_mean_n": p.zone_mean_n, "fits": {}}
         for lc in LOAD_CELLS:
             recorded = record(p, lc, np.random.default_rng([site_seed, k, 2, LOAD_CELLS.index(lc)]))
             for n in (ZONES if lc == ZONE_LOAD_CELL else ZONES[:1]):
@@ -256,21 +270,180 @@ def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]
                 sol = solve(y, ax, sp, basis, "best", sensitivity=sens)
                 st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
                                   np.arange(y.shape[1]) * DT_S)
-                learnt = learning[lc, n]
-                best = with_dynamics(sol, st, learnt.dynamic_std_n(st.loads_n, v),
-                                     train.vehicle_index)
-                learnt.learn(st.loads_n, st.std_n, v, static, loco)
-                rec["est"][lc, n] = {"baseline": _reported(sol, train),
-                                     "best": _reported(best, train)}
+                rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
         out.append(rec)
     return out
 
 
-def _reported(sol: Solution, train: Train) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wheel loads, their standard errors and each vehicle's standard error (N)."""
-    veh = train.vehicle_index
+def _kinds(table: DynamicTable, zone: ZoneTable, rec: dict[str, object], sol: Solution
+           ) -> list[str | None]:
+    """Each vehicle's kind, its load class from its estimated mass (one rail: 2 x wheels)."""
+    veh = rec["vehicle"]
+    return [table.kind(zone, vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
+            for k, vt in enumerate(rec["types"])]
+
+
+def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
+    """What the estimators report (``rec["est"]``), train after train at one site in the
+    order run: ``baseline`` the solver's constant loads and their fit errors; ``best`` per
+    vehicle the constant or the static loads (`weigh_dynamic`) with the dynamic error at
+    the site's roughness, learnt (`DynamicLearning`) from the locomotives so far and the
+    passage's own, whose static loads are known by their type."""
+    learning: dict[tuple[str, int], DynamicLearning] = {}
+    for rec in recs:
+        rec["est"] = {}
+        veh, q, v = rec["vehicle"], rec["static_n"], rec["speed_mps"]
+        ref = rec["loco"]
+        for key, (sol, st) in rec["fits"].items():
+            zone = table.zone(key[1])
+            kinds = _kinds(table, zone, rec, sol)
+            dyn = learning.setdefault(key, DynamicLearning())
+            first = weigh_dynamic(sol, st, veh, kinds, v, table, zone, dyn.k)
+            dyn.learn(first.solution.loads_n[ref] / q[ref] - 1.0, first.fit_std_n[ref] / q[ref],
+                      first.table_rel_std[veh][ref])
+            best = weigh_dynamic(sol, st, veh, kinds, v, table, zone, dyn.k).solution
+            rec["est"][key] = {"baseline": _reported(sol, rec), "best": _reported(best, rec)}
+
+
+def _reported(sol: Solution, rec: dict[str, object]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Wheel loads, their standard errors, each vehicle's and the train's standard error (N)."""
+    veh = rec["vehicle"]
     return sol.loads_n, sol.std_n, np.array([
-        group_std(sol.cov_band, np.nonzero(veh == k)[0]) for k in range(veh.max() + 1)])
+        group_std(sol.cov_band, np.nonzero(veh == k)[0]) for k in range(veh.max() + 1)]), \
+        sol.train_std_n
+
+
+def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
+    """The dynamic table from passages whose static loads are known (`run_site`'s, with the
+    realistic load cells, whose noise is far below the dynamics).
+
+    Per zone, kind, speed and estimator, at both levels (axle load, vehicle mass): the
+    mean square relative error beyond the fit's variance, each site's errors scaled to
+    the reference roughness by its rail's amplitude (`amplitude`), shrunk towards the
+    kind's factor times every kind's at that speed (`_shrunk`). The errors have heavy
+    tails (a few vehicles near resonance), so a root mean square would make 2 sigma
+    cover nearly everything else: each level's table is scaled by the one factor
+    that makes 95 % of the calibration's axles (vehicles) lie within 2 sigma of the
+    table (`_coverage_factor`). And the correlation of the axles' errors between two
+    vehicles of one kind in a train."""
+    speeds = tuple(sorted({float(r["speed_mps"]) for r in recs}))
+    zones = {}
+    for n in ZONES:
+        acc: dict[str, dict[tuple[str, float, str], list[np.ndarray]]] = {lv: {} for lv in LEVELS}
+        rows = []
+        for r in recs:
+            sol, st = r["fits"][ZONE_LOAD_CELL, n]
+            scale, veh, q, v = (amplitude(str(r["rail_class"])), r["vehicle"], r["static_n"],
+                                float(r["speed_mps"]))
+            kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
+                     for k, vt in enumerate(r["types"])]
+            errs = {}
+            for est, loads, var in (("constant", sol.loads_n, sol.std_n**2),
+                                    ("modes", st.loads_n, np.diag(st.cov))):
+                errs[est] = (loads / q - 1.0, var / q**2)
+                for k, kind in enumerate(kinds):
+                    m = veh == k
+                    x, f2 = errs[est][0][m], errs[est][1][m]
+                    xm, fm2 = _mass_error(x, f2, q[m])
+                    acc["axle"].setdefault((kind, v, est), []).append((x**2 - f2) / scale**2)
+                    acc["vehicle"].setdefault((kind, v, est), []).append(
+                        np.array([(xm**2 - fm2) / scale**2]))
+            rows.append((q, veh, kinds, v, scale, errs))
+        levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
+        for lv in LEVELS:
+            c = _coverage_factor(rows, levels[lv], speeds, lv)
+            levels[lv] = {kind: {e: tuple(c * x for x in t) for e, t in ests.items()}
+                          for kind, ests in levels[lv].items()}
+        table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
+                 for kind in levels["axle"]}
+        zones[n] = ZoneTable(table, _kind_rho(rows, table, speeds))
+    return DynamicTable(speeds, zones, source=source)
+
+
+SHRINK_VEHICLES = 3.0  # the prior of a table cell is worth this many vehicles
+TABLE_FLOOR = 5e-4  # no kind is known better than this (relative, the model's floor)
+
+
+def _shrunk(acc: dict[tuple[str, float, str], list[np.ndarray]], speeds: tuple[float, ...]
+            ) -> dict[str, dict[str, tuple[float, ...]]]:
+    """Each (kind, speed, estimator) cell's rms error, shrunk towards the kind's factor
+    times every kind's mean square at that speed (a cell holds a few vehicles; an empty
+    one takes that prior): T^2 = (n ms + n0 s_kind^2 ms_v) / (n + n0), n vehicles."""
+    def ms(cells: list[np.ndarray]) -> float:
+        return float(np.mean(np.concatenate(cells))) if cells else float("nan")
+
+    kinds = sorted({k for k, _, _ in acc})
+    out: dict[str, dict[str, tuple[float, ...]]] = {k: {} for k in kinds}
+    for est in TABLE_ESTIMATORS:
+        pooled = {v: ms([a for (k, u, e), c in acc.items() if u == v and e == est for a in c])
+                  for v in speeds}
+        for kind in kinds:
+            cells = {v: acc.get((kind, v, est), []) for v in speeds}
+            n = {v: len(c) for v, c in cells.items()}
+            ratio = [n[v] * ms(cells[v]) / pooled[v] for v in speeds if n[v] and pooled[v] > 0]
+            factor = max(sum(ratio) / max(sum(n.values()), 1), 0.0)
+            out[kind][est] = tuple(
+                float(np.sqrt(max((n[v] * (ms(cells[v]) if n[v] else 0.0)
+                                   + SHRINK_VEHICLES * factor * pooled[v])
+                                  / (n[v] + SHRINK_VEHICLES), TABLE_FLOOR**2)))
+                for v in speeds)
+    return out
+
+
+def _mass_error(x: np.ndarray, f2: np.ndarray, q: np.ndarray) -> tuple[float, float]:
+    """A vehicle's relative mass error and fit variance from its axles' (relative)."""
+    return float(x @ q / q.sum()), float(f2 @ q**2 / q.sum() ** 2)
+
+
+def _coverage_factor(rows: list[tuple], level_table: dict[str, dict[str, tuple[float, ...]]],
+                     speeds: tuple[float, ...], level: str) -> float:
+    """The factor c on the table after which 95 % of the calibration's axles (or vehicle
+    masses) lie within 2 sqrt(fit variance + (c T a)^2) of the truth, a the site's
+    amplitude, with the estimator the table prefers (bisection on c)."""
+    x_all, f_all, t_all = [], [], []
+    for q, veh, kinds, v, scale, errs in rows:
+        j = speeds.index(v)
+        for k, kind in enumerate(kinds):
+            est = min(TABLE_ESTIMATORS, key=lambda e, kind=kind: level_table[kind][e][j])
+            x, f2 = errs[est][0][veh == k], errs[est][1][veh == k]
+            if level == "vehicle":
+                x, f2 = (np.array([a]) for a in _mass_error(x, f2, q[veh == k]))
+            x_all.append(x)
+            f_all.append(f2)
+            t_all.append(np.full(x.size, level_table[kind][est][j] * scale))
+    x, f2, t = (np.concatenate(a) for a in (x_all, f_all, t_all))
+    lo, hi = 0.05, 20.0
+    for _ in range(60):
+        c = np.sqrt(lo * hi)
+        inside = np.mean(np.abs(x) <= 2.0 * np.sqrt(f2 + (c * t) ** 2))
+        lo, hi = (c, hi) if inside < 0.95 else (lo, c)
+    return float(np.sqrt(lo * hi))
+
+
+def _kind_rho(rows: list[tuple], table: dict, speeds: tuple[float, ...]) -> float:
+    """Correlation of the axles' errors between two vehicles of one kind in one train: the
+    mean product of their errors, each over its table error (the estimator the table
+    prefers for the mass), over the mean square."""
+    pairs, square = [], []
+    for _q, veh, kinds, v, scale, errs in rows:
+        j = speeds.index(v)
+        z = np.zeros(veh.size)
+        for k, kind in enumerate(kinds):
+            est = min(TABLE_ESTIMATORS, key=lambda e, kind=kind: table[kind][e]["vehicle"][j])
+            z[veh == k] = errs[est][0][veh == k] / (table[kind][est]["axle"][j] * scale)
+        kind_of = np.array(kinds)[veh]
+        other = (veh[:, None] != veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
+        pairs.append(np.outer(z, z)[other])
+        square.append(z**2)
+    both = np.concatenate(pairs)
+    return float(np.clip(both.mean() / np.concatenate(square).mean(), 0.0, 1.0)) \
+        if both.size else 0.0
+
+
+def amplitude(rail_class: str) -> float:
+    """A rail's profile amplitude relative to the reference's (same spectral shape)."""
+    return float(np.sqrt(psd_function(rail_class)(1.0) / psd_function(REFERENCE_PSD)(1.0)))
 
 
 # --- statistics -----------------------------------------------------------------------------
@@ -279,10 +452,10 @@ def _reported(sol: Solution, train: Train) -> tuple[np.ndarray, np.ndarray, np.n
 def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
             ) -> dict[str, np.ndarray]:
     """Pooled errors (%) of ``estimator`` on (load cell, zone) ``key`` over ``recs``."""
-    axle, wagon, train, inside, phys, w_inside = [], [], [], [], [], []
+    axle, wagon, train, inside, phys, w_inside, t_inside = [], [], [], [], [], [], []
     for r in recs:
         q = r["static_n"]
-        est, std, vstd = r["est"][key][estimator]
+        est, std, vstd, tstd = r["est"][key][estimator]
         axle.append((est / q - 1.0) * 100.0)
         inside.append(np.abs(est - q) <= 2.0 * std)
         phys.append((r["zone_mean_n"][key[1]] / q - 1.0) * 100.0)
@@ -292,9 +465,11 @@ def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
             wagon.append((est[m].sum() / q[m].sum() - 1.0) * 100.0)
             w_inside.append(abs(est[m].sum() - q[m].sum()) <= 2.0 * vstd[k])
         train.append((est.sum() / q.sum() - 1.0) * 100.0)
+        t_inside.append(abs(est.sum() - q.sum()) <= 2.0 * tstd)
     return {"axle": np.abs(np.concatenate(axle)), "wagon": np.abs(np.array(wagon)),
             "train": np.abs(np.array(train)), "inside": np.concatenate(inside),
-            "physics": np.abs(np.concatenate(phys)), "wagon_inside": np.array(w_inside)}
+            "physics": np.abs(np.concatenate(phys)), "wagon_inside": np.array(w_inside),
+            "train_inside": np.array(t_inside)}
 
 
 def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
@@ -303,6 +478,7 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
             "train_mass_error_pct_p95": float(np.percentile(e["train"], 95)),
             "coverage_2sigma": float(np.mean(e["inside"])),
             "wagon_coverage_2sigma": float(np.mean(e["wagon_inside"])),
+            "train_coverage_2sigma": float(np.mean(e["train_inside"])),
             "physics_axle_error_pct_p95": float(np.percentile(e["physics"], 95)),
             "axles": int(e["axle"].size), "wagons": int(e["wagon"].size)}
 
@@ -337,6 +513,12 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "wagon_p95_ratio_max_all_speeds": max(ratio.values()),
         "wagon_p95_ratio_worst_case": max(ratio, key=ratio.get),
         "coverage_2sigma_min": min(cov), "coverage_2sigma_max": max(cov),
+        "coverage_2sigma_cases_in_goal": sum(COVERAGE_GOAL[0] <= c <= COVERAGE_GOAL[1]
+                                             for c in cov),
+        "cases": len(cov),
+        "wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"]
+                                         for c in doc["best"].values()),
+        "cases_ge_15_worse_than_baseline": sum(ratio[k] > 1.0 for k in fast),
         "baseline_coverage_2sigma_min": min(c["coverage_2sigma"]
                                             for c in doc["baseline"].values()),
         "zones_speeds_ge_15": zones,
@@ -390,7 +572,11 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"(all speeds {s['wagon_p95_ratio_max_all_speeds']:.3f}, worst "
           f"{s['wagon_p95_ratio_worst_case']})")
     print(f"coverage_2sigma of best: {s['coverage_2sigma_min']:.3f} - "
-          f"{s['coverage_2sigma_max']:.3f} (baseline min {s['baseline_coverage_2sigma_min']:.3f})")
+          f"{s['coverage_2sigma_max']:.3f}, {s['coverage_2sigma_cases_in_goal']} of "
+          f"{s['cases']} cases in {COVERAGE_GOAL} (baseline min "
+          f"{s['baseline_coverage_2sigma_min']:.3f}); wagons min "
+          f"{s['wagon_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
+          f"{s['cases_ge_15_worse_than_baseline']}")
     print(f"zone length ({ZONE_LOAD_CELL} load cells, speeds >= 15 m/s pooled): "
           "wagon p95 / axle p95 (%)")
     for n, z in s["zones_speeds_ge_15"].items():
@@ -412,6 +598,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="processes of the local Dask cluster (1: in this process)")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing Dask scheduler (tcp://host:port)")
+    p.add_argument("--first-site", type=int, default=FIRST_SITE,
+                   help="seed of the first site (the table's own sites start at "
+                        f"{CALIBRATION_FIRST_SITE})")
+    p.add_argument("--table", type=Path, default=None,
+                   help="dynamic table for `best` (default: the one shipped)")
+    p.add_argument("--calibrate", type=Path, default=None, metavar="FILE",
+                   help="write the dynamic table of these sites to FILE instead")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         speeds = tuple(float(v) for v in args.speeds.split(","))
@@ -422,11 +615,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     for n in ZONES:  # computed once here, read from the disk cache by the workers
         get_basis(basis_config(n))
         get_sensitivity(basis_config(n))
-    items = [(rc, 1000 + s, speeds) for rc in RAIL_CLASSES for s in range(args.sites)]
+    first = args.first_site
+    items = [(rc, first + s, speeds) for rc in RAIL_CLASSES for s in range(args.sites)]
     t0 = time.perf_counter()
     with Campaign(args.workers, args.scheduler) as camp:
-        recs = [r for site in camp.map(run_site, items) for r in site]
+        sites = camp.map(run_site, items)
         cpu = camp.stats.cpu_s
+    recs = [r for site in sites for r in site]
+    if args.calibrate:
+        calibrate(recs, f"wim-bench field --calibrate, {args.sites} sites per rail class from "
+                  f"seed {first}, speeds {args.speeds}").save(args.calibrate)
+        print(f"wrote {args.calibrate} ({time.perf_counter() - t0:.0f} s, {cpu:.0f} CPU-s)")
+        return 0
+    table = DynamicTable.load(args.table)
+    for site in sites:
+        weigh_site(site, table)
     doc = summarise(recs, speeds)
     doc["summary"].update({
         "campaign_s": time.perf_counter() - t0, "campaign_cpu_s": cpu,
