@@ -323,10 +323,10 @@ def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
     the reference roughness by its rail's amplitude (`amplitude`), shrunk towards the
     kind's factor times every kind's at that speed (`_shrunk`). The errors have heavy
     tails (a few vehicles near resonance), so a root mean square would make 2 sigma
-    cover nearly everything else: each level's table is scaled by the one factor
-    that makes 95 % of the calibration's axles (vehicles) lie within 2 sigma of the
-    table (`_coverage_factor`). And the correlation of the axles' errors between two
-    vehicles of one kind in a train."""
+    cover nearly everything else: each level's table is scaled, speed by speed, by the
+    factor that makes 95 % of the calibration's axles (vehicles) at that speed lie
+    within 2 sigma of the table (`_coverage_factor`). And the correlation of the axles'
+    errors between two vehicles of one kind in a train."""
     speeds = tuple(sorted({float(r["speed_mps"]) for r in recs}))
     zones = {}
     for n in ZONES:
@@ -352,8 +352,10 @@ def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
             rows.append((q, veh, kinds, v, scale, errs))
         levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
         for lv in LEVELS:
-            c = _coverage_factor(rows, levels[lv], speeds, lv)
-            levels[lv] = {kind: {e: tuple(c * x for x in t) for e, t in ests.items()}
+            c = [_coverage_factor([r for r in rows if r[3] == v], levels[lv], speeds, lv)
+                 for v in speeds]
+            levels[lv] = {kind: {e: tuple(cj * x for cj, x in zip(c, t, strict=True))
+                                 for e, t in ests.items()}
                           for kind, ests in levels[lv].items()}
         table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
                  for kind in levels["axle"]}
@@ -469,7 +471,7 @@ def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
     return {"axle": np.abs(np.concatenate(axle)), "wagon": np.abs(np.array(wagon)),
             "train": np.abs(np.array(train)), "inside": np.concatenate(inside),
             "physics": np.abs(np.concatenate(phys)), "wagon_inside": np.array(w_inside),
-            "train_inside": np.array(t_inside)}
+            "train_inside": np.array(t_inside), "inside_by_train": inside}
 
 
 def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
@@ -477,10 +479,21 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
             "wagon_mass_error_pct_p95": float(np.percentile(e["wagon"], 95)),
             "train_mass_error_pct_p95": float(np.percentile(e["train"], 95)),
             "coverage_2sigma": float(np.mean(e["inside"])),
+            "coverage_2sigma_se": _cluster_se(e["inside_by_train"]),
             "wagon_coverage_2sigma": float(np.mean(e["wagon_inside"])),
             "train_coverage_2sigma": float(np.mean(e["train_inside"])),
             "physics_axle_error_pct_p95": float(np.percentile(e["physics"], 95)),
             "axles": int(e["axle"].size), "wagons": int(e["wagon"].size)}
+
+
+def _cluster_se(inside: list[np.ndarray]) -> float:
+    """Standard error of a pooled coverage whose axles come in trains (clusters): the
+    axles of one train share its site, speed and vehicles, so they are not independent
+    draws (ratio estimator: sqrt(sum n_t^2 (c_t - c)^2) / N)."""
+    n = np.array([x.size for x in inside], dtype=float)
+    c_t = np.array([x.mean() for x in inside])
+    c = float(np.sum(n * c_t) / n.sum())
+    return float(np.sqrt(np.sum(n**2 * (c_t - c) ** 2)) / n.sum()) if n.size > 1 else 0.0
 
 
 def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[str, object]:
@@ -516,6 +529,13 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "coverage_2sigma_cases_in_goal": sum(COVERAGE_GOAL[0] <= c <= COVERAGE_GOAL[1]
                                              for c in cov),
         "cases": len(cov),
+        # a calibrated estimator's coverage is 0.95; with so few trains per case, how many
+        # cases could it leave outside the goal by chance alone
+        "coverage_2sigma_cases_within_2se_of_095": sum(
+            abs(c["coverage_2sigma"] - 0.95) <= 2.0 * c["coverage_2sigma_se"]
+            for c in doc["best"].values()),
+        "coverage_2sigma_se_median": float(np.median([c["coverage_2sigma_se"]
+                                                      for c in doc["best"].values()])),
         "wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"]
                                          for c in doc["best"].values()),
         "cases_ge_15_worse_than_baseline": sum(ratio[k] > 1.0 for k in fast),
