@@ -14,8 +14,12 @@ linear in the static loads Q and the modal amplitudes (A, B). `static_loads`
 fits them together on the passage's samples (refit of the `Solution`: its
 offsets, kinematic refinement and noise weights kept), with a Gaussian prior on
 the amplitudes (`DynamicPrior`); the covariance of Q then holds the part of the
-dynamics the data cannot separate from the loads, and a variance floor learnt
-from traffic (`DynamicLearning`) the rest (the modes left out).
+dynamics the data cannot separate from the loads. What neither fit describes is in
+the error bars: `DynamicTable` holds each vehicle kind's residual error by speed and
+zone on a rail of the reference roughness, `DynamicLearning` the site's roughness
+relative to it (from locomotives of known mass), and `weigh_dynamic` takes per
+vehicle the constant or the static loads, whichever the table says is the more
+accurate, with a covariance that holds the dynamic part.
 """
 
 from __future__ import annotations
