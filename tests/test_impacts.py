@@ -228,3 +228,17 @@ def test_a_wheel_no_bridge_read_is_not_read_not_round_and_raises_nothing():
     assert w.wheel_class == WheelClass.NOT_READ and w.coverage == 0.0
     assert np.isnan(w.peak_force_n) and w.n_impacts == 0
     assert wheel_flat_alarms([w]) == ()
+
+
+def test_the_campaign_bounds_are_the_exact_binomial_ones():
+    """Closed forms: no miss in n gives the lower bound 0.05^(1/n), no event in n the upper
+    bound 1 - 0.05^(1/n); 1 in 2120 is the 0.22 % the campaign of 300 wagons quoted."""
+    from wim_estimator.bench.flats import clopper_pearson
+
+    assert clopper_pearson(300, 300)[0] == pytest.approx(0.05 ** (1 / 300))
+    assert clopper_pearson(300, 300)[0] > 0.99 > clopper_pearson(298, 298)[0]
+    assert clopper_pearson(0, 2995)[1] == pytest.approx(1 - 0.05 ** (1 / 2995))
+    assert clopper_pearson(0, 2995)[1] < 0.001 < clopper_pearson(0, 2994)[1]
+    assert clopper_pearson(1, 2120)[1] == pytest.approx(0.0022, abs=5e-5)
+    lo, hi = clopper_pearson(21, 11_300)
+    assert lo < 21 / 11_300 < hi
