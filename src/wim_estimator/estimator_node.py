@@ -416,6 +416,8 @@ class EstimatorNode(GuardedNode):
             if report.reason:
                 self.health.count(f"passages_not_weighed.{report.reason}")
             self.health.count("alarms", len(report.alarms))
+            if report.status == PassageStatus.WEIGHED:  # measured, failed, no_strain_data...
+                self.health.count(f"wheels.{report.impact_status}")
             self.health.values["last_solve_s"] = f"{solve_s:.4f}"
             self.health.values["last_passage"] = report.passage_id
         if report.status == PassageStatus.NOT_WEIGHED:

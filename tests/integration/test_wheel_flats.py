@@ -53,6 +53,7 @@ def test_a_flat_wheel_alarms_on_the_wire_and_the_recorded_bag_says_the_same(
     params = [f"scenario:={scenario}", "wait_for_subscribers.raw_blocks:=2",
               "wait_for_subscribers.axle_counter:=3", "wait_for_subscribers.train_info:=2",
               "wait_for_subscribers.truth:=1", "wait_for_subscribers.rail_strain:=2",
+              "wait_for_subscribers.settle_s:=2.0",  # every reader matched both ways
               "speedup:=5.0", "tail_s:=40.0"]  # the clock runs on: the timers with it
     procs.start("sim", ["-m", "wim_sim.node", "--ros-args",
                         *[a for p in params for a in ("-p", p)]])
@@ -107,6 +108,9 @@ def bad_blocks_are_counted_and_the_estimator_goes_on(listener, procs):
     pub.publish(huge)
     wait_until(lambda: _rejected_strain(listener) >= 2, 20, "2 strain blocks rejected")
     assert procs.poll_alive("est")
+    counted = {kv.key: kv.value for m in listener.got(topics.DIAGNOSTICS.name)
+               for st in m.status for kv in st.values if kv.key.startswith("wheels.")}
+    assert counted == {"wheels.measured": "1"}
 
 
 def _impacts():
