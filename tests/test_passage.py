@@ -312,3 +312,24 @@ def test_a_repeated_block_is_dropped_as_a_duplicate():
     buf.add_block(ramp_block(site, 850, 100))
     assert buf.stats.blocks_duplicate == 2 and buf.n_buffered_samples == before
     assert buf.stats.clock_jumps == 0
+
+
+def test_an_axle_0_detection_delivered_late_does_not_split_its_train():
+    # the soak's fault: the entry head's axle 0 delivered after axles 1 and 2 (it was
+    # read as "the counter restarted its count" and cut the train in two)
+    site = make_site()
+    train = Train(t_start_s=1.0, rfid=True)
+    dets = sorted(train.detections(), key=lambda d: d.stamp_ns)
+    first = next(d for d in dets if d.head == "entry" and d.axle_index == 0)
+    rest = [d for d in dets if d is not first]
+    late = [*rest[:2], first, *rest[2:]]  # axle 0 after axles 1 and 2 of the entry head
+    buf = PassageBuffer(site)
+    for k in range(0, 8000, 100):
+        buf.add_block(ramp_block(site, k, 100))
+    for d in late:
+        buf.add_detection(d)
+    for r in train.reads(site.rfid_x_m):
+        buf.add_vehicle_read(r)
+    (p,) = buf.poll() + buf.flush()  # one passage, the whole train
+    assert p.n_axles_counted("entry") == 8 and p.n_axles_counted("exit") == 8
+    assert not {"partial_train", "axle_count_mismatch", "timeout"} & set(p.flags)

@@ -551,8 +551,11 @@ class PassageBuffer:
 
     def _entry_target(self, det: AxleDetection) -> _Open | None:
         p = self._open
-        if p is not None and det.axle_index == 0 and p.count(self.entry_head) > 0:
-            # The counter restarted its count: it saw the section clear.
+        entry = p.dets.get(self.entry_head, {}) if p is not None else {}
+        if p is not None and det.axle_index == 0 and entry and det.stamp_ns > max(
+                d.stamp_ns for d in entry.values()):
+            # The counter restarted its count: it saw the section clear. (An axle 0
+            # stamped before axles this train already has is its own, delivered late.)
             self._open = None
             self._finish(p, det.stamp_ns, set())
             p = None
