@@ -333,3 +333,41 @@ def test_an_axle_0_detection_delivered_late_does_not_split_its_train():
     (p,) = buf.poll() + buf.flush()  # one passage, the whole train
     assert p.n_axles_counted("entry") == 8 and p.n_axles_counted("exit") == 8
     assert not {"partial_train", "axle_count_mismatch", "timeout"} & set(p.flags)
+
+
+def test_a_clock_running_ahead_of_stalled_blocks_waits_for_them():
+    """Under a fast /clock the stream stalls after the train has passed the heads: the
+    clock's extrapolation (``timeouts=False``) must not hand the passage over with its
+    samples missing; the blocks that come after the stall complete it."""
+    site = make_site()
+    buf = PassageBuffer(site, data_wait_s=1.0)
+    events = sorted([(d.stamp_ns, d) for d in Train(t_start_s=1.0).detections(
+        site.counter_heads_x_m)], key=lambda e: e[0])
+    blocks = [ramp_block(site, k, 100) for k in range(0, 8000, 100)]
+    stall = 30  # blocks from 3.0 s on come only after every detection
+    for b in blocks[:stall]:
+        buf.add_block(b)
+    for _, det in events:
+        buf.add_detection(det)
+    assert buf.pending() and buf.poll() == []
+    clock_ns = blocks[-1].end_ns + 60 * 10**9  # a minute of /clock ahead of the data
+    assert buf.poll(clock_ns, timeouts=False) == []
+    for b in blocks[stall:]:
+        buf.add_block(b)
+    (p,) = buf.poll(clock_ns, timeouts=False)
+    assert p.n_missing_samples == 0 and "samples_missing" not in p.flags
+    check_ramp(site, p)
+
+
+def test_a_stream_that_stopped_for_good_hands_its_passage_over_flagged():
+    """The same stall with the wall-time verdict (``timeouts=True``: blocks quiet for
+    the node's timeout): the passage goes with its samples missing, flagged."""
+    site = make_site()
+    buf = PassageBuffer(site, data_wait_s=1.0)
+    for b in (ramp_block(site, k, 100) for k in range(0, 3000, 100)):
+        buf.add_block(b)
+    for det in sorted(Train(t_start_s=1.0).detections(site.counter_heads_x_m),
+                      key=lambda d: d.stamp_ns):
+        buf.add_detection(det)
+    (p,) = buf.poll(60 * 10**9, timeouts=True)
+    assert "samples_missing" in p.flags and p.n_missing_samples > 0

@@ -439,8 +439,9 @@ class PassageBuffer:
 
         ``now_ns`` is the current time of the stream's clock; default the latest
         stamp seen in any input (offline replay). ``timeouts=False``: ``now_ns`` is
-        an extrapolation (a clock while the data stall), good for the wait past a
-        decided end but not to declare a train stopped.
+        an extrapolation (a clock while the data stall): it declares neither a train
+        stopped nor a passage's samples missing (a fast ``/clock`` runs seconds ahead
+        of a stalled stream whose blocks are still to come).
         """
         out, self._ready = self._ready, []
         now = self._latest_ns if now_ns is None else int(now_ns)
@@ -453,7 +454,8 @@ class PassageBuffer:
             p = self._finishing[0]
             assert p.end_ns is not None
             have_data = data_end is not None and data_end >= p.end_ns
-            if not (have_data or now >= p.end_ns + round(self.data_wait_s * 1e9)):
+            waited = timeouts and now >= p.end_ns + round(self.data_wait_s * 1e9)
+            if not (have_data or waited):
                 break
             out.append(self._emit(self._finishing.pop(0)))
         self._trim()
