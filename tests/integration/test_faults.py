@@ -188,13 +188,28 @@ def test_samples_far_over_the_range_come_out_masked_not_weighed(procs, listener)
     assert procs.stop("cond") == 0
 
 
-def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None) -> list:
+def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None,
+           stall_s=0.0) -> list:
     """The train of ``run`` through the real conditioning and estimator, its events
     published by this test at 100 a second (``edit(k, event, publish)`` may publish
     more at event k; detections delivered ``late_detections`` blocks late); the
-    reports, 1 s after the first (a second one would come right after)."""
+    reports, 1 s after the first (a second one would come right after).
+
+    With ``stall_s`` both nodes run on ``/clock``, which this test publishes at each
+    event's stamp, and from the train's middle block on the blocks stall for
+    ``stall_s`` of wall time while the detections go on and the clock runs at 10x
+    the wall (as a simulator's /clock does); then the held blocks come all at once.
+    """
     from wim_sim.node import train_events
 
+    clock = None
+    if stall_s:
+        sim_time = ["-p", "use_sim_time:=true"]
+        est, cond = (*sim_time, *est), [*COND, *sim_time]
+        clock = listener.publisher(topics.CLOCK_TOPIC.name, topics.CLOCK_TOPIC.msg_class(),
+                                   topics.CLOCK_TOPIC.qos_profile())
+    else:
+        cond = COND
     _diagnostics(listener)
     listener.subscribe(topics.PASSAGES.name, topics.PASSAGES.msg_class(),
                        topics.PASSAGES.qos_profile())
@@ -202,7 +217,7 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None) -> lis
     pubs = {t.name: listener.publisher(t.name, t.msg_class(), t.qos_profile())
             for t in (topics.SITE, topics.RAW_BLOCKS, topics.AXLE_COUNTER, topics.TRAIN_INFO)}
     pubs[topics.SITE.name].publish(convert.site_to_msg(run.site))
-    procs.start("cond", COND)
+    procs.start("cond", cond)
     procs.start("est", [*EST, *est])
     listener.wait_for_subscribers(topics.RAW_BLOCKS.name, 1)
     listener.wait_for_subscribers(topics.AXLE_COUNTER.name, 2)
@@ -218,8 +233,35 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None) -> lis
         topic, conv = to_msg[kind]
         pubs[topic.name].publish(conv(record))
 
+    events = [ev for ev in train_events(run, 100) if ev.kind in to_msg]
+    blocks = [e for e in events if e.kind == "block"]
+    stall_from = blocks[len(blocks) // 2].record.stamp_ns if stall_s else None
+    stalled: list = []  # blocks held by the stall
+    stall_end = None
+    clock_ns = 0
+
+    def tick(stamp_ns: int) -> None:
+        """/clock at the source's time, and 10x the wall's pace during the stall."""
+        nonlocal clock_ns
+        if stall_end is not None:
+            stalled_s = min(time.monotonic(), stall_end) - (stall_end - stall_s)
+            stamp_ns = max(stamp_ns, stall_from + round(10 * stalled_s * 1e9))
+        clock_ns = max(clock_ns, stamp_ns)
+        clock.publish(convert.clock_to_msg(clock_ns))
+
     held: list = []  # detections on their way, (blocks to go, detection)
-    for k, e in enumerate(ev for ev in train_events(run, 100) if ev.kind in to_msg):
+    for k, e in enumerate(events):
+        if clock is not None:
+            tick(e.record.stamp_ns)
+        if stall_from is not None and e.kind == "block" and e.record.stamp_ns >= stall_from:
+            stall_end = stall_end or time.monotonic() + stall_s
+            if time.monotonic() < stall_end:
+                stalled.append(e.record)
+                time.sleep(0.01)
+                continue
+            for b in stalled:
+                publish("block", b)
+            stalled, stall_from = [], None
         if e.kind == "detection" and late_detections:
             held.append([late_detections, e.record])
         else:
@@ -235,6 +277,11 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None) -> lis
         time.sleep(0.01)
     for _, d in held:
         publish("detection", d)
+    while stalled and time.monotonic() < stall_end:
+        tick(0)
+        time.sleep(0.01)
+    for b in stalled:
+        publish("block", b)
     wait_until(lambda: listener.got(topics.PASSAGES.name), 60, "the report")
     time.sleep(1.0)
     return [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
@@ -305,6 +352,12 @@ def test_a_counter_stream_0_3_s_late_does_not_tare_the_train_away(procs, listene
     procs.stop_all()
 
 
+def test_a_1_5_s_stall_of_the_blocks_under_a_running_clock_loses_no_train(procs, listener):
+    """The clock runs ahead while the blocks stall: not a train standing still."""
+    _weighed_right(_chain(procs, listener, _paper8(), stall_s=1.5), _paper8())
+    procs.stop_all()
+
+
 def test_one_counter_head_with_the_rfid_weighs_the_train(procs, listener):
     run = _paper8(**{"counter.heads": {"entry": -10.0}})
     reports = _chain(procs, listener, run)
@@ -335,8 +388,11 @@ def test_a_simulator_started_before_the_chain_waits_for_it_and_loses_no_train(pr
     listener.subscribe(topics.PASSAGES.name, topics.PASSAGES.msg_class(),
                        topics.PASSAGES.qos_profile())
     listener.subscribe(topics.TRUTH.name, topics.TRUTH.msg_class(), topics.TRUTH.qos_profile())
+    # settle_s: the readiness waits for the chain, not for this test's listener, whose
+    # volatile subscription to the reports must match the estimator before the train
     procs.start("sim", ["-m", "wim_sim.node", "--ros-args", "-p", "set:=['model=a']",
-                        "-p", "speedup:=5.0", "-p", "use_sim_time:=true"])
+                        "-p", "speedup:=5.0", "-p", "use_sim_time:=true",
+                        "-p", "wait_for_subscribers.settle_s:=2.0"])
     time.sleep(3.0)
     assert not listener.got(topics.TRUTH.name)  # it streams nothing into the void
     procs.start("cond", [*COND, "-p", "use_sim_time:=true"])
