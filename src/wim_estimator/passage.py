@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wim_estimator.errors import ConfigError, KinematicsError
+from wim_estimator.grid import overlaps, paste
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_estimator.sequencer import StreamItem, StreamRestart
 from wim_estimator.wheels import StrainWindow
@@ -492,8 +493,7 @@ class PassageBuffer:
 
     def _repeats_held(self, k0: int, n: int) -> bool:
         """Whether grid samples [k0, k0 + n) overlap samples already held."""
-        return self._next_k is not None and k0 < self._next_k and any(
-            k0 < kb + b.shape[1] and kb < k0 + n for kb, b in self._blocks)
+        return self._next_k is not None and k0 < self._next_k and overlaps(self._blocks, k0, n)
 
     def restart(self) -> None:
         """The clock went back: hand over what is pending (at the next poll, flag
@@ -736,11 +736,6 @@ class PassageBuffer:
         k_a = math.ceil((start_ns - self._grid0_ns) * self.rate_hz * 1e-9)
         k_b = max(k_a, math.ceil((end_ns - self._grid0_ns) * self.rate_hz * 1e-9))
         data = np.full((n_ch, k_b - k_a), np.nan)
-        covered = np.zeros(k_b - k_a, dtype=bool)
-        for k0, block in self._blocks:
-            lo, hi = max(k0, k_a), min(k0 + block.shape[1], k_b)
-            if lo < hi:
-                data[:, lo - k_a:hi - k_a] = block[:, lo - k0:hi - k0]
-                covered[lo - k_a:hi - k_a] = True
+        covered = paste(self._blocks, k_a, data)
         return self._stamp(k_a), data, covered
 

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from wim_estimator.errors import ConfigError
+from wim_estimator.grid import overlaps, paste
 from wim_estimator.impacts import (
     CribBridge,
     DetectionLimits,
@@ -136,7 +137,7 @@ class StrainBuffer:
             self._stats["last_rejection"] = str(exc)
             raise
         n = data.shape[1]
-        if any(k0 < kb + b.shape[1] and kb < k0 + n for kb, b in self._blocks):
+        if overlaps(self._blocks, k0, n):
             self._stats["blocks_duplicate"] += 1
             return
         self._stats["blocks_accepted"] += 1
@@ -152,13 +153,7 @@ class StrainBuffer:
         k_a = self._first_k_at(start_ns)
         k_b = max(k_a, self._first_k_at(end_ns))
         data = np.full((len(self.channels), k_b - k_a), np.nan, dtype=np.float32)
-        any_held = False
-        for k0, b in self._blocks:
-            lo, hi = max(k0, k_a), min(k0 + b.shape[1], k_b)
-            if lo < hi:
-                data[:, lo - k_a:hi - k_a] = b[:, lo - k0:hi - k0]
-                any_held = True
-        if not any_held:
+        if not paste(self._blocks, k_a, data).any():
             return None
         return StrainWindow(self._stamp(k_a), self.rate_hz, self.channels, data)
 
