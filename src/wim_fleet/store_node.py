@@ -4,24 +4,27 @@ optionally serves the store's journal to the central over zenoh.
 
 A thin shell: decoding is ``wim_msgs_py.convert``, storing is ``SiteStore``.
 A bad message is counted by reason, reported on ``/diagnostics``, and the node
-goes on; a report of another site is refused (``rejected.wrong_site``).
+goes on; a report of another site is refused (``rejected.wrong_site``). Every
+callback runs under the nodes' one guard (`GuardedNode`). A store that cannot be
+written (disk full, a file locked or damaged) loses only what it could not write,
+counts it under ``not_kept.<kind>``, says ERROR on ``/diagnostics`` until a write
+succeeds again, and stores on when it can: what was committed stays committed.
 """
 
 from __future__ import annotations
 
+import sqlite3
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-
-from rclpy.node import Node
 
 from wim_fleet.health_sampling import HealthSampler
 from wim_fleet.rows import Entry, alarm_entry, health_entry, passage_entry, vehicle_entry
 from wim_fleet.sitestore import Retention, SiteStore
 from wim_msgs_py import convert, topics
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.nodes import Health, Param, declare_params, run_node
+from wim_msgs_py.nodes import GuardedNode, Param, declare_params, run_node
 
 PARAMS = (
     Param("site_id", "site", "the site whose records this store keeps (others are refused)"),
@@ -40,7 +43,7 @@ PARAMS = (
 )
 
 
-class StoreNode(Node):
+class StoreNode(GuardedNode):
     """Persists what the site publishes; see the module docstring."""
 
     def __init__(self) -> None:
@@ -53,7 +56,7 @@ class StoreNode(Node):
         self.retention = Retention(self.p["retention.max_age_days"] * 86400.0,
                                    self.p["retention.max_count"] or None)
         self.sampler = HealthSampler(self.p["health_period_s"])
-        self.health = Health(self)
+        self.write_error: str | None = None
         self.link = None
         if self.p["link.connect"]:
             from wim_fleet.delivery import SiteLink
@@ -83,6 +86,12 @@ class StoreNode(Node):
         except (RecordError, ValueError) as exc:
             self.health.reject(what, str(exc))
             return
+        except sqlite3.Error as exc:  # the transaction rolled back: only these are lost
+            self.write_error = f"cannot write {self.store.path}: {exc}"
+            self.health.count(f"not_kept.{what}", len(entries))
+            self.health.reject("store_write", f"{len(entries)} {what}(s) not kept: {exc}")
+            return
+        self.write_error = None
         self.health.count(f"stored.{what}", len(stored))
         self.health.count(f"duplicate.{what}", len(entries) - len(stored))
         if stored and self.link is not None:
@@ -142,8 +151,12 @@ class StoreNode(Node):
         if self.link is not None:
             self.health.values["link"] = self.link.state()
         rejected = self.health.counters["rejected"]
-        level, message = ("warn", f"{rejected} message(s) rejected") if rejected else (
-            "ok", "storing")
+        if self.write_error:
+            level, message = "error", self.write_error
+        elif rejected:
+            level, message = "warn", f"{rejected} message(s) rejected"
+        else:
+            level, message = "ok", "storing"
         status = self.health.status(f"wim/{self.site_id}/store/node",
                                     self.get_fully_qualified_name(), level, message)
         self.diag.publish(convert.health_to_msg([status], self.get_clock().now().nanoseconds))

@@ -3,11 +3,16 @@ and foreign messages, counts them on /diagnostics, and loses nothing to kill -9.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
+import subprocess
 import time
+from collections.abc import Callable
 
+import pytest
 from conftest import wait_until
+from diagnostic_msgs.msg import DiagnosticStatus
 from std_msgs.msg import String
 
 from wim_fleet.traffic import make_fleet, site_traffic
@@ -100,3 +105,68 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
     assert _count(db, "SELECT max(seq) FROM journal") == _count(db, "SELECT count(*) FROM journal")
     assert procs.stop("store") == 0
     assert "Traceback" not in procs.log("store")
+
+
+def _store_level(listener) -> bytes | None:
+    levels = [s.level for msg in listener.got(topics.DIAGNOSTICS.name) for s in msg.status
+              if s.name == "wim/site_s/store/node"]
+    return levels[-1] if levels else None
+
+
+@pytest.mark.timeout(120)
+def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
+        procs, listener, tmp_path):
+    disk = tmp_path / "tiny"
+    disk.mkdir()
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
+                         capture_output=True)
+    if res.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
+    try:
+        db = disk / "site.db"
+        listener.subscribe(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
+                           topics.DIAGNOSTICS.qos_profile())
+        passages = listener.publisher(topics.PASSAGES.name, String,
+                                      topics.PASSAGES.qos_profile())
+        procs.start("store", ["-m", "wim_fleet.store_node", "--ros-args", "-p",
+                              "site_id:=site_s", "-p", f"database:={db}",
+                              "-p", "diagnostics_period_s:=0.2"])
+        listener.wait_for_subscribers(topics.PASSAGES.name, 1)
+        docs = [doc for doc, _ in TRAFFIC]
+
+        def kept(n: int) -> Callable[[], bool]:
+            def check() -> bool:
+                for doc in docs[:n]:  # again until kept: the inserts are idempotent
+                    passages.publish(String(data=doc))
+                time.sleep(0.2)
+                return _count(db, "SELECT count(*) FROM passages") == n
+            return check
+
+        def refused_on_full_disk() -> bool:
+            passages.publish(String(data=docs[2]))
+            time.sleep(0.2)
+            return _counter(listener, "not_kept.passage") >= 1
+
+        wait_until(kept(2), 60, "two passages kept before the disk fills")
+        # Every block of the disk taken (the flush that finds it full raises too).
+        with contextlib.suppress(OSError), open(disk / "filler", "wb") as f:
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+        wait_until(refused_on_full_disk, 60, "a passage not kept on the full disk, counted")
+        wait_until(lambda: _store_level(listener) == DiagnosticStatus.ERROR, 10,
+                   "the store node saying ERROR on /diagnostics")
+        assert procs.poll_alive("store")
+        (disk / "filler").unlink()
+        wait_until(kept(4), 60, "all four passages kept once the disk has room")
+        # Back from ERROR; WARN, as after any rejection: the lost one stays counted.
+        wait_until(lambda: _store_level(listener) == DiagnosticStatus.WARN, 10,
+                   "the store node back from ERROR")
+        assert procs.stop("store") == 0
+        with sqlite3.connect(db) as conn:
+            assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+            ids = [r[0] for r in conn.execute("SELECT passage_id FROM passages ORDER BY seq")]
+        assert ids == [json.loads(d)["passage_id"] for d in docs[:4]]
+        assert "Traceback" not in procs.log("store")
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
