@@ -348,12 +348,18 @@ def not_read(wheel: WheelId, static_load_n: float = math.nan) -> WheelResult:
 def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
                  radius_m: float, speed_mps: float, *, table: ImpactTable | None,
                  wheel: WheelId, limits: DetectionLimits = DetectionLimits(),
-                 noise_n: float = 0.0) -> WheelResult:
+                 noise_n: float = 0.0, own_n: np.ndarray | None = None) -> WheelResult:
     """One wheel's `WheelResult` from its `wheel_force` row.
+
+    The peak force, the dynamic ratio and the coverage are what the bridges read
+    (``p_n``); the class, the strikes and the flat length come from the wheel's own
+    evidence ``own_n`` (`wim_estimator.attribution.own_force`: without the samples a
+    neighbour's strike explains; default ``p_n``).
 
     Parameters
     ----------
     p_n : (n_t,) the wheel's force where read (N), NaN elsewhere.
+    own_n : (n_t,) the part of ``p_n`` that is the wheel's own evidence (N), NaN elsewhere.
     rolled_m : (n_t,) distance the wheel has rolled (m), increasing.
     static_load_n : Q (N) from the weighing. radius_m : wheel radius (m).
     speed_mps : speed over the zone (m/s). table : for the flat length (None = no
@@ -367,16 +373,20 @@ def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
         return not_read(wheel, static_load_n)
     coverage = float(read.mean())
     nan = float("nan")
-    pq = p_n / static_load_n
     peak = float(np.nanmax(p_n))
     ratio = peak / static_load_n
+    own = p_n if own_n is None else np.asarray(own_n, dtype=float)
+    if own.shape != np.shape(p_n):
+        raise ConfigError("own_n", f"must have the shape of p_n {np.shape(p_n)}, got {own.shape}")
+    pq = own / static_load_n
+    own_ratio = float(np.nanmax(pq)) if np.isfinite(pq).any() else -math.inf
     circ = 2.0 * math.pi * radius_m
     ident = (wheel.axle_index, wheel.vehicle_index, wheel.vehicle_id, wheel.vehicle_axle,
              wheel.rail)
-    if ratio < limits.detect_ratio(speed_mps, static_load_n):
+    if own_ratio < limits.detect_ratio(speed_mps, static_load_n):
         return WheelResult(*ident, WheelClass.ROUND, peak, static_load_n, ratio, 0, nan,
                            nan, nan, coverage)
-    level = 1.0 + limits.strike_fraction * (ratio - 1.0)
+    level = 1.0 + limits.strike_fraction * (own_ratio - 1.0)
     hits = _strikes(pq, rolled_m, level, 0.25 * circ)
     spacing = nan
     wheel_class = WheelClass.FLAT
@@ -390,7 +400,7 @@ def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
             spacing = float(gaps.mean())
     length = std = nan
     if wheel_class is WheelClass.FLAT and table is not None:
-        length, std = flat_length(table, ratio, speed_mps, static_load_n,
+        length, std = flat_length(table, own_ratio, speed_mps, static_load_n,
                                   noise_n / static_load_n)
     return WheelResult(*ident, wheel_class, peak, static_load_n, ratio, int(hits.size),
                        spacing, length, std, coverage)

@@ -17,7 +17,9 @@ weighing's axle motion and static wheel loads: per rail and per axle, the sample
 the axle's crossing of the bridges (plus a pad for the filters), each bridge tared by
 its median while no wheel is over it, `wim_estimator.impacts.bridge_forces` (the rail's
 damping law inverted), `wheel_force` (where the wheel is alone in a bridge) and
-`detect_wheel` (class, strikes, flat length from `default_table`). Samples that never
+`detect_wheel` (class, strikes, flat length from `default_table`) on each wheel's own
+evidence (`wim_estimator.attribution.own_force`, over every read wheel of both rails
+at once: a strike echoed by a neighbour is the striking wheel's). Samples that never
 arrived are NaN and read nothing: a wheel no bridge read is ``not_read``.
 """
 
@@ -30,6 +32,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from wim_estimator.attribution import ShakeRule, WheelTrace, own_force
 from wim_estimator.errors import ConfigError
 from wim_estimator.grid import overlaps, paste
 from wim_estimator.impacts import (
@@ -216,10 +219,12 @@ def with_strain(passages: list[Passage], strain: StrainBuffer | None) -> list[Pa
 
 @dataclass(frozen=True)
 class WheelConfig:
-    """How the wheels are judged: the round-wheel limits and the flat-length table
+    """How the wheels are judged: the round-wheel limits, the rule that gives a strike to
+    the wheel it is its own (`wim_estimator.attribution`) and the flat-length table
     (None: the shipped one, computed on the ``paper`` track)."""
 
     limits: DetectionLimits = field(default_factory=DetectionLimits)
+    shake: ShakeRule = field(default_factory=ShakeRule)
     table: ImpactTable | None = None
 
 
@@ -255,13 +260,29 @@ def passage_wheels(report: PassageReport, kin: AxleKinematics, layout: TrainLayo
     table = cfg.table if cfg.table is not None else default_table()
     ids = _wheel_ids(report)
     radius = _radii(report, layout)
-    out: list[WheelResult] = []
     rails = [r for r in ("left", "right") if site.impacts.on_rail(r)]
-    per_rail = {rail: _rail_wheels(report, kin, window, site, rail, ids, radius, table,
-                                   cfg.limits) for rail in rails}
+    per_rail = {rail: _rail_wheels(report, kin, window, site, rail, ids, radius)
+                for rail in rails}
+    read = [w for rail in rails for w in per_rail[rail] if isinstance(w, _ReadWheel)]
+    own = own_force([w.trace for w in read], window.rate_hz, cfg.shake)
+    judged = {id(w): detect_wheel(w.trace.force_n, w.rolled_m, w.trace.static_load_n,
+                                  w.trace.radius_m, w.trace.speed_mps, table=table,
+                                  wheel=w.wheel, limits=cfg.limits, own_n=o)
+              for w, o in zip(read, own, strict=True)}
+    out: list[WheelResult] = []
     for i in range(len(report.axles)):
-        out += [per_rail[rail][i] for rail in rails]
+        out += [judged.get(id(w), w) for w in (per_rail[rail][i] for rail in rails)]
     return ImpactStatus.MEASURED, tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class _ReadWheel:
+    """A wheel some bridge read, before it is judged: its force on the passage's strain
+    grid and how far it rolled at each of those samples (m)."""
+
+    wheel: WheelId
+    trace: WheelTrace
+    rolled_m: np.ndarray
 
 
 def _wheel_ids(report: PassageReport) -> list[tuple[int, str, int]]:
@@ -294,9 +315,9 @@ def _static_wheel_n(report: PassageReport, i: int, rail: str) -> float:
 
 def _rail_wheels(report: PassageReport, kin: AxleKinematics, window: StrainWindow,
                  site: SiteInfo, rail: str, ids: Sequence[tuple[int, str, int]],
-                 radius: np.ndarray, table: ImpactTable, limits: DetectionLimits
-                 ) -> list[WheelResult]:
-    """Every wheel of one rail, axle by axle over the samples of its crossing."""
+                 radius: np.ndarray) -> list[WheelResult | _ReadWheel]:
+    """Every wheel of one rail, axle by axle over the samples of its crossing: read (to
+    be judged with the others, `own_force`) or not."""
     isite = impact_site(site, rail)
     rows = [window.channels.index(b.name) for b in site.impacts.on_rail(rail)]
     strain = window.data[rows].astype(np.float64)
@@ -307,7 +328,7 @@ def _rail_wheels(report: PassageReport, kin: AxleKinematics, window: StrainWindo
     t_in, t_out = kin.time_at_s(x_lo - 0.5), kin.time_at_s(x_hi + 0.5)
     speeds = kin.axle_speeds_mps(x_mid)
     pad = round(FILTER_PAD_S * rate)
-    out = []
+    out: list[WheelResult | _ReadWheel] = []
     for i in range(kin.n_axles):
         vi, vid, j = ids[i]
         wid = WheelId(i, vi, vid, j, rail)
@@ -328,9 +349,12 @@ def _rail_wheels(report: PassageReport, kin: AxleKinematics, window: StrainWindo
         forces = bridge_forces_of(isite, np.where(missing, 0.0, d), float(speeds[i]))
         forces[_dilate(missing, pad)] = np.nan  # the filters smeared the gaps
         p = wheel_force(isite, forces, x)[i]
-        rolled = x[i] - x[i, 0]
-        out.append(detect_wheel(p, rolled, q, float(radius[i]), float(speeds[i]), table=table,
-                                wheel=wid, limits=limits))
+        if not np.isfinite(p).any():
+            out.append(not_read(wid, q))
+            continue
+        out.append(_ReadWheel(wid, WheelTrace(k_a, p, q, float(kin.offsets_m[i]),
+                                              float(speeds[i]), float(radius[i])),
+                              x[i] - x[i, 0]))
     return out
 
 

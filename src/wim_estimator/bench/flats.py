@@ -39,6 +39,7 @@ smooth rail, no noise, three flat angles per cell) instead of the benchmark.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -48,7 +49,9 @@ from pathlib import Path
 
 import numpy as np
 
-from wim_estimator.bench.campaign import run
+from wim_estimator.attribution import WheelTrace, own_force
+from wim_estimator.bench.campaign import CampaignStats, run
+from wim_estimator.bench.flat_limits import TRAIN_SEED, train
 from wim_estimator.impacts import (
     DetectionLimits,
     ImpactSite,
@@ -90,6 +93,7 @@ FLAGGED = (WheelClass.FLAT, WheelClass.OUT_OF_ROUND)  # a detection (not_read is
 TABLE_LENGTHS_MM = (5, 10, 20, 30, 40, 50, 60, 80, 100)
 TABLE_SPEEDS_MPS = SPEEDS_MPS
 TABLE_ANGLES = 3
+TEST_SEED = 11  # the benchmark's; the training campaign's is flat_limits.TRAIN_SEED
 
 
 def _track(seed: int | None, perturb: bool) -> TrackModel:
@@ -155,12 +159,16 @@ def load_cell_statistic(track: TrackModel, train: Train, resp: Response,
 
 
 def run_case(item: dict) -> list[dict]:
-    """Every wheel of one case: truth, the detector's result and the three statistics."""
+    """Every wheel of one case: truth, the detector's result and the three statistics.
+
+    Both rails run on one time grid (the same motion), so the attribution rule
+    (`own_force`) sees all eight wheels at once, as the estimator does."""
     from wim_model.irregularity import random_profile
 
     rng = np.random.default_rng(item["seed"])
     seeds = rng.integers(0, 2**31, size=4)
-    rows = []
+    limits = item.get("limits", DetectionLimits())
+    read = []
     for r, side in enumerate(("left", "right")):
         track = _track(int(seeds[r]), item["perturb"])
         profile = (None if item["psd"] is None else
@@ -173,37 +181,47 @@ def run_case(item: dict) -> list[dict]:
         x_meas = resp.wheel_x_m + rng.normal(0.0, POSITION_SIGMA_M if item["perturb"] else 0,
                                              (resp.wheel_x_m.shape[0], 1))
         p = wheel_force(site, forces, x_meas)
-        veh = train.vehicles[0]
         lc_stat = (load_cell_statistic(track, train, resp, rng) if item.get("load_cells", True)
                    else math.nan)
+        q = [float(q_true) * (1.0 + (LOAD_SIGMA * rng.standard_normal() if item["perturb"]
+                                     else 0)) for q_true in resp.static_wheel_load_n]
+        read.append((side, site, train, resp, p, q, lc_stat))
+    veh = read[0][2].vehicles[0]
+    offsets = read[0][2].axle_offsets_m
+    own = own_force([WheelTrace(0, p[j], q[j], float(offsets[j]), item["speed_mps"],
+                                veh.wheel_radius_m)
+                     for _, _, _, _, p, q, _ in read for j in range(p.shape[0])], RATE_HZ)
+    rows = []
+    for r, (side, site, _, resp, p, q, lc_stat) in enumerate(read):
         noise_n = item["noise_ue"] * 1e-6 * site.shear_n_per_strain * math.sqrt(2)
+        rolled = resp.front_m - resp.front_m[0]
         for j in range(p.shape[0]):
-            q_true = float(resp.static_wheel_load_n[j])
-            q = q_true * (1.0 + (LOAD_SIGMA * rng.standard_normal() if item["perturb"] else 0))
-            rolled = resp.front_m - resp.front_m[0]
-            res = detect_wheel(p[j], rolled, q, veh.wheel_radius_m, item["speed_mps"],
-                               table=item.get("table"),
-                               wheel=WheelId(j, 0, veh.vehicle_id, j, side), noise_n=noise_n)
+            own_j = own[r * p.shape[0] + j]
+            res = detect_wheel(p[j], rolled, q[j], veh.wheel_radius_m, item["speed_mps"],
+                               table=item.get("table"), limits=limits,
+                               wheel=WheelId(j, 0, veh.vehicle_id, j, side), noise_n=noise_n,
+                               own_n=own_j)
+            own_ratio = float(np.nanmax(own_j) / q[j]) if np.isfinite(own_j).any() else math.nan
             is_flat = item["length_mm"] > 0 and item["side"] == side and item["axle"] == j
             rows.append({
                 "case": item["case"], "side": side, "axle": j, "flat": is_flat,
                 "length_mm": item["length_mm"] if is_flat else 0, "speed_mps": item["speed_mps"],
-                "load": item["load"], "psd": item["psd"],
-                "ratio": res.dynamic_ratio, "class": str(res.wheel_class),
+                "load": item["load"], "psd": item["psd"], "static_load_n": q[j],
+                "ratio": res.dynamic_ratio, "own_ratio": own_ratio, "class": str(res.wheel_class),
                 "n_impacts": res.n_impacts, "spacing_m": res.impact_spacing_m,
                 "est_length_mm": res.flat_length_m * 1000.0,
                 "est_sigma_mm": res.flat_length_std_m * 1000.0, "coverage": res.coverage,
-                "cepstrum": cepstrum_statistic(p[j], q, RATE_HZ, item["speed_mps"],
+                "cepstrum": cepstrum_statistic(p[j], q[j], RATE_HZ, item["speed_mps"],
                                                veh.wheel_radius_m),
-                "wavelet": wavelet_statistic(p[j], q, RATE_HZ),
-                "ratio_over_limit": (res.dynamic_ratio - 1.0)
-                / (DetectionLimits().detect_ratio(item["speed_mps"], q) - 1.0),
+                "wavelet": wavelet_statistic(p[j], q[j], RATE_HZ),
+                "ratio_over_limit": (own_ratio - 1.0)
+                / (limits.detect_ratio(item["speed_mps"], q[j]) - 1.0),
                 "load_cell": lc_stat,
             })
     return rows
 
 
-def cases(reps: int, round_wagons: int, noise_ue: float, seed: int = 11,
+def cases(reps: int, round_wagons: int, noise_ue: float, seed: int = TEST_SEED,
           lengths_mm: Sequence[int] = LENGTHS_MM, load_cells: bool = True) -> list[dict]:
     """The benchmark's items: reps per length x speed, then the round-only wagons."""
     rng = np.random.default_rng(seed)
@@ -257,6 +275,14 @@ def summarise(rows: list[dict]) -> dict:
                 if r["length_mm"] >= 30 and r["speed_mps"] == v]
         ge30_lower.append(clopper_pearson(sum(cell), len(cell))[0])
     false_alarms = sum(r["class"] in FLAGGED for r in rounds)
+    flat_of = {r["case"]: r for r in flats}
+    alarmed = [r for r in rounds if r["class"] in FLAGGED]
+    neighbour = [r for r in alarmed if r["case"] in flat_of
+                 and r["side"] == flat_of[r["case"]]["side"]
+                 and r["axle"] // 2 == flat_of[r["case"]]["axle"] // 2]
+    missed = [{k: r[k] for k in ("case", "length_mm", "speed_mps", "load", "psd", "ratio",
+                                 "own_ratio", "ratio_over_limit", "coverage")}
+              for r in flats if r["length_mm"] >= 30 and r["class"] not in FLAGGED]
     flagged_by_case: dict[int, list[dict]] = {}
     for r in rows:
         if r["class"] in FLAGGED:
@@ -288,6 +314,10 @@ def summarise(rows: list[dict]) -> dict:
                                            for r in flats) for v in SPEEDS_MPS),
         "false_alarm_rate_upper95": clopper_pearson(int(false_alarms), len(rounds))[1],
         "false_alarms": int(false_alarms),
+        "false_alarms_on_flat_wagons": sum(r["case"] in flat_of for r in alarmed),
+        "false_alarms_bogie_neighbour": len(neighbour),
+        "false_alarms_round_wagons": sum(r["case"] not in flat_of for r in alarmed),
+        "missed_ge_30mm": missed,
         "round_wheels": len(rounds),
         "flat_wheels": len(flats),
         "localisation_rate": located / max(1, len(detected)),
@@ -407,6 +437,25 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
     return [roc_png, map_png]
 
 
+def _training_text(report: dict) -> str:
+    lines = [f"wim-bench flats --train: seed {report['campaign_seed']}, {report['cases']} "
+             f"wagons, {report['round_wheels']} round wheels, {report['flats_ge_30mm']} flats "
+             f">= 30 mm",
+             f"limits: {report['limits']}",
+             f"{'v m/s':>6} {'round':>6} {'z max':>7} {'z p90':>7} {'tail s':>7} {'z_t':>7} "
+             f"{'limit':>7} {'FA':>4} {'det >=30':>9}"]
+    for p in report["per_speed"]:
+        lines.append(f"{p['speed_mps']:6g} {p['round_wheels']:6d} {p['z_max']:7.4f} "
+                     f"{p['z_p90']:7.4f} {p['tail_scale']:7.4f} {p['z_t']:7.4f} "
+                     f"{p['limit_excess_loaded']:7.4f} {p['false_alarms']:4d} "
+                     f"{p['detected_ge_30mm']:4d}/{p['flats_ge_30mm']}")
+    lines.append(f"training false alarms {report['false_alarms']} of {report['round_wheels']}, "
+                 f"detection >= 30 mm {report['detected_ge_30mm']} of {report['flats_ge_30mm']}; "
+                 f"campaign {report['campaign_s']:.0f} s wall, {report['campaign_cpu_s']:.0f} "
+                 f"CPU-s")
+    return "\n".join(lines)
+
+
 def _meets(value: float, goal: tuple[str, float]) -> bool:
     return value >= goal[1] if goal[0] == ">=" else value <= goal[1]
 
@@ -425,22 +474,46 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="skip the seed load cells' comparison (a model (a) run per rail)")
     p.add_argument("--plot", type=Path, default=None, help="write the ROC and map PNGs here")
     p.add_argument("--calibrate", action="store_true", help="recompute the length table")
+    p.add_argument("--train", action="store_true",
+                   help="set the round-wheel limits on a training campaign (its own seeds: "
+                        "wim_estimator.bench.flat_limits) instead of the benchmark")
+    p.add_argument("--seed", type=int, default=None,
+                   help=f"the campaign's seed (default {TEST_SEED}; with --train {TRAIN_SEED})")
+    p.add_argument("--save-rows", type=Path, default=None, help="write every wheel's row (JSON)")
+    p.add_argument("--rows", type=Path, default=None,
+                   help="read the rows of an earlier campaign (--save-rows) instead of running")
     args = p.parse_args(argv)
     if args.calibrate:
         table = calibrate(args.workers)
         table.to_json(table_path())
         print(f"wrote {table_path()}")
         return 0
-    table = default_table()
-    items = [dict(it, table=table) for it in cases(args.reps, args.round_wagons, args.noise_ue,
-                                                   lengths_mm=args.lengths_mm,
-                                                   load_cells=not args.no_load_cells)]
-    out, stats = run(run_case, items, workers=args.workers)
-    rows = [r for case_rows in out for r in case_rows]
+    seed: int | None = (args.seed if args.seed is not None
+                        else TRAIN_SEED if args.train else TEST_SEED)
+    if args.rows is not None:
+        seed = args.seed  # the rows do not say; --seed can
+        rows = json.loads(args.rows.read_text())
+        stats = CampaignStats(math.nan, math.nan, len({r["case"] for r in rows}))
+    else:
+        table = default_table()
+        items = [dict(it, table=table) for it in cases(
+            args.reps, args.round_wagons, args.noise_ue, seed=seed,
+            lengths_mm=args.lengths_mm, load_cells=not (args.no_load_cells or args.train))]
+        out, stats = run(run_case, items, workers=args.workers)
+        rows = [r for case_rows in out for r in case_rows]
+    if args.save_rows is not None:
+        args.save_rows.write_text(json.dumps(rows))
+    if args.train:
+        limits, report = train(rows)
+        report.update(campaign_s=stats.wall_s, campaign_cpu_s=stats.cpu_s, cases=stats.cases,
+                      campaign_seed=seed, limits=dataclasses.asdict(limits))
+        print(json.dumps(report) if args.json else _training_text(report))
+        return 0
     summary = summarise(rows)
     summary["campaign_s"] = stats.wall_s
     summary["campaign_cpu_s"] = stats.cpu_s
     summary["cases"] = stats.cases
+    summary["seed"] = seed
     summary["engine"] = f"Dask campaign ({args.workers} workers)" if args.workers > 1 else \
         "in-process"
     if args.plot is not None:
