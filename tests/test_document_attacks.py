@@ -53,6 +53,13 @@ def test_an_integer_beyond_64_bits_is_refused():
         from_json(VehicleRead, json.dumps(d))
 
 
+def test_an_integer_beyond_a_double_is_refused_naming_the_field():
+    d = json.loads(to_json(VehicleRead(1, "v", "t", 0, 10.0, (1.0, 9.0), 20.0)))
+    d["length_m"] = 10**400  # an integer literal of 401 digits: no double holds it
+    with pytest.raises(RecordError, match=r"length_m: an integer beyond the range of a double"):
+        from_json(VehicleRead, json.dumps(d))
+
+
 @pytest.mark.parametrize(("edit", "field"), [
     (lambda d: d.update(sample_rate_hz="Infinity"), "site.sample_rate_hz"),
     (lambda d: d.update(sample_rate_hz=1e9), "site.sample_rate_hz"),

@@ -314,7 +314,10 @@ def _decode_float(value: Any, path: str) -> float:
         raise RecordError(
             path, f"must be a number (or 'NaN', 'Infinity', '-Infinity'), got {value!r}"
         )
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an integer literal of 309 digits or more
+        raise RecordError(path, "an integer beyond the range of a double") from None
 
 
 def _expect(value: Any, tp: type, path: str) -> Any:

@@ -174,3 +174,55 @@ def test_a_report_is_filed_only_under_its_own_site_and_id(traffic):
     for forged in (replace(entry, site_id="site_b"), replace(entry, key="another-id")):
         with pytest.raises(RecordError, match=r"passage_report\.site_id"):
             project(forged)
+
+
+def _poisoned(doc: dict, how: str) -> dict:
+    """``doc`` with one field beyond what a column of the central holds."""
+    doc = json.loads(json.dumps(doc))
+    if how == "axle index beyond 32 bits":
+        doc["axles"][1]["index"] = 2**32
+    elif how == "vehicle index beyond 32 bits":
+        doc["vehicles"][0]["index"] = -(2**31) - 1
+    elif how == "axle stamp beyond 64 bits":
+        doc["axles"][0]["stamp_ns"] = 2**63
+    elif how == "end beyond 64 bits":
+        doc["end_ns"] = 2**64 - 1
+    elif how == "NUL in a vehicle id":
+        doc["vehicles"][0]["vehicle_id"] = "31 80\x00 4000"
+    elif how == "lone surrogate in the reason":
+        doc["reason"] = "\ud800"
+    return doc
+
+
+@pytest.mark.parametrize("how, field", [
+    ("axle index beyond 32 bits", "passage_report.axles[1].index"),
+    ("vehicle index beyond 32 bits", "passage_report.vehicles[0].index"),
+    ("axle stamp beyond 64 bits", "passage_report.axles[0].stamp_ns"),
+    ("end beyond 64 bits", "passage_report.end_ns"),
+    ("NUL in a vehicle id", "passage_report.vehicles[0].vehicle_id"),
+    ("lone surrogate in the reason", "passage_report.reason"),
+])
+def test_a_report_the_central_could_not_hold_is_refused_at_the_site(tmp_path, traffic, how,
+                                                                     field):
+    store = SiteStore(tmp_path / "s.db", "site_a")
+    store.add(passage_entry(traffic[0]))
+    with pytest.raises(RecordError) as err:
+        store.add(passage_entry(json.dumps(_poisoned(json.loads(traffic[1]), how))))
+    assert err.value.field == field
+    assert store.count() == 1 and store.count("axles") == len(json.loads(traffic[0])["axles"])
+    assert store.add(passage_entry(traffic[2])) == 2  # the sequence goes on, no gap
+
+
+def test_limits_of_the_columns_are_kept_not_refused(tmp_path, traffic):
+    doc = json.loads(traffic[0])
+    doc["axles"][0]["index"] = 2**31 - 1
+    doc["axles"][1]["stamp_ns"] = 2**63 - 1
+    doc["axles"][2]["load_n"] = 10**400  # an integer beyond a double: like an infinity
+    doc["reason"] = "\\u0000 written out, not a NUL"
+    store = SiteStore(tmp_path / "s.db", "site_a")
+    assert store.add(passage_entry(json.dumps(doc))) == 1
+    rows = store.conn.execute("SELECT axle_index, stamp_ns, load_n FROM axles "
+                              "ORDER BY axle_index").fetchall()
+    assert (rows[-1][0], rows[0][1], rows[1][2]) == (2**31 - 1, 2**63 - 1, None)
+    reason = store.conn.execute("SELECT reason FROM passages").fetchone()[0]
+    assert reason == doc["reason"]

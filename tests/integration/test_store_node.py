@@ -29,6 +29,12 @@ def _counter(listener, key: str) -> int:
     return max(values, default=0)
 
 
+def _last_rejections(listener) -> set[str]:
+    return {kv.value for msg in listener.got(topics.DIAGNOSTICS.name) for s in msg.status
+            if s.name == "wim/site_s/store/node" for kv in s.values
+            if kv.key == "last_rejection"}
+
+
 def _count(db, sql: str) -> int:
     try:
         with sqlite3.connect(db) as conn:
@@ -56,6 +62,8 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
     report = from_json(PassageReport, TRAFFIC[0][0])
     foreign = json.loads(TRAFFIC[0][0])
     foreign["site_id"] = "site_x"
+    poison = json.loads(TRAFFIC[2][0])  # the central's INTEGER column cannot hold it
+    poison["axles"][0]["index"] = 2**32
     n_reads = sum(len({r.vehicle_id for r in reads}) for _, reads in TRAFFIC[:2])
     last = [0.0]
 
@@ -67,6 +75,7 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
         last[0] = time.monotonic()
         passages.publish(String(data="{not json"))
         passages.publish(String(data=json.dumps(foreign)))
+        passages.publish(String(data=json.dumps(poison)))
         for doc, reads in TRAFFIC[:2]:
             for read in reads:
                 info.publish(convert.vehicle_to_msg(read))
@@ -85,7 +94,10 @@ def test_store_node_keeps_everything_and_survives_kill_9(procs, listener, tmp_pa
 
     wait_until(all_kept, 60, "two passages, the health status and every RFID read kept")
     wait_until(lambda: _counter(listener, "rejected.wrong_site") >= 1
-               and _counter(listener, "rejected.passage") >= 1, 60, "rejections counted")
+               and _counter(listener, "rejected.passage") >= 2, 60, "rejections counted")
+    wait_until(lambda: any("passage_report.axles[0].index" in r
+                           for r in _last_rejections(listener)), 30,
+               "the report the central could not hold refused, its field named")
     procs.kill("store")  # kill -9: what was committed is there, the file is sound
     with sqlite3.connect(db) as conn:
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
