@@ -5,19 +5,24 @@ SQLite store, with a role per site that may only INSERT rows of its own site
 The ingest writes each site's entries as that site's role (``SET LOCAL ROLE``
 inside the transaction), so the database itself refuses a row filed under
 another site, whatever the code above it does.
+
+One bad entry never blocks a site's stream: an entry whose projection is refused,
+or whose rows the database refuses (a value beyond a column), is kept aside in
+``quarantine`` with the reason, and the entries after it are written.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import orjson
 import psycopg
 from psycopg import sql
 
-from wim_fleet.rows import Entry, Row, project
+from wim_fleet.rows import Entry, Projection, Quarantined, projection
 from wim_fleet.schema import (
     CREATE_MIGRATIONS,
     pending,
@@ -27,6 +32,28 @@ from wim_fleet.schema import (
 
 _JOURNAL_COLUMNS = ("site_id", "seq", "kind", "key", "stamp_ns", "body")
 DASHBOARD_ROLE = "wim_dashboard"
+MAX_REASON_CHARS = 2000
+
+
+@dataclass(frozen=True)
+class Ingested:
+    """What one ``ingest`` did: ``new`` entries written to the journal (those already
+    there are skipped), ``quarantined`` the (sequence, reason) of those kept aside."""
+
+    new: int
+    quarantined: tuple[tuple[int, str], ...] = ()
+
+
+# What the database (or the encoding of a row for it) refuses about the data itself: a
+# number beyond its column, a text it cannot hold, a constraint. Anything else (the
+# connection lost, a privilege) is no entry's fault: the batch is asked for again.
+UNSTORABLE = (psycopg.DataError, psycopg.IntegrityError, orjson.JSONEncodeError,
+              UnicodeEncodeError)
+
+
+def _text(value: str, limit: int) -> str:
+    """``value`` as a text column takes it: lone surrogates and NUL characters escaped."""
+    return value.encode("utf-8", "backslashreplace").decode()[:limit].replace("\x00", "\\x00")
 
 
 def site_role(site_id: str) -> str:
@@ -53,6 +80,10 @@ def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]]) -
 _INSERT_JOURNAL = ("INSERT INTO journal (site_id, seq, kind, key, stamp_ns, body) SELECT * "
                    "FROM unnest(%b::text[], %b::bigint[], %b::text[], %b::text[], %b::bigint[],"
                    " %b::text[]) ON CONFLICT DO NOTHING")
+
+
+_INSERT_QUARANTINE = ("INSERT INTO quarantine (site_id, seq, kind, key, body, reason) "
+                      "VALUES (%s, %s, %s, %s, %s, %s) ON CONFLICT DO NOTHING")
 
 
 def migrate_postgres(conn: psycopg.Connection) -> list[int]:
@@ -99,39 +130,66 @@ class CentralStore:
             sql.Identifier(DASHBOARD_ROLE), sql.Literal(password)))
 
     def ingest(self, site_id: str, entries: Sequence[Entry],
-               projections: Sequence[list[tuple[str, Row]]] | None = None) -> int:
+               projections: Sequence[Projection] | None = None) -> Ingested:
         """Write ``entries`` of ``site_id`` (sequence numbers set by the site) in one
-        transaction as the site's role; entries already there are skipped. The number new.
-        ``projections``: the entries' rows when the caller has them (``project``)."""
+        transaction as the site's role; entries already there are skipped, entries
+        refused (``Quarantined`` projections, or rows the database refuses: then each
+        entry is tried alone) are kept aside in ``quarantine``.
+        ``projections``: the entries' rows when the caller has them (``projection``)."""
         if not entries:
-            return 0
+            return Ingested(0)
         if projections is None:
-            projections = [project(e, check_schema=False) for e in entries]
-        rows_of = {e.key: p for e, p in zip(entries, projections, strict=True)}
-        # Which entries are new decides what to project: asked once, as the owner (a
-        # site's role may not read); the ON CONFLICT clauses still guard every row.
-        known = {r[0] for r in self.conn.execute(
-            "SELECT key FROM journal WHERE site_id = %s AND key = ANY(%s)",
-            (site_id, [e.key for e in entries]))}
-        new = list({e.key: e for e in entries if e.key not in known}.values())
-        if not new:
-            return 0
+            projections = [projection(e) for e in entries]
+        try:
+            return self._write(site_id, entries, projections)
+        except UNSTORABLE:
+            pass  # which entry: each alone
+        new, aside = 0, []
+        for e, p in zip(entries, projections, strict=True):
+            try:
+                done = self._write(site_id, [e], [p])
+            except UNSTORABLE as exc:
+                done = self._write(site_id, [e], [Quarantined(f"{type(exc).__name__}: {exc}")])
+            new += done.new
+            aside += done.quarantined
+        return Ingested(new, tuple(aside))
+
+    def _write(self, site_id: str, entries: Sequence[Entry],
+               projections: Sequence[Projection]) -> Ingested:
+        """One transaction, sent as one pipeline (a single round trip: the collector's
+        writer thread waits for the server once a batch, not once a statement)."""
+        by_key = {e.key: (e, p) for e, p in zip(entries, projections, strict=True)}
+        kept = [(e, p) for e, p in by_key.values() if not isinstance(p, Quarantined)]
+        aside = [(e, p) for e, p in by_key.values() if isinstance(p, Quarantined)]
         rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        for e in new:
-            for table, row in rows_of[e.key]:
+        for _, p in kept:
+            for table, row in p:
                 rows[table].append(row)
-        with self.conn.transaction(), self.conn.cursor() as cur:
+        # Projections of an entry already held are offered again and absorbed by ON
+        # CONFLICT: a redelivery is rare, a lookup first was a round trip every batch.
+        with (self.conn.pipeline(), self.conn.transaction(), self.conn.cursor() as cur,
+              self.conn.cursor() as journal):
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
             # Filed under their own site_id: the database refuses a foreign one.
-            cur.execute(_INSERT_JOURNAL, [[getattr(e, c) for e in new] for c in _JOURNAL_COLUMNS])
+            if kept:
+                journal.execute(_INSERT_JOURNAL, [[getattr(e, c) for e, _ in kept]
+                                                  for c in _JOURNAL_COLUMNS])
             for table, batch in rows.items():
                 _insert_rows(cur, table, batch)
-        return len(new)
+            for e, p in aside:
+                cur.execute(_INSERT_QUARANTINE, (
+                    e.site_id, e.seq, _text(e.kind, 40), _text(e.key, 400),
+                    e.body.encode("utf-8", "surrogatepass"), _text(p.reason, MAX_REASON_CHARS)))
+        return Ingested(max(0, journal.rowcount) if kept else 0,
+                        tuple((e.seq, p.reason) for e, p in aside))
 
     def cursor(self, site_id: str) -> int:
-        """The last sequence of ``site_id`` held here (0 if none): the site resends the rest."""
-        row = self.conn.execute("SELECT max(seq) FROM journal WHERE site_id = %s",
-                                (site_id,)).fetchone()
+        """The last sequence of ``site_id`` held here, in the journal or aside (0 if none):
+        the site resends the rest."""
+        row = self.conn.execute(
+            "SELECT greatest((SELECT max(seq) FROM journal WHERE site_id = %(s)s), "
+            "(SELECT max(seq) FROM quarantine WHERE site_id = %(s)s))", {"s": site_id}
+        ).fetchone()
         return int(row[0] or 0)
 
     def sites(self) -> list[str]:

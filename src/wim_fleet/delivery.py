@@ -31,7 +31,7 @@ import orjson
 
 from wim_fleet.certs import CertFiles
 from wim_fleet.links import client_config, head_key, journal_key, site_of_key
-from wim_fleet.rows import ENTRY_KINDS, Entry, loads, project
+from wim_fleet.rows import ENTRY_KINDS, Entry, Projection, loads, projection
 from wim_fleet.sitestore import SiteStore
 from wim_msgs_py.errors import RecordError
 
@@ -133,7 +133,7 @@ class SiteLink:
                     orjson.dumps({"entries": out, "head": self.store.head()}))
 
 
-Checked = list[tuple[Entry, list]]  # entries with their projected rows
+Checked = list[tuple[Entry, Projection]]  # entries with their projections
 
 
 class Collector:
@@ -250,10 +250,13 @@ class Collector:
                 if entries[0].seq != self.cursors[site] + 1:
                     self.counters["out_of_order"] += 1
                     continue
-                self.store.ingest(site, entries, [rows for _, rows in checked])
+                done = self.store.ingest(site, entries, [rows for _, rows in checked])
                 with self._lock:
                     self.cursors[site] = entries[-1].seq
                     self.counters["entries"] += len(entries)
+                    for seq, reason in done.quarantined:
+                        self.counters["quarantined"] += 1
+                        self.last_problem = f"quarantined: {site} seq {seq}: {reason[:300]}"
             except Exception as exc:  # a database hiccup: asked again at the next head
                 self._reject("ingest", f"{site}: {exc!r}")
             finally:
@@ -288,9 +291,10 @@ class Collector:
 
     def _check(self, site: str, cursor: int, text: bytes) -> Checked:
         """The entries of a reply that are ``site``'s and follow on from ``cursor``, each
-        with its projected rows (an entry that cannot be projected would block the site;
-        a report must name the entry's site and passage id); the rest of a reply after
-        the first bad entry is dropped (asked again later)."""
+        with its projection (``rows.projection``: one that cannot be projected, e.g.
+        a report not naming the entry's site and passage id, is quarantined by the
+        writer, and the entries after it go on); the rest of a reply after the first
+        entry that is not the site's or out of sequence is dropped (asked again later)."""
         try:
             docs = loads(text)["entries"]
         except (ValueError, KeyError, TypeError) as exc:
@@ -307,11 +311,12 @@ class Collector:
                     raise RecordError("seq", f"{e.seq} does not follow {cursor + len(good)}")
                 if e.kind not in ENTRY_KINDS:
                     raise RecordError("kind", f"unknown entry kind {e.kind!r}")
-                rows = project(e, check_schema=False)
+                if not isinstance(e.body, str) or not isinstance(e.key, str):
+                    raise RecordError("body", "key and body must be strings")
             except (KeyError, TypeError, ValueError, RecordError) as exc:
                 self._reject("entry", f"{site}: {exc}")
                 break
-            good.append((e, rows))
+            good.append((e, projection(e)))
         return good
 
 

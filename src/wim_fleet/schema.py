@@ -21,7 +21,8 @@ MIGRATIONS: dict[str, tuple[str, ...]] = {
                "wheels.sql"),
     "postgres": ("postgres/0001_base.sql", "projections.sql", "postgres/0003_roles.sql",
                  "axles_no_vehicle_index.sql", "postgres/0005_journal_lz4.sql", "wheels.sql",
-                 "postgres/0007_wheels_roles.sql"),
+                 "postgres/0007_wheels_roles.sql", "postgres/0008_quarantine.sql",
+                 "postgres/0009_journal_no_stamp_index.sql"),
 }
 TABLES = ("journal", "passages", "axles", "vehicles", "vehicle_types", "alarms", "health",
           "wheels")

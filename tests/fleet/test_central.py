@@ -13,7 +13,7 @@ import pytest
 from wim_fleet import queries
 from wim_fleet.central import CentralStore
 from wim_fleet.queries import Db
-from wim_fleet.rows import G_MPS2, passage_entry, vehicle_entry
+from wim_fleet.rows import G_MPS2, Quarantined, passage_entry, project, vehicle_entry
 from wim_fleet.schema import MIGRATIONS
 from wim_fleet.sitestore import SiteStore
 from wim_fleet.traffic import make_fleet, site_traffic
@@ -41,8 +41,8 @@ def both(fresh_db, tmp_path):
         store = SiteStore(tmp_path / f"{site}.db", site)
         store.add_many(_entries(site))
         entries = store.entries_after(0, 10_000)
-        assert central.ingest(site, entries) == len(entries)
-        assert central.ingest(site, entries[:5]) == 0  # again: nothing doubled
+        assert central.ingest(site, entries).new == len(entries)
+        assert central.ingest(site, entries[:5]).new == 0  # again: nothing doubled
         sqlite_stores[site] = store
     yield central, sqlite_stores
     central.close()
@@ -137,4 +137,60 @@ def test_the_generated_history_is_whole_passages_named_as_the_benchmark_asks(fre
     counts = central.conn.execute("SELECT (SELECT count(*) FROM axles), "
                                   "(SELECT count(DISTINCT passage_id) FROM axles)").fetchone()
     assert counts == (800, 10)
+    central.close()
+
+
+def _held(central: CentralStore, site: str) -> tuple[list[int], list[tuple[int, str]]]:
+    """The sequences of ``site`` in the journal, and (sequence, reason) in quarantine."""
+    journal = [r[0] for r in central.conn.execute(
+        "SELECT seq FROM journal WHERE site_id = %s ORDER BY seq", (site,))]
+    aside = [tuple(r) for r in central.conn.execute(
+        "SELECT seq, reason FROM quarantine WHERE site_id = %s ORDER BY seq", (site,))]
+    return journal, aside
+
+
+def test_an_entry_the_database_refuses_is_quarantined_and_the_rest_written(fresh_db, tmp_path):
+    central = CentralStore(fresh_db)
+    central.add_site("site_a", "pw")
+    store = SiteStore(tmp_path / "a.db", "site_a")
+    store.add_many(_entries("site_a"))
+    entries = store.entries_after(0, 10_000)
+    rows = [project(e, check_schema=False) for e in entries]
+    # Rows a projection of older code made: an axle index beyond the INTEGER column.
+    bad = next(k for k, e in enumerate(entries) if e.kind == "passage" and k > 10)
+    rows[bad] = [(t, {**r, "axle_index": 2**40} if t == "axles" else r) for t, r in rows[bad]]
+    done = central.ingest("site_a", entries, rows)
+    assert done.new == len(entries) - 1
+    assert [seq for seq, _ in done.quarantined] == [entries[bad].seq]
+    journal, aside = _held(central, "site_a")
+    assert journal == [e.seq for k, e in enumerate(entries) if k != bad]
+    assert aside[0][0] == entries[bad].seq and "out of range for type integer" in aside[0][1]
+    assert central.cursor("site_a") == entries[-1].seq
+    # The report is kept as received; none of its rows were written.
+    body = central.conn.execute("SELECT body FROM quarantine").fetchone()[0]
+    assert bytes(body).decode() == entries[bad].body
+    n_axles = central.conn.execute("SELECT count(*) FROM axles WHERE passage_id = %s",
+                                   (entries[bad].key,)).fetchone()[0]
+    assert n_axles == 0
+    # Sent again (a redelivery): nothing doubled, the entry still aside once.
+    assert central.ingest("site_a", entries, rows).new == 0
+    assert _held(central, "site_a") == (journal, aside)
+    central.close()
+
+
+def test_a_projection_refused_at_the_central_is_quarantined(fresh_db):
+    central = CentralStore(fresh_db)
+    central.add_site("site_a", "pw")
+    good = [replace(passage_entry(d), seq=k + 1) for k, (d, _) in enumerate(TRAFFIC["site_a"][:3])]
+    doc = json.loads(good[1].body)
+    doc["axles"][2]["index"] = 2**35  # as a site of older code kept it
+    poison = replace(good[1], body=json.dumps(doc))
+    done = central.ingest("site_a", [good[0], poison, good[2]])
+    assert done.new == 2 and len(done.quarantined) == 1
+    assert "passage_report.axles[2].index" in done.quarantined[0][1]
+    journal, aside = _held(central, "site_a")
+    assert journal == [1, 3] and [a[0] for a in aside] == [2]
+    # Given as a Quarantined projection (the collector's check made it): the same.
+    assert central.ingest("site_a", [poison], [Quarantined("refused")]).new == 0
+    assert _held(central, "site_a") == (journal, aside)
     central.close()

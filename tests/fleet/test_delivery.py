@@ -94,6 +94,50 @@ def test_delivery_survives_cut_links_and_a_central_restart(ca, fresh_db, tmp_pat
         central.close()
 
 
+def test_a_poison_report_in_a_backlog_is_quarantined_and_the_rest_delivered(
+        ca, fresh_db, tmp_path, endpoint):
+    docs = _traffic("site_a", 20, seed=3)
+    store = SiteStore(tmp_path / "site_a.db", "site_a")
+    for d in docs[:9]:
+        store.add(passage_entry(d))
+    # A report this code refuses at the site (an axle index beyond 32 bits), as a site of
+    # older code kept it: in its journal, in the middle of the backlog.
+    doc = json.loads(docs[9])
+    doc["axles"][1]["index"] = 2**32
+    poison = json.dumps(doc)
+    store.conn.execute("INSERT INTO journal (site_id, kind, key, stamp_ns, body) "
+                       "VALUES ('site_a', 'passage', ?, ?, ?)",
+                       (doc["passage_id"], doc["start_ns"], poison))
+    for d in docs[10:]:
+        store.add(passage_entry(d))
+    central = Central(ca, fresh_db, endpoint)
+    link = SiteLink(store, ca.issue("site_a"), endpoint, heartbeat_s=0.2)
+    try:
+        deadline = time.monotonic() + 30
+        while central.collector.cursors["site_a"] < store.head():
+            assert time.monotonic() < deadline, "the central did not catch up"
+            time.sleep(0.1)
+        assert _passages(central, "site_a") == sorted(
+            json.loads(d)["passage_id"] for k, d in enumerate(docs) if k != 9)
+        aside = central.reader.execute("SELECT seq, key, reason, body FROM quarantine").fetchall()
+        assert [(seq, key) for seq, key, _, _ in aside] == [(10, doc["passage_id"])]
+        assert "passage_report.axles[1].index" in aside[0][2]
+        assert bytes(aside[0][3]).decode() == poison
+        assert central.collector.counters["quarantined"] == 1
+        assert "seq 10" in central.collector.last_problem
+        assert central.store.cursor("site_a") == store.head() == 20
+        for d in _traffic("site_a", 23, seed=3)[20:]:  # and the stream goes on after it
+            store.add(passage_entry(d))
+        link.announce()
+        deadline = time.monotonic() + 20
+        while len(_passages(central, "site_a")) < 22:
+            assert time.monotonic() < deadline, "the stream stopped after the poison"
+            time.sleep(0.1)
+    finally:
+        link.close()
+        central.close()
+
+
 def test_every_security_check_passes(pg, ca, endpoint, tmp_path):
     checks = security.run_all(pg, ca, endpoint, tmp_path)
     failed = [c for c in checks if not c.passed]
