@@ -287,28 +287,54 @@ def flat_length(table: ImpactTable, ratio: float, speed_mps: float, load_n: floa
 class DetectionLimits:
     """When a wheel is not round, and what counts as a strike.
 
-    A wheel is not round when R exceeds ``detect_ratio(v, Q)`` =
-    1 + (excess_0 + excess_per_mps v) (load_ref_n / Q)^load_exponent: a round wheel's
-    dynamic excess over rail irregularities grows with speed, and relative to its static
-    load it is larger on a light wheel (the unsprung mass is the same). The defaults put
-    it ~25 % above the largest excess of 320 round wheels (40 Shimmns wagons, empty and
-    loaded, 5-40 m/s, FRA class 5 and 6, 1 microstrain noise: a training campaign with
-    its own seeds, not the benchmark's). A maximum of P / Q above
-    1 + strike_fraction (R - 1) counts as a strike; ``spacing_tol`` is the relative
-    tolerance of the 2 pi R spacing.
+    A wheel is not round when its own peak ratio R (`wim_estimator.attribution`) exceeds
+    ``detect_ratio(v, Q)`` = 1 + excess(v) (load_ref_n / Q)^load_exponent: a round wheel's
+    dynamic excess over the rail's irregularities grows with speed, and relative to its
+    static load it is larger on a light wheel (the unsprung mass is the same). excess(v)
+    is the table ``excess`` at ``speeds_mps``, linear between them, the first value below
+    them and the last segment's slope above them. The defaults are set on a training
+    campaign of their own seeds (``wim-bench flats --train``,
+    `wim_estimator.bench.flat_limits`: the level a round wheel exceeds with probability
+    1e-4 at 5-30 m/s and 2.1e-3 at 40 m/s, 0.05 % over the five speeds). A maximum of the
+    own P / Q above 1 + strike_fraction (R - 1) counts as a strike; ``spacing_tol`` is
+    the relative tolerance of the 2 pi R spacing.
     """
 
-    excess_0: float = 0.05
-    excess_per_mps: float = 0.012
+    speeds_mps: tuple[float, ...] = (5.0, 10.0, 20.0, 30.0, 40.0)
+    # wim-bench flats --train --reps 16 --round-wagons 100 --lengths-mm 30 40 50 60 80:
+    # 500 wagons, 3600 round wheels, 0 of them above these; 398 of 400 flats >= 30 mm
+    excess: tuple[float, ...] = (0.1684, 0.2175, 0.3298, 0.455, 0.5063)
     load_ref_n: float = 110e3
-    load_exponent: float = 0.42
+    load_exponent: float = 0.5
     strike_fraction: float = 0.5
     spacing_tol: float = 0.05
+
+    def __post_init__(self) -> None:
+        v, e = np.asarray(self.speeds_mps, float), np.asarray(self.excess, float)
+        if v.ndim != 1 or v.size < 1 or v.shape != e.shape:
+            raise ConfigError("limits.excess", f"needs one value per speed of speeds_mps "
+                              f"({v.size}), got {e.size}")
+        if not (np.all(np.isfinite(v)) and np.all(np.diff(v) > 0) and v[0] > 0):
+            raise ConfigError("limits.speeds_mps", f"must be positive and increasing, got "
+                              f"{self.speeds_mps}")
+        if not (np.all(np.isfinite(e)) and np.all(e > 0)):
+            raise ConfigError("limits.excess", f"must be finite and > 0, got {self.excess}")
+        for name in ("load_ref_n", "load_exponent", "strike_fraction", "spacing_tol"):
+            x = getattr(self, name)
+            if not (math.isfinite(x) and x >= 0):
+                raise ConfigError(f"limits.{name}", f"must be finite and >= 0, got {x}")
+
+    def excess_at(self, speed_mps: float) -> float:
+        """excess(v) at ``load_ref_n`` (the table, see the class doc)."""
+        v, e = self.speeds_mps, self.excess
+        if len(v) >= 2 and speed_mps > v[-1]:
+            return e[-1] + (e[-1] - e[-2]) / (v[-1] - v[-2]) * (speed_mps - v[-1])
+        return float(np.interp(speed_mps, v, e))
 
     def detect_ratio(self, speed_mps: float, static_load_n: float) -> float:
         """The ratio above which a wheel at ``speed_mps`` with load Q is not round."""
         scale = (self.load_ref_n / static_load_n) ** self.load_exponent
-        return 1.0 + (self.excess_0 + self.excess_per_mps * speed_mps) * scale
+        return 1.0 + self.excess_at(speed_mps) * scale
 
 
 def _strikes(p_over_q: np.ndarray, rolled_m: np.ndarray, level: float,

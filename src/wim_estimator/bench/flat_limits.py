@@ -4,32 +4,35 @@
 
 The training campaign is `wim-bench flats`' design with the seeds drawn from
 ``TRAIN_SEED`` = 1,000,011 (the benchmark's are drawn from 11): other sites, rail profiles,
-flat wheels and angles, noise. Only its round wheels set the limits; its flats only show
-what the limits would detect. The statistic is each wheel's own peak excess
-e = R_own - 1 over its static load (`wim_estimator.attribution`: without its neighbours'
-strikes), and the limit is 1 + (a + b v)(load_ref / Q)^c:
+flat wheels and angles, noise. Its round wheels set the limits; its flats >= 30 mm decide
+only where the false-alarm budget is spent. The statistic is each wheel's own peak
+excess e = R_own - 1 over its static load (`wim_estimator.attribution`: without its
+neighbours' strikes), scaled to the reference load: z = e (Q / load_ref)^c; the limit at
+speed v is 1 + excess(v) (load_ref / Q)^c.
 
 1. **Load exponent c.** A round wheel's dynamic excess comes from the rail and its
    unsprung mass, the same on an empty and a loaded wagon, so relative to Q it is
    larger on a light wheel. c is the value in [0, 1] (step 0.01) that makes the 99th
-   percentiles of z = e (Q / load_ref)^c of the empty and the loaded round wheels
-   equal, in the least-squares sense of their logarithms over the speeds.
+   percentiles of z of the empty and the loaded round wheels equal (least squares of
+   their logarithms) at the two highest speeds, where the round wheels' tail reaches
+   the flats (below, the limit is far under every flat whatever c).
 2. **The tail at each speed.** The upper tail of z (the largest of many rail-driven
    peaks over the zone: a Gumbel-type maximum) is taken as exponential above its 90th
-   percentile u: P(z > u + y) = 0.1 exp(-y / s), s the mean excess over u. The level
-   exceeded with probability ``target`` per wheel is z_t = u + s ln(0.1 / target);
-   ``target`` = 1e-4, a tenth of the goal (0.1 % false alarms), for the error of the tail
-   model and for sites that are not the training's.
-3. **The line.** a + b v is the line through two of the speeds' z_t that lies on or
-   above every z_t with the smallest sum over the speeds (the tightest cover).
+   percentile u: P(z > u + y) = 0.1 exp(-y / s), s the mean excess over u, so the level
+   exceeded with probability p is z(p) = u + s ln(0.1 / p).
+3. **The budget.** The expected false-alarm rate over the speeds is ``BUDGET`` = 5e-4,
+   half the goal (0.1 %), for the error of the tail model and for sites that are not the
+   training's. Each speed gets p = ``P_MIN`` = 1e-4; the speeds where that level would
+   miss a training flat >= 30 mm share the rest of the budget equally.
+4. **The table.** excess(v) = z(p_v), made non-decreasing in v (a round wheel's excess
+   grows with speed).
 
-The printout gives, per speed, the round wheels, their largest z, z_t, the limit, the
-training false alarms and the detection of the training flats >= 30 mm at that limit.
+The printout gives, per speed, the round wheels, their largest z, u, s, p, the limit,
+the training false alarms and the detection of the training flats >= 30 mm.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 
@@ -38,7 +41,8 @@ import numpy as np
 from wim_estimator.impacts import DetectionLimits
 
 TRAIN_SEED = 1_000_011
-TARGET_RATE = 1e-4
+BUDGET = 5e-4
+P_MIN = 1e-4
 TAIL_QUANTILE = 0.90
 
 
@@ -49,7 +53,7 @@ def _z(rows: Sequence[dict], c: float, load_ref_n: float) -> np.ndarray:
 
 def load_exponent(rounds: Sequence[dict], load_ref_n: float) -> float:
     """Step 1 of the module doc."""
-    speeds = sorted({r["speed_mps"] for r in rounds})
+    speeds = sorted({r["speed_mps"] for r in rounds})[-2:]
     best, best_cost = 0.0, math.inf
     for c in np.round(np.arange(0.0, 1.0001, 0.01), 2):
         cost = 0.0
@@ -63,66 +67,58 @@ def load_exponent(rounds: Sequence[dict], load_ref_n: float) -> float:
     return best
 
 
-def tail_level(z: np.ndarray, target: float = TARGET_RATE) -> tuple[float, float, float]:
-    """(u, s, z_t) of step 2: the 90th percentile, the mean excess above it and the level
-    exceeded with probability ``target``."""
+def tail(z: np.ndarray) -> tuple[float, float]:
+    """(u, s) of step 2: the 90th percentile and the mean excess above it."""
     u = float(np.percentile(z, 100 * TAIL_QUANTILE))
-    s = float(np.mean(z[z > u] - u))
-    return u, s, u + s * math.log((1.0 - TAIL_QUANTILE) / target)
+    return u, float(np.mean(z[z > u] - u))
 
 
-def cover_line(v: np.ndarray, z: np.ndarray) -> tuple[float, float]:
-    """Step 3: (a, b) of the tightest line a + b v on or above every (v_i, z_i)."""
-    best, best_sum = (float(z.max()), 0.0), float(z.max()) * v.size
-    for i, j in itertools.combinations(range(v.size), 2):
-        b = (z[j] - z[i]) / (v[j] - v[i])
-        a = z[i] - b * v[i]
-        line = a + b * v
-        if np.all(line >= z - 1e-12) and line.sum() < best_sum:
-            best, best_sum = (float(a), float(b)), float(line.sum())
-    return best
+def level(u: float, s: float, p: float) -> float:
+    """z exceeded with probability ``p`` by the exponential tail (u, s)."""
+    return u + s * math.log((1.0 - TAIL_QUANTILE) / p)
 
 
-def train(rows: Sequence[dict], target: float = TARGET_RATE,
-          base: DetectionLimits | None = None) -> tuple[DetectionLimits, dict]:
+def train(rows: Sequence[dict], base: DetectionLimits | None = None
+          ) -> tuple[DetectionLimits, dict]:
     """The limits from a training campaign's rows (`wim_estimator.bench.flats.run_case`)
     and the figures behind them; ``base`` gives load_ref_n and the strike settings."""
     base = base or DetectionLimits()
     rounds = [r for r in rows if not r["flat"] and math.isfinite(r["own_ratio"])]
     big = [r for r in rows if r["flat"] and r["length_mm"] >= 30]
     c = load_exponent(rounds, base.load_ref_n)
-    speeds = np.array(sorted({r["speed_mps"] for r in rounds}))
-    per_speed = []
-    for v in speeds:
-        z = _z([r for r in rounds if r["speed_mps"] == v], c, base.load_ref_n)
-        u, s, zt = tail_level(z, target)
-        per_speed.append({"speed_mps": float(v), "round_wheels": int(z.size),
-                          "z_max": float(z.max()), "z_p90": u, "tail_scale": s, "z_t": zt})
-    a, b = cover_line(speeds, np.array([p["z_t"] for p in per_speed]))
-    limits = DetectionLimits(excess_0=round(a, 4), excess_per_mps=round(b, 5),
+    speeds = sorted({r["speed_mps"] for r in rounds})
+    z_round = {v: _z([r for r in rounds if r["speed_mps"] == v], c, base.load_ref_n)
+               for v in speeds}
+    z_flat = {v: _z([r for r in big if r["speed_mps"] == v], c, base.load_ref_n)
+              for v in speeds}
+    tails = {v: tail(z_round[v]) for v in speeds}
+    short = [v for v in speeds if np.any(z_flat[v] < level(*tails[v], P_MIN))]
+    p = {v: P_MIN for v in speeds}
+    for v in short:
+        p[v] = (len(speeds) * BUDGET - P_MIN * (len(speeds) - len(short))) / len(short)
+    excess = np.maximum.accumulate([level(*tails[v], p[v]) for v in speeds])
+    limits = DetectionLimits(speeds_mps=tuple(float(v) for v in speeds),
+                             excess=tuple(round(float(e), 4) for e in excess),
                              load_ref_n=base.load_ref_n, load_exponent=c,
                              strike_fraction=base.strike_fraction, spacing_tol=base.spacing_tol)
-
-    def flagged(r: dict) -> bool:
-        return r["own_ratio"] >= limits.detect_ratio(r["speed_mps"], r["static_load_n"])
-
-    for p in per_speed:
-        v = p["speed_mps"]
-        rv = [r for r in rounds if r["speed_mps"] == v]
-        fv = [r for r in big if r["speed_mps"] == v]
-        p["limit_excess_loaded"] = limits.detect_ratio(v, base.load_ref_n) - 1.0
-        p["false_alarms"] = int(sum(flagged(r) for r in rv))
-        p["flats_ge_30mm"] = len(fv)
-        p["detected_ge_30mm"] = int(sum(flagged(r) for r in fv))
-    false_alarms = sum(p["false_alarms"] for p in per_speed)
+    per_speed = []
+    for v, e in zip(speeds, limits.excess, strict=True):
+        u, s = tails[v]
+        per_speed.append({
+            "speed_mps": float(v), "round_wheels": int(z_round[v].size),
+            "z_max": float(z_round[v].max()), "z_p90": u, "tail_scale": s, "p": p[v],
+            "limit_excess": e, "false_alarms": int(np.sum(z_round[v] >= e)),
+            "flats_ge_30mm": int(z_flat[v].size), "detected_ge_30mm": int(np.sum(z_flat[v] >= e)),
+            "flat_z_min": float(z_flat[v].min()) if z_flat[v].size else math.nan})
+    false_alarms = sum(q["false_alarms"] for q in per_speed)
     return limits, {
-        "target_rate": target, "load_exponent": c,
-        "excess_0": limits.excess_0, "excess_per_mps": limits.excess_per_mps,
+        "budget": BUDGET, "p_min": P_MIN, "load_exponent": c,
         "round_wheels": len(rounds), "false_alarms": false_alarms,
         "false_alarm_rate": false_alarms / max(1, len(rounds)),
-        "flats_ge_30mm": len(big), "detected_ge_30mm": int(sum(flagged(r) for r in big)),
+        "flats_ge_30mm": len(big),
+        "detected_ge_30mm": sum(q["detected_ge_30mm"] for q in per_speed),
         "per_speed": per_speed,
     }
 
 
-__all__ = ["TARGET_RATE", "TRAIN_SEED", "cover_line", "load_exponent", "tail_level", "train"]
+__all__ = ["BUDGET", "P_MIN", "TRAIN_SEED", "level", "load_exponent", "tail", "train"]

@@ -440,15 +440,15 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
 def _training_text(report: dict) -> str:
     lines = [f"wim-bench flats --train: seed {report['campaign_seed']}, {report['cases']} "
              f"wagons, {report['round_wheels']} round wheels, {report['flats_ge_30mm']} flats "
-             f">= 30 mm",
+             f">= 30 mm; load exponent {report['load_exponent']:g}",
              f"limits: {report['limits']}",
-             f"{'v m/s':>6} {'round':>6} {'z max':>7} {'z p90':>7} {'tail s':>7} {'z_t':>7} "
-             f"{'limit':>7} {'FA':>4} {'det >=30':>9}"]
+             f"{'v m/s':>6} {'round':>6} {'z max':>7} {'u p90':>7} {'tail s':>7} {'p':>8} "
+             f"{'limit':>7} {'FA':>4} {'det >=30':>9} {'flat z min':>10}"]
     for p in report["per_speed"]:
         lines.append(f"{p['speed_mps']:6g} {p['round_wheels']:6d} {p['z_max']:7.4f} "
-                     f"{p['z_p90']:7.4f} {p['tail_scale']:7.4f} {p['z_t']:7.4f} "
-                     f"{p['limit_excess_loaded']:7.4f} {p['false_alarms']:4d} "
-                     f"{p['detected_ge_30mm']:4d}/{p['flats_ge_30mm']}")
+                     f"{p['z_p90']:7.4f} {p['tail_scale']:7.4f} {p['p']:8.2g} "
+                     f"{p['limit_excess']:7.4f} {p['false_alarms']:4d} "
+                     f"{p['detected_ge_30mm']:4d}/{p['flats_ge_30mm']:<4d} {p['flat_z_min']:10.4f}")
     lines.append(f"training false alarms {report['false_alarms']} of {report['round_wheels']}, "
                  f"detection >= 30 mm {report['detected_ge_30mm']} of {report['flats_ge_30mm']}; "
                  f"campaign {report['campaign_s']:.0f} s wall, {report['campaign_cpu_s']:.0f} "
