@@ -107,6 +107,7 @@ def own_force(traces: Sequence[WheelTrace], rate_hz: float,
         raise ConfigError("rate_hz", f"must be finite and > 0, got {rate_hz}")
     excess = [np.asarray(t.force_n, dtype=float) / t.static_load_n - 1.0 for t in traces]
     strikes = [_strikes(e, t, rate_hz, rule) for e, t in zip(excess, traces, strict=True)]
+    places = np.array([t.place_m for t in traces])
     out = []
     for j, tj in enumerate(traces):
         ej = excess[j]
@@ -114,9 +115,10 @@ def own_force(traces: Sequence[WheelTrace], rate_hz: float,
         need = rule.strength * np.maximum(np.where(np.isfinite(ej), ej, np.inf), rule.floor)
         shaken = np.zeros(ej.size, dtype=bool)
         a, b = tj.k0 - half, tj.k0 + ej.size + half  # k's excess over j's samples +- half
-        for k, tk in enumerate(traces):
-            if k == j or abs(tk.place_m - tj.place_m) > rule.reach_m:
+        for k in np.nonzero(np.abs(places - tj.place_m) <= rule.reach_m)[0]:
+            if k == j:
                 continue
+            tk = traces[k]
             ek = _echo(strikes[k], a, b)
             lo, hi = max(a, tk.k0), min(b, tk.k0 + excess[k].size)
             if lo < hi:
