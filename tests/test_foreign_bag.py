@@ -4,12 +4,17 @@ The bag is built here with ``rosbags``' writer and serializer, every message
 put together by hand from the layout the doc gives (no ``wim_msgs_py.convert``),
 from the samples and events of the ideal twin ``paper-8-ideal``: under a
 namespace, in blocks of another size, the channel columns in another order,
-log times at reception rather than at the stamps, no QoS recorded.
+log times at reception rather than at the stamps, no QoS recorded. The same for a
+site of another track, and for ``flat-1``'s impact channels (a wim/site_info/3 with
+shear bridges, ``wim/rail_strain/raw`` blocks): the flat wheel the simulator put there
+is found as from our own bag. Our own wim/passage_report/3 is then read by a reader
+that knows only the page's tables (keys, types, units, words).
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +29,7 @@ from wim_sim.scenario import load_scenario
 NS = "/km_42"
 BLOCK = 250  # samples per block (ours are 100)
 LATENCY_NS = 1_500_000  # reception after the stamp, the log time of events
+STRAIN_BLOCK = 370  # strain samples per block (ours are 0.1 s: 1000 at 10 kHz)
 
 
 @pytest.fixture(scope="module")
@@ -65,30 +71,49 @@ def truth_json(run: SimRun) -> str:
     })
 
 
-def foreign_bag(run: SimRun, path: Path, site_text: str | None = None) -> Path:
-    """The run as another library would write it following docs/interfaces.md (its
-    site as ``site_text`` when given, else as a wim/site_info/1 document)."""
-    store = get_typestore(Stores.ROS2_JAZZY)
+def _clouds(store: object, topic: str, names: list[str], samples: np.ndarray, rate_hz: float,
+            start_ns: int, block: int) -> list[tuple[int, str, str, object]]:
+    """``samples`` (len(names), n) as PointCloud2 blocks of ``block`` samples, laid out
+    as the doc's table says, each logged when its last sample is in."""
     T = store.types
-    rate = run.site.sample_rate_hz
-    names = list(reversed(run.site.channel_names))  # any column order: readers go by name
     fields = [T["sensor_msgs/msg/PointField"](name=n, offset=8 * i, datatype=8, count=1)
               for i, n in enumerate(["t", *names])]
-    msgs: list[tuple[int, str, str, object]] = []  # (log time, topic, type, message)
-    cols = np.array([run.site.channel_names.index(n) for n in names])
-    for k in range(0, run.samples.shape[1], BLOCK):
-        x = run.samples[cols, k : k + BLOCK]
+    out = []
+    for k in range(0, samples.shape[1], block):
+        x = samples[:, k : k + block]
         n = x.shape[1]
         rows = np.empty((n, 1 + len(names)), dtype="<f8")
-        rows[:, 0] = np.arange(n) / rate
+        rows[:, 0] = np.arange(n) / rate_hz
         rows[:, 1:] = x.T
-        stamp = run.start_ns + round(k * 1e9 / rate)
+        stamp = start_ns + round(k * 1e9 / rate_hz)
         cloud = T["sensor_msgs/msg/PointCloud2"](
             header=_header(store, stamp, "wim_site"), height=1, width=n, fields=fields,
             is_bigendian=False, point_step=8 * len(fields), row_step=8 * len(fields) * n,
             data=np.frombuffer(rows.tobytes(), dtype=np.uint8), is_dense=True)
-        msgs.append((stamp + round(n * 1e9 / rate), "wim/load_cells/raw",
-                     "sensor_msgs/msg/PointCloud2", cloud))
+        out.append((stamp + round(n * 1e9 / rate_hz), topic, "sensor_msgs/msg/PointCloud2",
+                    cloud))
+    return out
+
+
+def foreign_bag(run: SimRun, path: Path, site_text: str | None = None, *,
+                strain_block: int = STRAIN_BLOCK) -> Path:
+    """The run as another library would write it following docs/interfaces.md (its
+    site as ``site_text`` when given, else as a wim/site_info/1 document); a run with
+    impact channels also gets its ``wim/rail_strain/raw`` blocks of ``strain_block``
+    samples, bridges in reversed order."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    names = list(reversed(run.site.channel_names))  # any column order: readers go by name
+    cols = [run.site.channel_names.index(n) for n in names]
+    msgs = _clouds(store, "wim/load_cells/raw", names, run.samples[cols],
+                   run.site.sample_rate_hz, run.start_ns, BLOCK)
+    strain = getattr(run, "impact_samples", None)
+    if strain is not None:
+        bridges = [b.name for b in run.site.impacts.bridges]
+        order = list(reversed(bridges))
+        msgs += _clouds(store, "wim/rail_strain/raw", order,
+                        strain[[bridges.index(n) for n in order]],
+                        run.site.impacts.sample_rate_hz, run.start_ns, strain_block)
     for d in run.detections:
         ref = T["sensor_msgs/msg/TimeReference"](header=_header(store, d.stamp_ns, d.head),
                                                  time_ref=_stamp(store, d.stamp_ns),
@@ -253,3 +278,351 @@ def test_a_site_of_another_track_is_weighed_within_a_thousandth(tmp_path):
     loads = np.array([a.load_n for a in rep.axles])
     assert "one_rail" in rep.flags  # one instrumented rail: load_n is twice the wheel load
     assert np.abs(loads / true - 1).max() < 1e-3
+
+
+# --- the impact channels: a flat wheel, rail shear bridges ---------------------------------
+#
+# flat-1 (one loaded Shimmns, a 50 mm flat on its axle 2, right wheel; load cells on both
+# rails and a shear bridge in each of 15 cribs of each rail at 10 kHz) written by hand:
+# the site as a wim/site_info/3 document with "impacts", its track spelt out from the
+# doc's row of the `paper` preset (not by the preset's name); the strain blocks of 37 ms
+# with the bridges in reversed order. The truth is the simulator's (which wheel is flat);
+# the comparison is our own bag of the same run.
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "interfaces.md"
+PAPER_TRACK = {  # docs/interfaces.md, "The documented presets", row `paper`
+    "rail": {"E_pa": 200e9, "I_m4": 3038e-8, "A_m2": 76.70e-4, "mass_per_m_kg": 60.21,
+             "G_pa": 77e9, "kappa": 0.34, "height_m": 0.172, "foot_distance_m": 0.0809,
+             "web_thickness_m": 16.5e-3, "first_moment_m3": 240e-6,
+             "beam": "euler_bernoulli", "alpha_per_s": 30.0, "beta_s": 0.003},
+    "support": {"mi_kg": 10.0, "kt_n_per_m": 50e6, "ct_ns_per_m": 250e3,
+                "kp_n_per_m": None, "cp_ns_per_m": None},
+    "sleeper_spacing_m": 0.6,
+}
+
+
+def impact_site_json(run: SimRun) -> str:
+    s, imp = run.site, run.site.impacts
+    return json.dumps({
+        "schema": "wim/site_info/3", "site_id": "km_42",
+        "channels": [{"name": c.name, "x_m": c.x_m, "rail": c.rail, "kind": c.kind,
+                      "unit": c.unit, "range": c.range} for c in s.channels],
+        "sample_rate_hz": s.sample_rate_hz,
+        "sensor": {"bandwidth_hz": s.sensor.bandwidth_hz, "zeta": s.sensor.zeta},
+        "counter_heads_x_m": s.counter_heads_x_m, "rfid_x_m": s.rfid_x_m,
+        "track_preset": None, "track": PAPER_TRACK,
+        "impacts": {"bridges": [{"name": b.name, "rail": b.rail, "x_a_m": b.x_a_m,
+                                 "x_b_m": b.x_b_m, "range": b.range} for b in imp.bridges],
+                    "sample_rate_hz": imp.sample_rate_hz, "bandwidth_hz": imp.bandwidth_hz},
+    })
+
+
+@pytest.fixture(scope="module")
+def flat() -> SimRun:
+    return run_scenario(load_scenario("flat-1"))
+
+
+@pytest.fixture(scope="module")
+def flat_reports(flat, tmp_path_factory):
+    """(records of the foreign bag, its report, our bag's report of the same run)."""
+    from wim_estimator.cli import run as estimate_bag
+    from wim_estimator.conditioning import ConditioningConfig
+    from wim_estimator.estimate import EstimatorConfig
+    from wim_sim.bagexport import write_run_bag
+
+    d = tmp_path_factory.mktemp("flat")
+    write_run_bag(flat, d / "ours")
+    foreign_bag(flat, d / "theirs", site_text=impact_site_json(flat))
+    config = EstimatorConfig(speeds_mps=(18.0, 20.0, 22.0), cache_dir=d / "cache")
+    _, (ours,) = estimate_bag(d / "ours", config, ConditioningConfig())
+    rec, (theirs,) = estimate_bag(d / "theirs", config, ConditioningConfig())
+    return rec, theirs, ours
+
+
+def test_a_foreign_bag_with_impact_channels_reads_as_written(flat, flat_reports):
+    rec, _, _ = flat_reports
+    assert rec.problems == () and rec.rejected == {}
+    assert rec.site.impacts == flat.site.impacts and rec.site.track_preset is None
+    from wim_model.track import TrackParams, track_preset
+
+    # the doc's `paper` row is the preset, to the last bit
+    assert TrackParams.for_site(rec.site) == TrackParams.for_site(flat.site)
+    assert rec.site.track.rail == track_preset("paper").rail
+    assert all(b.n_samples == STRAIN_BLOCK for b in rec.strain_blocks[:-1])
+    assert rec.strain_blocks[0].channels == flat.site.impacts.channel_names
+    got = np.concatenate([b.data for b in rec.strain_blocks], axis=1)
+    assert np.array_equal(got, flat.impact_samples)
+
+
+def _truth_flats(run: SimRun) -> list[tuple[int, int, str, int, str]]:
+    """(axle, vehicle, RFID id, axle within the vehicle, rail) of every flat wheel."""
+    t, out = run.truth, []
+    for a in t.axles:
+        j = sum(b.vehicle_index == a.vehicle_index for b in t.axles[:a.index])
+        for rail, length in (("left", a.flat_left_m), ("right", a.flat_right_m)):
+            if length > 0:
+                out.append((a.index, a.vehicle_index, t.vehicle_ids[a.vehicle_index], j, rail))
+    return out
+
+
+def test_a_foreign_bag_with_impact_channels_finds_the_flat_wheel_as_ours(flat, flat_reports):
+    _, theirs, ours = flat_reports
+    (wheel,) = _truth_flats(flat)
+    (flat_m,) = [x for a in flat.truth.axles for x in (a.flat_left_m, a.flat_right_m) if x]
+    for rep in (theirs, ours):
+        assert rep.status == "weighed" and rep.impact_status == "measured"
+        odd = [w for w in rep.wheels if w.wheel_class != "round"]
+        assert [(w.axle_index, w.vehicle_index, w.vehicle_id, w.vehicle_axle, w.rail,
+                 w.wheel_class) for w in odd] == [(*wheel, "flat")]
+        assert abs(odd[0].flat_length_m - flat_m) < 3 * odd[0].flat_length_std_m
+        _, _, vid, j, rail = wheel
+        assert [a.subject for a in rep.alarms if a.kind == "wheel_flat"] == [
+            f"vehicle {vid} axle {j} {rail} wheel"]  # the doc's subject
+    # the same judgement of every wheel; numbers as close as the loads they divide
+    assert len(theirs.wheels) == len(ours.wheels) == 2 * len(flat.truth.axles)
+    for a, b in zip(theirs.wheels, ours.wheels, strict=True):
+        assert (a.axle_index, a.rail, a.wheel_class, a.n_impacts) == (
+            b.axle_index, b.rail, b.wheel_class, b.n_impacts)
+        # the strain grid is the stream's own: other blocks, the same samples read
+        assert (a.peak_force_n, a.coverage) == (b.peak_force_n, b.coverage)
+        # the loads' passage window follows the load-cell blocks (250 here, 100 ours)
+        assert a.static_load_n == pytest.approx(b.static_load_n, rel=1e-4)
+
+
+# --- our wim/passage_report/3 read by a reader written from the doc alone ------------------
+#
+# The reader takes the report's layout from the page's table (keys, types, units in the
+# meaning) and its words from the page's vocabulary tables; it knows the doc's type
+# grammar (int, float with "NaN"/"Infinity"/"-Infinity", str, [T], T | null, the named
+# records axle, group, alarm, wheel) and nothing of wim_msgs_py.
+
+UNITS = {"_ns": "ns", "_mps2": "m/s²", "_mps": "m/s", "_hz": "Hz", "_n": "N", "_m": "m",
+         "_s": "s"}  # the page's "Conventions", longest suffix first
+NON_FINITE = ("NaN", "Infinity", "-Infinity")
+# str keys whose words the meaning lists inline (the others name a table "... below")
+INLINE_WORDS = {("report", "mode"), ("report", "status"), ("group", "kind"),
+                ("alarm", "severity"), ("alarm", "unit"), ("wheel", "rail")}
+
+
+def _page_table(header_start: str, after: str = "") -> list[list[str]]:
+    """The rows (cells, unescaped) of the first table after the line ``after`` whose
+    header row starts with ``| header_start |``."""
+    lines = PAGE.read_text().splitlines()
+    i = lines.index(after) if after else 0
+    i = next(k for k in range(i, len(lines)) if lines[k].startswith(f"| {header_start} |"))
+    rows = []
+    for ln in lines[i + 2:]:
+        if not ln.startswith("|"):
+            break
+        rows.append([c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", ln)[1:-1]])
+    return rows
+
+
+def _table_words(header: str) -> list[str]:
+    return [re.fullmatch(r"`([^`]+)`", row[0]).group(1) for row in _page_table(header)]
+
+
+def report_layout() -> dict[str, dict[str, tuple[str, str]]]:
+    """{record: {key: (type, meaning)}} of the page's wim/passage_report/3 table: record
+    ``report`` for the top-level keys, ``axle`` for ``axles[].<key>``, and ``group``,
+    ``alarm``, ``wheel`` for the rows written ``<record> `.<key>```."""
+    out: dict[str, dict[str, tuple[str, str]]] = {}
+    for cell, tp, meaning in _page_table(
+            "key", "### `wim/passage_report/3` (`wim/passages`, record `PassageReport`)"):
+        owner = cell.split(" ")[0] if not cell.startswith("`") else ""
+        for name in re.findall(r"`([^`]+)`", cell):
+            if owner:
+                rec, key = owner, name.removeprefix(".")
+            elif "[]." in name:
+                plural, key = name.split("[].")
+                rec = plural.removesuffix("s")
+            else:
+                rec, key = "report", name
+            assert key not in out.get(rec, {}), f"{rec}.{key} documented twice"
+            out.setdefault(rec, {})[key] = (tp, meaning)
+    return out
+
+
+def doc_words(rec: str, key: str, meaning: str) -> set[str] | None:
+    """The words the page allows for a str key (None: free text)."""
+    inline = {w.replace('""', "") for w in re.findall(r"`([^`]+)`", meaning)}
+    table = re.search(r"the ([a-z -]+?)(?:es|s) below", meaning)
+    if table:
+        words = set(_table_words(table.group(1)))
+        return words | ({""} if '""' in meaning else set())
+    return inline if (rec, key) in INLINE_WORDS else None
+
+
+def _known(word: str, words: set[str]) -> bool:
+    """``word`` is one of ``words``, a parametrised row ``a:<x>:<y>`` matching any values."""
+    return word in words or any(
+        "<" in w and re.fullmatch(re.sub(r"<[^>]+>", "[^:]+", re.escape(w).replace(
+            r"\<", "<").replace(r"\>", ">")), word) for w in words)
+
+
+def check_value(value: object, tp: str, path: str, layout: dict, found: list) -> None:
+    """``value`` (parsed JSON) has the page's type ``tp``; every str met is recorded in
+    ``found`` as (path, value) for the vocabulary check."""
+    tp = tp.strip()
+    if tp.endswith("| null"):
+        if value is None:
+            return
+        tp = tp.removesuffix("| null").strip()
+    assert value is not None, f"{path}: null, the page allows none"
+    if tp.startswith("[") and tp.endswith("]"):
+        assert isinstance(value, list), f"{path}: not an array"
+        for i, v in enumerate(value):
+            check_value(v, tp[1:-1], f"{path}[{i}]", layout, found)
+    elif tp == "int":
+        assert type(value) is int, f"{path}: {value!r} is not a JSON integer"
+    elif tp == "float":
+        assert type(value) in (int, float) or value in NON_FINITE, f"{path}: {value!r}"
+    elif tp == "str":
+        assert isinstance(value, str), f"{path}: {value!r} is not a string"
+        found.append((path, value))
+    elif tp in layout:
+        assert isinstance(value, dict), f"{path}: not an object"
+        keys = layout[tp]
+        assert not set(value) - set(keys), f"{path}: keys the page does not list: " \
+            f"{sorted(set(value) - set(keys))}"
+        assert not set(keys) - set(value), f"{path}: documented keys missing: " \
+            f"{sorted(set(keys) - set(value))}"
+        for key, (key_tp, _) in keys.items():
+            check_value(value[key], key_tp, f"{path}.{key}", layout, found)
+    else:
+        pytest.fail(f"{path}: the page's type {tp!r} is not of its grammar")
+
+
+def read_report_as_the_doc_says(text: str) -> dict:
+    """A wim/passage_report/3 document, checked against the page's table; returns it."""
+    def bare(token: str) -> None:
+        pytest.fail(f"bare {token} in the document")
+
+    doc = json.loads(text, parse_constant=bare)
+    assert next(iter(doc)) == "schema" and doc.pop("schema") == "wim/passage_report/3"
+    layout = report_layout()
+    found: list[tuple[str, str]] = []
+    check_value(doc, "report", "report", layout, found)
+    recs = {"axles": "axle", "bogies": "group", "vehicles": "group", "train": "group",
+            "alarms": "alarm", "wheels": "wheel"}
+    for path, word in found:
+        *head, key = re.sub(r"\[\d+\]", "", path).split(".")
+        rec = recs[head[-1]] if len(head) > 1 else "report"
+        if key == "flags":  # [str]: the flag tables (a reader accepts others; ours are listed)
+            words = set(_table_words("axle flag" if rec == "axle" else "passage flag"))
+        else:
+            words = doc_words(rec, key, layout[rec][key][1])
+        assert words is None or _known(word, words), f"{path}: {word!r} is not among {words}"
+    return doc
+
+
+def test_the_page_states_the_unit_of_every_report_key_that_names_one():
+    for rec, keys in report_layout().items():
+        for key, (_, meaning) in keys.items():
+            unit = next((u for s, u in UNITS.items() if key.endswith(s)), None)
+            if unit is not None:
+                assert re.search(rf"\((?:[^()]*?[ ,])?{re.escape(unit)}[),;]", meaning), \
+                    f"{rec}.{key}: the page does not give its unit {unit}: {meaning}"
+
+
+def _alarm_units() -> dict[str, set[str]]:
+    """Alarm kind -> the units its row of the page's alarm-kind table allows."""
+    return {re.fullmatch(r"`([^`]+)`", kind).group(1): set(re.findall(r"[^ ,]+", unit)) - {"or"}
+            for kind, _, unit, _ in _page_table("alarm kind")}
+
+
+def test_our_reports_read_with_a_reader_written_from_the_page(flat, flat_reports, cut_report):
+    _, theirs, _ = flat_reports
+    from wim_msgs_py.convert import report_to_msg
+
+    doc = read_report_as_the_doc_says(report_to_msg(theirs).data)  # what wim/passages carries
+    # what the rows' meanings say, on the measured report
+    site = json.loads(impact_site_json(flat))
+    rails = [r for r in ("left", "right") if any(b["rail"] == r
+                                                 for b in site["impacts"]["bridges"])]
+    axles, wheels = doc["axles"], doc["wheels"]
+    assert doc["impact_status"] == "measured"
+    assert [(w["axle_index"], w["rail"]) for w in wheels] == [
+        (a["index"], r) for a in axles for r in rails]
+    vehicles = {v["index"]: v["vehicle_id"] for v in doc["vehicles"]}
+    for w in wheels:
+        a = axles[w["axle_index"]]
+        assert w["vehicle_index"] == a["vehicle_index"]
+        assert w["vehicle_id"] == vehicles[a["vehicle_index"]]
+        assert w["vehicle_axle"] == sum(b["vehicle_index"] == a["vehicle_index"]
+                                        for b in axles[:a["index"]])
+        assert w["static_load_n"] == a[f"{w['rail']}_n"]
+        assert w["dynamic_ratio"] == pytest.approx(w["peak_force_n"] / w["static_load_n"])
+        assert 0 <= w["coverage"] <= 1
+        if w["wheel_class"] == "round":
+            assert w["n_impacts"] == 0 and w["flat_length_m"] == "NaN"
+    units = _alarm_units()
+    by_subject = {f"vehicle {w['vehicle_id']} axle {w['vehicle_axle']} {w['rail']} wheel": w
+                  for w in wheels}
+    for a in doc["alarms"]:
+        assert a["unit"] in units[a["kind"]], f"{a['kind']}: unit {a['unit']!r}"
+        assert a["passage_id"] == doc["passage_id"]
+        if a["kind"] == "wheel_flat":  # the value is the wheel's quantity in that unit
+            w = by_subject[a["subject"]]
+            quantity = {"N": "peak_force_n", "m": "flat_length_m", "1": "dynamic_ratio"}
+            assert a["value"] == w[quantity[a["unit"]]]
+    # each of a flat wheel's three quantities made the worst in turn: its unit is the page's
+    from wim_estimator.alarms import FlatLimits, wheel_flat_alarms
+
+    unit_words = doc_words("alarm", "unit", report_layout()["alarm"]["unit"][1])
+    (w,) = [x for x in theirs.wheels if x.wheel_class == "flat"]
+    for quantity, limits in (("peak_force_n", FlatLimits(peak_warn_n=1e3, peak_error_n=2e3)),
+                             ("flat_length_m", FlatLimits(length_warn_m=1e-4,
+                                                          length_error_m=2e-4)),
+                             ("dynamic_ratio", FlatLimits(ratio_warn=1.01, ratio_error=1.02))):
+        (a,) = wheel_flat_alarms([w], limits)
+        assert a.unit in unit_words & units["wheel_flat"], a.unit
+        assert (a.value, a.severity) == (getattr(w, quantity), "error")
+    # a train seen but not weighed (the data end with it on the section)
+    doc = read_report_as_the_doc_says(report_to_msg(cut_report).data)
+    assert (doc["status"], doc["reason"], doc["impact_status"]) == (
+        "not_weighed", "incomplete", "not_weighed")
+    assert (doc["axles"], doc["bogies"], doc["vehicles"], doc["alarms"], doc["wheels"],
+            doc["mode"]) == ([], [], [], [], [], "")
+    assert [doc["train"]["load_n"], doc["speed_mps"], doc["fit_rms_n"],
+            doc["fit_quality"]] == ["NaN"] * 4
+
+
+@pytest.fixture(scope="module")
+def cut_report(flat_reports):
+    """The foreign bag's train with the bag cut while the train is on the section."""
+    import dataclasses
+
+    from wim_estimator.cli import passages_of
+    from wim_estimator.conditioning import ConditioningConfig
+    from wim_estimator.estimate import EstimatorConfig, fit_or_not_weighed
+
+    rec = flat_reports[0]
+    (end_ns,) = [d.stamp_ns for d in rec.detections if (d.head, d.axle_index) == ("entry", 2)]
+    cut = dataclasses.replace(
+        rec, blocks=tuple(b for b in rec.blocks if b.end_ns <= end_ns),
+        strain_blocks=tuple(b for b in rec.strain_blocks if b.end_ns <= end_ns),
+        detections=tuple(d for d in rec.detections if d.stamp_ns < end_ns))
+    (p,) = passages_of(cut, ConditioningConfig())
+    return fit_or_not_weighed(p, cut.site, EstimatorConfig()).report
+
+
+def test_the_simulators_bridges_read_what_the_page_says(flat):
+    """Sign and scale of "The impact channels": gamma(x_a) - gamma(x_b) = F S / (I t G),
+    positive under a wheel; at each bridge's middle, every wheel of the run reads its
+    static load to within the track's dynamics (a round wheel on class-6 rail)."""
+    rail = PAPER_TRACK["rail"]
+    n_per_strain = rail["I_m4"] * rail["web_thickness_m"] * rail["G_pa"] / rail[
+        "first_moment_m3"]
+    assert n_per_strain == pytest.approx(1.608e8, rel=1e-3)  # the page's figure
+    imp, t = flat.site.impacts, flat.truth
+    for a in t.axles:
+        for side, q in (("left", a.left_n), ("right", a.right_n)):
+            read = []
+            for i, b in enumerate(imp.bridges):
+                if b.rail == side:
+                    at_ns = a.stamp_ns + 0.5 * (b.x_a_m + b.x_b_m) / t.speed_mps * 1e9
+                    k = round((at_ns - flat.start_ns) * imp.sample_rate_hz / 1e9)
+                    read.append(flat.impact_samples[i, k] * n_per_strain / q)
+            assert min(read) > 0.8 and max(read) < 1.2  # positive, about Q
+            assert np.median(read) == pytest.approx(1.0, abs=0.06)

@@ -1,11 +1,14 @@
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from rclpy.qos import QoSCompatibility, qos_check_compatible
 
 from wim_msgs_py import records
 from wim_msgs_py.errors import RecordError
+from wim_msgs_py.jsoncodec import SCHEMAS
 from wim_msgs_py.qos import SENSOR_DATA, QosSpec
 from wim_msgs_py.topics import (
     ALARMS,
@@ -105,3 +108,26 @@ def test_contract_modules_import_without_ros():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_the_pages_topic_table_is_the_code_s():
+    """docs/interfaces.md's table of topics (names, types, publisher QoS, depths) is what
+    a foreign node or recorder is built from: it must be `TOPICS`, row for row."""
+    page = (Path(__file__).resolve().parents[1] / "docs" / "interfaces.md").read_text()
+    lines = page.splitlines()
+    start = lines.index("| topic | type | publisher QoS | record (`wim_msgs_py.records`) "
+                        "| who, when |")
+    rows = {}
+    for ln in lines[start + 2:]:
+        if not ln.startswith("|"):
+            break
+        name, type_cell, qos = (c.strip() for c in ln.split("|")[1:4])
+        type_name, *schema = re.findall(r"`([^`]+)`", type_cell)
+        m = re.fullmatch(r"(\w+), \**(\w+)\**, keep_last (\d+)", qos)
+        assert m, f"{name}: QoS {qos!r} not in the table's form"
+        rows[name.strip("`")] = (type_name, *schema, m.group(1), m.group(2), int(m.group(3)))
+    schemas = {t.name: (SCHEMAS[getattr(records, t.record)],) for t in TOPICS
+               if hasattr(records, t.record) and getattr(records, t.record) in SCHEMAS}
+    assert rows == {t.name: (t.type_name, *schemas.get(t.name, ()), t.qos.reliability,
+                             t.qos.durability, t.qos.depth) for t in TOPICS}
+    assert {t.qos.history for t in TOPICS} == {"keep_last"}
