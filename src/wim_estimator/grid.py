@@ -1,17 +1,53 @@
 """Blocks of samples held on one grid of a stream's rate: what the passage buffer
 (load cells) and the strain buffer (impact channels) both keep.
 
+The grid of a stream starts at the stamp of its first block, ``grid0_ns``, and
+sample ``k`` sits at `grid_stamp` ``grid0_ns + round(k * 1e9 / rate_hz)`` (ns): the
+stamps on the wire are integer ns, so a rate whose period is not a whole number of
+ns puts the samples up to 0.5 ns off the exact grid, and a window's bounds are
+judged against these rounded stamps, in integers, never by a float ``ceil`` (which
+puts an exact ``1e-9`` product a hair above its integer and drops a first sample).
+
 A held block is ``(k0, data)``: grid index of its first sample and an array
 (n_channels, n_samples). Pure functions, no state.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["overlaps", "paste"]
+__all__ = ["first_index_at", "grid_index", "grid_stamp", "overlaps", "paste"]
+
+
+def grid_stamp(k: int, grid0_ns: int, rate_hz: float) -> int:
+    """Stamp of grid sample ``k`` (ns)."""
+    return grid0_ns + round(k * 1e9 / rate_hz)
+
+
+def grid_index(stamp_ns: int, grid0_ns: int, rate_hz: float) -> int:
+    """The grid sample nearest ``stamp_ns`` (a block's first sample)."""
+    return round((stamp_ns - grid0_ns) * rate_hz * 1e-9)
+
+
+def first_index_at(stamp_ns: int, grid0_ns: int, rate_hz: float) -> int:
+    """The first grid sample whose `grid_stamp` is at or after ``stamp_ns``.
+
+    Example
+    -------
+    >>> first_index_at(3_000_000, 0, 1000.0), first_index_at(3_000_001, 0, 1000.0)
+    (3, 4)
+    >>> first_index_at(333_333, 0, 3000.0)  # sample 1 is stamped 333,333 ns
+    1
+    """
+    k = math.ceil((stamp_ns - grid0_ns) * rate_hz * 1e-9)
+    while grid_stamp(k - 1, grid0_ns, rate_hz) >= stamp_ns:
+        k -= 1
+    while grid_stamp(k, grid0_ns, rate_hz) < stamp_ns:
+        k += 1
+    return k
 
 
 def overlaps(blocks: Iterable[tuple[int, np.ndarray]], k0: int, n: int) -> bool:

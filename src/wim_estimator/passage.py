@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wim_estimator.errors import ConfigError, KinematicsError
-from wim_estimator.grid import overlaps, paste
+from wim_estimator.grid import first_index_at, grid_index, grid_stamp, overlaps, paste
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_estimator.sequencer import StreamItem, StreamRestart
 from wim_estimator.wheels import StrainWindow
@@ -511,11 +511,11 @@ class PassageBuffer:
 
     def _index(self, stamp_ns: int) -> int:
         assert self._grid0_ns is not None
-        return round((stamp_ns - self._grid0_ns) * self.rate_hz * 1e-9)
+        return grid_index(stamp_ns, self._grid0_ns, self.rate_hz)
 
     def _stamp(self, k: int) -> int:
         assert self._grid0_ns is not None
-        return self._grid0_ns + round(k * 1e9 / self.rate_hz)
+        return grid_stamp(k, self._grid0_ns, self.rate_hz)
 
     def _see(self, stamp_ns: int) -> None:
         self._latest_ns = stamp_ns if self._latest_ns is None else max(self._latest_ns, stamp_ns)
@@ -733,8 +733,8 @@ class PassageBuffer:
         n_ch = len(self._names)
         if self._grid0_ns is None:
             return start_ns, np.full((n_ch, 0), np.nan), np.zeros(0, dtype=bool)
-        k_a = math.ceil((start_ns - self._grid0_ns) * self.rate_hz * 1e-9)
-        k_b = max(k_a, math.ceil((end_ns - self._grid0_ns) * self.rate_hz * 1e-9))
+        k_a = first_index_at(start_ns, self._grid0_ns, self.rate_hz)
+        k_b = max(k_a, first_index_at(end_ns, self._grid0_ns, self.rate_hz))
         data = np.full((n_ch, k_b - k_a), np.nan)
         covered = paste(self._blocks, k_a, data)
         return self._stamp(k_a), data, covered

@@ -34,7 +34,7 @@ import numpy as np
 
 from wim_estimator.attribution import ShakeRule, WheelTrace, own_force
 from wim_estimator.errors import ConfigError
-from wim_estimator.grid import overlaps, paste
+from wim_estimator.grid import first_index_at, grid_index, grid_stamp, overlaps, paste
 from wim_estimator.impacts import (
     CribBridge,
     DetectionLimits,
@@ -190,18 +190,16 @@ class StrainBuffer:
         self._blocks = kept
 
     def _first_k_at(self, stamp_ns: int) -> int:
-        """The first grid index at or after ``stamp_ns`` (a stamp rounded to the ns on the
-        grid counts as on it)."""
         assert self._grid0_ns is not None
-        return math.ceil((stamp_ns - self._grid0_ns) * self.rate_hz / 1e9 - 1e-6)
+        return first_index_at(stamp_ns, self._grid0_ns, self.rate_hz)
 
     def _index(self, stamp_ns: int) -> int:
         assert self._grid0_ns is not None
-        return round((stamp_ns - self._grid0_ns) * self.rate_hz * 1e-9)
+        return grid_index(stamp_ns, self._grid0_ns, self.rate_hz)
 
     def _stamp(self, k: int) -> int:
         assert self._grid0_ns is not None
-        return self._grid0_ns + round(k * 1e9 / self.rate_hz)
+        return grid_stamp(k, self._grid0_ns, self.rate_hz)
 
 
 def is_strain_block(record: object, impacts: ImpactChannels | None) -> bool:
