@@ -72,6 +72,12 @@ def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
     assert e_const.max() > 0.01  # the bounce shows in the zone's mean force ...
     assert e_modal.max() < 0.2 * e_const.max()  # ... and the modes take it out
     assert np.all(st.std_n > 0)
+    # both vehicles' modes are fitted, and their energy is what was put in: each has 2
+    # modes below 4 Hz, both of amplitude 6 % of the mean wheel load, so the mean square
+    # of the 4 quadratures over the load squared is 2 x 0.06^2 / 4
+    assert st.modal.tolist() == [True, True]
+    assert [len(vehicle_modes(v)) for v in train.vehicles] == [2, 2]
+    np.testing.assert_allclose(st.energy, 0.06**2 / 2, rtol=0.2)
 
 
 def _solution(q: np.ndarray, std_n: float) -> Solution:
@@ -87,11 +93,18 @@ def _levels(axle: tuple[float, float], vehicle: tuple[float, float]) -> dict:
     return {"axle": axle, "vehicle": vehicle}
 
 
-TABLE = DynamicTable((10.0, 30.0), {10: ZoneTable(
+TABLE = DynamicTable((10.0, 30.0), {10: (ZoneTable(
     {"a": {"constant": _levels((0.02, 0.04), (0.015, 0.03)),
            "modes": _levels((0.01, 0.01), (0.008, 0.008))},
      "b": {"constant": _levels((0.01, 0.02), (0.005, 0.01)),
-           "modes": _levels((0.05, 0.05), (0.04, 0.04))}}, 0.8)})
+           "modes": _levels((0.05, 0.05), (0.04, 0.04))}}, 0.8, 50.0, 1.0,
+    {"a": {"dynamic": (1e-4, 4e-4), "noise": (0.0, 1e-5)}}),)})
+
+
+def _static(loads: np.ndarray, std_n: float, modal: list[bool]) -> StaticSolution:
+    n = loads.size
+    return StaticSolution(loads, np.full(n, std_n), np.eye(n) * std_n**2, np.zeros(0),
+                          np.array(modal), np.full(len(modal), np.nan))
 
 
 def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
@@ -103,7 +116,7 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     q = np.full(8, 100e3)
     veh = np.repeat([0, 1], 4)
     sol = _solution(q * 1.01, 200.0)
-    st = StaticSolution(q * 0.99, np.full(8, 300.0), np.eye(8) * 300.0**2, np.zeros(0))
+    st = _static(q * 0.99, 300.0, [True, True])
     zone, k, v = TABLE.zone(10), 0.5, 20.0
     t_b, w_b = np.sqrt(0.01 * 0.02), np.sqrt(0.005 * 0.01)  # log-linear half way
     assert TABLE.rel_std(zone, "b", "constant", v) == pytest.approx(t_b)
@@ -128,6 +141,13 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     unknown = weigh_dynamic(sol, st, veh, [None, "b"], v, TABLE, zone, k)
     assert unknown.estimator[0] == "constant"
     assert unknown.table_rel_std[0] == pytest.approx(np.sqrt(0.02 * 0.04))
+    # a vehicle whose modes static_loads did not fit reports the constant loads, and so
+    # the constant loads' table error, although the modes' would be the smaller
+    gated = weigh_dynamic(sol, _static(sol.loads_n, 200.0, [False, True]), veh, ["a", "b"],
+                          v, TABLE, zone, k)
+    assert gated.estimator == ("constant", "constant")
+    t_a = np.sqrt(0.02 * 0.04)
+    np.testing.assert_allclose(gated.solution.std_n[:4] ** 2, 200.0**2 + (k * t_a * 101e3) ** 2)
 
 
 def test_learning_finds_the_sites_roughness():
@@ -142,15 +162,52 @@ def test_learning_finds_the_sites_roughness():
     assert learning.k == pytest.approx(0.3, rel=0.1)
 
 
+def test_learning_from_the_vehicles_modal_energies():
+    """Vehicles whose modal energies are k^2 D u + N, u log-normal of mean 1 (a bounce of
+    random size), D and N from the table by kind and speed (log-linear in D, linear in
+    N between the table's speeds): the learnt k is the site's; kinds the table does not
+    know teach nothing."""
+    rng = np.random.default_rng(3)
+    zone = TABLE.zone(10)
+    learning = DynamicLearning(k0=0.63, n0=1.0)
+    k_site = 0.4
+    for _ in range(400):
+        v = float(rng.uniform(10.0, 30.0))
+        f = (v - 10.0) / 20.0
+        d, n = 1e-4 * 4.0**f, 1e-5 * f  # the table's "a" at v, computed apart
+        assert TABLE.energy_parts(zone, "a", v) == pytest.approx((d, n))
+        u = rng.lognormal(-0.5 * 0.7**2, 0.7)
+        learning.learn_energy(np.array([k_site**2 * d * u + n]), np.array([d]), np.array([n]))
+    assert learning.k == pytest.approx(k_site, rel=0.08)
+    assert TABLE.energy_parts(zone, "b", 20.0) is None
+    assert TABLE.energy_parts(zone, "a", 50.0) == TABLE.energy_parts(zone, "a", 30.0)
+
+
+def test_the_table_of_the_nearest_zone_and_noise():
+    quiet, noisy = (ZoneTable({}, 0.5, noise) for noise in (50.0, 3000.0))
+    table = DynamicTable((10.0, 30.0), {10: (quiet, noisy), 30: (noisy,)})
+    assert table.zone(10) is quiet and table.zone(12, 40.0) is quiet
+    assert table.zone(10, 2000.0) is noisy and table.zone(10, 300.0) is quiet
+    assert table.zone(25, 50.0) is noisy  # the only table of the nearest zone
+    assert table.zone(10, float("nan")) is quiet
+
+
 def test_table_round_trip_and_bad_tables(tmp_path):
     path = tmp_path / "t.json"
     TABLE.save(path)
     again = DynamicTable.load(path)
     assert again.zone(12).kinds == TABLE.zone(10).kinds and again.zone(10).kind_rho == 0.8
-    doc = TABLE.to_dict()
-    doc["zones"]["10"]["kinds"]["a"]["modes"]["axle"] = [0.01, -1.0]
-    with pytest.raises(RecordError, match="dynamic_table"):
-        DynamicTable.from_dict(doc)
+    assert again.zone(10).energy == TABLE.zone(10).energy
+    for where, bad in ((("kinds", "a", "modes", "axle"), [0.01, -1.0]),
+                       (("energy", "a", "dynamic"), [1e-4, 0.0]),
+                       (("energy", "a", "noise"), [0.0]), (("noise_n",), float("nan"))):
+        doc = TABLE.to_dict()
+        node = doc["zones"]["10"][0]
+        for step in where[:-1]:
+            node = node[step]
+        node[where[-1]] = bad
+        with pytest.raises(RecordError, match="dynamic_table"):
+            DynamicTable.from_dict(doc)
     assert DynamicTable.load().zone(10).kinds  # the shipped table reads
     assert TABLE.kind(TABLE.zone(10), "shimmns", 80.0) is None
     assert vehicle_kind("shimmns", 80.0) == "shimmns:loaded"

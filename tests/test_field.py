@@ -45,6 +45,9 @@ def test_lead_in_covers_three_decays_of_the_slowest_vehicle():
 # Synthetic field records: the fits' errors drawn from a known law, so that the table
 # `calibrate` finds and the coverage `weigh_site` gives can be checked against it.
 TRUE_T = {"loco_bobo": (0.01, 0.03), "shimmns:loaded": (0.02, 0.008), "sgns:empty": (0.015, 0.03)}
+# each kind's modal energy on the reference rail at 20 m/s, and what the noise adds to it
+TRUE_D = {"loco_bobo": 2e-4, "shimmns:loaded": 5e-4, "sgns:empty": 1e-3}
+TRUE_N = 1e-4
 TRAIN = (("loco_bobo", 105e3), ("shimmns", 110e3), ("sgns", 23e3), ("shimmns", 110e3))
 RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard error
 
@@ -69,7 +72,12 @@ def _records(rng: np.random.Generator, first_site: int, sites: int) -> list[list
             band[:, COV_BAND] = (FIT * q) ** 2
             sol = Solution(fits[0], FIT * q, band, float(np.sqrt(band[:, COV_BAND].sum())),
                            np.zeros(1), np.ones(1), np.ones(1, dtype=bool), 1.0, 1.0)
-            st = StaticSolution(fits[1], FIT * q, np.diag((FIT * q) ** 2), np.zeros(0))
+            # energies of a bounce of random size (log-normal, mean 1), as the errors
+            # scaled by the site's roughness squared
+            energy = np.array([TRUE_D[kinds[k]] * (v / 20.0) ** 2 * rough**2
+                               * rng.lognormal(-0.125, 0.5) + TRUE_N for k in range(4)])
+            st = StaticSolution(fits[1], FIT * q, np.diag((FIT * q) ** 2), np.zeros(0),
+                                np.ones(len(TRAIN), dtype=bool), energy)
             site.append({"rail_class": rail, "site": first_site + s, "speed_mps": v,
                          "static_n": q, "vehicle": veh, "types": tuple(t for t, _ in TRAIN),
                          "loco": veh == 0, "zone_mean_n": {10: q},
@@ -88,6 +96,11 @@ def test_the_calibrated_table_tells_the_truth_on_other_sites():
     rng = np.random.default_rng(11)
     table = field.calibrate([r for s in _records(rng, 0, 60) for r in s], "test")
     zone = table.zone(10)
+    # the energy's parts: the noise's and the dynamics' on the reference rail (the
+    # sites' mean square roughness over their rails' amplitudes is ~1.04), at 20 m/s
+    for kind, d in TRUE_D.items():
+        assert zone.energy[kind]["dynamic"][1] == pytest.approx(d, rel=0.25), kind
+        assert zone.energy[kind]["noise"][1] == pytest.approx(TRUE_N, abs=0.15 * d), kind
     for kind, (t_const, t_modes) in TRUE_T.items():
         for level, share in (("axle", 1.0), ("vehicle", np.sqrt(RHO + (1 - RHO) / 4))):
             got = zone.kinds[kind]["constant"][level][1], zone.kinds[kind]["modes"][level][1]

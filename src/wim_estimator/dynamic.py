@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -85,12 +85,19 @@ class DynamicPrior:
 
 @dataclass(frozen=True, eq=False)
 class StaticSolution:
-    """Static loads (N per wheel) and their covariance from `static_loads`."""
+    """Static loads (N per wheel) and their covariance from `static_loads`; ``modal``
+    (n_vehicles,): the vehicles whose modes were fitted (the others keep the constant
+    loads and the fit's variance: what they report is the constant-load estimate);
+    ``energy`` (n_vehicles,): the mean square of each vehicle's fitted modal amplitudes
+    over its mean wheel load squared (1; NaN for a vehicle without modes), how much it
+    bounced over the zone, whether or not its modes were used."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
     cov: np.ndarray
     amplitudes: np.ndarray
+    modal: np.ndarray
+    energy: np.ndarray
 
 
 def _columns(win: Windows, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]],
@@ -178,24 +185,29 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     # `significance` per amplitude) keeps the constant-load fit: its modes would only
     # add variance (at low speed, on a smooth rail)
     j = n_ax
+    modal = np.zeros(len(modes), dtype=bool)
+    energy = np.full(len(modes), np.nan)
     for k, vm in enumerate(modes):
         z = slice(j, j + 2 * len(vm))
         j += 2 * len(vm)
-        if not vm:
-            continue
+        m = vehicle_of == k
+        if vm:
+            energy[k] = float(np.mean(delta[z] ** 2) / np.mean(sol.loads_n[m]) ** 2)
         cz = Ninv[z, z] * chi2
-        if delta[z] @ np.linalg.solve(cz, delta[z]) < prior.significance * 2 * len(vm):
-            m = vehicle_of == k
+        modal[k] = bool(vm) and delta[z] @ np.linalg.solve(cz, delta[z]) \
+            >= prior.significance * 2 * len(vm)
+        if not modal[k]:
             loads[m] = sol.loads_n[m]
             idx = np.nonzero(m)[0]
             cov[np.ix_(idx, idx)] = np.diag(sol.std_n[m] ** 2)
-    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c])
+    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c], modal, energy)
 
 
 REFERENCE_PSD = "fra-class-5"  # the table's roughness: the site's level is relative to it
-TABLE_SCHEMA = "wim/dynamic_table/1"
+TABLE_SCHEMA = "wim/dynamic_table/2"
 Estimator = Literal["constant", "modes"]
 ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")
+ENERGY_PARTS = ("dynamic", "noise")
 Level = Literal["axle", "vehicle"]
 LEVELS: tuple[Level, ...] = ("axle", "vehicle")
 
@@ -225,10 +237,25 @@ class ZoneTable:
     kind_rho : correlation of the axles' errors between two vehicles of the same kind
         in one train (the same suspension over the same rail at the same speed: nearly
         the same response); within a vehicle it follows from its two levels.
+    noise_n : the load cells' noise the table was made with (N rms per channel, the
+        solver's estimate, median over the calibration): the modal fit's prior weighs
+        more against noisier data, so what the dynamics leave depends on it.
+    ref_ms : mean of ((x^2 - f^2) / (a T)^2) over the calibration's reference
+        (locomotive) axles, x their relative error, f the fit's, a the rail's roughness:
+        T is scaled for 2-sigma coverage, not a root mean square (the errors have heavy
+        tails), and this is the second moment `DynamicLearning` must divide by to learn
+        a site's roughness on the table's scale.
+    energy : kind -> ``dynamic`` and ``noise`` -> (n_v,) per speed: a vehicle's modal
+        energy (`StaticSolution.energy`) is E[e] = k^2 D + N on a site of roughness k,
+        D the dynamics' part on the reference rail, N what the load cells' noise puts
+        into the fitted amplitudes; what `DynamicLearning.learn_energy` learns k from.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
     kind_rho: float
+    noise_n: float = 50.0
+    ref_ms: float = 1.0
+    energy: dict[str, dict[str, tuple[float, ...]]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -247,21 +274,26 @@ class DynamicTable:
     (`DynamicLearning`).
 
     speeds_mps : (n_v,) the table's speeds, increasing. zones : zone length
-    (instrumented sleepers) -> `ZoneTable`. load_classes_t : a freight wagon of the
+    (instrumented sleepers) -> its `ZoneTable` per load-cell noise (one or more, by
+    increasing ``noise_n``). load_classes_t : a freight wagon of the
     table is ``<type>:empty`` below the first mass (t), ``:part`` below the second,
     else ``:loaded``. source : how the table was made.
     """
 
     speeds_mps: tuple[float, ...]
-    zones: dict[int, ZoneTable]
+    zones: dict[int, tuple[ZoneTable, ...]]
     load_classes_t: tuple[float, float] = (35.0, 70.0)
     source: str = ""
 
     SPEED_EXPONENT = 1.5  # beyond the table's speeds (the class-5 trend of the error)
 
-    def zone(self, n_sleepers: int) -> ZoneTable:
-        """The table of the zone length nearest ``n_sleepers``."""
-        return self.zones[min(self.zones, key=lambda n: (abs(n - n_sleepers), n))]
+    def zone(self, n_sleepers: int, noise_n: float | None = None) -> ZoneTable:
+        """The table of the zone length nearest ``n_sleepers`` and, of its tables, the one
+        of the load-cell noise nearest ``noise_n`` (N rms, by ratio; None: the quietest)."""
+        tables = self.zones[min(self.zones, key=lambda n: (abs(n - n_sleepers), n))]
+        if noise_n is None or not math.isfinite(noise_n) or noise_n <= 0:
+            return tables[0]
+        return min(tables, key=lambda z: abs(math.log(noise_n / z.noise_n)))
 
     def kind(self, zone: ZoneTable, vehicle_type: str, mass_t: float) -> str | None:
         """The table's kind of a vehicle of ``vehicle_type`` weighing ``mass_t`` (the
@@ -283,12 +315,26 @@ class DynamicTable:
         out = float(np.exp(np.interp(u, v, table)))
         return out * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
 
+    def energy_parts(self, zone: ZoneTable, kind: str | None, speed_mps: float
+                     ) -> tuple[float, float] | None:
+        """(D, N) of ``kind``'s modal energy at ``speed_mps`` (`ZoneTable.energy`),
+        log-linear between the table's speeds, beyond them the nearest speed's; None
+        when the table does not know the kind."""
+        if kind not in zone.energy:
+            return None
+        u = float(np.clip(speed_mps, self.speeds_mps[0], self.speeds_mps[-1]))
+        e = zone.energy[kind]
+        return (float(np.exp(np.interp(u, self.speeds_mps, np.log(e["dynamic"])))),
+                float(np.interp(u, self.speeds_mps, e["noise"])))
+
     def to_dict(self) -> dict[str, object]:
         return {"schema": TABLE_SCHEMA, "reference_psd": REFERENCE_PSD,
                 "speeds_mps": list(self.speeds_mps), "load_classes_t": list(self.load_classes_t),
                 "source": self.source,
-                "zones": {str(n): {"kinds": z.kinds, "kind_rho": z.kind_rho}
-                          for n, z in self.zones.items()}}
+                "zones": {str(n): [{"kinds": z.kinds, "kind_rho": z.kind_rho,
+                                    "noise_n": z.noise_n, "ref_ms": z.ref_ms,
+                                    "energy": z.energy} for z in zs]
+                          for n, zs in self.zones.items()}}
 
     @classmethod
     def from_dict(cls, doc: dict, path: str = "dynamic_table") -> DynamicTable:
@@ -296,19 +342,31 @@ class DynamicTable:
             if doc["schema"] != TABLE_SCHEMA or doc["reference_psd"] != REFERENCE_PSD:
                 raise ValueError(f"schema {doc['schema']!r}, rail {doc['reference_psd']!r}")
             speeds = tuple(float(v) for v in doc["speeds_mps"])
-            zones = {int(n): ZoneTable(
+            zones = {int(n): tuple(sorted((ZoneTable(
                 {k: {e: {lv: tuple(float(x) for x in z["kinds"][k][e][lv]) for lv in LEVELS}
-                     for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]))
-                for n, z in doc["zones"].items()}
+                     for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]),
+                float(z["noise_n"]), float(z["ref_ms"]),
+                {k: {p: tuple(float(x) for x in z["energy"][k][p]) for p in ENERGY_PARTS}
+                 for k in z["energy"]}) for z in zs),
+                key=lambda z: z.noise_n)) for n, zs in doc["zones"].items()}
             lo, hi = (float(x) for x in doc["load_classes_t"])
         except (KeyError, TypeError, ValueError) as exc:
             raise RecordError(path, f"not a dynamic table ({exc})") from exc
-        bad = [k for z in zones.values() for k, e in z.kinds.items()
+        bad = [k for zs in zones.values() for z in zs for k, e in z.kinds.items()
                if any(len(t) != len(speeds) or not all(math.isfinite(x) and x > 0 for x in t)
                       for lv in e.values() for t in lv.values())]
-        if not zones or len(speeds) < 2 or list(speeds) != sorted(speeds) or bad:
-            raise RecordError(path, f"needs increasing speeds and positive errors per speed "
-                              f"(kinds {bad})")
+        bad += [f"noise_n {z.noise_n}, ref_ms {z.ref_ms}" for zs in zones.values() for z in zs
+                if not (math.isfinite(z.noise_n) and z.noise_n > 0
+                        and math.isfinite(z.ref_ms) and z.ref_ms > 0)]
+        bad += [f"energy of {k}" for zs in zones.values() for z in zs
+                for k, e in z.energy.items()
+                if len(e["dynamic"]) != len(speeds) or len(e["noise"]) != len(speeds)
+                or not all(math.isfinite(x) and x > 0 for x in e["dynamic"])
+                or not all(math.isfinite(x) and x >= 0 for x in e["noise"])]
+        if not zones or not all(zones.values()) or len(speeds) < 2 \
+                or list(speeds) != sorted(speeds) or bad:
+            raise RecordError(path, f"needs increasing speeds, a table per zone and positive "
+                              f"errors per speed ({bad})")
         return cls(speeds, zones, (lo, hi), str(doc.get("source", "")))
 
     def save(self, path: str | Path) -> None:
@@ -329,20 +387,28 @@ TABLE_FILE = "dynamic_table.json"
 
 
 class DynamicLearning:
-    """The site's rail roughness relative to the table's reference, learnt from the
-    locomotives of known mass in the traffic (a practice of commercial systems).
+    """The site's rail roughness relative to the table's reference, learnt from its
+    traffic: the locomotives of known mass (a practice of commercial systems) and how
+    much every vehicle bounces over the zone.
 
-    The dynamic error of a vehicle scales with the profile's amplitude (a linear
-    system), so every reference axle of static load Q, estimated with relative error x
-    and fit variance f^2 (relative), whose kind the table gives the relative error T at
-    this speed, has E[x^2 - f^2] = (k T)^2, and k^2 = sum (x^2 - f^2) / T^2 / n (maximum
-    likelihood for a common scale), from a prior ``k0`` worth ``n0`` axles. A
-    passage's own locomotive teaches before its wagons are weighed: it crossed the
-    same rail at the same speed.
+    The dynamic forces of a vehicle scale with the profile's amplitude (a linear
+    system), and so do its errors and its fitted modal amplitudes. Two kinds of
+    observation, each with expectation k^2: (1) every reference axle of static load Q,
+    estimated with relative error x and fit variance f^2 (relative), whose kind the
+    table gives the relative error T at this speed, has E[x^2 - f^2] = m (k T)^2, m the
+    table's second moment of the reference axles (`ZoneTable.ref_ms`: T is the table's
+    2-sigma scale, not an rms), so (x^2 - f^2) / (m T^2); (2) every vehicle the table
+    knows, of known mass or not, has a modal energy e (`StaticSolution.energy`) with
+    E[e] = k^2 D + N (`ZoneTable.energy`), so (e - N) / D: the amplitudes do not depend
+    on the phase of the bounce at the zone, as the error does, and every wagon gives
+    one. k^2 is the mean of them all (the method of moments for a common scale), from a
+    prior ``k0`` worth ``n0`` observations. A passage teaches before its vehicles are
+    weighed: they crossed the same rail at the same speed.
     """
 
-    def __init__(self, k0: float = 0.63, n0: float = 4.0) -> None:
-        # k0: between FRA class 6 (0.40) and class 5 (1): their geometric mean
+    def __init__(self, k0: float = 0.63, n0: float = 1.0) -> None:
+        # k0: between FRA class 6 (0.40) and class 5 (1), their geometric mean; worth one
+        # observation: a site's roughness is not known before its traffic is seen
         self.sum_e2 = n0 * k0**2
         self.n = n0
 
@@ -351,14 +417,24 @@ class DynamicLearning:
         """The site's roughness relative to the reference rail (1)."""
         return float(np.sqrt(max(self.sum_e2, 0.0) / self.n))
 
-    def learn(self, rel_error: np.ndarray, rel_fit_std: np.ndarray, rel_table: np.ndarray
-              ) -> None:
+    def learn(self, rel_error: np.ndarray, rel_fit_std: np.ndarray, rel_table: np.ndarray,
+              ref_ms: float = 1.0) -> None:
         """Learn from reference axles: their relative errors, fit standard errors and
-        table errors (each (n,), relative to the known static loads)."""
-        t2 = np.asarray(rel_table, dtype=float) ** 2
+        table errors (each (n,), relative to the known static loads), ``ref_ms`` the
+        table's second moment of such axles (`ZoneTable.ref_ms`)."""
+        t2 = ref_ms * np.asarray(rel_table, dtype=float) ** 2
         self.sum_e2 += float(np.sum((np.asarray(rel_error) ** 2
                                      - np.asarray(rel_fit_std) ** 2) / t2))
         self.n += t2.size
+
+    def learn_energy(self, energy: np.ndarray, dynamic: np.ndarray, noise: np.ndarray
+                     ) -> None:
+        """Learn from vehicles' modal energies (`StaticSolution.energy`, (n,)) and the
+        table's parts of them (`ZoneTable.energy`: E[e] = k^2 D + N): every vehicle that
+        bounced over the zone, of known mass or not, is one more (e - N) / D."""
+        e, d, n = (np.asarray(a, dtype=float) for a in (energy, dynamic, noise))
+        self.sum_e2 += float(np.sum((e - n) / d))
+        self.n += e.size
 
 
 @dataclass(frozen=True, eq=False)
@@ -379,9 +455,10 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     """Per vehicle, the constant loads of ``sol`` or the static loads of ``st``, whichever
     the table at the site's roughness ``k`` and the fit's variance say weighs the
     vehicle's mass the more accurately (the modes help some kinds at some speeds and
-    hurt others), with a covariance that holds the dynamic part: per axle (k T Q)^2,
-    correlated within the vehicle so that its mass has the table's vehicle error, and
-    by ``zone.kind_rho`` between vehicles of one kind; the fit's correlations kept.
+    hurt others; a vehicle whose modes `static_loads` did not fit is a constant one),
+    with a covariance that holds the dynamic part: per axle (k T Q)^2, correlated
+    within the vehicle so that its mass has the table's vehicle error, and by
+    ``zone.kind_rho`` between vehicles of one kind; the fit's correlations kept.
     Every standard error derived from it (axle, wheel, bogie, vehicle, train) includes
     it."""
     n = sol.loads_n.size
@@ -399,8 +476,8 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         cost = {e: float(fit_var[e][m].sum())
                 + (k * table.rel_std(zone, kind, e, speed_mps, "vehicle") * mass) ** 2
                 for e in ESTIMATORS}
-        est: Estimator = "modes" if kind is not None and cost["modes"] < cost["constant"] \
-            else "constant"
+        est: Estimator = "modes" if kind is not None and bool(st.modal[v_idx]) \
+            and cost["modes"] < cost["constant"] else "constant"
         loads[m], fit_std[m] = est_loads[est][m], np.sqrt(fit_var[est][m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
         d[m] = k * t_axle * np.abs(loads[m])
@@ -431,6 +508,35 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     return Weighed(out, tuple(chosen), fit_std, np.array(rel))
 
 
+def noise_level_n(sol: Solution) -> float:
+    """The passage's load-cell noise (N rms per channel): the median of the solver's
+    estimate over the channels it used; what picks the table (`DynamicTable.zone`)."""
+    used = sol.noise[sol.channel_used] if sol.channel_used.any() else sol.noise
+    return float(np.median(used))
+
+
+def weigh_learning(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
+                   kinds: Sequence[str | None], speed_mps: float, table: DynamicTable,
+                   zone: ZoneTable, dyn: DynamicLearning, ref: np.ndarray, known_n: np.ndarray
+                   ) -> Weighed:
+    """`weigh_dynamic` after the site learnt (``dyn``) from the passage's own reference
+    axles ``ref`` ((n_axles,) bool: a locomotive's, of known static loads ``known_n``, N
+    per wheel): they crossed the same rail at the same speed as its wagons."""
+    if ref.any():
+        first = weigh_dynamic(sol, st, vehicle_of, kinds, speed_mps, table, zone, dyn.k)
+        dyn.learn(first.solution.loads_n[ref] / known_n[ref] - 1.0,
+                  first.fit_std_n[ref] / known_n[ref], first.table_rel_std[vehicle_of][ref],
+                  zone.ref_ms)
+    parts = [(st.energy[v], table.energy_parts(zone, kind, speed_mps))
+             for v, kind in enumerate(kinds)]
+    seen = [(e, p) for e, p in parts if p is not None and np.isfinite(e)]
+    if seen:
+        dyn.learn_energy(np.array([e for e, _ in seen]), np.array([p[0] for _, p in seen]),
+                         np.array([p[1] for _, p in seen]))
+    return weigh_dynamic(sol, st, vehicle_of, kinds, speed_mps, table, zone, dyn.k)
+
+
+
 def cov_band(cov: np.ndarray) -> np.ndarray:
     """(n, 2 COV_BAND + 1) band of a full covariance (the solver's `cov_band` layout)."""
     n = cov.shape[0]
@@ -442,5 +548,5 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning", "DynamicPrior", "DynamicTable",
-           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "static_loads",
-           "vehicle_kind", "vehicle_modes", "weigh_dynamic"]
+           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "noise_level_n",
+           "static_loads", "vehicle_kind", "vehicle_modes", "weigh_dynamic", "weigh_learning"]

@@ -48,7 +48,13 @@ from wim_estimator.calibration import (
     calibrated_basis,
     fit_calibration,
 )
-from wim_estimator.dynamic import DynamicLearning, DynamicTable, static_loads, weigh_dynamic
+from wim_estimator.dynamic import (
+    DynamicLearning,
+    DynamicTable,
+    noise_level_n,
+    static_loads,
+    weigh_learning,
+)
 from wim_estimator.errors import (
     ConfigError,
     CounterMismatchError,
@@ -478,20 +484,17 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
     speed = float(np.mean(speeds))
     table = dynamic_table()
-    zone = table.zone(basis.n_channels)
+    zone = table.zone(basis.n_channels, noise_level_n(sol))
     kinds = [table.kind(zone, vt, 2.0 * float(sol.loads_n[vehicle_of == k].sum())
                         / (G_MPS2 * 1e3)) for k, vt in enumerate(types)]
     ref = np.array([types[k] in REFERENCE_TYPES and vehicles[k] is not None
                     and vehicles[k].n_axles == int((vehicle_of == k).sum())
                     for k in vehicle_of])
-    if ref.any():
-        known = np.zeros(n)
-        for k in np.unique(vehicle_of[ref]):
-            known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
-        first = weigh_dynamic(sol, st, vehicle_of, kinds, speed, table, zone, dyn.k)
-        dyn.learn(first.solution.loads_n[ref] / known[ref] - 1.0,
-                  first.fit_std_n[ref] / known[ref], first.table_rel_std[vehicle_of][ref])
-    return weigh_dynamic(sol, st, vehicle_of, kinds, speed, table, zone, dyn.k).solution
+    known = np.zeros(n)
+    for k in np.unique(vehicle_of[ref]):
+        known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
+    return weigh_learning(sol, st, vehicle_of, kinds, speed, table, zone, dyn, ref,
+                          known).solution
 
 
 @lru_cache(maxsize=1)

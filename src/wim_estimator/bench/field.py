@@ -67,9 +67,10 @@ from wim_estimator.dynamic import (
     DynamicLearning,
     DynamicTable,
     ZoneTable,
+    noise_level_n,
     static_loads,
     vehicle_kind,
-    weigh_dynamic,
+    weigh_learning,
 )
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.sensitivity import get_sensitivity
@@ -295,13 +296,10 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
         veh, q, v = rec["vehicle"], rec["static_n"], rec["speed_mps"]
         ref = rec["loco"]
         for key, (sol, st) in rec["fits"].items():
-            zone = table.zone(key[1])
+            zone = table.zone(key[1], noise_level_n(sol))
             kinds = _kinds(table, zone, rec, sol)
             dyn = learning.setdefault(key, DynamicLearning())
-            first = weigh_dynamic(sol, st, veh, kinds, v, table, zone, dyn.k)
-            dyn.learn(first.solution.loads_n[ref] / q[ref] - 1.0, first.fit_std_n[ref] / q[ref],
-                      first.table_rel_std[veh][ref])
-            best = weigh_dynamic(sol, st, veh, kinds, v, table, zone, dyn.k).solution
+            best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q).solution
             rec["est"][key] = {"baseline": _reported(sol, rec), "best": _reported(best, rec)}
 
 
@@ -315,52 +313,175 @@ def _reported(sol: Solution, rec: dict[str, object]
 
 
 def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
-    """The dynamic table from passages whose static loads are known (`run_site`'s, with the
-    realistic load cells, whose noise is far below the dynamics).
+    """The dynamic table from passages whose static loads are known (`run_site`'s): one
+    `ZoneTable` per zone and load-cell option the passages were fitted with (the
+    10-sleeper zone with both, the longer ones with the realistic cells), each with
+    the solver's median noise of its fits (`noise_level_n`: what picks it in use).
 
-    Per zone, kind, speed and estimator, at both levels (axle load, vehicle mass): the
-    mean square relative error beyond the fit's variance, each site's errors scaled to
-    the reference roughness by its rail's amplitude (`amplitude`), shrunk towards the
-    kind's factor times every kind's at that speed (`_shrunk`). The errors have heavy
-    tails (a few vehicles near resonance), so a root mean square would make 2 sigma
-    cover nearly everything else: each level's table is scaled, speed by speed, by the
-    factor that makes 95 % of the calibration's axles (vehicles) at that speed lie
-    within 2 sigma of the table (`_coverage_factor`). And the correlation of the axles'
-    errors between two vehicles of one kind in a train."""
+    Per kind, speed and estimator, at both levels (axle load, vehicle mass): the mean
+    square relative error beyond the fit's variance, each site's errors scaled to the
+    reference roughness by its rail's amplitude (`amplitude`), shrunk towards the
+    kind's factor times every kind's at that speed (`_shrunk`); the modal estimator's
+    only from the vehicles whose modes `static_loads` fitted (the others report the
+    constant loads). The errors have heavy tails (a few vehicles near resonance), so a
+    root mean square would make 2 sigma cover nearly everything else: each level's
+    table is scaled, speed by speed, by the factor that makes 95 % of the calibration's
+    axles (vehicles) at that speed lie within 2 sigma of the table, each vehicle with
+    the estimator `weigh_dynamic` would take (`_coverage_factor`). Then the correlation
+    of the axles' errors between two vehicles of one kind in a train, and the second
+    moment of the reference axles' errors on the table's scale (`ZoneTable.ref_ms`)."""
     speeds = tuple(sorted({float(r["speed_mps"]) for r in recs}))
-    zones = {}
-    for n in ZONES:
-        acc: dict[str, dict[tuple[str, float, str], list[np.ndarray]]] = {lv: {} for lv in LEVELS}
-        rows = []
-        for r in recs:
-            sol, st = r["fits"][ZONE_LOAD_CELL, n]
-            scale, veh, q, v = (amplitude(str(r["rail_class"])), r["vehicle"], r["static_n"],
-                                float(r["speed_mps"]))
-            kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
-                     for k, vt in enumerate(r["types"])]
-            errs = {}
-            for est, loads, var in (("constant", sol.loads_n, sol.std_n**2),
-                                    ("modes", st.loads_n, np.diag(st.cov))):
-                errs[est] = (loads / q - 1.0, var / q**2)
-                for k, kind in enumerate(kinds):
-                    m = veh == k
-                    x, f2 = errs[est][0][m], errs[est][1][m]
-                    xm, fm2 = _mass_error(x, f2, q[m])
-                    acc["axle"].setdefault((kind, v, est), []).append((x**2 - f2) / scale**2)
-                    acc["vehicle"].setdefault((kind, v, est), []).append(
-                        np.array([(xm**2 - fm2) / scale**2]))
-            rows.append((q, veh, kinds, v, scale, errs))
-        levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
-        for lv in LEVELS:
-            c = [_coverage_factor([r for r in rows if r[3] == v], levels[lv], speeds, lv)
-                 for v in speeds]
-            levels[lv] = {kind: {e: tuple(cj * x for cj, x in zip(c, t, strict=True))
-                                 for e, t in ests.items()}
-                          for kind, ests in levels[lv].items()}
-        table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
-                 for kind in levels["axle"]}
-        zones[n] = ZoneTable(table, _kind_rho(rows, table, speeds))
-    return DynamicTable(speeds, zones, source=source)
+    keys = sorted({key for r in recs for key in r["fits"]}, key=lambda k: (k[1], k[0]))
+    zones: dict[int, list[ZoneTable]] = {}
+    for key in keys:
+        zones.setdefault(key[1], []).append(
+            _zone_table([r for r in recs if key in r["fits"]], key, speeds))
+    return DynamicTable(speeds, {n: tuple(sorted(z, key=lambda t: t.noise_n))
+                                 for n, z in zones.items()}, source=source)
+
+
+@dataclass(frozen=True, eq=False)
+class _Row:
+    """One calibration passage: static loads q (N), vehicle of each axle, kinds, speed,
+    the rail's amplitude, the reference axles, the vehicles whose modes were fitted, and
+    per estimator the axles' relative errors and fit variances."""
+
+    q: np.ndarray
+    veh: np.ndarray
+    kinds: list[str]
+    v: float
+    scale: float
+    loco: np.ndarray
+    modal: np.ndarray
+    errs: dict[str, tuple[np.ndarray, np.ndarray]]
+
+    def chosen(self, k: int, vehicle_table: dict[str, dict[str, tuple[float, ...]]],
+               speeds: tuple[float, ...]) -> str:
+        """The estimator `weigh_dynamic` takes for vehicle ``k`` at the rail's amplitude:
+        the smaller expected mass error (fit variance + table), modes only if fitted."""
+        if not self.modal[k]:
+            return "constant"
+        j, m = speeds.index(self.v), self.veh == k
+        cost = {e: _mass_error(self.errs[e][0][m], self.errs[e][1][m], self.q[m])[1]
+                + (self.scale * vehicle_table[self.kinds[k]][e][j]) ** 2
+                for e in TABLE_ESTIMATORS}
+        return "modes" if cost["modes"] < cost["constant"] else "constant"
+
+
+def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
+                speeds: tuple[float, ...]) -> ZoneTable:
+    """`calibrate`'s table of one (load cell, zone) ``key``."""
+    acc: dict[str, dict[tuple[str, float, str], list[np.ndarray]]] = {lv: {} for lv in LEVELS}
+    rows = []
+    noise = []
+    energy: dict[tuple[str, float], list[tuple[float, float]]] = {}
+    for r in recs:
+        sol, st = r["fits"][key]
+        noise.append(noise_level_n(sol))
+        scale, veh, q, v = (amplitude(str(r["rail_class"])), r["vehicle"], r["static_n"],
+                            float(r["speed_mps"]))
+        kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
+                 for k, vt in enumerate(r["types"])]
+        errs = {"constant": (sol.loads_n / q - 1.0, sol.std_n**2 / q**2),
+                "modes": (st.loads_n / q - 1.0, np.diag(st.cov) / q**2)}
+        for est, (xs, f2s) in errs.items():
+            for k, kind in enumerate(kinds):
+                if est == "modes" and not st.modal[k]:
+                    continue
+                m = veh == k
+                x, f2 = xs[m], f2s[m]
+                xm, fm2 = _mass_error(x, f2, q[m])
+                acc["axle"].setdefault((kind, v, est), []).append((x**2 - f2) / scale**2)
+                acc["vehicle"].setdefault((kind, v, est), []).append(
+                    np.array([(xm**2 - fm2) / scale**2]))
+        for kind, e in zip(kinds, st.energy, strict=True):
+            if np.isfinite(e):
+                energy.setdefault((kind, v), []).append((scale**2, float(e)))
+        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, errs))
+    levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
+    choice = levels["vehicle"]  # the coverage factors scale both estimators alike
+    for lv in LEVELS:
+        c = [_coverage_factor([r for r in rows if r.v == v], levels[lv], choice, speeds, lv)
+             for v in speeds]
+        levels[lv] = {kind: {e: tuple(cj * x for cj, x in zip(c, t, strict=True))
+                             for e, t in ests.items()}
+                      for kind, ests in levels[lv].items()}
+    table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
+             for kind in levels["axle"]}
+    vehicle_table = {k: {e: t["vehicle"] for e, t in ests.items()} for k, ests in table.items()}
+    return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds),
+                     float(np.median(noise)), _ref_ms(rows, table, vehicle_table, speeds),
+                     _energy_table(energy, speeds))
+
+
+def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
+                  speeds: tuple[float, ...]) -> dict[str, dict[str, tuple[float, ...]]]:
+    """Per kind and speed, the parts of the modal energy E[e] = a^2 D + N (a the rail's
+    amplitude): least squares of the vehicles' energies on a^2 (two or more rails), N
+    clipped at 0 (then D the mean of e / a^2); a cell without vehicles takes the
+    pooled D and N of every kind at that speed, times the kind's mean ratio to them."""
+    def fit(pts: list[tuple[float, float]]) -> tuple[float, float]:
+        a2, e = (np.array(x) for x in zip(*pts, strict=True))
+        if np.ptp(a2) > 0:
+            d, n = np.polyfit(a2, e, 1)
+            if d > 0 and n >= 0:
+                return float(d), float(n)
+        return float(np.mean(e / a2)), 0.0
+
+    kinds = sorted({k for k, _ in acc})
+    pooled = {v: fit([x for (k, u), pts in acc.items() if u == v for x in pts]) for v in speeds
+              if any(u == v for _, u in acc)}
+    out = {}
+    for kind in kinds:
+        cells = {v: fit(acc[kind, v]) for v in speeds if (kind, v) in acc}
+        factor = float(np.exp(np.mean([np.log(cells[v][0] / pooled[v][0]) for v in cells])))
+        out[kind] = {"dynamic": tuple(cells[v][0] if v in cells else factor * pooled[v][0]
+                                      for v in speeds),
+                     "noise": tuple(cells[v][1] if v in cells else factor * pooled[v][1]
+                                    for v in speeds)}
+    return out
+
+
+def _standardised(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[float, ...]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Each axle's error over its table error at the rail's amplitude, with the estimator
+    `weigh_dynamic` would take, and its fit variance on that scale."""
+    j = speeds.index(row.v)
+    z, f2 = np.zeros(row.veh.size), np.zeros(row.veh.size)
+    for k, kind in enumerate(row.kinds):
+        m = row.veh == k
+        est = row.chosen(k, vehicle_table, speeds)
+        t = table[kind][est]["axle"][j] * row.scale
+        z[m], f2[m] = row.errs[est][0][m] / t, row.errs[est][1][m] / t**2
+    return z, f2
+
+
+def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
+            ) -> float:
+    """Mean of (x^2 - f^2) / (a T)^2 over the reference axles (`ZoneTable.ref_ms`)."""
+    z2 = []
+    for row in rows:
+        z, f2 = _standardised(row, table, vehicle_table, speeds)
+        z2.append((z**2 - f2)[row.loco])
+    both = np.concatenate(z2)
+    return float(np.clip(both.mean(), 0.1, 10.0)) if both.size else 1.0
+
+
+def _kind_rho(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
+              ) -> float:
+    """Correlation of the axles' errors between two vehicles of one kind in one train: the
+    mean product of their errors, each over its table error, over the mean square beyond
+    the fit's variance (the noise is independent between vehicles)."""
+    pairs, square = [], []
+    for row in rows:
+        z, f2 = _standardised(row, table, vehicle_table, speeds)
+        kind_of = np.array(row.kinds)[row.veh]
+        other = (row.veh[:, None] != row.veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
+        pairs.append(np.outer(z, z)[other])
+        square.append(z**2 - f2)
+    both = np.concatenate(pairs)
+    return float(np.clip(both.mean() / np.concatenate(square).mean(), 0.0, 1.0)) \
+        if both.size else 0.0
 
 
 SHRINK_VEHICLES = 3.0  # the prior of a table cell is worth this many vehicles
@@ -398,22 +519,24 @@ def _mass_error(x: np.ndarray, f2: np.ndarray, q: np.ndarray) -> tuple[float, fl
     return float(x @ q / q.sum()), float(f2 @ q**2 / q.sum() ** 2)
 
 
-def _coverage_factor(rows: list[tuple], level_table: dict[str, dict[str, tuple[float, ...]]],
+def _coverage_factor(rows: list[_Row], level_table: dict[str, dict[str, tuple[float, ...]]],
+                     vehicle_table: dict[str, dict[str, tuple[float, ...]]],
                      speeds: tuple[float, ...], level: str) -> float:
     """The factor c on the table after which 95 % of the calibration's axles (or vehicle
     masses) lie within 2 sqrt(fit variance + (c T a)^2) of the truth, a the site's
-    amplitude, with the estimator the table prefers (bisection on c)."""
+    amplitude, each vehicle with the estimator `weigh_dynamic` would take (bisection)."""
     x_all, f_all, t_all = [], [], []
-    for q, veh, kinds, v, scale, errs in rows:
-        j = speeds.index(v)
-        for k, kind in enumerate(kinds):
-            est = min(TABLE_ESTIMATORS, key=lambda e, kind=kind: level_table[kind][e][j])
-            x, f2 = errs[est][0][veh == k], errs[est][1][veh == k]
+    for row in rows:
+        j = speeds.index(row.v)
+        for k, kind in enumerate(row.kinds):
+            est = row.chosen(k, vehicle_table, speeds)
+            m = row.veh == k
+            x, f2 = row.errs[est][0][m], row.errs[est][1][m]
             if level == "vehicle":
-                x, f2 = (np.array([a]) for a in _mass_error(x, f2, q[veh == k]))
+                x, f2 = (np.array([a]) for a in _mass_error(x, f2, row.q[m]))
             x_all.append(x)
             f_all.append(f2)
-            t_all.append(np.full(x.size, level_table[kind][est][j] * scale))
+            t_all.append(np.full(x.size, level_table[kind][est][j] * row.scale))
     x, f2, t = (np.concatenate(a) for a in (x_all, f_all, t_all))
     lo, hi = 0.05, 20.0
     for _ in range(60):
@@ -421,26 +544,6 @@ def _coverage_factor(rows: list[tuple], level_table: dict[str, dict[str, tuple[f
         inside = np.mean(np.abs(x) <= 2.0 * np.sqrt(f2 + (c * t) ** 2))
         lo, hi = (c, hi) if inside < 0.95 else (lo, c)
     return float(np.sqrt(lo * hi))
-
-
-def _kind_rho(rows: list[tuple], table: dict, speeds: tuple[float, ...]) -> float:
-    """Correlation of the axles' errors between two vehicles of one kind in one train: the
-    mean product of their errors, each over its table error (the estimator the table
-    prefers for the mass), over the mean square."""
-    pairs, square = [], []
-    for _q, veh, kinds, v, scale, errs in rows:
-        j = speeds.index(v)
-        z = np.zeros(veh.size)
-        for k, kind in enumerate(kinds):
-            est = min(TABLE_ESTIMATORS, key=lambda e, kind=kind: table[kind][e]["vehicle"][j])
-            z[veh == k] = errs[est][0][veh == k] / (table[kind][est]["axle"][j] * scale)
-        kind_of = np.array(kinds)[veh]
-        other = (veh[:, None] != veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
-        pairs.append(np.outer(z, z)[other])
-        square.append(z**2)
-    both = np.concatenate(pairs)
-    return float(np.clip(both.mean() / np.concatenate(square).mean(), 0.0, 1.0)) \
-        if both.size else 0.0
 
 
 def amplitude(rail_class: str) -> float:
