@@ -183,6 +183,21 @@ def test_learning_from_the_vehicles_modal_energies():
     assert TABLE.energy_parts(zone, "a", 50.0) == TABLE.energy_parts(zone, "a", 30.0)
 
 
+def test_noisy_observations_weigh_less():
+    """Closed form: a prior k0 = 0.5 worth 1, one noise-free observation of k^2 = 0.25
+    (k stays 0.5), then one of 1.0 whose noise part is 0.75 (3 k^2): its weight is
+    (0.25 / (0.25 + 0.75))^2 = 1/16, so k^2 = (0.25 + 0.25 + 1/16) / (2 + 1/16)."""
+    learning = DynamicLearning(k0=0.5, n0=1.0)
+    learning.learn_energy(np.array([0.25e-4]), np.array([1e-4]), np.array([0.0]))
+    assert learning.k == pytest.approx(0.5)
+    learning.learn_energy(np.array([1.75e-4]), np.array([1e-4]), np.array([0.75e-4]))
+    assert learning.k**2 == pytest.approx((0.5 + 1 / 16) / (2 + 1 / 16))
+    # a reference axle: x^2 - f^2 over the table's m T^2 and f^2 / (m T^2) its noise
+    ref = DynamicLearning(k0=0.5, n0=1.0)
+    ref.learn(np.array([0.02]), np.array([0.0]), np.array([0.02]), ref_ms=4.0)
+    assert ref.k**2 == pytest.approx((0.25 + 0.25) / 2)
+
+
 def test_the_table_of_the_nearest_zone_and_noise():
     quiet, noisy = (ZoneTable({}, 0.5, noise) for noise in (50.0, 3000.0))
     table = DynamicTable((10.0, 30.0), {10: (quiet, noisy), 30: (noisy,)})

@@ -401,9 +401,10 @@ class DynamicLearning:
     knows, of known mass or not, has a modal energy e (`StaticSolution.energy`) with
     E[e] = k^2 D + N (`ZoneTable.energy`), so (e - N) / D: the amplitudes do not depend
     on the phase of the bounce at the zone, as the error does, and every wagon gives
-    one. k^2 is the mean of them all (the method of moments for a common scale), from a
-    prior ``k0`` worth ``n0`` observations. A passage teaches before its vehicles are
-    weighed: they crossed the same rail at the same speed.
+    one. k^2 is their mean (the method of moments for a common scale), each weighted by
+    how much of it is noise (`_add`), from a prior ``k0`` worth ``n0`` observations. A
+    passage teaches before its vehicles are weighed: they crossed the same rail at the
+    same speed.
     """
 
     def __init__(self, k0: float = 0.63, n0: float = 1.0) -> None:
@@ -417,15 +418,23 @@ class DynamicLearning:
         """The site's roughness relative to the reference rail (1)."""
         return float(np.sqrt(max(self.sum_e2, 0.0) / self.n))
 
+    def _add(self, ratio: np.ndarray, noise: np.ndarray) -> None:
+        """Observations ``ratio`` of k^2 whose noise's part is ``noise`` (same scale): each
+        one's spread grows as k^2 + noise, so each is weighted by (k^2 / (k^2 + noise))^2
+        at the k learnt so far (a noise-free one counts 1, as the prior's are counted)."""
+        k2 = max(self.k ** 2, 1e-6)
+        w = (k2 / (k2 + np.maximum(np.asarray(noise, dtype=float), 0.0))) ** 2
+        self.sum_e2 += float(np.sum(w * np.asarray(ratio, dtype=float)))
+        self.n += float(np.sum(w))
+
     def learn(self, rel_error: np.ndarray, rel_fit_std: np.ndarray, rel_table: np.ndarray,
               ref_ms: float = 1.0) -> None:
         """Learn from reference axles: their relative errors, fit standard errors and
         table errors (each (n,), relative to the known static loads), ``ref_ms`` the
         table's second moment of such axles (`ZoneTable.ref_ms`)."""
         t2 = ref_ms * np.asarray(rel_table, dtype=float) ** 2
-        self.sum_e2 += float(np.sum((np.asarray(rel_error) ** 2
-                                     - np.asarray(rel_fit_std) ** 2) / t2))
-        self.n += t2.size
+        f2 = np.asarray(rel_fit_std, dtype=float) ** 2
+        self._add((np.asarray(rel_error, dtype=float) ** 2 - f2) / t2, f2 / t2)
 
     def learn_energy(self, energy: np.ndarray, dynamic: np.ndarray, noise: np.ndarray
                      ) -> None:
@@ -433,8 +442,7 @@ class DynamicLearning:
         table's parts of them (`ZoneTable.energy`: E[e] = k^2 D + N): every vehicle that
         bounced over the zone, of known mass or not, is one more (e - N) / D."""
         e, d, n = (np.asarray(a, dtype=float) for a in (energy, dynamic, noise))
-        self.sum_e2 += float(np.sum((e - n) / d))
-        self.n += e.size
+        self._add((e - n) / d, n / d)
 
 
 @dataclass(frozen=True, eq=False)
