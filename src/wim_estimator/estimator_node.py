@@ -408,8 +408,9 @@ class EstimatorNode(GuardedNode):
             with self._lock:
                 self._journal.in_flight.pop(report.passage_id, None)
             self._keep_journal()
-        self.alarm_pub.publish(convert.alarms_to_msg(report.alarms, site_id=site.site_id,
-                                                     stamp_ns=report.end_ns))
+        if report.alarms:  # one array per train with alarms (docs/interfaces.md)
+            self.alarm_pub.publish(convert.alarms_to_msg(report.alarms, site_id=site.site_id,
+                                                         stamp_ns=report.end_ns))
         with self._lock:
             self.health.count("passages_reported")
             self.health.count(f"passages_{report.status}")

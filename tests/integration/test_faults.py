@@ -380,6 +380,7 @@ def test_a_reversing_train_is_reported_reversed(procs, listener):
     # off from a stand, its bogies pass the head up to 2.4 s apart)
     reports = _chain(procs, listener, run, est=["-p", "passage.timeout_s:=4.0"])
     assert [(r.status, r.reason) for r in reports] == [("not_weighed", "reversed")]
+    assert listener.got(topics.ALARMS.name) == []  # no alarms: no array (not an empty one)
     procs.stop_all()
 
 
