@@ -626,3 +626,46 @@ def test_the_simulators_bridges_read_what_the_page_says(flat):
                     read.append(flat.impact_samples[i, k] * n_per_strain / q)
             assert min(read) > 0.8 and max(read) < 1.2  # positive, about Q
             assert np.median(read) == pytest.approx(1.0, abs=0.06)
+
+
+def test_the_pages_example_report_is_what_its_rules_make():
+    """The example a stranger copies: it reads with the page's reader, and its alarms hold
+    the wheel_flat alarm its wheels raise under the page's default limits."""
+    from wim_estimator.alarms import wheel_flat_alarms
+    from wim_msgs_py.jsoncodec import from_json
+    from wim_msgs_py.records import PassageReport
+
+    (text,) = [b for b in re.findall(r"```json\n(.*?)```", PAGE.read_text(), re.S)
+               if b.startswith('{"schema":"wim/passage_report/3"')]
+    read_report_as_the_doc_says(text)
+    rep = from_json(PassageReport, text)
+    flats = wheel_flat_alarms(rep.wheels, passage_id=rep.passage_id)
+    assert flats and [a for a in rep.alarms if a.kind == "wheel_flat"] == list(flats)
+
+
+def test_our_alarms_on_the_wire_read_as_the_page_says(flat_reports):
+    """wim/alarms as the estimator node publishes a report's alarms, decoded with
+    rosbags and read by the page's "Alarms" table alone."""
+    from rclpy.serialization import serialize_message
+
+    from wim_msgs_py.convert import alarms_to_msg
+
+    _, rep, _ = flat_reports
+    assert any(a.kind == "wheel_flat" for a in rep.alarms)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    raw = serialize_message(alarms_to_msg(rep.alarms, site_id=rep.site_id,
+                                          stamp_ns=rep.end_ns))
+    msg = store.deserialize_cdr(raw, "diagnostic_msgs/msg/DiagnosticArray")
+    assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == rep.end_ns
+    level = {"ok": 0, "warn": 1, "error": 2}
+    number = re.compile(r"[-+]?((\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|inf|nan)")
+    assert len(msg.status) == len(rep.alarms)
+    for st, a in zip(msg.status, rep.alarms, strict=True):  # the report's order
+        values = [(kv.key, kv.value) for kv in st.values]
+        assert [k for k, _ in values] == ["value", "limit", "unit", "subject", "passage_id"]
+        v = dict(values)
+        assert (st.level, st.name, st.hardware_id, st.message) == (
+            level[a.severity], f"wim/{rep.site_id}/{a.kind}", rep.site_id, a.message)
+        assert number.fullmatch(v["value"]) and number.fullmatch(v["limit"])
+        assert (float(v["value"]), float(v["limit"]), v["unit"], v["subject"],
+                v["passage_id"]) == (a.value, a.limit, a.unit, a.subject, rep.passage_id)

@@ -190,6 +190,9 @@ def test_wheel_flat_alarms_name_the_wheel_and_take_the_worst_limit():
     assert all(a.kind == "wheel_flat" and a.passage_id == "p1" for a in alarms)
     assert alarms[0].subject == "vehicle 31 80 4716 001-5 axle 3 right wheel"
     assert alarms[2].unit == "N" and alarms[2].limit == 400e3
+    # a warn gives the error limit as .limit, and its text the warn limit it crossed
+    assert alarms[1].limit == 400e3 and "peak force 370000 N over the warn limit 356000 N" \
+        in alarms[1].message
     assert alarms[3].unit == "m" and alarms[3].value == pytest.approx(0.07)
     swedish = wheel_flat_alarms([_impact(1.8, 352e3)], FlatLimits.trafikverket())
     assert [a.severity for a in swedish] == ["error"]

@@ -321,15 +321,18 @@ def wheel_flat_alarms(impacts: Sequence[WheelResult], limits: FlatLimits | None 
                 continue
             key = (SEVERITIES.index(severity), value / error)
             if worst is None or key > worst[0]:
-                worst = (key, severity, value, error, unit, what)
+                worst = (key, severity, value, error, warn, unit, what)
         if worst is None:
             continue
-        _, severity, value, limit, unit, what = worst
+        # .limit is the error limit (docs/interfaces.md); the text names the one crossed
+        _, severity, value, limit, warn, unit, what = worst
+        crossed = limit if severity == "error" else warn
+        shown = "" if unit == "1" else f" {unit}"
         subject = wheel_subject(w)
         length = (f", flat {w.flat_length_m * 1e3:.0f} +- {w.flat_length_std_m * 1e3:.0f} mm"
                   if math.isfinite(w.flat_length_m) else "")
         message = (f"{subject}: {AlarmKind.WHEEL_FLAT} ({w.wheel_class}): {what} "
-                   f"{value:g} {unit} over the limit {limit:g} {unit}; peak "
+                   f"{value:g}{shown} over the {severity} limit {crossed:g}{shown}; peak "
                    f"{w.peak_force_n / 1e3:.0f} kN, ratio {w.dynamic_ratio:.2f}, "
                    f"{w.n_impacts} impacts{length}")
         out.append(Alarm(kind=AlarmKind.WHEEL_FLAT, severity=severity, subject=subject,
