@@ -480,6 +480,10 @@ def check_value(value: object, tp: str, path: str, layout: dict, found: list) ->
     elif tp == "str":
         assert isinstance(value, str), f"{path}: {value!r} is not a string"
         found.append((path, value))
+    elif tp.startswith("{str:") and tp.endswith("}"):
+        assert isinstance(value, dict), f"{path}: not an object"
+        for k, v in value.items():
+            check_value(v, tp[5:-1], f"{path}.{k}", layout, found)
     elif tp in layout:
         assert isinstance(value, dict), f"{path}: not an object"
         keys = layout[tp]
@@ -669,3 +673,57 @@ def test_our_alarms_on_the_wire_read_as_the_page_says(flat_reports):
         assert number.fullmatch(v["value"]) and number.fullmatch(v["limit"])
         assert (float(v["value"]), float(v["limit"]), v["unit"], v["subject"],
                 v["passage_id"]) == (a.value, a.limit, a.unit, a.subject, rep.passage_id)
+
+
+def site_paths() -> dict[str, str]:
+    """{path: type} of the page's wim/site_info/3 table (``channels[].name``,
+    ``track.rail.E_pa``; a name written ``.x`` after a path is its sibling)."""
+    out: dict[str, str] = {}
+    for cell, tp, _ in _page_table("key", "### `wim/site_info/3` (`wim/site`, record "
+                                          "`SiteInfo`)"):
+        last = ""
+        for name in re.findall(r"`([^`]+)`", cell):
+            path = last.rsplit(".", 1)[0] + name if name.startswith(".") else name
+            assert path not in out, f"{path} documented twice"
+            out[path] = tp
+            last = path
+    return out
+
+
+def read_site_as_the_doc_says(text: str) -> set[str]:
+    """Check a wim/site_info/3 document against the page's table: every key it holds is
+    documented with its type; returns the documented paths it holds."""
+    doc = json.loads(text)
+    assert next(iter(doc)) == "schema" and doc.pop("schema") == "wim/site_info/3"
+    paths, seen = site_paths(), set()
+
+    def walk(value: object, path: str) -> None:
+        tp = paths.get(path)
+        if isinstance(value, dict) and (tp is None or not tp.startswith("{")):
+            if tp is not None:
+                seen.add(path)
+            for k, v in value.items():
+                walk(v, f"{path}.{k}" if path else k)
+            return
+        if isinstance(value, list) and value and isinstance(value[0], dict):
+            seen.add(path)
+            for v in value:
+                walk(v, f"{path}[]")
+            return
+        assert tp is not None, f"site: {path} is not documented"
+        seen.add(path)
+        check_value(value, tp, path, {}, [])
+
+    for key, value in doc.items():
+        walk(value, key)
+    return seen
+
+
+def test_our_site_reads_with_a_reader_written_from_the_page(flat_reports):
+    """The site document our code emits (shear bridges and an explicit track: every
+    documented key in use), key for key and type for type the page's table."""
+    from wim_msgs_py.convert import site_to_msg
+
+    rec, _, _ = flat_reports
+    seen = read_site_as_the_doc_says(site_to_msg(rec.site).data)
+    assert seen == set(site_paths())
