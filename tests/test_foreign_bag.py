@@ -45,9 +45,10 @@ def _header(store: object, ns: int, frame_id: str) -> object:
     return store.types["std_msgs/msg/Header"](stamp=_stamp(store, ns), frame_id=frame_id)
 
 
-def site_json(run: SimRun) -> str:
+def site_doc_1(run: SimRun) -> dict:
+    """The run's site as a wim/site_info/1 document."""
     s = run.site
-    return json.dumps({
+    return {
         "schema": "wim/site_info/1", "site_id": "km_42",
         "channels": [{"name": c.name, "x_m": c.x_m, "rail": c.rail, "kind": c.kind,
                       "unit": c.unit, "range": c.range} for c in s.channels],
@@ -55,7 +56,11 @@ def site_json(run: SimRun) -> str:
         "sensor": {"bandwidth_hz": s.sensor.bandwidth_hz, "zeta": s.sensor.zeta},
         "counter_heads_x_m": s.counter_heads_x_m, "rfid_x_m": s.rfid_x_m,
         "track_preset": s.track_preset,
-    })
+    }
+
+
+def site_json(run: SimRun) -> str:
+    return json.dumps(site_doc_1(run))
 
 
 def truth_json(run: SimRun) -> str:
@@ -302,15 +307,11 @@ PAPER_TRACK = {  # docs/interfaces.md, "The documented presets", row `paper`
 
 
 def impact_site_json(run: SimRun) -> str:
-    s, imp = run.site, run.site.impacts
+    """Version 3: version 1's keys, the track given, the impact channels."""
+    imp = run.site.impacts
     return json.dumps({
-        "schema": "wim/site_info/3", "site_id": "km_42",
-        "channels": [{"name": c.name, "x_m": c.x_m, "rail": c.rail, "kind": c.kind,
-                      "unit": c.unit, "range": c.range} for c in s.channels],
-        "sample_rate_hz": s.sample_rate_hz,
-        "sensor": {"bandwidth_hz": s.sensor.bandwidth_hz, "zeta": s.sensor.zeta},
-        "counter_heads_x_m": s.counter_heads_x_m, "rfid_x_m": s.rfid_x_m,
-        "track_preset": None, "track": PAPER_TRACK,
+        **site_doc_1(run), "schema": "wim/site_info/3", "track_preset": None,
+        "track": PAPER_TRACK,
         "impacts": {"bridges": [{"name": b.name, "rail": b.rail, "x_a_m": b.x_a_m,
                                  "x_b_m": b.x_b_m, "range": b.range} for b in imp.bridges],
                     "sample_rate_hz": imp.sample_rate_hz, "bandwidth_hz": imp.bandwidth_hz},
