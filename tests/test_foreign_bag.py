@@ -324,19 +324,31 @@ def flat() -> SimRun:
 
 
 @pytest.fixture(scope="module")
-def flat_reports(flat, tmp_path_factory):
-    """(records of the foreign bag, its report, our bag's report of the same run)."""
-    from wim_estimator.cli import run as estimate_bag
+def estimate_flat(tmp_path_factory):
+    """bag -> (its records, its one report), with one basis cache for the module."""
+    from wim_estimator.cli import run
     from wim_estimator.conditioning import ConditioningConfig
     from wim_estimator.estimate import EstimatorConfig
+
+    config = EstimatorConfig(speeds_mps=(18.0, 20.0, 22.0),
+                             cache_dir=tmp_path_factory.mktemp("cache"))
+
+    def estimate(bag: Path) -> tuple[object, object]:
+        rec, (rep,) = run(bag, config, ConditioningConfig())
+        return rec, rep
+    return estimate
+
+
+@pytest.fixture(scope="module")
+def flat_reports(flat, estimate_flat, tmp_path_factory):
+    """(records of the foreign bag, its report, our bag's report of the same run)."""
     from wim_sim.bagexport import write_run_bag
 
     d = tmp_path_factory.mktemp("flat")
     write_run_bag(flat, d / "ours")
     foreign_bag(flat, d / "theirs", site_text=impact_site_json(flat))
-    config = EstimatorConfig(speeds_mps=(18.0, 20.0, 22.0), cache_dir=d / "cache")
-    _, (ours,) = estimate_bag(d / "ours", config, ConditioningConfig())
-    rec, (theirs,) = estimate_bag(d / "theirs", config, ConditioningConfig())
+    _, ours = estimate_flat(d / "ours")
+    rec, theirs = estimate_flat(d / "theirs")
     return rec, theirs, ours
 
 
@@ -728,3 +740,21 @@ def test_our_site_reads_with_a_reader_written_from_the_page(flat_reports):
     rec, _, _ = flat_reports
     seen = read_site_as_the_doc_says(site_to_msg(rec.site).data)
     assert seen == set(site_paths())
+
+
+def test_without_rfid_the_flat_wheel_is_named_by_its_axle_in_the_train(flat, estimate_flat,
+                                                                       tmp_path):
+    """No wim/train_info: the page's rules for a report without an RFID layout."""
+    import dataclasses
+
+    foreign_bag(dataclasses.replace(flat, vehicle_reads=()), tmp_path / "bag",
+                site_text=impact_site_json(flat))
+    _, rep = estimate_flat(tmp_path / "bag")
+    ((axle, _, _, _, rail),) = _truth_flats(flat)
+    assert "no_vehicle_layout" in rep.flags and rep.vehicles == ()
+    assert {a.vehicle_index for a in rep.axles} == {0}
+    assert all((w.vehicle_id, w.vehicle_axle) == ("", w.axle_index) for w in rep.wheels)
+    assert [(w.axle_index, w.rail) for w in rep.wheels if w.wheel_class != "round"] == [
+        (axle, rail)]
+    assert [a.subject for a in rep.alarms if a.kind == "wheel_flat"] == [
+        f"axle {axle} {rail} wheel"]
