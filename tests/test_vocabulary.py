@@ -94,3 +94,33 @@ def test_every_json_example_of_the_page_is_a_valid_document():
         jsoncodec.from_json(by_schema[schema], text)
         read.append(schema)
     assert set(read) == set(by_schema)  # one complete example per document kind
+
+
+def _health_bullet(start: str) -> list[str]:
+    """The backticked keys of the Health section's bullet that starts with ``start``."""
+    text = PAGE.read_text().split("## Health:", 1)[1].split("\n## ", 1)[0]
+    (bullet,) = [b for b in re.split(r"\n- ", text) if b.startswith(start)]
+    return [k for k in re.findall(r"`([^`]+)`", bullet) if "<" not in k]
+
+
+def test_the_page_lists_the_health_keys_the_code_writes():
+    """A monitor is written from the page's Health section: the channel and stream keys
+    of the conditioning's statuses, and the estimator's strain buffer counters."""
+    import dataclasses
+
+    import numpy as np
+
+    from wim_estimator.health import ChannelHealthMonitor, HealthLimits
+    from wim_estimator.wheels import StrainStats
+    from wim_msgs_py.records import ChannelInfo, SiteInfo
+
+    site = SiteInfo("s", (ChannelInfo("lc_l_00", 0.0),), 1000.0)
+    mon = ChannelHealthMonitor(site, HealthLimits(), name_prefix="wim/s/conditioning")
+    mon.update(0, 1000.0, np.zeros((1, 10)))
+    channel, stream = mon.statuses()
+    page = _health_bullet("a channel of the conditioning")
+    cut = page.index("blocks")  # "...; its input stream: `blocks`, ..."
+    assert page[:cut] == [k for k, _ in channel.values]
+    assert page[cut:] == [k for k, _ in stream.values]
+    strain = [k for k in _health_bullet("the estimator") if k.startswith("strain.")]
+    assert strain == [f"strain.{f.name}" for f in dataclasses.fields(StrainStats)]
