@@ -324,14 +324,21 @@ def flat() -> SimRun:
 
 
 @pytest.fixture(scope="module")
-def estimate_flat(tmp_path_factory):
-    """bag -> (its records, its one report), with one basis cache for the module."""
-    from wim_estimator.cli import run
-    from wim_estimator.conditioning import ConditioningConfig
+def flat_config(tmp_path_factory):
+    """The estimator's configuration for flat-1's speed, one basis cache for the module."""
     from wim_estimator.estimate import EstimatorConfig
 
-    config = EstimatorConfig(speeds_mps=(18.0, 20.0, 22.0),
-                             cache_dir=tmp_path_factory.mktemp("cache"))
+    return EstimatorConfig(speeds_mps=(18.0, 20.0, 22.0),
+                           cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="module")
+def estimate_flat(flat_config):
+    """bag -> (its records, its one report)."""
+    from wim_estimator.cli import run
+    from wim_estimator.conditioning import ConditioningConfig
+
+    config = flat_config
 
     def estimate(bag: Path) -> tuple[object, object]:
         rec, (rep,) = run(bag, config, ConditioningConfig())
@@ -606,13 +613,13 @@ def test_our_reports_read_with_a_reader_written_from_the_page(flat, flat_reports
 
 
 @pytest.fixture(scope="module")
-def cut_report(flat_reports):
+def cut_report(flat_reports, flat_config):
     """The foreign bag's train with the bag cut while the train is on the section."""
     import dataclasses
 
     from wim_estimator.cli import passages_of
     from wim_estimator.conditioning import ConditioningConfig
-    from wim_estimator.estimate import EstimatorConfig, fit_or_not_weighed
+    from wim_estimator.estimate import fit_or_not_weighed
 
     rec = flat_reports[0]
     (end_ns,) = [d.stamp_ns for d in rec.detections if (d.head, d.axle_index) == ("entry", 2)]
@@ -621,7 +628,7 @@ def cut_report(flat_reports):
         strain_blocks=tuple(b for b in rec.strain_blocks if b.end_ns <= end_ns),
         detections=tuple(d for d in rec.detections if d.stamp_ns < end_ns))
     (p,) = passages_of(cut, ConditioningConfig())
-    return fit_or_not_weighed(p, cut.site, EstimatorConfig()).report
+    return fit_or_not_weighed(p, cut.site, flat_config).report
 
 
 def test_the_simulators_bridges_read_what_the_page_says(flat):
@@ -758,3 +765,27 @@ def test_without_rfid_the_flat_wheel_is_named_by_its_axle_in_the_train(flat, est
         (axle, rail)]
     assert [a.subject for a in rep.alarms if a.kind == "wheel_flat"] == [
         f"axle {axle} {rail} wheel"]
+
+
+@pytest.mark.parametrize("off_ms", [-5, 5])
+def test_strain_stamped_5_ms_off_the_counter_judges_every_wheel_the_same(
+        flat_reports, flat_config, off_ms):
+    """The page's clock tolerance ("Timing"): 5 ms is 0.1 m at 20 m/s, a quarter of a
+    bridge's read length."""
+    import dataclasses
+
+    from wim_estimator.cli import passages_of
+    from wim_estimator.conditioning import ConditioningConfig
+    from wim_estimator.estimate import fit_or_not_weighed
+
+    rec, theirs, _ = flat_reports
+    off = dataclasses.replace(rec, strain_blocks=tuple(
+        dataclasses.replace(b, stamp_ns=b.stamp_ns + off_ms * 1_000_000)
+        for b in rec.strain_blocks))
+    (p,) = passages_of(off, ConditioningConfig())
+    rep = fit_or_not_weighed(p, off.site, flat_config).report
+    assert [w.wheel_class for w in rep.wheels] == [w.wheel_class for w in theirs.wheels]
+    for a, b in zip(rep.wheels, theirs.wheels, strict=True):
+        flat = b.wheel_class == "flat"  # its strike is read whole; a round wheel's peak
+        assert a.dynamic_ratio == pytest.approx(b.dynamic_ratio, rel=1e-3 if flat else 0.02)
+        assert a.flat_length_m == pytest.approx(b.flat_length_m, rel=1e-3, nan_ok=True)
