@@ -290,7 +290,33 @@ def fit_passage(
                        flags=tuple(flags))
     report = build_report(meta, solutions, kin, passage.layout(), limits=cfg.confidence,
                           alarm_limits=cfg.alarms)
+    if {PassageFlag.SAMPLES_MISSING, PassageFlag.SAMPLES_DROPPED} & set(flags):
+        blind = blind_axles(report)
+        if blind:
+            raise DataGapError(
+                f"axle(s) {', '.join(map(str, blind))}: standard error above "
+                f"{MAX_GAP_REL_STD:.0%} of the median axle load from the samples left "
+                f"({passage.n_missing_samples} missing)")
     return PassageFit(with_wheels(report, kin, passage, site, cfg), fits)
+
+
+MAX_GAP_REL_STD = 0.1
+"""With samples missing or dropped, an axle whose standard error exceeds this fraction
+of the train's median axle load has not been weighed: the samples left cannot tell its
+load (the gap covers its crossing), and the passage is reported not weighed,
+``data_gap``, rather than with an absurd load (an axle of 5.8 +- 1.6 MN under a gap
+of 1.5 s). Sound axles are weighed to a fraction of a percent, so a tenth is far
+from them, and an estimate that uncertain could not judge any limit."""
+
+
+def blind_axles(report: PassageReport) -> list[int]:
+    """The axles of ``report`` whose standard error is above `MAX_GAP_REL_STD` of the
+    median axle load (or not finite)."""
+    loads = [a.load_n for a in report.axles if np.isfinite(a.load_n)]
+    if not loads:
+        return [a.index for a in report.axles]
+    limit = MAX_GAP_REL_STD * abs(float(np.median(loads)))
+    return [a.index for a in report.axles if not a.std_n <= limit]
 
 
 def with_wheels(report: PassageReport, kin: AxleKinematics, passage: Passage, site: SiteInfo,

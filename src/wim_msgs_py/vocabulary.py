@@ -91,7 +91,7 @@ class NotWeighedReason(StrEnum):
     REVERSED = "reversed"  # the train came in, stood and backed out
     COUNTER_MISMATCH = "counter_mismatch"  # entry, exit head and RFID disagree on the axles
     CLOCK_JUMP = "clock_jump"  # the stream's clock went back during the train
-    DATA_GAP = "data_gap"  # too few samples of the train arrived
+    DATA_GAP = "data_gap"  # too few samples of the train arrived to weigh every axle
     KINEMATICS_FAILURE = "kinematics_failure"  # the detections do not place the axles
     SOLVER_FAILURE = "solver_failure"  # the estimate could not be computed
 
