@@ -174,6 +174,17 @@ def _central_pids(conn: Any, central: subprocess.Popen) -> list[int]:
     return [central.pid, *backends]
 
 
+def _peak_rss_mb(pid: int) -> float:
+    """The peak resident memory (VmHWM) of process ``pid`` so far, MB (0 if gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return 0.0
+
+
 def _wait(predicate: Any, timeout_s: float, period_s: float = 0.1) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -336,6 +347,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 w.stdin.write("go\n")
                 w.stdin.flush()
             time.sleep(args.live_s / 2)
+            out["central_peak_rss_mb"] = [_peak_rss_mb(central.pid)]
             os.killpg(central.pid, signal.SIGKILL)  # the central dies mid-stream
             central.wait(10)
             time.sleep(1.0)
@@ -348,6 +360,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             caught = _wait(lambda: _count(reader, "SELECT count(*) FROM passages")
                            >= len(expected), 300, 0.2)
             out["caught_up"] = caught
+            out["central_peak_rss_mb"].append(_peak_rss_mb(central.pid))
             got = {r[0]: r[1] for r in reader.execute(
                 "SELECT p.passage_id, count(a.axle_index) FROM passages p "
                 "LEFT JOIN axles a USING (passage_id) GROUP BY p.passage_id")}

@@ -16,15 +16,16 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import Any
 
-import orjson
 import psycopg
 from psycopg import sql
 
 from wim_fleet.rows import Entry, Projection, Quarantined, projection
 from wim_fleet.schema import (
     CREATE_MIGRATIONS,
+    TABLES,
     pending,
     record_params,
     record_statement,
@@ -47,8 +48,7 @@ class Ingested:
 # What the database (or the encoding of a row for it) refuses about the data itself: a
 # number beyond its column, a text it cannot hold, a constraint. Anything else (the
 # connection lost, a privilege) is no entry's fault: the batch is asked for again.
-UNSTORABLE = (psycopg.DataError, psycopg.IntegrityError, orjson.JSONEncodeError,
-              UnicodeEncodeError)
+UNSTORABLE = (psycopg.DataError, psycopg.IntegrityError, UnicodeEncodeError, OverflowError)
 
 
 def _text(value: str, limit: int) -> str:
@@ -61,19 +61,6 @@ def site_role(site_id: str) -> str:
     return f"wim_site_{site_id}"
 
 
-def _insert_rows(cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]]) -> None:
-    """INSERT ... SELECT FROM json_populate_recordset(the batch as one JSON text) ON
-    CONFLICT DO NOTHING: one statement and one parameter for the whole batch, the rows
-    written by orjson and read by the server's C code (psycopg's arrays were built value
-    by value in Python: half the client's time). COPY cannot skip duplicates nor pass
-    row-level security."""
-    columns = sql.SQL(", ").join(map(sql.Identifier, batch[0]))
-    statement = sql.SQL("INSERT INTO {t} ({c}) SELECT {c} FROM json_populate_recordset("
-                        "NULL::{t}, %s::json) ON CONFLICT DO NOTHING").format(
-        t=sql.Identifier(table), c=columns)
-    cur.execute(statement, [orjson.dumps(batch).decode()])
-
-
 # The journal's few rows carry whole reports: as JSON strings the server would unescape
 # every quote of them, so one binary array a column (text arrays would be quoted in
 # Python): 0.18 -> 0.14 ms client and 1.05 -> 0.88 ms server CPU per passage, measured.
@@ -84,6 +71,33 @@ _INSERT_JOURNAL = ("INSERT INTO journal (site_id, seq, kind, key, stamp_ns, body
 
 _INSERT_QUARANTINE = ("INSERT INTO quarantine (site_id, seq, kind, key, body, reason) "
                       "VALUES (%s, %s, %s, %s, %s, %s) ON CONFLICT DO NOTHING")
+
+
+def _stage_name(table: str) -> str:
+    return f"wim_stage_{table}"
+
+
+def _create_stages(conn: psycopg.Connection) -> dict[str, dict[str, str]]:
+    """A temporary staging table per projection in this session (emptied at each
+    commit), its integers widened to bigint: psycopg's binary COPY of an int4 wraps a
+    value beyond 32 bits silently (2^40 + 7 is stored as 7), so the integers go as
+    int8 and the INSERT ... SELECT's cast refuses what its column cannot hold
+    (a DataError: quarantined). COPY cannot write the projections themselves: it
+    skips no duplicate and does not pass row-level security. The column types by
+    table, for COPY."""
+    types: dict[str, dict[str, str]] = {}
+    for table in TABLES[1:]:
+        columns = conn.execute(
+            "SELECT attname, format_type(atttypid, atttypmod) FROM pg_attribute WHERE "
+            "attrelid = %s::regclass AND attnum > 0 AND NOT attisdropped ORDER BY attnum",
+            (table,)).fetchall()
+        types[table] = {c: "bigint" if t in ("integer", "smallint") else t for c, t in columns}
+        stage = sql.Identifier(_stage_name(table))
+        conn.execute(sql.SQL("CREATE TEMP TABLE {} ({}) ON COMMIT DELETE ROWS").format(
+            stage, sql.SQL(", ").join(sql.SQL("{} {}").format(sql.Identifier(c), sql.SQL(t))
+                                      for c, t in types[table].items())))
+        conn.execute(sql.SQL("GRANT SELECT ON {} TO wim_site_writer").format(stage))
+    return types
 
 
 def migrate_postgres(conn: psycopg.Connection) -> list[int]:
@@ -107,6 +121,7 @@ class CentralStore:
     def __init__(self, dsn: str) -> None:
         self.conn = psycopg.connect(dsn, autocommit=True)
         migrate_postgres(self.conn)
+        self._stage_types = _create_stages(self.conn)
 
     def close(self) -> None:
         self.conn.close()
@@ -156,8 +171,9 @@ class CentralStore:
 
     def _write(self, site_id: str, entries: Sequence[Entry],
                projections: Sequence[Projection]) -> Ingested:
-        """One transaction, sent as one pipeline (a single round trip: the collector's
-        writer thread waits for the server once a batch, not once a statement)."""
+        """One transaction: the projections' rows COPied (binary) into the session's
+        staging tables, then moved into their tables by one INSERT ... SELECT ... ON
+        CONFLICT DO NOTHING each, as the site's role (row-level security applies)."""
         by_key = {e.key: (e, p) for e, p in zip(entries, projections, strict=True)}
         kept = [(e, p) for e, p in by_key.values() if not isinstance(p, Quarantined)]
         aside = [(e, p) for e, p in by_key.values() if isinstance(p, Quarantined)]
@@ -167,21 +183,40 @@ class CentralStore:
                 rows[table].append(row)
         # Projections of an entry already held are offered again and absorbed by ON
         # CONFLICT: a redelivery is rare, a lookup first was a round trip every batch.
-        with (self.conn.pipeline(), self.conn.transaction(), self.conn.cursor() as cur,
-              self.conn.cursor() as journal):
+        new = 0
+        with self.conn.transaction(), self.conn.cursor() as cur:
+            moves = [self._copy(cur, table, batch) for table, batch in rows.items()]
             cur.execute(sql.SQL("SET LOCAL ROLE {}").format(sql.Identifier(site_role(site_id))))
             # Filed under their own site_id: the database refuses a foreign one.
             if kept:
-                journal.execute(_INSERT_JOURNAL, [[getattr(e, c) for e, _ in kept]
-                                                  for c in _JOURNAL_COLUMNS])
-            for table, batch in rows.items():
-                _insert_rows(cur, table, batch)
+                cur.execute(_INSERT_JOURNAL, [[getattr(e, c) for e, _ in kept]
+                                              for c in _JOURNAL_COLUMNS])
+                new = cur.rowcount
+            if moves:
+                cur.execute(sql.SQL("; ").join(moves))  # one round trip, no parameters
             for e, p in aside:
                 cur.execute(_INSERT_QUARANTINE, (
                     e.site_id, e.seq, _text(e.kind, 40), _text(e.key, 400),
                     e.body.encode("utf-8", "surrogatepass"), _text(p.reason, MAX_REASON_CHARS)))
-        return Ingested(max(0, journal.rowcount) if kept else 0,
-                        tuple((e.seq, p.reason) for e, p in aside))
+        return Ingested(new, tuple((e.seq, p.reason) for e, p in aside))
+
+    def _copy(self, cur: psycopg.Cursor, table: str, batch: list[dict[str, Any]]
+              ) -> sql.Composed:
+        """COPY ``batch`` into ``table``'s staging table; the statement that moves it on.
+        Binary COPY, each row a tuple handed to psycopg's C code: the server's CPU per
+        row is half of reading the same rows from one JSON text with
+        json_populate_recordset (which hashes every row's keys), the client's the same."""
+        columns = tuple(batch[0])
+        names = sql.SQL(", ").join(map(sql.Identifier, columns))
+        stage = sql.Identifier(_stage_name(table))
+        values = itemgetter(*columns)
+        with cur.copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT BINARY)").format(stage, names)
+                      ) as copy:
+            copy.set_types([self._stage_types[table][c] for c in columns])
+            for row in batch:
+                copy.write_row(values(row))
+        return sql.SQL("INSERT INTO {t} ({c}) SELECT {c} FROM {s} ON CONFLICT DO NOTHING"
+                       ).format(t=sql.Identifier(table), c=names, s=stage)
 
     def cursor(self, site_id: str) -> int:
         """The last sequence of ``site_id`` held here, in the journal or aside (0 if none):

@@ -164,7 +164,7 @@ def test_an_entry_the_database_refuses_is_quarantined_and_the_rest_written(fresh
     assert [seq for seq, _ in done.quarantined] == [entries[bad].seq]
     journal, aside = _held(central, "site_a")
     assert journal == [e.seq for k, e in enumerate(entries) if k != bad]
-    assert aside[0][0] == entries[bad].seq and "out of range for type integer" in aside[0][1]
+    assert aside[0][0] == entries[bad].seq and "NumericValueOutOfRange" in aside[0][1]
     assert central.cursor("site_a") == entries[-1].seq
     # The report is kept as received; none of its rows were written.
     body = central.conn.execute("SELECT body FROM quarantine").fetchone()[0]
