@@ -13,7 +13,9 @@ the central killed (SIGKILL) and restarted once. Prints what it measured:
 - ``vehicle_history_ms_p95`` and ``train_page_ms_p95``: latencies over a generated
   history of ``--history-axles`` axle rows (a vehicle's history query as the
   dashboard role; the dashboard's train page over HTTP);
-- ``security_checks_passed`` / ``security_checks_total`` (``wim_fleet.security``).
+- ``security_checks_passed`` / ``security_checks_total`` (``wim_fleet.security``);
+- ``central_peak_rss_mb``: the central process's peak resident memory, before it is
+  killed and at the end (its second life).
 
 Processes: this one (the orchestrator, PostgreSQL's owner, the clock), the central
 (router + collector) and ``--workers`` processes holding the sites (each site an
