@@ -10,9 +10,11 @@ Gaussian noise of ``--noise-ue`` microstrain rms per gauge. The weighing's resul
 imitated: static wheel loads with a 3 % (1 sigma) error and axle positions with a 5 mm
 error (the estimator's own figures are in ``wim-bench accuracy``).
 
-Figures: detection (class not round) per flat length x speed, the minimum over speeds
-for flats >= 30 mm; false alarms among every round wheel (the three round wheels of
-each flat wagon's rail, the other rail's four, and the round-only wagons); localisation
+Figures: detection (class not round) per flat length x speed; of every flat >= 30 mm at
+each speed, and its minimum over speeds (``detection_rate_ge_30mm_min``; the worst single
+length x speed cell apart); false alarms (per speed too) among every round wheel (the
+three round wheels of each flat wagon's rail, the other rail's four, and the round-only
+wagons); localisation
 (among detected flats, the flagged wheel is the flat one: same axle and side, and no
 other wheel of that wagon flagged); the flat length error (% of the true length) of
 detected flats; ROC (detection of flats >= 30 mm against false alarms, one threshold
@@ -267,13 +269,19 @@ def summarise(rows: list[dict]) -> dict:
             if cell:
                 grid[f"{length}mm@{v:g}mps"] = float(np.mean([r["class"] in FLAGGED
                                                               for r in cell]))
-    ge30 = [min(grid[f"{length}mm@{v:g}mps"] for length in lengths if length >= 30)
-            for v in SPEEDS_MPS]
-    ge30_lower = []
-    for v in SPEEDS_MPS:
+    worst_cell = [min(grid[f"{length}mm@{v:g}mps"] for length in lengths if length >= 30)
+                  for v in SPEEDS_MPS]
+    ge30, ge30_lower, ge30_counts = [], [], []
+    for v in SPEEDS_MPS:  # every flat >= 30 mm at the speed together (the goal's rate)
         cell = [r["class"] in FLAGGED for r in flats
                 if r["length_mm"] >= 30 and r["speed_mps"] == v]
+        ge30.append(sum(cell) / max(1, len(cell)))
         ge30_lower.append(clopper_pearson(sum(cell), len(cell))[0])
+        ge30_counts.append([int(sum(cell)), len(cell)])
+    speeds = [f"{v:g}" for v in SPEEDS_MPS]
+    round_by_speed = {k: [int(sum(r["class"] in FLAGGED for r in rounds if r["speed_mps"] == v)),
+                          sum(r["speed_mps"] == v for r in rounds)]
+                      for k, v in zip(speeds, SPEEDS_MPS, strict=True)}
     false_alarms = sum(r["class"] in FLAGGED for r in rounds)
     flat_of = {r["case"]: r for r in flats}
     alarmed = [r for r in rounds if r["class"] in FLAGGED]
@@ -306,8 +314,11 @@ def summarise(rows: list[dict]) -> dict:
     round_ratio = np.array([r["ratio"] for r in rounds if math.isfinite(r["ratio"])])
     return {
         "detection_rate_ge_30mm_min": float(min(ge30)),
-        "detection_rate_ge_30mm_by_speed": dict(zip([f"{v:g}" for v in SPEEDS_MPS], ge30,
-                                                    strict=True)),
+        "detection_rate_ge_30mm_by_speed": dict(zip(speeds, ge30, strict=True)),
+        "detected_ge_30mm_by_speed": dict(zip(speeds, ge30_counts, strict=True)),
+        "detection_rate_worst_cell_ge_30mm_by_speed": dict(zip(speeds, worst_cell,
+                                                               strict=True)),
+        "false_alarms_by_speed": round_by_speed,
         "false_alarm_rate": false_alarms / max(1, len(rounds)),
         "detection_rate_ge_30mm_lower95_min": float(min(ge30_lower)),
         "flats_ge_30mm_per_speed": min(sum(r["length_mm"] >= 30 and r["speed_mps"] == v
@@ -397,7 +408,7 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    for name, label in (("ratio_over_limit", "bridges: (P/Q - 1) / limit(v, Q)"),
+    for name, label in (("ratio_over_limit", "bridges: own (P/Q - 1) / limit(v, Q)"),
                         ("ratio", "bridges: peak ratio P/Q"), ("cepstrum", "bridges: cepstrum"),
                         ("wavelet", "bridges: wavelet"),
                         ("load_cell", "20 Hz load cells (per rail)")):
