@@ -22,7 +22,12 @@ kind); ``doubled`` (more than one report); ``phantoms`` (reports of no train);
 ``node_deaths`` (a node process that exited without being killed by the soak);
 ``rss_growth_pct`` (conditioning and estimator resident memory, end against the
 sample after the warm-up, the estimator's since its last restart); ``faults_injected``
-by kind; ``reasons`` (not-weighed reasons, counted).
+by kind; ``reasons`` (not-weighed reasons, counted); ``doubled_trains`` and
+``not_weighed_trains`` (each such train with its reports: passage id, status, reason,
+flags). With ``--log-dir``, ``relay-timeline.jsonl`` there holds what the relay saw
+of the inputs: every detection (wall time, stamp, what the relay did with it) and every
+stall of the blocks longer than ``STALL_S`` (wall time, stamp, gap): where a train
+that was not weighed or doubled met its inputs.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import json
 import multiprocessing
 import os
 import random
+import struct
 import sys
 import threading
 import time
@@ -54,6 +60,7 @@ SOAK_NS = "soak"  # the simulator publishes its blocks and detections under soak
 HEADS_M = 20.0  # beyond the farthest counter head of the simulated site (m)
 GAP_S = (20.0, 40.0)  # quiet time between trains (stream s), kept
 LATE_AFTER = 3  # a late message is delivered after this many later ones of its topic
+STALL_S = 0.2  # a pause of the blocks at the relay longer than this (wall s) is kept
 
 
 class Relay:
@@ -68,6 +75,8 @@ class Relay:
         self._held: list[tuple[object, bytes]] = []
         self._late: dict[str, list[list]] = {}
         self._lock = threading.Lock()
+        self.timeline: list[tuple[float, str, int, str]] = []
+        self._last_block_s: float | None = None
         for t in RELAYED:
             pub = tap.node.create_publisher(t.msg_class(), t.name, t.qos_profile())
             self._late[t.name] = []
@@ -84,6 +93,16 @@ class Relay:
 
     def _forward(self, name: str, pub: object, raw: bytes) -> None:
         kind = "block" if name == topics.RAW_BLOCKS.name else "detection"
+        now_s = time.monotonic()
+        # both messages open with a std_msgs/Header: CDR encapsulation, sec, nanosec
+        sec, nsec = struct.unpack_from("<iI", raw, 4)
+        if kind == "detection":
+            self.timeline.append((now_s, kind, sec * 10**9 + nsec, ""))
+        elif self._last_block_s is not None and now_s - self._last_block_s > STALL_S:
+            self.timeline.append((now_s, "block_stall", sec * 10**9 + nsec,
+                                  f"{now_s - self._last_block_s:.3f} s"))
+        if kind == "block":
+            self._last_block_s = now_s
         late = self._late[name]
         for entry in late:
             entry[0] -= 1
@@ -91,16 +110,19 @@ class Relay:
             late.remove(entry)
             pub.publish(entry[1])
         u = self.rng.random()
-        if u < self.p:
-            self.faults[f"{kind}_dropped"] += 1
+        fault = ("dropped" if u < self.p else "duplicated" if u < 2 * self.p
+                 else "late" if u < 3 * self.p else "")
+        if fault:
+            self.faults[f"{kind}_{fault}"] += 1
+            if kind == "detection":
+                self.timeline[-1] = (*self.timeline[-1][:3], fault)
+        if fault == "dropped":
             return
-        if u < 2 * self.p:
-            self.faults[f"{kind}_duplicated"] += 1
-            pub.publish(raw)
-        elif u < 3 * self.p:
-            self.faults[f"{kind}_late"] += 1
+        if fault == "late":
             late.append([LATE_AFTER, raw])
             return
+        if fault == "duplicated":
+            pub.publish(raw)
         pub.publish(raw)
 
     def start_holding(self) -> None:
@@ -161,7 +183,15 @@ def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> d
     wrong: list[dict] = []
     zs: list[float] = []
     reasons: Counter[str] = Counter()
+    listed: dict[str, list[dict]] = {"doubled_trains": [], "not_weighed_trains": []}
     for i, got in matched.items():
+        entry = {"train": truths[i].train_id,
+                 "reports": [[r.passage_id, str(r.status), r.reason, [str(f) for f in r.flags]]
+                             for r in got]}
+        if len(got) > 1:
+            listed["doubled_trains"].append(entry)
+        if got and not any(r.status == PassageStatus.WEIGHED for r in got):
+            listed["not_weighed_trains"].append(entry)
         good = [r for r in got if r.status == PassageStatus.WEIGHED]
         if good:
             weighed += 1
@@ -185,7 +215,7 @@ def account(truths: Sequence[TrainTruth], reports: Sequence[PassageReport]) -> d
         "wrong_silently": len(wrong), "wrong_silently_trains": wrong,
         "lost_trains": [truths[i].train_id for i, g in matched.items() if not g],
         "train_z_abs_p50_p99": _quantiles([abs(z) for z in zs], (0.5, 0.99)),
-        "reasons": dict(reasons),
+        "reasons": dict(reasons), **listed,
     }
 
 
@@ -255,6 +285,10 @@ def soak(trains: int, seed: int, p_fault: float, kills: int, speedup: float,
         tap.close()
         for h in hogs:
             h.terminate()
+    with open(Path(log_dir) / "relay-timeline.jsonl", "w", encoding="utf-8") as f:
+        for t_s, kind, stamp_ns, what in relay.timeline:
+            f.write(json.dumps({"wall_s": round(t_s, 4), "kind": kind, "stamp_ns": stamp_ns,
+                                "fault": what}) + "\n")
     truths = [convert.truth_from_msg(m) for _, _, m in tap.got[topics.TRUTH.name]]
     reports = [convert.report_from_msg(m) for _, _, m in tap.got[topics.PASSAGES.name]]
     out = account(truths, reports)
