@@ -21,6 +21,14 @@ damping law inverted), `wheel_force` (where the wheel is alone in a bridge) and
 evidence (`wim_estimator.attribution.own_force`, over every read wheel of both rails
 at once: a strike echoed by a neighbour is the striking wheel's). Samples that never
 arrived are NaN and read nothing: a wheel no bridge read is ``not_read``.
+
+A train's wheels are judged only when their bridges read them plausibly: a round
+wheel's peak over the bridges is its static load plus a little (dynamic ratio 0.92-2.1
+for every round wheel of the flats campaign, 2200 wagons, 5-40 m/s, FRA classes 5 and
+6; a wagon's median 0.99-1.93), so a train whose read wheels' median ratio lies
+outside `PLAUSIBLE_MEDIAN_RATIO` has bridges of the wrong sign or scale, or a strain
+clock far off the counter's (bridges wired the wrong way gave every wheel of flat-1,
+the flat one too, "round" at -0.7): ``impact_status`` ``failed``, never "round".
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from wim_estimator.attribution import ShakeRule, WheelTrace, own_force
-from wim_estimator.errors import ConfigError
+from wim_estimator.errors import ConfigError, EstimatorError
 from wim_estimator.grid import first_index_at, grid_index, grid_stamp, overlaps, paste
 from wim_estimator.impacts import (
     CribBridge,
@@ -267,10 +275,22 @@ def passage_wheels(report: PassageReport, kin: AxleKinematics, layout: TrainLayo
                                   w.trace.radius_m, w.trace.speed_mps, table=table,
                                   wheel=w.wheel, limits=cfg.limits, own_n=o)
               for w, o in zip(read, own, strict=True)}
+    ratios = [judged[id(w)].dynamic_ratio for w in read]
+    lo, hi = PLAUSIBLE_MEDIAN_RATIO
+    if ratios and not lo <= float(np.median(ratios)) <= hi:
+        raise EstimatorError(
+            f"the read wheels' median dynamic ratio {float(np.median(ratios)):.2f} is outside "
+            f"[{lo:g}, {hi:g}]: bridges of the wrong sign or scale, or a strain clock off the "
+            "counter's")
     out: list[WheelResult] = []
     for i in range(len(report.axles)):
         out += [judged.get(id(w), w) for w in (per_rail[rail][i] for rail in rails)]
     return ImpactStatus.MEASURED, tuple(out)
+
+
+PLAUSIBLE_MEDIAN_RATIO = (0.8, 3.0)
+"""The band of a train's read wheels' median dynamic ratio (peak / static) within which
+its bridges are believed (module doc)."""
 
 
 @dataclass(frozen=True, eq=False)
