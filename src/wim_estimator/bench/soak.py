@@ -25,9 +25,10 @@ sample after the warm-up, the estimator's since its last restart); ``faults_inje
 by kind; ``reasons`` (not-weighed reasons, counted); ``doubled_trains`` and
 ``not_weighed_trains`` (each such train with its reports: passage id, status, reason,
 flags). With ``--log-dir``, ``relay-timeline.jsonl`` there holds what the relay saw
-of the inputs: every detection (wall time, stamp, what the relay did with it) and every
-stall of the blocks longer than ``STALL_S`` (wall time, stamp, gap): where a train
-that was not weighed or doubled met its inputs.
+of the inputs it relayed as they came (not those it held through an estimator kill):
+every detection (wall time, stamp, what the relay did with it) and every stall of the
+blocks longer than ``STALL_S`` (wall time, stamp, gap): where a train that was not
+weighed or doubled met its inputs.
 """
 
 from __future__ import annotations
