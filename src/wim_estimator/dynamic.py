@@ -247,8 +247,9 @@ class ZoneTable:
         a site's roughness on the table's scale.
     energy : kind -> ``dynamic`` and ``noise`` -> (n_v,) per speed: a vehicle's modal
         energy (`StaticSolution.energy`) is E[e] = k^2 D + N on a site of roughness k,
-        D the dynamics' part on the reference rail, N what the load cells' noise puts
-        into the fitted amplitudes; what `DynamicLearning.learn_energy` learns k from.
+        D the dynamics' part on the reference rail, N the part that does not grow with
+        the rail's roughness (what the load cells' noise and the site model's error put
+        into the fitted amplitudes); what `DynamicLearning.learn_energy` learns k from.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
