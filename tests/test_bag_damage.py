@@ -4,7 +4,6 @@ a full disk stops the writer with the file kept readable."""
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import signal
@@ -18,6 +17,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
 
+from disks import tiny_disk
 from test_bag_samples import TOPICS, plain, samples, write_samples
 from wim_msgs_py.bag import (
     BagCorruptError,
@@ -150,23 +150,8 @@ def test_sigkilled_writer_bag_is_repaired(tmp_path):
     assert reports[0].problem is None and again.message_count == info.message_count
 
 
-@contextlib.contextmanager
-def _tiny_disk(tmp_path: Path, size: str):
-    """A tmpfs of ``size`` (needs root); skips the test where mounting is not allowed."""
-    mount = tmp_path / "tiny"
-    mount.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount)],
-                         capture_output=True)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 def test_disk_full_stops_with_clear_error_and_keeps_chunks(tmp_path):
-    with _tiny_disk(tmp_path, "1m") as disk:
+    with tiny_disk(tmp_path, "1m") as disk:
         bag = disk / "full"
         writer = BagWriter(bag, compression="none", chunk_size_b=8_000)
         writer.add_topic("/t", "std_msgs/msg/String")

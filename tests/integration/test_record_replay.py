@@ -8,6 +8,7 @@ import pytest
 from conftest import wait_until
 from rclpy.serialization import deserialize_message
 
+from disks import tiny_disk
 from wim_msgs_py import topics
 from wim_msgs_py.bag import BagReader
 from wim_msgs_py.convert import (
@@ -159,16 +160,9 @@ def test_replay_clock_and_a_late_topic_then_sigterm_finalises(procs, listener, t
 
 @pytest.mark.timeout(90)
 def test_recorder_on_a_full_disk_stops_and_keeps_a_readable_bag(procs, listener, tmp_path):
-    import subprocess
     import time
 
-    disk = tmp_path / "tiny"
-    disk.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                         capture_output=True)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
-    try:
+    with tiny_disk(tmp_path, "1m") as disk:
         bag = disk / "full"
         rec = procs.start("rec", ["-m", "wim_msgs_py.recorder", "--out", str(bag),
                                   "--topics", "/wim/load_cells/raw", "--discovery-interval",
@@ -193,8 +187,6 @@ def test_recorder_on_a_full_disk_stops_and_keeps_a_readable_bag(procs, listener,
         assert 0 < len(got) < len(blocks)
         assert got == blocks[: len(got)]
         assert f"kept {len(got)} messages" in log
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
 def _decoded_blocks(bag) -> list:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import json
 import sqlite3
-import subprocess
 import time
 from collections.abc import Callable
 
@@ -15,6 +14,7 @@ from conftest import wait_until
 from diagnostic_msgs.msg import DiagnosticStatus
 from std_msgs.msg import String
 
+from disks import tiny_disk
 from wim_fleet.traffic import make_fleet, site_traffic
 from wim_msgs_py import convert, topics
 from wim_msgs_py.jsoncodec import from_json
@@ -128,13 +128,7 @@ def _store_level(listener) -> bytes | None:
 @pytest.mark.timeout(120)
 def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
         procs, listener, tmp_path):
-    disk = tmp_path / "tiny"
-    disk.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
-                         capture_output=True)
-    if res.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
-    try:
+    with tiny_disk(tmp_path, "2m") as disk:
         db = disk / "site.db"
         listener.subscribe(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.msg_class(),
                            topics.DIAGNOSTICS.qos_profile())
@@ -180,5 +174,3 @@ def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
             ids = [r[0] for r in conn.execute("SELECT passage_id FROM passages ORDER BY seq")]
         assert ids == [json.loads(d)["passage_id"] for d in docs[:4]]
         assert "Traceback" not in procs.log("store")
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], check=False)
