@@ -275,13 +275,12 @@ def passage_wheels(report: PassageReport, kin: AxleKinematics, layout: TrainLayo
                                   w.trace.radius_m, w.trace.speed_mps, table=table,
                                   wheel=w.wheel, limits=cfg.limits, own_n=o)
               for w, o in zip(read, own, strict=True)}
-    ratios = [judged[id(w)].dynamic_ratio for w in read]
     lo, hi = PLAUSIBLE_MEDIAN_RATIO
-    if ratios and not lo <= float(np.median(ratios)) <= hi:
+    median = float(np.median([judged[id(w)].dynamic_ratio for w in read])) if read else lo
+    if not lo <= median <= hi:  # (no wheel read: nothing to doubt)
         raise EstimatorError(
-            f"the read wheels' median dynamic ratio {float(np.median(ratios)):.2f} is outside "
-            f"[{lo:g}, {hi:g}]: bridges of the wrong sign or scale, or a strain clock off the "
-            "counter's")
+            f"the read wheels' median dynamic ratio {median:.2f} is outside [{lo:g}, {hi:g}]: "
+            "bridges of the wrong sign or scale, or a strain clock off the counter's")
     out: list[WheelResult] = []
     for i in range(len(report.axles)):
         out += [judged.get(id(w), w) for w in (per_rail[rail][i] for rail in rails)]
