@@ -94,16 +94,6 @@ class Relay:
 
     def _forward(self, name: str, pub: object, raw: bytes) -> None:
         kind = "block" if name == topics.RAW_BLOCKS.name else "detection"
-        now_s = time.monotonic()
-        # both messages open with a std_msgs/Header: CDR encapsulation, sec, nanosec
-        sec, nsec = struct.unpack_from("<iI", raw, 4)
-        if kind == "detection":
-            self.timeline.append((now_s, kind, sec * 10**9 + nsec, ""))
-        elif self._last_block_s is not None and now_s - self._last_block_s > STALL_S:
-            self.timeline.append((now_s, "block_stall", sec * 10**9 + nsec,
-                                  f"{now_s - self._last_block_s:.3f} s"))
-        if kind == "block":
-            self._last_block_s = now_s
         late = self._late[name]
         for entry in late:
             entry[0] -= 1
@@ -115,8 +105,7 @@ class Relay:
                  else "late" if u < 3 * self.p else "")
         if fault:
             self.faults[f"{kind}_{fault}"] += 1
-            if kind == "detection":
-                self.timeline[-1] = (*self.timeline[-1][:3], fault)
+        self._note(kind, raw, fault)
         if fault == "dropped":
             return
         if fault == "late":
@@ -125,6 +114,20 @@ class Relay:
         if fault == "duplicated":
             pub.publish(raw)
         pub.publish(raw)
+
+    def _note(self, kind: str, raw: bytes, fault: str) -> None:
+        """Put a relayed message on the timeline: a detection always, a block when the
+        blocks had paused longer than ``STALL_S``."""
+        now_s = time.monotonic()
+        # both messages open with a std_msgs/Header: CDR encapsulation, sec, nanosec
+        sec, nsec = struct.unpack_from("<iI", raw, 4)
+        if kind == "detection":
+            self.timeline.append((now_s, kind, sec * 10**9 + nsec, fault))
+            return
+        if self._last_block_s is not None and now_s - self._last_block_s > STALL_S:
+            self.timeline.append((now_s, "block_stall", sec * 10**9 + nsec,
+                                  f"{now_s - self._last_block_s:.3f} s"))
+        self._last_block_s = now_s
 
     def start_holding(self) -> None:
         with self._lock:
