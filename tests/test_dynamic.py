@@ -12,6 +12,7 @@ from wim_estimator.dynamic import (
     DynamicTable,
     StaticSolution,
     ZoneTable,
+    noise_floor,
     static_loads,
     vehicle_kind,
     vehicle_modes,
@@ -78,6 +79,36 @@ def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
     assert st.modal.tolist() == [True, True]
     assert [len(vehicle_modes(v)) for v in train.vehicles] == [2, 2]
     np.testing.assert_allclose(st.energy, 0.06**2 / 2, rtol=0.2)
+
+
+def test_noise_floor_is_the_spread_of_the_fit_on_noise_alone(basis):
+    # constant forces and white Gaussian noise: the constant-load bound is the covariance
+    # of the least-squares loads, (J^T J)^-1 sigma^2, which the solver's loads (its own
+    # sparse fit with estimated weights) must scatter by over independent draws
+    rng = np.random.default_rng(7)
+    train = Train((shimmns("loaded", "a"), shimmns("empty", "b")))
+    sigma = 200.0
+    opt = SolverOptions(site_fit=False, conservation_scale=False, refine_kinematics=False)
+    loads, modal = [], []
+    for _ in range(80):
+        y, ax, sp, t, _ = _passage(basis, train, 20.0, 0.0, rng)
+        y += rng.normal(0.0, sigma, y.shape)  # on top of the passage's own 20 N
+        sol = solve(y, ax, sp, basis, "best", opt)
+        loads.append(sol.loads_n)
+        modal.append(static_loads(y, ax, sp, basis, sol, train.vehicles,
+                                  train.vehicle_index, t).modal_loads_n)
+    cov_c, cov_m = noise_floor(y.shape[1], ax, sp, basis, sol, train.vehicles,
+                               train.vehicle_index, t, float(np.hypot(sigma, 20.0)))
+    spread = np.std(np.array(loads), axis=0, ddof=1)
+    # 80 draws: a standard deviation is known to ~8 %
+    np.testing.assert_allclose(spread, np.sqrt(np.diag(cov_c)), rtol=0.3)
+    assert abs(np.mean(spread / np.sqrt(np.diag(cov_c))) - 1.0) < 0.12
+    # the modes' columns and the drifts only add variance; with no bounce in the data the
+    # modal fit scatters by less than its posterior, which holds the prior's amplitudes
+    assert np.all(np.diag(cov_m) > np.diag(cov_c))
+    modal_spread = np.std(np.array(modal), axis=0, ddof=1)
+    assert np.all(modal_spread > 0.8 * spread)
+    assert np.all(modal_spread < 1.35 * np.sqrt(np.diag(cov_m)))
 
 
 def _solution(q: np.ndarray, std_n: float) -> Solution:

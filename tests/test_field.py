@@ -34,6 +34,24 @@ def test_one_site_measures_the_zone_mean_and_reports_the_dynamics():
     # ... and its standard errors are the noise's; best's include the dynamic part
     assert np.all(best_std > base_std)
     assert np.all(np.isfinite(best)) and best.shape == q.shape
+    # what the noise alone leaves in each vehicle's mass: the seed's cells (60 x the
+    # realistic ones' noise: 5 % of range uniform, a / sqrt(3), against 0.05 % Gaussian)
+    # leave 60 x as much; the modal fit's more unknowns leave more than constant loads
+    for lc in ("seed", "real"):
+        floor = rec["floor"][lc, 10]
+        assert np.all(floor["modes"] > floor["constant"]) and np.all(floor["constant"] > 0)
+    ratio = rec["floor"]["seed", 10]["constant"] / rec["floor"]["real", 10]["constant"]
+    np.testing.assert_allclose(ratio, 100.0 / np.sqrt(3.0), rtol=0.05)
+
+
+def test_p95_of_gaussian_errors():
+    # one standard error: the two-sided 95 % point of a normal, 1.96 sigma
+    assert field.gaussian_p95(np.full(10, 2.0)) == pytest.approx(2.0 * 1.959964, rel=1e-6)
+    # a mixture: half the wagons of std 1, half of std 3
+    mixed = np.r_[np.full(50, 1.0), np.full(50, 3.0)]
+    # P(|e| > x) = (erfc(x / sqrt 2) + erfc(x / 3 sqrt 2)) / 2 = 0.05: checked by sampling
+    draws = np.abs(np.random.default_rng(1).normal(size=(2, 400_000)) * np.array([[1.0], [3.0]]))
+    assert field.gaussian_p95(mixed) == pytest.approx(np.percentile(draws, 95), rel=0.01)
 
 
 def test_lead_in_covers_three_decays_of_the_slowest_vehicle():

@@ -90,7 +90,8 @@ class StaticSolution:
     loads and the fit's variance: what they report is the constant-load estimate);
     ``energy`` (n_vehicles,): the mean square of each vehicle's fitted modal amplitudes
     over its mean wheel load squared (1; NaN for a vehicle without modes), how much it
-    bounced over the zone, whether or not its modes were used."""
+    bounced over the zone, whether or not its modes were used; ``modal_loads_n``: the
+    modal fit's loads of every vehicle, before the significance gate (None: not kept)."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -98,6 +99,7 @@ class StaticSolution:
     amplitudes: np.ndarray
     modal: np.ndarray
     energy: np.ndarray
+    modal_loads_n: np.ndarray | None = None  # every vehicle's modal loads, ungated
 
 
 def _columns(win: Windows, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]],
@@ -118,6 +120,61 @@ def _columns(win: Windows, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]]
     return cols
 
 
+def _design(ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
+            train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
+            t_s: np.ndarray, max_hz: float
+            ) -> tuple[list[tuple[Mode, ...]], list[tuple[int, int, np.ndarray]]]:
+    """Each vehicle's modes and every unknown's column (`_columns`) at the kinematics
+    ``sol`` refined."""
+    x_ref = float(np.mean(basis.channel_x_m))
+    win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref),
+                        speeds_mps * sol.speed_scale)
+    modes = [vehicle_modes(veh, sol.loads_n[vehicle_of == k], max_hz) if veh is not None
+             else () for k, veh in enumerate(train_vehicles)]
+    return modes, _columns(win, vehicle_of, modes, t_s)
+
+
+def _normal(cols: list[tuple[int, int, np.ndarray]], w: np.ndarray, n_s: int,
+            r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Normal matrix and right-hand side (of residual ``r`` (n_ch, n_s); zeros when None)
+    of the columns, then per channel an offset and a zero drift (linear in time), with
+    the channels weighted by ``w`` (n_ch,) (0: not used; its nuisances pinned)."""
+    n_ch = w.size
+    n_c = len(cols)
+    tau = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
+    n_u = n_c + 2 * n_ch
+    N = np.zeros((n_u, n_u))
+    rhs = np.zeros(n_u)
+    for a, (k0a, k1a, ba) in enumerate(cols):
+        wa = ba * w[:, None]
+        if r is not None:
+            rhs[a] = np.sum(wa * r[:, k0a:k1a])
+        N[a, n_c:n_c + n_ch] = wa.sum(axis=1)
+        N[a, n_c + n_ch:] = wa @ tau[k0a:k1a]
+        for b in range(a, n_c):
+            k0b, k1b, bb = cols[b]
+            lo, hi = max(k0a, k0b), min(k1a, k1b)
+            if hi > lo:
+                N[a, b] = np.sum(wa[:, lo - k0a:hi - k0a] * bb[:, lo - k0b:hi - k0b])
+    for j in range(n_ch):
+        i0, i1 = n_c + j, n_c + n_ch + j
+        if w[j] == 0.0:
+            N[i0, i0] = N[i1, i1] = 1.0
+            continue
+        N[i0, i0], N[i0, i1], N[i1, i1] = w[j] * n_s, w[j] * tau.sum(), w[j] * tau @ tau
+        if r is not None:
+            rhs[i0], rhs[i1] = w[j] * r[j].sum(), w[j] * r[j] @ tau
+    return np.triu(N) + np.triu(N, 1).T, rhs
+
+
+def _prior_precision(sol: Solution, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]],
+                     prior: DynamicPrior) -> np.ndarray:
+    """(n_modal,) the amplitudes' prior precision (1/N^2), in column order."""
+    scale = [np.mean(sol.loads_n[vehicle_of == k]) for k, vm in enumerate(modes)
+             for _ in range(2 * len(vm))]
+    return 1.0 / (prior.amplitude_rel * np.asarray(scale, dtype=float)) ** 2
+
+
 def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
                  sol: Solution, train_vehicles: Sequence[Vehicle | None],
                  vehicle_of: np.ndarray,
@@ -135,52 +192,26 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     prior : of the modal amplitudes. max_hz : the modes fitted (`vehicle_modes`).
     """
     prior = prior or DynamicPrior()
-    x_ref = float(np.mean(basis.channel_x_m))
-    win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref),
-                        speeds_mps * sol.speed_scale)
-    n_ax = win.n_axles
-    modes = [vehicle_modes(veh, sol.loads_n[vehicle_of == k], max_hz) if veh is not None
-             else () for k, veh in enumerate(train_vehicles)]
-    cols = _columns(win, vehicle_of, modes, t_s)
+    modes, cols = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
+    n_ax = sol.loads_n.size
     used = sol.channel_used
     w = np.where(used, 1.0 / sol.noise**2, 0.0)
     n_ch, n_s = y.shape
     n_c = len(cols)
+    n_u = n_c + 2 * n_ch
+    r = np.nan_to_num(sol.residual) if sol.residual.size else y
     # per channel an offset and a zero drift (linear in time): nuisances the slow modal
     # columns would otherwise take up
-    tau = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
-    n_u = n_c + 2 * n_ch
-    N = np.zeros((n_u, n_u))
-    rhs = np.zeros(n_u)
-    r = np.nan_to_num(sol.residual) if sol.residual.size else y
-    for a, (k0a, k1a, ba) in enumerate(cols):
-        wa = ba * w[:, None]
-        rhs[a] = np.sum(wa * r[:, k0a:k1a])
-        N[a, n_c:n_c + n_ch] = wa.sum(axis=1)
-        N[a, n_c + n_ch:] = wa @ tau[k0a:k1a]
-        for b in range(a, n_c):
-            k0b, k1b, bb = cols[b]
-            lo, hi = max(k0a, k0b), min(k1a, k1b)
-            if hi > lo:
-                N[a, b] = np.sum(wa[:, lo - k0a:hi - k0a] * bb[:, lo - k0b:hi - k0b])
-    for j in range(n_ch):
-        i0, i1 = n_c + j, n_c + n_ch + j
-        if not used[j]:
-            N[i0, i0] = N[i1, i1] = 1.0
-            continue
-        N[i0, i0], N[i0, i1], N[i1, i1] = w[j] * n_s, w[j] * tau.sum(), w[j] * tau @ tau
-        rhs[i0], rhs[i1] = w[j] * r[j].sum(), w[j] * r[j] @ tau
-    N = np.triu(N) + np.triu(N, 1).T
-    scale = np.concatenate([[np.mean(sol.loads_n[vehicle_of == k])] * (2 * len(vm))
-                            for k, vm in enumerate(modes)]) if n_c > n_ax else np.zeros(0)
+    N, rhs = _normal(cols, w, n_s, r)
     zi = np.arange(n_ax, n_c)
-    N[zi, zi] += 1.0 / (prior.amplitude_rel * scale) ** 2
+    N[zi, zi] += _prior_precision(sol, vehicle_of, modes, prior)
     # the residual's chi^2 per dof: the noise weights' scale (as the solver's covariance)
     chi2 = float(np.sum(w[:, None] * r**2) / max(1, used.sum() * n_s - n_u))
     Ninv = np.linalg.inv(N)
     delta = Ninv @ rhs
     cov = Ninv[:n_ax, :n_ax] * chi2
     loads = sol.loads_n + delta[:n_ax]
+    modal_loads = loads.copy()
     # a vehicle whose modes the data do not show (chi^2 of its amplitudes below
     # `significance` per amplitude) keeps the constant-load fit: its modes would only
     # add variance (at low speed, on a smooth rail)
@@ -200,7 +231,40 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
             loads[m] = sol.loads_n[m]
             idx = np.nonzero(m)[0]
             cov[np.ix_(idx, idx)] = np.diag(sol.std_n[m] ** 2)
-    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c], modal, energy)
+    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c], modal, energy,
+                          modal_loads)
+
+
+def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
+                sol: Solution, train_vehicles: Sequence[Vehicle | None],
+                vehicle_of: np.ndarray, t_s: np.ndarray, noise_n: float,
+                prior: DynamicPrior | None = None, max_hz: float = 4.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """What white noise alone leaves in the loads: their covariances (N^2, (n_axles,
+    n_axles)) for load cells of ``noise_n`` N rms per sample, on the channels and at the
+    kinematics of ``sol``, over ``n_s`` samples (the other arguments as `static_loads`).
+
+    ``constant``: constant loads and an offset per channel (the baseline's unknowns),
+    (J^T J)^-1 noise_n^2: the Cramér-Rao bound of the constant-load model for Gaussian
+    noise, and for any white noise of that variance the smallest covariance of a linear
+    unbiased estimator (Gauss-Markov). It knows the site's influence lines and the
+    axles' positions, which the solver fits: a lower bound of what the solver can do,
+    and of what any estimator of the modal model can (more unknowns only add variance).
+    ``modes``: the modal fit's posterior covariance (`static_loads`: the modes' columns,
+    a zero drift per channel, the amplitudes' prior) for that noise: the Bayesian bound
+    of the modal model, every vehicle's modes fitted, whatever the amplitudes.
+    """
+    prior = prior or DynamicPrior()
+    modes, cols = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
+    n_ax, n_c, n_ch = sol.loads_n.size, len(cols), sol.channel_used.size
+    w = np.where(sol.channel_used, 1.0 / noise_n**2, 0.0)
+    N, _ = _normal(cols, w, n_s)
+    zi = np.arange(n_ax, n_c)
+    N[zi, zi] += _prior_precision(sol, vehicle_of, modes, prior)
+    const = np.r_[np.arange(n_ax), np.arange(n_c, n_c + n_ch)]
+    cov_c = np.linalg.inv(N[np.ix_(const, const)])[:n_ax, :n_ax]
+    cov_m = np.linalg.inv(N)[:n_ax, :n_ax]
+    return cov_c, cov_m
 
 
 REFERENCE_PSD = "fra-class-5"  # the table's roughness: the site's level is relative to it
@@ -557,5 +621,6 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning", "DynamicPrior", "DynamicTable",
-           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "noise_level_n",
-           "static_loads", "vehicle_kind", "vehicle_modes", "weigh_dynamic", "weigh_learning"]
+           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "noise_floor",
+           "noise_level_n", "static_loads", "vehicle_kind", "vehicle_modes", "weigh_dynamic",
+           "weigh_learning"]

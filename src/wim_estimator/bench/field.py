@@ -1,7 +1,8 @@
 """`wim-bench field`: weighing real, bouncing trains (model e on real rail profiles).
 
     wim-bench field [--sites N] [--speeds V,V,...] [--json] [--out DIR]
-                    [--workers N] [--scheduler ADDRESS]
+                    [--workers N] [--scheduler ADDRESS] [--dynamics on|off]
+                    [--save-fits FILE] [--fits FILE ...] [--calibrate FILE]
 
 Traffic: every passage is a locomotive (Bo'Bo' 86 t or Co'Co' 126 t, the known
 reference loads) and 3 vehicles drawn from Shimmns and Sgns wagons (each loaded,
@@ -41,6 +42,12 @@ whose static load lies within 2 reported standard errors of the estimate;
 ``physics`` is the time mean of each axle's contact force while it is over the
 zone (first to last instrumented sleeper) against its static load: what an
 estimator that measures the zone's mean force perfectly would report.
+
+Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
+against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
+the Cramér-Rao bound of the constant-load model (the floor of any estimator) and the
+modal fit's posterior (the floor of the modal model); ``--dynamics off`` runs the same
+sites, trains and noise with model (a) on smooth rails, the Monte-Carlo check of both.
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ import argparse
 import json
 import math
 import os
+import pickle
 import sys
 import time
 from collections.abc import Sequence
@@ -57,6 +65,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from scipy.special import erfc
 
 from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
@@ -67,6 +76,7 @@ from wim_estimator.dynamic import (
     DynamicLearning,
     DynamicTable,
     ZoneTable,
+    noise_floor,
     noise_level_n,
     static_loads,
     vehicle_kind,
@@ -176,8 +186,10 @@ class FieldPassage:
 
 
 def simulate_passage(rail_class: str, site_seed: int, speed_mps: float,
-                     train: Train) -> FieldPassage:
-    """Model (e) passage of ``train`` over site ``site_seed`` of ``rail_class``."""
+                     train: Train, dynamics: bool = True) -> FieldPassage:
+    """Model (e) passage of ``train`` over site ``site_seed`` of ``rail_class``; without
+    ``dynamics``, model (a) (the static loads as constant moving forces) over the same
+    site, its rail smooth: the noise-only check of the same passage."""
     track = build_track(track_preset(TRACK), perturb=(0.05, 0.10), seed=site_seed)
     lead = lead_in_s() * speed_mps
     x0 = track.x_start_m - lead
@@ -185,8 +197,9 @@ def simulate_passage(rail_class: str, site_seed: int, speed_mps: float,
     if x0 - train.length_m < PROFILE_X_M[0]:
         raise ValueError(f"lead-in {lead:.0f} m: the profile starts at {PROFILE_X_M[0]} m")
     cells = tuple(0.6 * k for k in range(N_SLEEPERS_MAX))
-    resp = simulate(track, train, Motion(speed_mps=speed_mps, x_front0_m=x0), model="e",
-                    probes=Probes(sleeper_x_m=cells), profile=profile, dt_s=DT_S)
+    resp = simulate(track, train, Motion(speed_mps=speed_mps, x_front0_m=x0),
+                    model="e" if dynamics else "a", probes=Probes(sleeper_x_m=cells),
+                    profile=profile if dynamics else None, dt_s=DT_S)
     out = apply_bandwidth(resp.sleeper_force_n, DT_S, SENSOR)
     # PassageBuffer's window: from PRE_ROLL_S before the first axle is INFLUENCE_M ahead of
     # the first channel to MARGIN_S after the last axle is INFLUENCE_M past the zone's last
@@ -216,15 +229,26 @@ def _profile(rail_class: str, site_seed: int) -> Profile:
     return random_profile(*PROFILE_X_M, seed=site_seed, psd=rail_class)
 
 
+LOAD_CELL_SPECS = {
+    "seed": LoadCellSpec(dynamics=SENSOR, noise_pct=5.0, noise="uniform", bias_pct=0.2,
+                         sample_rate_hz=RATE_HZ, range_n=RANGE_N),
+    "real": LoadCellSpec(dynamics=SENSOR, noise_pct=0.05, noise="gaussian", bias_pct=0.2,
+                         sample_rate_hz=RATE_HZ, range_n=RANGE_N)}
+
+
+def noise_rms_n(load_cell: str) -> float:
+    """The white noise of load-cell option ``load_cell``, N rms per sample (uniform in
+    +-a: a / sqrt(3))."""
+    spec = LOAD_CELL_SPECS[load_cell]
+    amp = spec.noise_pct / 100.0 * RANGE_N
+    return amp / math.sqrt(3.0) if spec.noise == "uniform" else amp
+
+
 def record(p: FieldPassage, load_cell: str, rng: np.random.Generator) -> np.ndarray:
     """(30, n_s) what the load cells record of the passage (option ``load_cell``)."""
+    y = disturb(p.true_n, LOAD_CELL_SPECS[load_cell], rng)
     if load_cell == "seed":
-        spec = LoadCellSpec(dynamics=SENSOR, noise_pct=5.0, noise="uniform", bias_pct=0.2,
-                            sample_rate_hz=RATE_HZ, range_n=RANGE_N)
-        return disturb(p.true_n, spec, rng)
-    spec = LoadCellSpec(dynamics=SENSOR, noise_pct=0.05, noise="gaussian", bias_pct=0.2,
-                        sample_rate_hz=RATE_HZ, range_n=RANGE_N)
-    y = disturb(p.true_n, spec, rng)
+        return y
     rate = rng.uniform(-DRIFT_MAX_N_PER_S, DRIFT_MAX_N_PER_S, y.shape[0])
     return y + rate[:, None] * (np.arange(y.shape[1]) * DT_S)[None, :]
 
@@ -243,25 +267,30 @@ def _kinematics(p: FieldPassage, rng: np.random.Generator, n_zone: int, n_s: int
 # --- one site: every speed, load-cell option, zone and estimator ----------------------------
 
 
-def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]]:
-    """One site's day: a train at each speed, in order. Per passage and (load cell, zone)
-    the two fits, the solver's constant loads and `static_loads` (``fits``), with the
-    static loads, the zone means of the contact forces, every vehicle's type and the
-    vehicle of every axle; `weigh_site` turns them into what the estimators report."""
-    rail_class, site_seed, speeds = args
+def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[float, ...], bool]
+             ) -> list[dict[str, object]]:
+    """One site's day: a train at each speed, in order (model e; with a 4th item False,
+    model a on the site's smooth rail: `simulate_passage`). Per passage and (load cell,
+    zone) the two fits, the solver's constant loads and `static_loads` (``fits``), and
+    what the load cells' noise alone leaves in each vehicle's mass (``floor``: N, the
+    standard errors of `noise_floor`'s two bounds), with the static loads, the zone
+    means of the contact forces, every vehicle's type and the vehicle of every axle;
+    `weigh_site` turns them into what the estimators report."""
+    rail_class, site_seed, speeds = args[:3]
+    dynamics = bool(args[3]) if len(args) > 3 else True
     bases = {n: (get_basis(basis_config(n)), get_sensitivity(basis_config(n))) for n in ZONES}
     out = []
     for k, v in enumerate(speeds):
         rng = np.random.default_rng([site_seed, k, 1])
         train = draw_train(rng)
-        p = simulate_passage(rail_class, site_seed, v, train)
+        p = simulate_passage(rail_class, site_seed, v, train, dynamics)
         loco = np.array([train.vehicles[i].vehicle_type in REFERENCE_TYPES
                          for i in train.vehicle_index])
         rec: dict[str, object] = {
             "rail_class": rail_class, "site": site_seed, "speed_mps": v,
             "static_n": train.static_wheel_loads_n("left"), "vehicle": train.vehicle_index,
             "types": tuple(veh.vehicle_type for veh in train.vehicles), "loco": loco,
-            "zone_mean_n": p.zone_mean_n, "fits": {}}
+            "zone_mean_n": p.zone_mean_n, "fits": {}, "floor": {}}
         for lc in LOAD_CELLS:
             recorded = record(p, lc, np.random.default_rng([site_seed, k, 2, LOAD_CELLS.index(lc)]))
             for n in (ZONES if lc == ZONE_LOAD_CELL else ZONES[:1]):
@@ -269,11 +298,24 @@ def run_site(args: tuple[str, int, tuple[float, ...]]) -> list[dict[str, object]
                 y = p.samples(recorded, n)
                 ax, sp = _kinematics(p, np.random.default_rng([site_seed, k, 3]), n, y.shape[1])
                 sol = solve(y, ax, sp, basis, "best", sensitivity=sens)
+                t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
-                                  np.arange(y.shape[1]) * DT_S)
+                                  t_s)
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
+                if n == ZONES[0]:
+                    covs = noise_floor(y.shape[1], ax, sp, basis, sol, train.vehicles,
+                                       train.vehicle_index, t_s, noise_rms_n(lc))
+                    rec["floor"][lc, n] = {est: _vehicle_std(c, train.vehicle_index)
+                                           for est, c in zip(TABLE_ESTIMATORS, covs,
+                                                             strict=True)}
         out.append(rec)
     return out
+
+
+def _vehicle_std(cov: np.ndarray, vehicle_of: np.ndarray) -> np.ndarray:
+    """(n_vehicles,) standard error of each vehicle's sum of loads, of ``cov`` (N^2)."""
+    return np.array([np.sqrt(max(float(cov[np.ix_(m, m)].sum()), 0.0))
+                     for m in (vehicle_of == k for k in range(vehicle_of.max() + 1))])
 
 
 def _kinds(table: DynamicTable, zone: ZoneTable, rec: dict[str, object], sol: Solution
@@ -589,6 +631,67 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
             "axles": int(e["axle"].size), "wagons": int(e["wagon"].size)}
 
 
+def _floors(recs: list[dict[str, object]], key: tuple[str, int]) -> dict[str, np.ndarray]:
+    """Per wagon (%, of its static mass): the standard errors the noise alone leaves
+    (``constant``, ``modes``: `noise_floor`) and the error of the modal fit of every
+    vehicle, before the significance gate (``modes_all``)."""
+    out: dict[str, list[float]] = {"constant": [], "modes": [], "modes_all": []}
+    for r in recs:
+        q, veh = r["static_n"], r["vehicle"]
+        st = r["fits"][key][1]
+        for k in np.unique(veh[~r["loco"]]):
+            mass = float(q[veh == k].sum())
+            for est in TABLE_ESTIMATORS:
+                out[est].append(100.0 * float(r["floor"][key][est][k]) / mass)
+            if st.modal_loads_n is not None:
+                out["modes_all"].append(
+                    100.0 * abs(float(st.modal_loads_n[veh == k].sum()) / mass - 1.0))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def gaussian_p95(std: np.ndarray) -> float:
+    """95th percentile of |e| pooled over draws e_i ~ N(0, std_i^2), one per ``std``:
+    the x with mean_i P(|e_i| > x) = 0.05 (bisection)."""
+    s = np.asarray(std, dtype=float)
+    s = s[s > 0]
+    if not s.size:
+        return 0.0
+    lo, hi = 0.0, 4.0 * float(s.max())
+    for _ in range(60):
+        x = 0.5 * (lo + hi)
+        lo, hi = (x, hi) if np.mean(erfc(x / (np.sqrt(2.0) * s))) > 0.05 else (lo, x)
+    return 0.5 * (lo + hi)
+
+
+def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
+           speeds: Sequence[float]) -> dict[str, dict[str, object]]:
+    """Per case, the goal (best's wagon p95 <= 0.5 x baseline's) against what the load
+    cells' noise alone allows: the wagon p95 of the constant-load model's Cramér-Rao
+    bound (the floor of any estimator; `noise_floor`) and of the modal fit's posterior
+    (the floor of the modal model), each the p95 of the wagons' Gaussian errors of
+    those standard errors (`gaussian_p95`); and what the modal fit of every vehicle
+    (ungated) achieved."""
+    out = {}
+    for rc in RAIL_CLASSES:
+        for v in speeds:
+            sel = [r for r in recs if r["rail_class"] == rc and r["speed_mps"] == v]
+            for lc in LOAD_CELLS:
+                case = f"{rc}/{v:g}/{lc}"
+                f = _floors(sel, (lc, 10))
+                base = doc["baseline"][case]["wagon_mass_error_pct_p95"]
+                floor_c, floor_m = gaussian_p95(f["constant"]), gaussian_p95(f["modes"])
+                out[case] = {
+                    "baseline_wagon_p95": base, "goal_wagon_p95": 0.5 * base,
+                    "best_wagon_p95": doc["best"][case]["wagon_mass_error_pct_p95"],
+                    "wagon_noise_floor_pct_p95": floor_c,
+                    "wagon_modal_floor_pct_p95": floor_m,
+                    "modes_all_wagon_error_pct_p95": float(np.percentile(f["modes_all"], 95))
+                    if f["modes_all"].size else float("nan"),
+                    "goal_above_noise_floor": bool(0.5 * base > floor_c),
+                    "goal_above_modal_floor": bool(0.5 * base > floor_m)}
+    return out
+
+
 def _cluster_se(inside: list[np.ndarray]) -> float:
     """Standard error of a pooled coverage whose axles come in trains (clusters): the
     axles of one train share its site, speed and vehicles, so they are not independent
@@ -616,6 +719,7 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
     ratio = {k: doc["best"][k]["wagon_mass_error_pct_p95"]
              / doc["baseline"][k]["wagon_mass_error_pct_p95"] for k in doc["best"]}
     fast = [k for k in ratio if doc["best"][k]["speed_mps"] >= 15.0]
+    doc["bounds"] = bounds(doc, recs, speeds)
     cov = [c["coverage_2sigma"] for c in doc["best"].values()]
     zones: dict[str, object] = {}
     for n in ZONES:
@@ -642,6 +746,11 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"]
                                          for c in doc["best"].values()),
         "cases_ge_15_worse_than_baseline": sum(ratio[k] > 1.0 for k in fast),
+        # where half the baseline is below what the noise alone leaves (`bounds`)
+        "goal_below_noise_floor_cases": [k for k in fast
+                                         if not doc["bounds"][k]["goal_above_noise_floor"]],
+        "goal_below_modal_floor_cases": [k for k in fast
+                                         if not doc["bounds"][k]["goal_above_modal_floor"]],
         "baseline_coverage_2sigma_min": min(c["coverage_2sigma"]
                                             for c in doc["baseline"].values()),
         "zones_speeds_ge_15": zones,
@@ -700,14 +809,53 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['baseline_coverage_2sigma_min']:.3f}); wagons min "
           f"{s['wagon_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
           f"{s['cases_ge_15_worse_than_baseline']}")
+    print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
+          "noise floor (constant loads' CRB), modal fit's floor, modal fit ungated")
+    for key, b in doc["bounds"].items():
+        print(f"  {key:28s}" + "".join(f"{b[m]:8.3f}" for m in (
+            "baseline_wagon_p95", "goal_wagon_p95", "best_wagon_p95",
+            "wagon_noise_floor_pct_p95", "wagon_modal_floor_pct_p95",
+            "modes_all_wagon_error_pct_p95")))
+    print(f"cases >= 15 m/s whose goal is below the noise floor: "
+          f"{s['goal_below_noise_floor_cases']}; below the modal fit's: "
+          f"{s['goal_below_modal_floor_cases']}")
     print(f"zone length ({ZONE_LOAD_CELL} load cells, speeds >= 15 m/s pooled): "
           "wagon p95 / axle p95 (%)")
     for n, z in s["zones_speeds_ge_15"].items():
         print(f"  {n:>2s} sleepers " + "  ".join(
             f"{e} {k}: {z[e][k]['wagon_mass_error_pct_p95']:.2f} / "
             f"{z[e][k]['axle_error_pct_p95']:.2f}" for e in ESTIMATORS for k in z[e]))
-    print(f"campaign {s['campaign_s']:.0f} s wall, {s['campaign_cpu_s']:.0f} CPU-s "
+    wall = "not run here (--fits)" if s["campaign_s"] is None else f"{s['campaign_s']:.0f} s wall"
+    print(f"campaign {wall}, {s['campaign_cpu_s']:.0f} CPU-s "
           f"({s['sites_per_case']} sites per case, {s['workers']})")
+
+
+FITS_SCHEMA = "wim/field_fits/1"
+
+
+def save_fits(path: Path, sites: list[list[dict[str, object]]], cpu_s: float, source: str
+              ) -> None:
+    """`run_site`'s records of every site (pickle), with how they were made."""
+    with open(path, "wb") as fh:
+        pickle.dump({"schema": FITS_SCHEMA, "source": source, "cpu_s": cpu_s,
+                     "sites": sites}, fh, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def load_fits(paths: Sequence[Path]) -> tuple[list[list[dict[str, object]]], float, str]:
+    """The sites, the CPU seconds that made them and their sources, of `save_fits` files."""
+    sites, cpu, sources = [], 0.0, []
+    for path in paths:
+        try:
+            with open(path, "rb") as fh:
+                doc = pickle.load(fh)  # the bench's own files: trusted
+        except (OSError, pickle.UnpicklingError, EOFError) as exc:
+            raise SystemExit(f"wim-bench field: --fits {path}: cannot read ({exc})") from exc
+        if not isinstance(doc, dict) or doc.get("schema") != FITS_SCHEMA:
+            raise SystemExit(f"wim-bench field: --fits {path}: not a {FITS_SCHEMA} file")
+        sites += doc["sites"]
+        cpu += float(doc["cpu_s"])
+        sources.append(str(doc["source"]))
+    return sites, cpu, "; ".join(sources)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -728,6 +876,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="dynamic table for `best` (default: the one shipped)")
     p.add_argument("--calibrate", type=Path, default=None, metavar="FILE",
                    help="write the dynamic table of these sites to FILE instead")
+    p.add_argument("--dynamics", choices=("on", "off"), default="on",
+                   help="off: model (a) on the same sites with smooth rails, the same trains "
+                        "and noise (what the noise alone leaves)")
+    p.add_argument("--save-fits", type=Path, default=None, metavar="FILE",
+                   help="also keep the sites' fits in FILE (pickle), to weigh or calibrate "
+                        "again without simulating")
+    p.add_argument("--fits", type=Path, nargs="+", default=None, metavar="FILE",
+                   help="the sites' fits from --save-fits files (trusted: pickle) instead "
+                        "of simulating; --sites, --speeds, --first-site, --dynamics unused")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         speeds = tuple(float(v) for v in args.speeds.split(","))
@@ -735,19 +892,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--speeds: not a list of numbers: {args.speeds!r}")
     if args.sites < 1 or not all(math.isfinite(v) and 1.0 <= v <= 45.0 for v in speeds):
         p.error("--sites must be >= 1 and --speeds within 1-45 m/s")
-    for n in ZONES:  # computed once here, read from the disk cache by the workers
-        get_basis(basis_config(n))
-        get_sensitivity(basis_config(n))
     first = args.first_site
-    items = [(rc, first + s, speeds) for rc in RAIL_CLASSES for s in range(args.sites)]
     t0 = time.perf_counter()
-    with Campaign(args.workers, args.scheduler) as camp:
-        sites = camp.map(run_site, items)
-        cpu = camp.stats.cpu_s
+    if args.fits:
+        sites, cpu, source = load_fits(args.fits)
+        speeds = tuple(sorted({float(r["speed_mps"]) for site in sites for r in site}))
+    else:
+        for n in ZONES:  # computed once here, read from the disk cache by the workers
+            get_basis(basis_config(n))
+            get_sensitivity(basis_config(n))
+        items = [(rc, first + s, speeds, args.dynamics == "on")
+                 for rc in RAIL_CLASSES for s in range(args.sites)]
+        with Campaign(args.workers, args.scheduler) as camp:
+            sites = camp.map(run_site, items)
+            cpu = camp.stats.cpu_s
+        source = (f"{args.sites} sites per rail class from seed {first}, speeds "
+                  f"{args.speeds}, dynamics {args.dynamics}")
+        if args.save_fits:
+            save_fits(args.save_fits, sites, cpu, source)
     recs = [r for site in sites for r in site]
     if args.calibrate:
-        calibrate(recs, f"wim-bench field --calibrate, {args.sites} sites per rail class from "
-                  f"seed {first}, speeds {args.speeds}").save(args.calibrate)
+        calibrate(recs, f"wim-bench field --calibrate, {source}").save(args.calibrate)
         print(f"wrote {args.calibrate} ({time.perf_counter() - t0:.0f} s, {cpu:.0f} CPU-s)")
         return 0
     table = DynamicTable.load(args.table)
@@ -755,10 +920,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         weigh_site(site, table)
     doc = summarise(recs, speeds)
     doc["summary"].update({
-        "campaign_s": time.perf_counter() - t0, "campaign_cpu_s": cpu,
-        "sites_per_case": args.sites,
+        # with --fits nothing was simulated here: the CPU-s are the files' own
+        "campaign_s": None if args.fits else time.perf_counter() - t0, "campaign_cpu_s": cpu,
+        "sites_per_case": len(sites) // len(RAIL_CLASSES), "fits": source,
         "workers": args.scheduler or f"{args.workers} local workers",
-        "lead_in_s": lead_in_s(), "vehicle_model": "e"})
+        "lead_in_s": lead_in_s(),
+        "vehicle_model": None if args.fits else "e" if args.dynamics == "on" else "a"})
     if args.out:
         write_plot(doc, speeds, args.out)
     if args.json:
