@@ -83,7 +83,7 @@
       ratio_warn: 2.0
       ratio_error: 3.0
     strain:
-      max_hold_s: 120.0        # impact channels held at most (30 bridges, 10 kHz: 144 MB)
+      max_hold_s: 120.0        # impact channels held at most (40 bridges, 10 kHz: 192 MB)
       wait_s: 2.0              # a closed passage waits this long (wall) for its strain
     basis_cache: ""            # "": the core's default cache directory
     poll_with_clock: true

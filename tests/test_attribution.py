@@ -65,7 +65,8 @@ def test_two_flats_out_of_phase_keep_their_own_strikes():
     at_a = np.min(np.abs(T_S[:, None] - STRIKES_S[None, :]), axis=1) < 2e-3
     np.testing.assert_array_equal(own_a[at_a], a[at_a])
     assert np.nanmax(own_b) == pytest.approx(1.8 * Q_N, rel=1e-3)
-    limits = DetectionLimits(speeds_mps=(1.0,), excess=(0.3,), load_exponent=0.0)
+    limits = DetectionLimits(speeds_mps=(1.0,), excess=(0.3,), load_exponent=0.0,
+                             repeat_excess=None)
     res = detect_wheel(b, V_MPS * T_S, Q_N, R_M, V_MPS, table=None,
                        wheel=WheelId(1, 0, "w", 1, "left"), limits=limits, own_n=own_b)
     assert res.wheel_class is WheelClass.FLAT and res.n_impacts == 3
@@ -116,7 +117,8 @@ def test_a_simulated_flat_shakes_its_bogie_neighbour_and_only_the_flat_is_flagge
     offsets = train.axle_offsets_m
     own = own_force([WheelTrace(0, p[j], float(q[j]), float(offsets[j]), v, radius)
                      for j in range(4)], RATE_HZ)
-    limits = DetectionLimits(speeds_mps=(1.0,), excess=(0.05,), load_exponent=0.0)
+    limits = DetectionLimits(speeds_mps=(1.0,), excess=(0.05,), load_exponent=0.0,
+                             repeat_excess=None)
 
     def judge(j, own_n):
         return detect_wheel(p[j], rolled, float(q[j]), radius, v, table=None,

@@ -288,7 +288,7 @@ def test_a_site_of_another_track_is_weighed_within_a_thousandth(tmp_path):
 # --- the impact channels: a flat wheel, rail shear bridges ---------------------------------
 #
 # flat-1 (one loaded Shimmns, a 50 mm flat on its axle 2, right wheel; load cells on both
-# rails and a shear bridge in each of 15 cribs of each rail at 10 kHz) written by hand:
+# rails and a shear bridge in each of 20 cribs of each rail at 10 kHz) written by hand:
 # the site as a wim/site_info/3 document with "impacts", its track spelt out from the
 # doc's row of the `paper` preset (not by the preset's name); the strain blocks of 37 ms
 # with the bridges in reversed order. The truth is the simulator's (which wheel is flat);
@@ -771,7 +771,9 @@ def test_without_rfid_the_flat_wheel_is_named_by_its_axle_in_the_train(flat, est
 def test_strain_stamped_5_ms_off_the_counter_judges_every_wheel_the_same(
         flat_reports, flat_config, off_ms):
     """The page's clock tolerance ("Timing"): 5 ms is 0.1 m at 20 m/s, a quarter of a
-    bridge's read length."""
+    bridge's read length: every wheel keeps its class, a strike near the end of a read
+    length may lose its top (a few % of the peak), and the flat's length stays within
+    its own sigma."""
     import dataclasses
 
     from wim_estimator.cli import passages_of
@@ -786,6 +788,6 @@ def test_strain_stamped_5_ms_off_the_counter_judges_every_wheel_the_same(
     rep = fit_or_not_weighed(p, off.site, flat_config).report
     assert [w.wheel_class for w in rep.wheels] == [w.wheel_class for w in theirs.wheels]
     for a, b in zip(rep.wheels, theirs.wheels, strict=True):
-        flat = b.wheel_class == "flat"  # its strike is read whole; a round wheel's peak
-        assert a.dynamic_ratio == pytest.approx(b.dynamic_ratio, rel=1e-3 if flat else 0.02)
-        assert a.flat_length_m == pytest.approx(b.flat_length_m, rel=1e-3, nan_ok=True)
+        assert a.dynamic_ratio == pytest.approx(b.dynamic_ratio, rel=0.03)
+        if b.wheel_class == "flat":
+            assert abs(a.flat_length_m - b.flat_length_m) <= b.flat_length_std_m

@@ -13,6 +13,7 @@ from wim_estimator.alarms import FlatLimits, wheel_flat_alarms
 from wim_estimator.bench.flats import _calibration_case, default_table, impact_site
 from wim_estimator.errors import ConfigError
 from wim_estimator.impacts import (
+    DetectionLimits,
     ImpactSite,
     ImpactTable,
     WheelClass,
@@ -21,6 +22,7 @@ from wim_estimator.impacts import (
     bridge_forces,
     detect_wheel,
     flat_length,
+    repeat_ratio,
     wheel_force,
 )
 from wim_model.track import build_track, track_preset
@@ -119,6 +121,52 @@ def test_bumps_at_another_spacing_are_out_of_round_and_small_ones_round():
     w = detect_wheel(p, rolled, 100e3, RADIUS_M, 20.0, table=None,
                      wheel=WheelId(0, 0, "v", 0, "left"))
     assert w.wheel_class is WheelClass.ROUND
+
+
+def _bumps(peaks, q=100e3, v=20.0, rate=10_000.0):
+    """P over 12 m of rolling with Gaussian bumps {position (m): peak ratio}."""
+    rolled = v * np.arange(int(12.0 / v * rate)) / rate
+    p = np.full(rolled.size, q)
+    for x, r in peaks.items():
+        p += (r - 1) * q * np.exp(-0.5 * ((rolled - x) / 0.02) ** 2)
+    return p, rolled
+
+
+def test_the_repeat_is_the_weaker_of_two_strikes_whole_revolutions_apart():
+    # a flat read twice, two revolutions apart (2.0 and 1.6 Q), and a stronger rail spot
+    # 0.6 revolutions after the first (2.2 Q) that pairs with neither
+    p, rolled = _bumps({1.0: 2.0, 1.0 + 0.6 * CIRC_M: 2.2, 1.0 + 2 * CIRC_M: 1.6})
+    assert repeat_ratio(p / 100e3, rolled, CIRC_M, 0.05) == pytest.approx(1.6, abs=1e-3)
+    # a gap in the reading (NaN) between them changes nothing; reading out the second
+    # strike leaves no pair
+    gap = (rolled > 3.0) & (rolled < 4.5)
+    assert repeat_ratio(np.where(gap, np.nan, p) / 100e3, rolled, CIRC_M, 0.05) == \
+        pytest.approx(1.6, abs=1e-3)
+    cut = np.abs(rolled - (1.0 + 2 * CIRC_M)) < 0.3
+    assert repeat_ratio(np.where(cut, np.nan, p) / 100e3, rolled, CIRC_M, 0.05) == 1.0
+    # rail spots at other distances (1.3, 1.3 and 2.6 revolutions apart): no repeat
+    p, rolled = _bumps({1.0: 2.5, 1.0 + 1.3 * CIRC_M: 2.5, 1.0 + 2.6 * CIRC_M: 2.5})
+    assert repeat_ratio(p / 100e3, rolled, CIRC_M, 0.05) == 1.0
+
+
+def test_a_flat_under_the_peak_limit_is_found_by_its_repeat_a_rail_spot_is_not():
+    limits = DetectionLimits(speeds_mps=(20.0,), excess=(1.0,), repeat_excess=(0.4,),
+                             load_exponent=0.0)
+    wheel = WheelId(0, 0, "v", 0, "left")
+    flat, rolled = _bumps({1.0: 1.6, 1.0 + CIRC_M: 1.55, 1.0 + 3 * CIRC_M: 1.65})
+    w = detect_wheel(flat, rolled, 100e3, RADIUS_M, 20.0, table=None, wheel=wheel,
+                     limits=limits)
+    assert w.wheel_class is WheelClass.FLAT and w.n_impacts == 3
+    w = detect_wheel(flat, rolled, 100e3, RADIUS_M, 20.0, table=None, wheel=wheel,
+                     limits=DetectionLimits(speeds_mps=(20.0,), excess=(1.0,),
+                                            repeat_excess=None, load_exponent=0.0))
+    assert w.wheel_class is WheelClass.ROUND  # the peak alone is under its limit
+    spots, rolled = _bumps({1.0: 1.9, 1.0 + 1.4 * CIRC_M: 1.8})
+    w = detect_wheel(spots, rolled, 100e3, RADIUS_M, 20.0, table=None, wheel=wheel,
+                     limits=limits)
+    assert w.wheel_class is WheelClass.ROUND
+    with pytest.raises(ConfigError, match=r"limits\.repeat_excess"):
+        DetectionLimits(speeds_mps=(20.0,), excess=(1.0,), repeat_excess=(0.4, 0.5))
 
 
 def test_flat_length_inverts_a_table_and_propagates_its_spread(tmp_path):

@@ -3,8 +3,11 @@ strikes and their spacing, a class and the flat's length.
 
 Sensing
     Each rail carries a shear bridge in each of n consecutive cribs (between sleepers)
-    over a zone longer than one wheel circumference (2 pi R = 2.89 m for R = 0.46 m), so
-    every wheel's flat strikes inside it at least once. A bridge's two web gauges sit
+    over a zone several wheel circumferences long (2 pi R = 2.89 m for R = 0.46 m; the
+    default 20 cribs of 0.6 m, 12 m, are 4.1 of them), so every wheel's flat strikes
+    inside it four times; a bridge reads a wheel alone over 2/3 of its crib, so about
+    2.8 of the four strikes are read and two or more in about 9 of 10 wheels (a
+    strike in the sleeper's third is not read). A bridge's two web gauges sit
     at x_a < x_b in ONE crib; no support lies between them, so the statics of that piece
     of rail give V(x_a) - V(x_b) = the force of the wheel between them, whatever the
     track does (the classic shear-bridge load zone). The rail's material damping is
@@ -18,9 +21,18 @@ Per wheel (one rail, wheel positions from the weighing's kinematics)
     P_j(t) = F_b(t) while wheel j is between the gauges of bridge b (``margin_m`` from
     both), NaN elsewhere. The detection statistic is the dynamic ratio R = max P_j / Q_j
     (Q_j the static wheel load from the weighing), against a limit that grows with speed
-    (`DetectionLimits`). Strikes are the maxima of P_j well above Q_j; their spacings
-    should be multiples of 2 pi R (the flat comes round once per revolution). Class:
-    ``round`` (R below the limit), ``flat`` (one strike, or strikes 2 pi R apart),
+    (`DetectionLimits`), and the repeat (`repeat_ratio`): 1 + the weaker excess of the
+    two strongest maxima a whole number of revolutions apart. A flat strikes once per
+    revolution, as hard each time (the blow depends on the flat, the speed and the
+    load, not on the rail), so its second strike read is about as strong as its first;
+    a round wheel's peaks come from the rail (its profile's short waves), where the
+    rail is, and two large ones fall a whole number of wheel circumferences apart only
+    by chance. Where the round wheels' largest peaks reach the weakest flats' (40 m/s),
+    the repeat separates them: it uses every strike the bridges read, not the best
+    read one alone. It needs two strikes read, hence a zone of several circumferences.
+    Strikes are the maxima of P_j well above Q_j; their spacings should be multiples
+    of 2 pi R (the flat comes round once per revolution). Class:
+    ``round`` (both below their limits), ``flat`` (one strike, or strikes 2 pi R apart),
     ``out_of_round`` (strikes without that spacing, e.g. a polygonised wheel's several
     bumps per revolution).
 
@@ -55,7 +67,8 @@ from wim_msgs_py.vocabulary import WheelClass
 __all__ = [
     "CribBridge", "DetectionLimits", "ImpactSite", "ImpactTable", "WheelClass", "WheelId",
     "WheelResult", "bridge_forces", "bridge_forces_of", "cepstrum_statistic", "default_table",
-    "detect_wheel", "flat_length", "not_read", "table_path", "wavelet_statistic",
+    "detect_wheel", "flat_length", "not_read", "repeat_ratio", "table_path",
+    "wavelet_statistic",
     "wheel_force",
 ]
 
@@ -295,17 +308,21 @@ class DetectionLimits:
     them and the last segment's slope above them. The defaults are set on a training
     campaign of their own seeds (``wim-bench flats --train``,
     `wim_estimator.bench.flat_limits`: the level a round wheel exceeds with probability
-    1e-4 at 5-30 m/s and 2.1e-3 at 40 m/s, 0.05 % over the five speeds). A maximum of the
-    own P / Q above 1 + strike_fraction (R - 1) counts as a strike; ``spacing_tol`` is
-    the relative tolerance of the 2 pi R spacing.
+    1e-4 at 5-30 m/s and more at 40 m/s, 0.05 % over the five speeds, shared with
+    the repeat). A wheel is also not round when its repeat (`repeat_ratio`) exceeds
+    ``repeat_limit(v, Q)``, the same law with the table ``repeat_excess`` (None: not
+    used). A maximum of the own P / Q above 1 + strike_fraction (R - 1) counts as a
+    strike; ``spacing_tol`` is the relative tolerance of the 2 pi R spacing.
     """
 
     speeds_mps: tuple[float, ...] = (5.0, 10.0, 20.0, 30.0, 40.0)
-    # wim-bench flats --train --reps 16 --round-wagons 100 --lengths-mm 30 40 50 60 80:
-    # 500 wagons, 3600 round wheels, 0 of them above these; 398 of 400 flats >= 30 mm
-    excess: tuple[float, ...] = (0.1684, 0.2175, 0.3298, 0.455, 0.5063)
+    # wim-bench flats --train --reps 16 --round-wagons 100 --lengths-mm 30 40 50 60 80
+    # (20 cribs): 500 wagons, 3600 round wheels, 0 of them above these; 400 of 400 flats
+    # >= 30 mm
+    excess: tuple[float, ...] = (0.1559, 0.252, 0.3803, 0.4458, 0.5474)
+    repeat_excess: tuple[float, ...] | None = (0.1405, 0.2209, 0.2255, 0.3591, 0.4239)
     load_ref_n: float = 110e3
-    load_exponent: float = 0.5
+    load_exponent: float = 0.48
     strike_fraction: float = 0.5
     spacing_tol: float = 0.05
 
@@ -319,22 +336,36 @@ class DetectionLimits:
                               f"{self.speeds_mps}")
         if not (np.all(np.isfinite(e)) and np.all(e > 0)):
             raise ConfigError("limits.excess", f"must be finite and > 0, got {self.excess}")
+        if self.repeat_excess is not None:
+            r = np.asarray(self.repeat_excess, float)
+            if r.shape != v.shape or not (np.all(np.isfinite(r)) and np.all(r > 0)):
+                raise ConfigError("limits.repeat_excess", f"needs one finite value > 0 per "
+                                  f"speed of speeds_mps ({v.size}), got {self.repeat_excess}")
         for name in ("load_ref_n", "load_exponent", "strike_fraction", "spacing_tol"):
             x = getattr(self, name)
             if not (math.isfinite(x) and x >= 0):
                 raise ConfigError(f"limits.{name}", f"must be finite and >= 0, got {x}")
 
-    def excess_at(self, speed_mps: float) -> float:
-        """excess(v) at ``load_ref_n`` (the table, see the class doc)."""
-        v, e = self.speeds_mps, self.excess
+    def excess_at(self, speed_mps: float, table: Sequence[float] | None = None) -> float:
+        """excess(v) at ``load_ref_n`` (the table ``excess``, or ``table``; see the class
+        doc)."""
+        v, e = self.speeds_mps, self.excess if table is None else table
         if len(v) >= 2 and speed_mps > v[-1]:
             return e[-1] + (e[-1] - e[-2]) / (v[-1] - v[-2]) * (speed_mps - v[-1])
         return float(np.interp(speed_mps, v, e))
 
     def detect_ratio(self, speed_mps: float, static_load_n: float) -> float:
-        """The ratio above which a wheel at ``speed_mps`` with load Q is not round."""
+        """The own peak ratio above which a wheel at ``speed_mps`` with load Q is not
+        round."""
         scale = (self.load_ref_n / static_load_n) ** self.load_exponent
         return 1.0 + self.excess_at(speed_mps) * scale
+
+    def repeat_limit(self, speed_mps: float, static_load_n: float) -> float:
+        """The repeat (`repeat_ratio`) above which the wheel is not round (inf: not used)."""
+        if self.repeat_excess is None:
+            return math.inf
+        scale = (self.load_ref_n / static_load_n) ** self.load_exponent
+        return 1.0 + self.excess_at(speed_mps, self.repeat_excess) * scale
 
 
 def _strikes(p_over_q: np.ndarray, rolled_m: np.ndarray, level: float,
@@ -349,6 +380,32 @@ def _strikes(p_over_q: np.ndarray, rolled_m: np.ndarray, level: float,
         if all(abs(rolled_m[i] - rolled_m[j]) >= min_gap_m for j in keep):
             keep.append(int(i))
     return np.sort(np.asarray(keep, dtype=np.int64))
+
+
+def repeat_ratio(p_over_q: np.ndarray, rolled_m: np.ndarray, circumference_m: float,
+                 spacing_tol: float) -> float:
+    """1 + the weaker excess of the two strongest maxima a whole number of revolutions
+    apart: max over pairs of maxima (i, k) with |d / n - 2 pi R| <= spacing_tol 2 pi R
+    (d their rolling distance, n = round(d / 2 pi R) >= 1) of min(e_i, e_k); 1.0 with no
+    such pair (the physics: module doc, "Per wheel").
+
+    Parameters
+    ----------
+    p_over_q : (n_t,) the wheel's own P / Q, NaN where not read.
+    rolled_m : (n_t,) distance rolled (m), increasing. circumference_m : 2 pi R (m).
+    """
+    y = np.asarray(p_over_q, dtype=float)
+    hits = _strikes(y, rolled_m, 1.0, 0.25 * circumference_m)
+    if hits.size < 2:
+        return 1.0
+    e = y[hits] - 1.0
+    d = np.abs(rolled_m[hits][:, None] - rolled_m[hits][None, :])
+    n = np.maximum(np.round(d / circumference_m), 1.0)
+    locked = np.abs(d / n - circumference_m) <= spacing_tol * circumference_m
+    np.fill_diagonal(locked, False)
+    if not locked.any():
+        return 1.0
+    return 1.0 + float(np.minimum(e[:, None], e[None, :])[locked].max())
 
 
 @dataclass(frozen=True)
@@ -409,7 +466,10 @@ def detect_wheel(p_n: np.ndarray, rolled_m: np.ndarray, static_load_n: float,
     circ = 2.0 * math.pi * radius_m
     ident = (wheel.axle_index, wheel.vehicle_index, wheel.vehicle_id, wheel.vehicle_axle,
              wheel.rail)
-    if own_ratio < limits.detect_ratio(speed_mps, static_load_n):
+    if (own_ratio < limits.detect_ratio(speed_mps, static_load_n)
+            and (limits.repeat_excess is None
+                 or repeat_ratio(pq, rolled_m, circ, limits.spacing_tol)
+                 < limits.repeat_limit(speed_mps, static_load_n))):
         return WheelResult(*ident, WheelClass.ROUND, peak, static_load_n, ratio, 0, nan,
                            nan, nan, coverage)
     level = 1.0 + limits.strike_fraction * (own_ratio - 1.0)

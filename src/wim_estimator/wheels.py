@@ -4,8 +4,8 @@ The stream ``wim/rail_strain/raw`` (``SiteInfo.impacts``: one channel per bridge
 difference of the web shear strains at its two gauges) is held by a `StrainBuffer`:
 blocks on a grid of the bridges' rate, float32 (the strains are ~1e-4 with noise
 ~1e-6: float32's 6e-8 relative step loses nothing), at most ``max_hold_s`` of the
-latest samples (memory: n_bridges x rate x 4 B x max_hold_s; 30 bridges at 10 kHz
-and the default 120 s: 144 MB at most), so a stream nobody asks for costs a bounded
+latest samples (memory: n_bridges x rate x 4 B x max_hold_s; 40 bridges at 10 kHz
+and the default 120 s: 192 MB at most), so a stream nobody asks for costs a bounded
 amount. The strain stream does not go through the load cells' `StreamSequencer`: its
 blocks are placed by their own stamps on their own grid and only cut by a passage's
 window, so their order against detections does not matter; a block that repeats held

@@ -126,10 +126,12 @@ class ImpactBridgesSpec:
     gauges ``inset_m`` from the sleepers, sampled at ``sample_rate_hz`` through a
     second-order chain of ``bandwidth_hz`` (zeta 0.7), Gaussian noise of ``noise_ue``
     microstrain rms per gauge (a bridge reads the difference of two: sqrt(2) of it).
-    The defaults are the ones ``wim-bench flats`` measures: 15 cribs (9 m, three wheel
-    circumferences) from x = -1.8 m, 5 cm, 10 kHz, 1 microstrain."""
+    The defaults are the ones ``wim-bench flats`` measures: 20 cribs (12 m, four wheel
+    circumferences: a flat strikes four times, and two read strikes a whole number of
+    revolutions apart are what tells it from the rail at 40 m/s) from x = -1.8 m, 5 cm,
+    10 kHz, 1 microstrain."""
 
-    n_cribs: int = 15
+    n_cribs: int = 20
     first_sleeper_x_m: float = -1.8
     inset_m: float = 0.05
     sample_rate_hz: float = 10_000.0

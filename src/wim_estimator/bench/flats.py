@@ -4,11 +4,12 @@ Each case is one Shimmns wagon (empty or loaded) over one site, both rails simul
 (model e), at one speed: the paper track with 6 elements per bay, every rail element and
 sleeper perturbed by 5-10 %, a random vertical rail profile of FRA class 5 or 6 (its own
 seed per rail). One wheel has a flat of 10-80 mm at a random angle, or (round-only cases)
-none. The impact zone: a shear bridge in each of 15 consecutive cribs from x = -1.8 m
-(9 m, 3.1 wheel circumferences), gauges 5 cm from the sleepers, sampled at 10 kHz with
-Gaussian noise of ``--noise-ue`` microstrain rms per gauge. The weighing's results are
-imitated: static wheel loads with a 3 % (1 sigma) error and axle positions with a 5 mm
-error (the estimator's own figures are in ``wim-bench accuracy``).
+none. The impact zone: a shear bridge in each of 20 consecutive cribs from x = -1.8 m
+(12 m, 4.1 wheel circumferences: a flat strikes four times), gauges 5 cm from the
+sleepers, sampled at 10 kHz with Gaussian noise of ``--noise-ue`` microstrain rms per
+gauge. The weighing's results are imitated: static wheel loads with a 3 % (1 sigma) error
+and axle positions with a 5 mm error (the estimator's own figures are in
+``wim-bench accuracy``).
 
 Figures: detection (class not round) per flat length x speed; of every flat >= 30 mm at
 each speed, and its minimum over speeds (``detection_rate_ge_30mm_min``; the worst single
@@ -19,7 +20,8 @@ wagons); localisation
 other wheel of that wagon flagged); the flat length error (% of the true length) of
 detected flats; ROC (detection of flats >= 30 mm against false alarms, one threshold
 for every speed and load) of the statistics of `wim_estimator.impacts`: the detector's
-own (the peak ratio's excess over its speed- and load-dependent limit), the bare peak
+own (the larger of the own peak's and the repeat's excess over its speed- and
+load-dependent limit), the bare peak
 ratio, cepstrum and wavelet; and the ROC of the seed's 20 Hz load cells alone, per rail
 (`load_cell_statistic`).
 
@@ -64,6 +66,7 @@ from wim_estimator.impacts import (
     cepstrum_statistic,
     default_table,
     detect_wheel,
+    repeat_ratio,
     table_path,
     wavelet_statistic,
     wheel_force,
@@ -78,7 +81,7 @@ SPEEDS_MPS = (5.0, 10.0, 20.0, 30.0, 40.0)
 PSDS = ("fra-class-5", "fra-class-6")
 RATE_HZ = 10_000.0
 ZONE_FIRST_SLEEPER_M = -1.8
-N_CRIBS = 15
+N_CRIBS = 20
 INSET_M = 0.05
 LOAD_SIGMA = 0.03  # weighing error of a static wheel load (1 sigma)
 POSITION_SIGMA_M = 0.005
@@ -204,20 +207,24 @@ def run_case(item: dict) -> list[dict]:
                                wheel=WheelId(j, 0, veh.vehicle_id, j, side), noise_n=noise_n,
                                own_n=own_j)
             own_ratio = float(np.nanmax(own_j) / q[j]) if np.isfinite(own_j).any() else math.nan
+            repeat = repeat_ratio(own_j / q[j], rolled, 2 * math.pi * veh.wheel_radius_m,
+                                  limits.spacing_tol)
             is_flat = item["length_mm"] > 0 and item["side"] == side and item["axle"] == j
             rows.append({
                 "case": item["case"], "side": side, "axle": j, "flat": is_flat,
                 "length_mm": item["length_mm"] if is_flat else 0, "speed_mps": item["speed_mps"],
                 "load": item["load"], "psd": item["psd"], "static_load_n": q[j],
-                "ratio": res.dynamic_ratio, "own_ratio": own_ratio, "class": str(res.wheel_class),
+                "ratio": res.dynamic_ratio, "own_ratio": own_ratio, "repeat_ratio": repeat,
+                "class": str(res.wheel_class),
                 "n_impacts": res.n_impacts, "spacing_m": res.impact_spacing_m,
                 "est_length_mm": res.flat_length_m * 1000.0,
                 "est_sigma_mm": res.flat_length_std_m * 1000.0, "coverage": res.coverage,
                 "cepstrum": cepstrum_statistic(p[j], q[j], RATE_HZ, item["speed_mps"],
                                                veh.wheel_radius_m),
                 "wavelet": wavelet_statistic(p[j], q[j], RATE_HZ),
-                "ratio_over_limit": (own_ratio - 1.0)
-                / (limits.detect_ratio(item["speed_mps"], q[j]) - 1.0),
+                "ratio_over_limit": max(
+                    (own_ratio - 1.0) / (limits.detect_ratio(item["speed_mps"], q[j]) - 1.0),
+                    (repeat - 1.0) / (limits.repeat_limit(item["speed_mps"], q[j]) - 1.0)),
                 "load_cell": lc_stat,
             })
     return rows
@@ -288,8 +295,9 @@ def summarise(rows: list[dict]) -> dict:
     neighbour = [r for r in alarmed if r["case"] in flat_of
                  and r["side"] == flat_of[r["case"]]["side"]
                  and r["axle"] // 2 == flat_of[r["case"]]["axle"] // 2]
-    missed = [{k: r[k] for k in ("case", "length_mm", "speed_mps", "load", "psd", "ratio",
-                                 "own_ratio", "ratio_over_limit", "coverage")}
+    missed = [{k: r.get(k) for k in ("case", "length_mm", "speed_mps", "load", "psd", "ratio",
+                                     "own_ratio", "repeat_ratio", "ratio_over_limit",
+                                     "coverage")}
               for r in flats if r["length_mm"] >= 30 and r["class"] not in FLAGGED]
     flagged_by_case: dict[int, list[dict]] = {}
     for r in rows:
@@ -408,7 +416,7 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    for name, label in (("ratio_over_limit", "bridges: own (P/Q - 1) / limit(v, Q)"),
+    for name, label in (("ratio_over_limit", "bridges: detector (own peak, repeat) / limits"),
                         ("ratio", "bridges: peak ratio P/Q"), ("cepstrum", "bridges: cepstrum"),
                         ("wavelet", "bridges: wavelet"),
                         ("load_cell", "20 Hz load cells (per rail)")):
@@ -453,13 +461,17 @@ def _training_text(report: dict) -> str:
              f"wagons, {report['round_wheels']} round wheels, {report['flats_ge_30mm']} flats "
              f">= 30 mm; load exponent {report['load_exponent']:g}",
              f"limits: {report['limits']}",
-             f"{'v m/s':>6} {'round':>6} {'z max':>7} {'u p90':>7} {'tail s':>7} {'p':>8} "
-             f"{'limit':>7} {'FA':>4} {'det >=30':>9} {'flat z min':>10}"]
+             f"{'v m/s':>6} {'round':>6} {'p':>8} | peak: {'z max':>7} {'u p90':>7} "
+             f"{'s':>7} {'limit':>7} {'flat min':>8} | repeat: {'z max':>7} {'u p90':>7} "
+             f"{'s':>7} {'limit':>7} {'flat min':>8} | {'FA':>4} {'det >=30':>9}"]
     for p in report["per_speed"]:
-        lines.append(f"{p['speed_mps']:6g} {p['round_wheels']:6d} {p['z_max']:7.4f} "
-                     f"{p['z_p90']:7.4f} {p['tail_scale']:7.4f} {p['p']:8.2g} "
-                     f"{p['limit_excess']:7.4f} {p['false_alarms']:4d} "
-                     f"{p['detected_ge_30mm']:4d}/{p['flats_ge_30mm']:<4d} {p['flat_z_min']:10.4f}")
+        cols = [f"{p['speed_mps']:6g} {p['round_wheels']:6d} {p['p']:8.2g}"]
+        for name in ("peak", "repeat"):
+            q = p[name]
+            cols.append(f"{q['z_max']:7.4f} {q['z_p90']:7.4f} {q['tail_scale']:7.4f} "
+                        f"{q['limit_excess']:7.4f} {q['flat_z_min']:8.4f}")
+        cols.append(f"{p['false_alarms']:4d} {p['detected_ge_30mm']:4d}/{p['flats_ge_30mm']:<4d}")
+        lines.append(" | ".join(cols))
     lines.append(f"training false alarms {report['false_alarms']} of {report['round_wheels']}, "
                  f"detection >= 30 mm {report['detected_ge_30mm']} of {report['flats_ge_30mm']}; "
                  f"campaign {report['campaign_s']:.0f} s wall, {report['campaign_cpu_s']:.0f} "
@@ -536,7 +548,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({**summary, "goals": {k: f"{op}{g:g}" for k, (op, g) in GOALS.items()},
                           "met": met}))
     else:
-        print("wim-bench flats: shear bridges in 15 cribs (9 m), 10 kHz, model (e)")
+        print(f"wim-bench flats: shear bridges in {N_CRIBS} cribs ({N_CRIBS * 0.6:g} m), "
+              "10 kHz, model (e)")
         for k, (op, g) in GOALS.items():
             print(f"{k:32s} {summary[k]:10.4g} {op}{g:g}  {'yes' if met[k] else 'NO'}")
         print("roc:", json.dumps(summary["roc"]))
