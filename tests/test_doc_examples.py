@@ -7,7 +7,8 @@ import pytest
 
 # Modules whose docstrings carry runnable Examples (add a module when you add one).
 MODULES = ["wim_model", "wim_model.track", "wim_msgs_py.vocabulary", "wim_msgs_py.jsoncodec",
-           "wim_msgs_py.bag", "wim_estimator.estimate", "wim_estimator.grid"]
+           "wim_msgs_py.bag", "wim_estimator.estimate", "wim_estimator.grid",
+           "wim_estimator.streamclock"]
 
 
 @pytest.mark.parametrize("name", MODULES)

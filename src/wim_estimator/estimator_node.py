@@ -48,8 +48,15 @@ from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.journal import Journal
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
-from wim_estimator.sequencer import StreamInput, StreamItem, StreamRestart, StreamSequencer
+from wim_estimator.sequencer import (
+    StreamInput,
+    StreamItem,
+    StreamRestart,
+    StreamSequencer,
+    stream_time_ns,
+)
 from wim_estimator.solver import SolverOptions
+from wim_estimator.streamclock import StreamClock
 from wim_estimator.wheels import MAX_STRAIN_BLOCK_S, StrainBuffer, with_strain
 from wim_model.track import TrackParams
 from wim_msgs_py import convert, topics
@@ -178,8 +185,7 @@ class EstimatorNode(GuardedNode):
         self.sequencer = StreamSequencer()
         self._journal = self._open_journal()
         self._missed: list[tuple[str, int, int, bool]] = []
-        self._last_block_wall = time.monotonic()
-        self._lag_ns: int | None = None  # node clock minus stream clock at the last block
+        self.clock = StreamClock(wall_s=time.monotonic())
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
                                          topics.PASSAGES.qos_profile())
@@ -290,9 +296,8 @@ class EstimatorNode(GuardedNode):
         except RecordError as exc:
             self.health.reject(kind, str(exc))
             return
-        if isinstance(record, SampleBlock):
-            self._last_block_wall = time.monotonic()
-            self._lag_ns = self.get_clock().now().nanoseconds - record.end_ns
+        self.clock.saw(block=isinstance(record, SampleBlock), stream_ns=stream_time_ns(record),
+                       clock_ns=self.get_clock().now().nanoseconds, wall_s=time.monotonic())
         self._feed(items)
 
     def _on_strain(self, msg: object) -> None:
@@ -342,23 +347,21 @@ class EstimatorNode(GuardedNode):
 
         Only then: while blocks flow, the data decide (the node's clock, the
         simulator's ``/clock`` in particular, runs ahead of the conditioned blocks,
-        which come one hop later; closing on it would cut passages short).
+        which come one hop later; closing on it would cut passages short). The
+        stream's time is the clock less the lag the latest inputs had, and a train is
+        declared gone on it only when no input has come for ``passage.timeout_s`` of
+        wall time (`wim_estimator.streamclock`).
         """
-        idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
-        if self.buffer is not None and idle and self._lag_ns is not None:
-            # the stream's time now, had it gone on: the clock minus the lag it had at the
-            # last block (after a restart the stream may run far behind the clock; its
-            # passages must not time out on the clock's time)
-            now = self.get_clock().now().nanoseconds - max(0, self._lag_ns)
-            self._feed(self.sequencer.release_until(now - round(self.p["hold_s"] * 1e9)))
-            # a train is declared stopped on the clock only after the blocks have been
-            # quiet for timeout_s of wall time too: a stall of the conditioned stream
-            # under a fast /clock is not a train standing still
-            stalled_s = time.monotonic() - self._last_block_wall
-            self._hand_over(self.buffer.poll(
-                now, timeouts=stalled_s >= self.p["passage.timeout_s"]))
-        elif self._missed and self.buffer is not None:
-            self._hand_over([])
+        if self.buffer is not None:
+            poll = self.clock.poll(self.get_clock().now().nanoseconds, time.monotonic(),
+                                   idle_s=self.p["idle_s"],
+                                   timeout_s=self.p["passage.timeout_s"])
+            if poll is not None:
+                self._feed(self.sequencer.release_until(
+                    poll.now_ns - round(self.p["hold_s"] * 1e9)))
+                self._hand_over(self.buffer.poll(poll.now_ns, timeouts=poll.timeouts))
+            elif self._missed:
+                self._hand_over([])
         self._release_strain()
 
     def _hand_over(self, passages: list[Passage]) -> None:
@@ -456,8 +459,8 @@ class EstimatorNode(GuardedNode):
 
     def _quiet(self) -> bool:
         """Nothing in progress and the blocks stopped: what the journal lists is not coming."""
-        idle = time.monotonic() - self._last_block_wall >= self.p["idle_s"]
-        return idle and self._lag_ns is not None and not self.buffer.pending()
+        idle = self.clock.blocks_idle(time.monotonic(), idle_s=self.p["idle_s"])
+        return idle and self.clock.has_blocks and not self.buffer.pending()
 
     def _report_missed(self, passages: list[Passage]) -> list[Passage]:
         """Report what the journal of the estimator that died lists, not weighed; the rest

@@ -189,7 +189,7 @@ def test_samples_far_over_the_range_come_out_masked_not_weighed(procs, listener)
 
 
 def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None,
-           stall_s=0.0) -> list:
+           stall_s=0.0, backlog_s=0.0) -> list:
     """The train of ``run`` through the real conditioning and estimator, its events
     published by this test at 100 a second (``edit(k, event, publish)`` may publish
     more at event k; detections delivered ``late_detections`` blocks late); the
@@ -199,11 +199,17 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None,
     event's stamp, and from the train's middle block on the blocks stall for
     ``stall_s`` of wall time while the detections go on and the clock runs at 10x
     the wall (as a simulator's /clock does); then the held blocks come all at once.
+
+    With ``backlog_s`` both nodes run on ``/clock`` too; from 0.5 s before the first
+    detection on nothing comes for ``backlog_s`` of wall time while the clock runs on
+    at 10x the wall (a relay or a node starved on a loaded machine), then the rest
+    comes as a backlog is drained: the detections and reads first (they come one hop
+    earlier than the conditioned blocks), then the blocks, the clock running on.
     """
     from wim_sim.node import train_events
 
     clock = None
-    if stall_s:
+    if stall_s or backlog_s:
         sim_time = ["-p", "use_sim_time:=true"]
         est, cond = (*sim_time, *est), [*COND, *sim_time]
         clock = listener.publisher(topics.CLOCK_TOPIC.name, topics.CLOCK_TOPIC.msg_class(),
@@ -234,15 +240,27 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None,
         pubs[topic.name].publish(conv(record))
 
     events = [ev for ev in train_events(run, 100) if ev.kind in to_msg]
+    backlog_at = None
+    if backlog_s:
+        first_ns = min(e.record.stamp_ns for e in events if e.kind == "detection")
+        backlog_at = next(k for k, e in enumerate(events)
+                          if e.record.stamp_ns >= first_ns - 500_000_000)
+        rest = events[backlog_at:]
+        events = (events[:backlog_at] + [e for e in rest if e.kind != "block"]
+                  + [e for e in rest if e.kind == "block"])
     blocks = [e for e in events if e.kind == "block"]
     stall_from = blocks[len(blocks) // 2].record.stamp_ns if stall_s else None
     stalled: list = []  # blocks held by the stall
     stall_end = None
     clock_ns = 0
+    free = None  # (wall s, clock ns) from which /clock runs on at 10x the wall
 
     def tick(stamp_ns: int) -> None:
-        """/clock at the source's time, and 10x the wall's pace during the stall."""
+        """/clock at the source's time, and 10x the wall's pace during the stall or from
+        the backlog on."""
         nonlocal clock_ns
+        if free is not None:
+            stamp_ns = max(stamp_ns, free[1] + round(10 * (time.monotonic() - free[0]) * 1e9))
         if stall_end is not None:
             stalled_s = min(time.monotonic(), stall_end) - (stall_end - stall_s)
             stamp_ns = max(stamp_ns, stall_from + round(10 * stalled_s * 1e9))
@@ -251,6 +269,11 @@ def _chain(procs, listener, run, *, est=(), late_detections=0, edit=None,
 
     held: list = []  # detections on their way, (blocks to go, detection)
     for k, e in enumerate(events):
+        if k == backlog_at:
+            free = (time.monotonic(), clock_ns)
+            while time.monotonic() - free[0] < backlog_s:
+                tick(0)
+                time.sleep(0.01)
         if clock is not None:
             tick(e.record.stamp_ns)
         if stall_from is not None and e.kind == "block" and e.record.stamp_ns >= stall_from:
@@ -356,6 +379,16 @@ def test_a_1_5_s_stall_of_the_blocks_under_a_running_clock_loses_no_train(procs,
     """The clock runs ahead while the blocks stall: not a train standing still."""
     _weighed_right(_chain(procs, listener, _paper8(), stall_s=1.5), _paper8())
     procs.stop_all()
+
+
+def test_a_backlog_behind_a_running_clock_splits_no_train(procs, listener):
+    """The chain wakes from a stall with /clock fresh and its inputs 30 s of stream behind
+    it, the detections drained before the blocks: one train, one report, weighed (a
+    1000-train soak once reported one slow train as four pieces, each timed out on the
+    clock). The timeout is 2 s here, so that 3 s of wall is a stall longer than it."""
+    run = _paper8()
+    _weighed_right(_chain(procs, listener, run, backlog_s=3.0,
+                          est=("-p", "passage.timeout_s:=2.0")), run)
 
 
 def test_one_counter_head_with_the_rfid_weighs_the_train(procs, listener):
