@@ -6,9 +6,12 @@ A thin shell: decoding is ``wim_msgs_py.convert``, storing is ``SiteStore``.
 A bad message is counted by reason, reported on ``/diagnostics``, and the node
 goes on; a report of another site is refused (``rejected.wrong_site``). Every
 callback runs under the nodes' one guard (`GuardedNode`). A store that cannot be
-written (disk full, a file locked or damaged) loses only what it could not write,
-counts it under ``not_kept.<kind>``, says ERROR on ``/diagnostics`` until a write
-succeeds again, and stores on when it can: what was committed stays committed.
+written (disk full, a file locked or damaged) keeps what it could not write in
+memory, in order, and writes it before anything newer when it can (retried every
+``retry_period_s`` and at every new message); it says ERROR on ``/diagnostics``
+while anything waits (``unwritten``: how many). What was committed stays committed;
+only what overflows ``unwritten_max`` (the oldest first) or dies with the process is
+lost, counted under ``not_kept.<kind>``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import sqlite3
 import sys
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -36,6 +40,10 @@ PARAMS = (
     Param("retention.max_count", 0, "keep at most this many delivered entries (0: no limit)",
           minimum=0),
     Param("prune_period_s", 3600.0, "how often the retention runs", minimum=1.0),
+    Param("retry_period_s", 5.0, "how often entries the store could not write are retried",
+          unit="s", minimum=0.01),
+    Param("unwritten_max", 100000, "entries kept in memory while the store cannot be "
+          "written; beyond, the oldest are lost (counted)", minimum=1),
     Param("diagnostics_period_s", 1.0, "period of the node's own status on /diagnostics",
           minimum=0.01),
     Param("link.connect", "", "zenoh router endpoint of the central, tls/host:port ('' = none)"),
@@ -57,6 +65,7 @@ class StoreNode(GuardedNode):
                                    self.p["retention.max_count"] or None)
         self.sampler = HealthSampler(self.p["health_period_s"])
         self.write_error: str | None = None
+        self._unwritten: deque[tuple[str, Entry]] = deque()  # in arrival order
         self.link = None
         if self.p["link.connect"]:
             from wim_fleet.delivery import SiteLink
@@ -74,6 +83,7 @@ class StoreNode(GuardedNode):
                                  self._on_diagnostics, topics.DIAGNOSTICS.qos_profile())
         self.create_timer(self.p["diagnostics_period_s"], self._publish_diagnostics)
         self.create_timer(self.p["prune_period_s"], self._prune)
+        self.create_timer(self.p["retry_period_s"], self._write)
 
     def _store(self, what: str, entries: list[Entry]) -> None:
         wrong = [e for e in entries if e.site_id != self.site_id]
@@ -81,21 +91,52 @@ class StoreNode(GuardedNode):
             self.health.reject("wrong_site", f"{what} of site {wrong[0].site_id!r}, this store "
                                f"keeps {self.site_id!r}")
             entries = [e for e in entries if e.site_id == self.site_id]
+        if self._unwritten:  # after what waits, never before it
+            self._wait(what, entries)
+            self._write()
+            return
+        self._add(what, entries)
+
+    def _add(self, what: str, entries: list[Entry], *, waited: bool = False) -> bool:
+        """Write ``entries`` of one kind in one transaction; False when the store could not
+        be written: then they wait in memory (``waited``: back at the front, where they
+        were)."""
         try:
             stored = self.store.add_many(entries)
         except (RecordError, ValueError) as exc:
             self.health.reject(what, str(exc))
-            return
-        except sqlite3.Error as exc:  # the transaction rolled back: only these are lost
+            return True
+        except sqlite3.Error as exc:  # the transaction rolled back: nothing of it is in
             self.write_error = f"cannot write {self.store.path}: {exc}"
-            self.health.count(f"not_kept.{what}", len(entries))
-            self.health.reject("store_write", f"{len(entries)} {what}(s) not kept: {exc}")
-            return
+            if waited:
+                self._unwritten.extendleft((what, e) for e in reversed(entries))
+            else:
+                self._wait(what, entries)
+            return False
         self.write_error = None
         self.health.count(f"stored.{what}", len(stored))
         self.health.count(f"duplicate.{what}", len(entries) - len(stored))
+        if waited:
+            self.health.count(f"retried.{what}", len(entries))
         if stored and self.link is not None:
             self.link.announce()
+        return True
+
+    def _wait(self, what: str, entries: list[Entry]) -> None:
+        self._unwritten.extend((what, e) for e in entries)
+        self.health.count(f"unwritten.{what}", len(entries))
+        while len(self._unwritten) > self.p["unwritten_max"]:
+            self.health.count(f"not_kept.{self._unwritten.popleft()[0]}")
+
+    def _write(self) -> None:
+        """Write what waits, oldest first, a kind at a time, until the store refuses."""
+        while self._unwritten:
+            what = self._unwritten[0][0]
+            batch = []
+            while self._unwritten and self._unwritten[0][0] == what and len(batch) < 1000:
+                batch.append(self._unwritten.popleft()[1])
+            if not self._add(what, batch, waited=True):
+                return
 
     def _on_passage(self, msg: object) -> None:
         self.health.count("passages_in")
@@ -147,12 +188,15 @@ class StoreNode(GuardedNode):
     def _publish_diagnostics(self) -> None:
         self.health.values.update(head_seq=str(self.store.head()),
                                   delivered_seq=str(self.store.delivered()),
-                                  database=str(self.store.path))
+                                  database=str(self.store.path),
+                                  unwritten=str(len(self._unwritten)))
         if self.link is not None:
             self.health.values["link"] = self.link.state()
         rejected = self.health.counters["rejected"]
-        if self.write_error:
-            level, message = "error", self.write_error
+        if self.write_error or self._unwritten:
+            level = "error"
+            message = (f"{len(self._unwritten)} entries wait in memory: "
+                       f"{self.write_error or 'writing them'}")
         elif rejected:
             level, message = "warn", f"{rejected} message(s) rejected"
         else:

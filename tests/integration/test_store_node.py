@@ -126,7 +126,7 @@ def _store_level(listener) -> bytes | None:
 
 
 @pytest.mark.timeout(120)
-def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
+def test_store_node_on_a_full_disk_says_error_holds_what_it_cannot_write_and_writes_it_later(
         procs, listener, tmp_path):
     with tiny_disk(tmp_path, "2m") as disk:
         db = disk / "site.db"
@@ -136,7 +136,7 @@ def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
                                       topics.PASSAGES.qos_profile())
         procs.start("store", ["-m", "wim_fleet.store_node", "--ros-args", "-p",
                               "site_id:=site_s", "-p", f"database:={db}",
-                              "-p", "diagnostics_period_s:=0.2"])
+                              "-p", "diagnostics_period_s:=0.2", "-p", "retry_period_s:=0.5"])
         listener.wait_for_subscribers(topics.PASSAGES.name, 1)
         docs = [doc for doc, _ in TRAFFIC]
 
@@ -151,7 +151,7 @@ def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
         def refused_on_full_disk() -> bool:
             passages.publish(String(data=docs[2]))
             time.sleep(0.2)
-            return _counter(listener, "not_kept.passage") >= 1
+            return _counter(listener, "unwritten.passage") >= 1
 
         wait_until(kept(2), 60, "two passages kept before the disk fills")
         # Every block of the disk taken (the flush that finds it full raises too).
@@ -159,15 +159,19 @@ def test_store_node_on_a_full_disk_says_error_keeps_what_it_had_and_stores_on(
             while True:
                 f.write(b"\0" * 4096)
                 f.flush()
-        wait_until(refused_on_full_disk, 60, "a passage not kept on the full disk, counted")
+        wait_until(refused_on_full_disk, 60, "a passage the full disk refused, held")
         wait_until(lambda: _store_level(listener) == DiagnosticStatus.ERROR, 10,
                    "the store node saying ERROR on /diagnostics")
         assert procs.poll_alive("store")
         (disk / "filler").unlink()
+        # Not published again: the node writes what it held once the disk has room.
+        wait_until(lambda: _count(db, "SELECT count(*) FROM passages") == 3, 30,
+                   "the held passage written from memory")
         wait_until(kept(4), 60, "all four passages kept once the disk has room")
-        # Back from ERROR; WARN, as after any rejection: the lost one stays counted.
-        wait_until(lambda: _store_level(listener) == DiagnosticStatus.WARN, 10,
-                   "the store node back from ERROR")
+        wait_until(lambda: _store_level(listener) == DiagnosticStatus.OK, 10,
+                   "the store node back from ERROR: nothing was lost")
+        assert _counter(listener, "retried.passage") >= 1
+        assert _counter(listener, "not_kept.passage") == 0
         assert procs.stop("store") == 0
         with sqlite3.connect(db) as conn:
             assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
