@@ -1,5 +1,7 @@
 """`wim-bench field` on one site and one train: what the benchmark's statistics rest on."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -135,3 +137,18 @@ def test_the_calibrated_table_tells_the_truth_on_other_sites():
     assert stats["baseline"]["coverage_2sigma"] < 0.3  # the fit's errors alone
     assert stats["best"]["wagon_mass_error_pct_p95"] < stats["baseline"][
         "wagon_mass_error_pct_p95"]
+
+
+def test_fits_round_trip_and_bad_files(tmp_path):
+    sites = [[{"site": 1, "speed_mps": 5.0, "x": np.arange(3.0)}], [{"site": 2}]]
+    field.save_fits(tmp_path / "a.pkl", sites[:1], 12.5, "first")
+    field.save_fits(tmp_path / "b.pkl", sites[1:], 7.5, "second")
+    got, cpu, source = field.load_fits([tmp_path / "a.pkl", tmp_path / "b.pkl"])
+    assert [s[0]["site"] for s in got] == [1, 2] and cpu == 20.0
+    assert source == "first; second"
+    np.testing.assert_array_equal(got[0][0]["x"], np.arange(3.0))
+    (tmp_path / "bad.pkl").write_bytes(b"not a pickle")
+    (tmp_path / "other.pkl").write_bytes(pickle.dumps({"schema": "x"}))
+    for name in ("bad.pkl", "other.pkl", "missing.pkl"):
+        with pytest.raises(SystemExit, match=f"--fits .*{name}"):
+            field.load_fits([tmp_path / name])
