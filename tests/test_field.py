@@ -1,5 +1,7 @@
 """`wim-bench field` on one site and one train: what the benchmark's statistics rest on."""
 
+import copy
+import json
 import pickle
 
 import numpy as np
@@ -21,8 +23,14 @@ def _cache(tmp_path_factory):
     mp.undo()
 
 
-def test_one_site_measures_the_zone_mean_and_reports_the_dynamics():
-    recs = field.run_site(("fra-class-5", 3, (20.0,)))
+@pytest.fixture(scope="module")
+def one_site():
+    """One site's day at 20 m/s on class 5 (`run_site`'s records, not yet weighed)."""
+    return field.run_site(("fra-class-5", 3, (20.0,)))
+
+
+def test_one_site_measures_the_zone_mean_and_reports_the_dynamics(one_site):
+    recs = copy.deepcopy(one_site)
     field.weigh_site(recs, DynamicTable.load())
     rec = recs[0]
     q, mean = rec["static_n"], rec["zone_mean_n"][10]
@@ -152,3 +160,27 @@ def test_fits_round_trip_and_bad_files(tmp_path):
     for name in ("bad.pkl", "other.pkl", "missing.pkl"):
         with pytest.raises(SystemExit, match=f"--fits .*{name}"):
             field.load_fits([tmp_path / name])
+
+
+def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_path, capsys):
+    # the same day as a class 6 site too: the report needs both rails (plumbing only)
+    sites = [copy.deepcopy(one_site), [dict(r, rail_class="fra-class-6") for r in one_site]]
+    field.save_fits(tmp_path / "fits.pkl", sites, 3.0, "one site")
+    assert field.main(["--fits", str(tmp_path / "fits.pkl"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    s = doc["summary"]
+    assert s["campaign_s"] is None and s["campaign_cpu_s"] == 3.0 and s["fits"] == "one site"
+    for lc in field.LOAD_CELLS:
+        b = doc["bounds"][f"fra-class-5/20/{lc}"]
+        floor = one_site[0]["floor"][lc, 10]
+        veh, q = one_site[0]["vehicle"], one_site[0]["static_n"]
+        wagons = np.unique(veh[~one_site[0]["loco"]])
+        mass = np.array([q[veh == k].sum() for k in wagons])
+        assert b["wagon_noise_floor_pct_p95"] == pytest.approx(
+            field.gaussian_p95(100.0 * floor["constant"][wagons] / mass))
+        assert b["wagon_modal_floor_pct_p95"] > b["wagon_noise_floor_pct_p95"]
+        assert b["goal_wagon_p95"] == pytest.approx(0.5 * b["baseline_wagon_p95"])
+        assert b["goal_above_noise_floor"] == (b["goal_wagon_p95"] > b["wagon_noise_floor_pct_p95"])
+        below = b["goal_wagon_p95"] <= b["wagon_modal_floor_pct_p95"]
+        assert (f"fra-class-5/20/{lc}" in s["goal_below_modal_floor_cases"]) == below
+    assert s["wagon_p95_ratio_max_case"] in doc["best"]

@@ -730,6 +730,7 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
             for est in ESTIMATORS}
     doc["summary"] = {
         "wagon_p95_ratio_max": max(ratio[k] for k in fast),
+        "wagon_p95_ratio_max_case": max(fast, key=ratio.get),
         "wagon_p95_ratio_max_all_speeds": max(ratio.values()),
         "wagon_p95_ratio_worst_case": max(ratio, key=ratio.get),
         "coverage_2sigma_min": min(cov), "coverage_2sigma_max": max(cov),
@@ -801,8 +802,8 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
                       "train_mass_error_pct_p95", "coverage_2sigma")))
     s = doc["summary"]
     print(f"wagon p95 best / baseline, max over cases >= 15 m/s: {s['wagon_p95_ratio_max']:.3f} "
-          f"(all speeds {s['wagon_p95_ratio_max_all_speeds']:.3f}, worst "
-          f"{s['wagon_p95_ratio_worst_case']})")
+          f"({s['wagon_p95_ratio_max_case']}; all speeds "
+          f"{s['wagon_p95_ratio_max_all_speeds']:.3f}, {s['wagon_p95_ratio_worst_case']})")
     print(f"coverage_2sigma of best: {s['coverage_2sigma_min']:.3f} - "
           f"{s['coverage_2sigma_max']:.3f}, {s['coverage_2sigma_cases_in_goal']} of "
           f"{s['cases']} cases in {COVERAGE_GOAL} (baseline min "
