@@ -141,7 +141,8 @@ PARAMS = (
           "long on the node's clock once blocks stop (s)"),
     Param("poll_with_clock", True, "close passages on the node's clock once blocks stop"),
     Param("idle_s", 1.0, "blocks have stopped when none came for this long (wall s)"),
-    Param("poll_period_s", 0.05, "period of the clock poll (s)"),
+    Param("poll_period_s", 0.05, "period of the clock poll (s); a poll 10 periods late "
+          "(0.5 s at least) does nothing: the node did not run"),
     Param("diagnostics_period_s", 1.0, "period of the /diagnostics status (s)"),
 )
 
@@ -185,7 +186,9 @@ class EstimatorNode(GuardedNode):
         self.sequencer = StreamSequencer()
         self._journal = self._open_journal()
         self._missed: list[tuple[str, int, int, bool]] = []
-        self.clock = StreamClock(wall_s=time.monotonic())
+        # a poll 10 periods late (0.5 s at least) comes from a node that did not run
+        self.clock = StreamClock(wall_s=time.monotonic(),
+                                 starved_s=max(0.5, 10 * self.p["poll_period_s"]))
         self._unconfigured: list[Passage] = []  # closed before the filter was declared
         self.pub = self.create_publisher(topics.PASSAGES.msg_class(), topics.PASSAGES.name,
                                          topics.PASSAGES.qos_profile())
