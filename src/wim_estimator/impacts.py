@@ -357,15 +357,18 @@ class DetectionLimits:
     def detect_ratio(self, speed_mps: float, static_load_n: float) -> float:
         """The own peak ratio above which a wheel at ``speed_mps`` with load Q is not
         round."""
-        scale = (self.load_ref_n / static_load_n) ** self.load_exponent
-        return 1.0 + self.excess_at(speed_mps) * scale
+        return self._limit(speed_mps, static_load_n, self.excess)
 
     def repeat_limit(self, speed_mps: float, static_load_n: float) -> float:
         """The repeat (`repeat_ratio`) above which the wheel is not round (inf: not used)."""
         if self.repeat_excess is None:
             return math.inf
+        return self._limit(speed_mps, static_load_n, self.repeat_excess)
+
+    def _limit(self, speed_mps: float, static_load_n: float, table: Sequence[float]) -> float:
+        """1 + the excess of ``table`` at v, scaled to the load Q (the class doc's law)."""
         scale = (self.load_ref_n / static_load_n) ** self.load_exponent
-        return 1.0 + self.excess_at(speed_mps, self.repeat_excess) * scale
+        return 1.0 + self.excess_at(speed_mps, table) * scale
 
 
 def _strikes(p_over_q: np.ndarray, rolled_m: np.ndarray, level: float,
