@@ -2,6 +2,8 @@
 estimator's own influence lines with known modal forces: the model holds exactly, so the
 static loads must come back where constant-load fitting returns the zone's means."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -179,6 +181,34 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     assert gated.estimator == ("constant", "constant")
     t_a = np.sqrt(0.02 * 0.04)
     np.testing.assert_allclose(gated.solution.std_n[:4] ** 2, 200.0**2 + (k * t_a * 101e3) ** 2)
+
+
+def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
+    """Closed forms: with the wheelsets' common acceleration (A = 0.2 m/s^2 at 10 m/s,
+    0.4 at 30: sqrt(0.08) half way) each axle's part c = k A m_u is taken out of its
+    vehicle's table error and put back as one rank-one term: every axle's variance and
+    every vehicle's mass variance stay the table's, and two vehicles' masses (of
+    different kinds: no kind_rho) gain the covariance (sum c)(sum c)."""
+    q = np.full(8, 100e3)
+    veh = np.repeat([0, 1], 4)
+    sol = _solution(q * 1.01, 200.0)
+    st = _static(q * 0.99, 300.0, [True, True])
+    zone, k, v = TABLE.zone(10), 0.5, 20.0
+    mu = np.r_[np.full(4, 1100.0), np.full(4, 700.0)]
+    table = replace(TABLE, zones={10: (replace(zone, common=(0.2, 0.4)),)})
+    plain = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k).solution
+    w = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k, mu).solution
+    c = k * np.sqrt(0.2 * 0.4) * mu
+    np.testing.assert_allclose(w.std_n, plain.std_n)
+    for m in (np.arange(4), np.arange(4, 8)):
+        assert group_std(w.cov_band, m) == pytest.approx(group_std(plain.cov_band, m))
+    assert w.train_std_n**2 == pytest.approx(plain.train_std_n**2
+                                             + 2.0 * c[:4].sum() * c[4:].sum())
+    # an axle whose table error is smaller than its common part reports the common part
+    light = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k,
+                          mu * 100.0).solution
+    fit = np.r_[np.full(4, 300.0), np.full(4, 200.0)]  # modes, constant (as above)
+    np.testing.assert_allclose(light.std_n**2, fit**2 + (100.0 * c) ** 2)
 
 
 def test_learning_finds_the_sites_roughness():

@@ -3,6 +3,7 @@
 import copy
 import json
 import pickle
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from wim_estimator import basis as basis_mod
 from wim_estimator.bench import field
 from wim_estimator.dynamic import DynamicTable, StaticSolution
 from wim_estimator.solver import COV_BAND, Solution
+from wim_model.vehicles import catalogue_vehicle
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -80,7 +82,12 @@ TRAIN = (("loco_bobo", 105e3), ("shimmns", 110e3), ("sgns", 23e3), ("shimmns", 1
 RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard error
 
 
-def _records(rng: np.random.Generator, first_site: int, sites: int) -> list[list[dict]]:
+def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0
+             ) -> list[list[dict]]:
+    """Per site a train at 10, 20, 40 m/s; ``common_mps2``: the rms at 20 m/s on the
+    reference rail of an acceleration common to every wheelset of a train (its error
+    m_u a, the same for both estimators), growing as the errors do with speed."""
+    mu = np.repeat([0.5 * catalogue_vehicle(t).unsprung_mass_kg for t, _ in TRAIN], 4)
     out = []
     for s in range(sites):
         rail = "fra-class-6" if s % 2 else "fra-class-5"
@@ -91,11 +98,12 @@ def _records(rng: np.random.Generator, first_site: int, sites: int) -> list[list
             q = np.repeat([w for _, w in TRAIN], 4)
             kinds = ["loco_bobo", "shimmns:loaded", "sgns:empty", "shimmns:loaded"]
             fits = []
+            a = common_mps2 * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
             for est in (0, 1):
                 t = np.array([TRUE_T[kinds[k]][est] for k in veh]) * (v / 20.0) ** 1.5 * rough
                 shared = np.repeat(rng.standard_normal(len(TRAIN)), 4)
                 z = np.sqrt(RHO) * shared + np.sqrt(1 - RHO) * rng.standard_normal(q.size)
-                fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size)))
+                fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size)) + mu * a)
             band = np.zeros((q.size, 2 * COV_BAND + 1))
             band[:, COV_BAND] = (FIT * q) ** 2
             sol = Solution(fits[0], FIT * q, band, float(np.sqrt(band[:, COV_BAND].sum())),
@@ -145,6 +153,34 @@ def test_the_calibrated_table_tells_the_truth_on_other_sites():
     assert stats["baseline"]["coverage_2sigma"] < 0.3  # the fit's errors alone
     assert stats["best"]["wagon_mass_error_pct_p95"] < stats["baseline"][
         "wagon_mass_error_pct_p95"]
+
+
+def test_a_common_acceleration_is_found_and_makes_the_train_errors_true():
+    """Every wheelset of a train gains m_u a (a of rms 1.2 m/s^2 at 20 m/s on the
+    reference rail, as v^1.5): `calibrate` on 120 sites finds A per speed from the
+    products of the errors of axles of different vehicles, within its sampling error
+    (the vehicles' own errors are most of each product: over seeds 12-14, 0.95-1.26 of
+    the truth, the sites' rms roughness over their rails' amplitudes ~1.04 included;
+    0.0-0.7 m/s^2 found when there is none); and with it the trains' reported errors
+    cover 2 sigma as a calibrated Gaussian does; the same table without it under-covers
+    the trains (their axles' errors, all one sign of the common part, add up)."""
+    rng = np.random.default_rng(12)
+    table = field.calibrate([r for s in _records(rng, 0, 120, 1.2) for r in s], "test")
+    zone = table.zone(10)
+    want = [1.2 * (v / 20.0) ** 1.5 for v in table.speeds_mps]
+    assert zone.common == pytest.approx(want, rel=0.3)
+    test = _records(rng, 1000, 60, 1.2)
+    coverage = {}
+    for name, t in (("common", table), ("none", replace(table, zones={10: (
+            replace(zone, common=()),)}))):
+        sites = copy.deepcopy(test)
+        for site in sites:
+            field.weigh_site(site, t)
+        recs = [r for s in sites for r in s]
+        coverage[name] = field._stats(field._errors(recs, ("real", 10), "best"))
+    assert 0.90 <= coverage["common"]["train_coverage_2sigma"] <= 0.99
+    assert 0.92 <= coverage["common"]["coverage_2sigma"] <= 0.98
+    assert coverage["none"]["train_coverage_2sigma"] < 0.85
 
 
 def test_fits_round_trip_and_bad_files(tmp_path):

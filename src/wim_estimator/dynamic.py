@@ -314,6 +314,14 @@ class ZoneTable:
         D the dynamics' part on the reference rail, N the part that does not grow with
         the rail's roughness (what the load cells' noise and the site model's error put
         into the fitted amplitudes); what `DynamicLearning.learn_energy` learns k from.
+    common : (n_v,) per speed, the rms over trains of the common acceleration of the
+        wheelsets over the zone (m/s^2) on the reference rail, A: every wheelset follows
+        the same rail at the same speed, so every axle's zone force gains m_u a, m_u its
+        unsprung mass on the rail, a one number per train (the mean vertical
+        acceleration over the zone: the curvature of the loaded rail under it times
+        v^2). It does not average out in a train's mass, and no fit of one passage can
+        tell it from the static loads (a force fixed in position). It correlates the
+        errors of every two axles of a train (`weigh_dynamic`). Empty: not modelled.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
@@ -321,6 +329,7 @@ class ZoneTable:
     noise_n: float = 50.0
     ref_ms: float = 1.0
     energy: dict[str, dict[str, tuple[float, ...]]] = field(default_factory=dict)
+    common: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -372,12 +381,22 @@ class DynamicTable:
         ``speed_mps`` on the reference rail, log-linear between the table's speeds,
         ∝ v^1.5 beyond; an unknown kind (None) gets the largest of every kind's (its
         loads are constant forces)."""
-        v = np.asarray(self.speeds_mps)
         if kind is None:
             return max(self.rel_std(zone, k, "constant", speed_mps, level) for k in zone.kinds)
-        table = np.log(np.maximum(np.asarray(zone.kinds[kind][estimator][level]), 1e-6))
+        return self._by_speed(zone.kinds[kind][estimator][level], speed_mps)
+
+    def common_mps2(self, zone: ZoneTable, speed_mps: float) -> float:
+        """The rms common acceleration A of the wheelsets over the zone (m/s^2,
+        `ZoneTable.common`) at ``speed_mps`` on the reference rail, as `rel_std`
+        interpolates; 0 when the table has none."""
+        return self._by_speed(zone.common, speed_mps) if zone.common else 0.0
+
+    def _by_speed(self, values: Sequence[float], speed_mps: float) -> float:
+        """``values`` (one per table speed) at ``speed_mps``: log-linear between the
+        table's speeds, ∝ v^1.5 beyond."""
+        v = np.asarray(self.speeds_mps)
         u = float(np.clip(speed_mps, v[0], v[-1]))
-        out = float(np.exp(np.interp(u, v, table)))
+        out = float(np.exp(np.interp(u, v, np.log(np.maximum(np.asarray(values), 1e-6)))))
         return out * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
 
     def energy_parts(self, zone: ZoneTable, kind: str | None, speed_mps: float
@@ -398,7 +417,8 @@ class DynamicTable:
                 "source": self.source,
                 "zones": {str(n): [{"kinds": z.kinds, "kind_rho": z.kind_rho,
                                     "noise_n": z.noise_n, "ref_ms": z.ref_ms,
-                                    "energy": z.energy} for z in zs]
+                                    "energy": z.energy, "common": list(z.common)}
+                                   for z in zs]
                           for n, zs in self.zones.items()}}
 
     @classmethod
@@ -412,7 +432,8 @@ class DynamicTable:
                      for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]),
                 float(z["noise_n"]), float(z["ref_ms"]),
                 {k: {p: tuple(float(x) for x in z["energy"][k][p]) for p in ENERGY_PARTS}
-                 for k in z["energy"]}) for z in zs),
+                 for k in z["energy"]}, tuple(float(x) for x in z.get("common", ())))
+                for z in zs),
                 key=lambda z: z.noise_n)) for n, zs in doc["zones"].items()}
             lo, hi = (float(x) for x in doc["load_classes_t"])
         except (KeyError, TypeError, ValueError) as exc:
@@ -428,6 +449,9 @@ class DynamicTable:
                 if len(e["dynamic"]) != len(speeds) or len(e["noise"]) != len(speeds)
                 or not all(math.isfinite(x) and x > 0 for x in e["dynamic"])
                 or not all(math.isfinite(x) and x >= 0 for x in e["noise"])]
+        bad += [f"common {z.common}" for zs in zones.values() for z in zs
+                if z.common and (len(z.common) != len(speeds)
+                                 or not all(math.isfinite(x) and x >= 0 for x in z.common))]
         if not zones or not all(zones.values()) or len(speeds) < 2 \
                 or list(speeds) != sorted(speeds) or bad:
             raise RecordError(path, f"needs increasing speeds, a table per zone and positive "
@@ -524,16 +548,20 @@ class Weighed:
 
 def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
                   kinds: Sequence[str | None], speed_mps: float, table: DynamicTable,
-                  zone: ZoneTable, k: float) -> Weighed:
+                  zone: ZoneTable, k: float, unsprung_kg: np.ndarray | None = None
+                  ) -> Weighed:
     """Per vehicle, the constant loads of ``sol`` or the static loads of ``st``, whichever
     the table at the site's roughness ``k`` and the fit's variance say weighs the
     vehicle's mass the more accurately (the modes help some kinds at some speeds and
     hurt others; a vehicle whose modes `static_loads` did not fit is a constant one),
     with a covariance that holds the dynamic part: per axle (k T Q)^2, correlated
-    within the vehicle so that its mass has the table's vehicle error, and by
-    ``zone.kind_rho`` between vehicles of one kind; the fit's correlations kept.
-    Every standard error derived from it (axle, wheel, bogie, vehicle, train) includes
-    it."""
+    within the vehicle so that its mass has the table's vehicle error, by
+    ``zone.kind_rho`` between vehicles of one kind, and, given each axle's unsprung
+    mass ``unsprung_kg`` ((n_axles,) kg per rail), by the wheelsets' common
+    acceleration between any two axles: (k A)^2 m_i m_j (`ZoneTable.common`; the table's
+    errors of an axle and a vehicle hold it, so the vehicle's own part is theirs less
+    it); the fit's correlations kept. Every standard error derived from it (axle, wheel,
+    bogie, vehicle, train) includes all of it."""
     n = sol.loads_n.size
     loads = sol.loads_n.copy()
     fit_std = sol.std_n.copy()
@@ -543,6 +571,9 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     rel: list[float] = []
     fit_var = {"constant": sol.std_n**2, "modes": np.diag(st.cov)}
     est_loads = {"constant": sol.loads_n, "modes": st.loads_n}
+    # the common acceleration's part of each axle's error (N): the table's errors hold it
+    c = np.zeros(n) if unsprung_kg is None else \
+        k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
@@ -553,10 +584,12 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
             and cost["modes"] < cost["constant"] else "constant"
         loads[m], fit_std[m] = est_loads[est][m], np.sqrt(fit_var[est][m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
-        d[m] = k * t_axle * np.abs(loads[m])
+        # the vehicle's own part: the table's less the common acceleration's
+        d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2, 0.0))
         # the within-vehicle correlation that gives the mass its table error
         s1, s2 = float(d[m].sum()), float((d[m] ** 2).sum())
-        target = (k * table.rel_std(zone, kind, est, speed_mps, "vehicle") * mass) ** 2
+        target = max((k * table.rel_std(zone, kind, est, speed_mps, "vehicle") * mass) ** 2
+                     - float(c[m].sum()) ** 2, 0.0)
         n_v = int(m.sum())
         r = (target - s2) / (s1**2 - s2) if n_v > 1 and s1**2 > s2 else 0.0
         rho[np.ix_(m, m)] = float(np.clip(r, -1.0 / max(n_v - 1, 1), 1.0))
@@ -566,17 +599,14 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     other = (vehicle_of[:, None] != vehicle_of[None, :]) & (kind_of[:, None] == kind_of[None, :])
     rho[other] = zone.kind_rho
     np.fill_diagonal(rho, 1.0)
-    dyn = np.outer(d, d) * rho
+    dyn = np.outer(d, d) * rho + np.outer(c, c)
     # the fit's part: its correlations (band) with each axle's chosen standard error
     ratio = fit_std / np.where(sol.std_n > 0, sol.std_n, 1.0)
-    band = sol.cov_band.copy()
-    for off in range(-COV_BAND, COV_BAND + 1):
-        i = np.arange(max(0, -off), min(n, n - off))
-        band[i, COV_BAND + off] = band[i, COV_BAND + off] * ratio[i] * ratio[i + off]
-    band += cov_band(dyn)
+    cov = band_full(sol.cov_band) * np.outer(ratio, ratio) + dyn
+    # beyond the band the fit's correlations are in the solver's train variance only
     var_train = (sol.train_std_n ** 2 + float(np.sum(fit_std**2 - sol.std_n**2))
                  + float(dyn.sum()))
-    out = replace(sol, loads_n=loads, std_n=np.sqrt(fit_std**2 + d**2), cov_band=band,
+    out = replace(sol, loads_n=loads, std_n=np.sqrt(np.diag(cov)), cov_band=cov_band(cov),
                   train_std_n=float(np.sqrt(max(var_train, 0.0))))
     return Weighed(out, tuple(chosen), fit_std, np.array(rel))
 
@@ -590,8 +620,8 @@ def noise_level_n(sol: Solution) -> float:
 
 def weigh_learning(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
                    kinds: Sequence[str | None], speed_mps: float, table: DynamicTable,
-                   zone: ZoneTable, dyn: DynamicLearning, ref: np.ndarray, known_n: np.ndarray
-                   ) -> Weighed:
+                   zone: ZoneTable, dyn: DynamicLearning, ref: np.ndarray, known_n: np.ndarray,
+                   unsprung_kg: np.ndarray | None = None) -> Weighed:
     """`weigh_dynamic` after the site learnt (``dyn``) from the passage's own reference
     axles ``ref`` ((n_axles,) bool: a locomotive's, of known static loads ``known_n``, N
     per wheel): they crossed the same rail at the same speed as its wagons."""
@@ -606,8 +636,30 @@ def weigh_learning(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     if seen:
         dyn.learn_energy(np.array([e for e, _ in seen]), np.array([p[0] for _, p in seen]),
                          np.array([p[1] for _, p in seen]))
-    return weigh_dynamic(sol, st, vehicle_of, kinds, speed_mps, table, zone, dyn.k)
+    return weigh_dynamic(sol, st, vehicle_of, kinds, speed_mps, table, zone, dyn.k,
+                         unsprung_kg=unsprung_kg)
 
+
+UNKNOWN_UNSPRUNG_KG = 1400.0  # a vehicle the catalogue does not know: a freight wheelset
+
+
+def unsprung_per_axle_kg(vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray
+                         ) -> np.ndarray:
+    """(n_axles,) each axle's unsprung mass on one rail (kg: half its wheelset), of its
+    vehicle's model (``vehicles[vehicle_of[i]]``; None: `UNKNOWN_UNSPRUNG_KG`)."""
+    per = np.array([0.5 * (v.unsprung_mass_kg if v is not None else UNKNOWN_UNSPRUNG_KG)
+                    for v in vehicles])
+    return per[np.asarray(vehicle_of)]
+
+
+def band_full(band: np.ndarray) -> np.ndarray:
+    """(n, n) covariance of the solver's ``cov_band`` layout, zero beyond the band."""
+    n = band.shape[0]
+    cov = np.zeros((n, n))
+    for d in range(-COV_BAND, COV_BAND + 1):
+        i = np.arange(max(0, -d), min(n, n - d))
+        cov[i, i + d] = band[i, COV_BAND + d]
+    return cov
 
 
 def cov_band(cov: np.ndarray) -> np.ndarray:
@@ -621,6 +673,6 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning", "DynamicPrior", "DynamicTable",
-           "Mode", "StaticSolution", "Weighed", "ZoneTable", "cov_band", "noise_floor",
-           "noise_level_n", "static_loads", "vehicle_kind", "vehicle_modes", "weigh_dynamic",
-           "weigh_learning"]
+           "Mode", "StaticSolution", "Weighed", "ZoneTable", "band_full", "cov_band", "noise_floor",
+           "noise_level_n", "static_loads", "unsprung_per_axle_kg", "vehicle_kind", "vehicle_modes",
+           "weigh_dynamic", "weigh_learning"]

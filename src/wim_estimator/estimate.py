@@ -53,6 +53,7 @@ from wim_estimator.dynamic import (
     DynamicTable,
     noise_level_n,
     static_loads,
+    unsprung_per_axle_kg,
     weigh_learning,
 )
 from wim_estimator.errors import (
@@ -519,8 +520,8 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     known = np.zeros(n)
     for k in np.unique(vehicle_of[ref]):
         known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
-    return weigh_learning(sol, st, vehicle_of, kinds, speed, table, zone, dyn, ref,
-                          known).solution
+    return weigh_learning(sol, st, vehicle_of, kinds, speed, table, zone, dyn, ref, known,
+                          unsprung_per_axle_kg(vehicles, vehicle_of)).solution
 
 
 @lru_cache(maxsize=1)

@@ -76,9 +76,11 @@ from wim_estimator.dynamic import (
     DynamicLearning,
     DynamicTable,
     ZoneTable,
+    band_full,
     noise_floor,
     noise_level_n,
     static_loads,
+    unsprung_per_axle_kg,
     vehicle_kind,
     weigh_learning,
 )
@@ -94,6 +96,7 @@ from wim_model.vehicles import (
     REFERENCE_TYPES,
     Train,
     Vehicle,
+    catalogue_vehicle,
     locomotive_bobo,
     locomotive_coco,
     passenger_coach,
@@ -336,12 +339,13 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
     for rec in recs:
         rec["est"] = {}
         veh, q, v = rec["vehicle"], rec["static_n"], rec["speed_mps"]
-        ref = rec["loco"]
+        ref, mu = rec["loco"], _unsprung(rec)
         for key, (sol, st) in rec["fits"].items():
             zone = table.zone(key[1], noise_level_n(sol))
             kinds = _kinds(table, zone, rec, sol)
             dyn = learning.setdefault(key, DynamicLearning())
-            best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q).solution
+            best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
+                                  mu).solution
             rec["est"][key] = {"baseline": _reported(sol, rec), "best": _reported(best, rec)}
 
 
@@ -386,7 +390,8 @@ def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
 class _Row:
     """One calibration passage: static loads q (N), vehicle of each axle, kinds, speed,
     the rail's amplitude, the reference axles, the vehicles whose modes were fitted, and
-    per estimator the axles' relative errors and fit variances."""
+    per estimator the axles' relative errors and fit variances, the axles' unsprung
+    masses (kg per rail) and per estimator the fit's covariance (N^2)."""
 
     q: np.ndarray
     veh: np.ndarray
@@ -396,6 +401,8 @@ class _Row:
     loco: np.ndarray
     modal: np.ndarray
     errs: dict[str, tuple[np.ndarray, np.ndarray]]
+    mu: np.ndarray
+    fit_cov: dict[str, np.ndarray]
 
     def chosen(self, k: int, vehicle_table: dict[str, dict[str, tuple[float, ...]]],
                speeds: tuple[float, ...]) -> str:
@@ -439,7 +446,8 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         for kind, e in zip(kinds, st.energy, strict=True):
             if np.isfinite(e):
                 energy.setdefault((kind, v), []).append((scale**2, float(e)))
-        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, errs))
+        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, errs,
+                         _unsprung(r), {"constant": band_full(sol.cov_band), "modes": st.cov}))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale both estimators alike
     for lv in LEVELS:
@@ -451,9 +459,47 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
     table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
              for kind in levels["axle"]}
     vehicle_table = {k: {e: t["vehicle"] for e, t in ests.items()} for k, ests in table.items()}
-    return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds),
+    common = _common(rows, vehicle_table, speeds)
+    return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds, common),
                      float(np.median(noise)), _ref_ms(rows, table, vehicle_table, speeds),
-                     _energy_table(energy, speeds))
+                     _energy_table(energy, speeds), common)
+
+
+def _unsprung(rec: dict[str, object]) -> np.ndarray:
+    """(n_axles,) the unsprung mass of each axle on one rail (kg), of its vehicle's type."""
+    return unsprung_per_axle_kg([catalogue_vehicle(vt) for vt in rec["types"]], rec["vehicle"])
+
+
+def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Each axle's error (N) with the estimator `weigh_dynamic` would take for its vehicle,
+    and the fit's covariance of those errors (N^2; between two vehicles of which one took
+    the constant loads, the constant fit's: both fits see the same noise)."""
+    est = np.array([row.chosen(k, vehicle_table, speeds) for k in row.veh])
+    x = np.where(est == "modes", row.errs["modes"][0], row.errs["constant"][0]) * row.q
+    both = (est[:, None] == "modes") & (est[None, :] == "modes")
+    return x, np.where(both, row.fit_cov["modes"], row.fit_cov["constant"])
+
+
+def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
+            ) -> tuple[float, ...]:
+    """Per speed, the rms common acceleration of the wheelsets over the zone on the
+    reference rail (m/s^2, `ZoneTable.common`): every pair of axles of two vehicles of
+    different kinds has E[X_i X_j] = m_i m_j (a A)^2 beyond the fit's covariance (X the
+    errors in N, m the unsprung masses, a the rail's amplitude), so A^2 is the least
+    squares of those products on m_i m_j (a^2), clipped at 0."""
+    out = []
+    for v in speeds:
+        num = den = 0.0
+        for row in (r for r in rows if r.v == v):
+            x, fit = _chosen_errors(row, vehicle_table, speeds)
+            kind_of = np.array(row.kinds)[row.veh]
+            pair = np.triu(kind_of[:, None] != kind_of[None, :], 1)
+            mm = np.outer(row.mu, row.mu)[pair] * row.scale**2
+            num += float(np.sum((np.outer(x, x) - fit)[pair] * mm))
+            den += float(np.sum(mm**2))
+        out.append(float(np.sqrt(max(num / den, 0.0))) if den > 0 else 0.0)
+    return tuple(out)
 
 
 def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
@@ -488,14 +534,22 @@ def _standardised(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[flo
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Each axle's error over its table error at the rail's amplitude, with the estimator
     `weigh_dynamic` would take, and its fit variance on that scale."""
-    j = speeds.index(row.v)
+    t = _table_errors(row, table, vehicle_table, speeds)
     z, f2 = np.zeros(row.veh.size), np.zeros(row.veh.size)
-    for k, kind in enumerate(row.kinds):
+    for k in range(len(row.kinds)):
         m = row.veh == k
         est = row.chosen(k, vehicle_table, speeds)
-        t = table[kind][est]["axle"][j] * row.scale
-        z[m], f2[m] = row.errs[est][0][m] / t, row.errs[est][1][m] / t**2
+        z[m], f2[m] = row.errs[est][0][m] / t[m], row.errs[est][1][m] / t[m] ** 2
     return z, f2
+
+
+def _table_errors(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[float, ...]
+                  ) -> np.ndarray:
+    """(n_axles,) each axle's table error at the rail's amplitude (relative), with the
+    estimator `weigh_dynamic` would take for its vehicle."""
+    j = speeds.index(row.v)
+    return np.array([table[row.kinds[k]][row.chosen(k, vehicle_table, speeds)]["axle"][j]
+                     for k in row.veh]) * row.scale
 
 
 def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
@@ -509,17 +563,20 @@ def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[fl
     return float(np.clip(both.mean(), 0.1, 10.0)) if both.size else 1.0
 
 
-def _kind_rho(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
-              ) -> float:
+def _kind_rho(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...],
+              common: tuple[float, ...]) -> float:
     """Correlation of the axles' errors between two vehicles of one kind in one train: the
-    mean product of their errors, each over its table error, over the mean square beyond
-    the fit's variance (the noise is independent between vehicles)."""
+    mean product of their errors, each over its table error, less the common
+    acceleration's part (``common``: `_common`), over the mean square beyond the fit's
+    variance (the noise is independent between vehicles)."""
     pairs, square = [], []
     for row in rows:
         z, f2 = _standardised(row, table, vehicle_table, speeds)
         kind_of = np.array(row.kinds)[row.veh]
         other = (row.veh[:, None] != row.veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
-        pairs.append(np.outer(z, z)[other])
+        t = _table_errors(row, table, vehicle_table, speeds)
+        c = row.scale * common[speeds.index(row.v)] * row.mu / (row.q * t)
+        pairs.append((np.outer(z, z) - np.outer(c, c))[other])
         square.append(z**2 - f2)
     both = np.concatenate(pairs)
     return float(np.clip(both.mean() / np.concatenate(square).mean(), 0.0, 1.0)) \
