@@ -220,3 +220,5 @@ def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_pa
         below = b["goal_wagon_p95"] <= b["wagon_modal_floor_pct_p95"]
         assert (f"fra-class-5/20/{lc}" in s["goal_below_modal_floor_cases"]) == below
     assert s["wagon_p95_ratio_max_case"] in doc["best"]
+    assert s["train_coverage_2sigma_min"] == min(c["train_coverage_2sigma"]
+                                                 for c in doc["best"].values())

@@ -803,6 +803,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
                                                       for c in doc["best"].values()])),
         "wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"]
                                          for c in doc["best"].values()),
+        "train_coverage_2sigma_min": min(c["train_coverage_2sigma"]
+                                         for c in doc["best"].values()),
         "cases_ge_15_worse_than_baseline": sum(ratio[k] > 1.0 for k in fast),
         # where half the baseline is below what the noise alone leaves (`bounds`)
         "goal_below_noise_floor_cases": [k for k in fast
@@ -865,7 +867,8 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['coverage_2sigma_max']:.3f}, {s['coverage_2sigma_cases_in_goal']} of "
           f"{s['cases']} cases in {COVERAGE_GOAL} (baseline min "
           f"{s['baseline_coverage_2sigma_min']:.3f}); wagons min "
-          f"{s['wagon_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
+          f"{s['wagon_coverage_2sigma_min']:.3f}, trains min "
+          f"{s['train_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
           f"{s['cases_ge_15_worse_than_baseline']}")
     print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
           "noise floor (constant loads' CRB), modal fit's floor, modal fit ungated")
