@@ -86,3 +86,31 @@ def test_very_slow_load_reproduces_static_support_forces():
         j = track.sleeper_index(PROBES.sleeper_x_m)
         np.testing.assert_allclose(unit.sleeper_force_n[:, k], static.support_force_n[j],
                                    atol=2e-3 * 0.41)
+
+
+def test_a_varying_force_is_the_unit_response_times_the_force(track):
+    """The estimator's model of a bouncing wheel, sum_i P_i(t) f(x_i(t)), against the
+    track's own dynamics under the varying force (direct integration of the force
+    history): the track answers a 2 Hz body bounce quasi-statically (within 2 % of the
+    varying part), and departs from it more the faster the force varies (its inertia:
+    5-8 % at 30 Hz, the forced response to a short wavelength at 30 m/s)."""
+    v, dt = 20.0, 1e-3
+    unit = moving_unit_load_response(track, v, PROBES, dt)
+    x, t = unit.wheel_x_m[0][:, None], unit.t_s
+    op = PROBES.operator(track)
+    err = {}
+    for f_hz in (2.0, 30.0):
+        force = 1e5 * (1.0 + 0.1 * np.sin(2 * np.pi * f_hz * t))
+        direct = integrate_moving_forces(track, Scheme(dt), x, force[:, None], op,
+                                         static_start=False)
+        cells = direct[:3]  # the probes' outputs: the load cells first
+        varying = cells - 1e5 * unit.sleeper_force_n
+        err[f_hz] = float(np.max(np.abs(cells - unit.sleeper_force_n * force)
+                                 / np.abs(varying).max(axis=1, keepdims=True)))
+    print("max |direct - P(t) f(x(t))| / max of the varying part, load cells:", err)
+    assert err[2.0] < 0.02
+    assert 2.0 * err[2.0] < err[30.0] < 0.15
+    # a constant force history is model (a) itself, exactly
+    const = integrate_moving_forces(track, Scheme(dt), x, np.full((t.size, 1), 1e5), op,
+                                    static_start=False)
+    np.testing.assert_allclose(const[:3], 1e5 * unit.sleeper_force_n, rtol=0, atol=1e-6)

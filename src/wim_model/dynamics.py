@@ -405,13 +405,14 @@ def integrate_moving_forces(track: TrackModel, scheme: Scheme, wheel_x_m: np.nda
                             force_n: np.ndarray, out_op: sp.csr_matrix, *,
                             static_start: bool = True,
                             progress: Callable[[float], None] | None = None) -> np.ndarray:
-    """Model (a): constant downward forces at prescribed positions (direct integration).
+    """Model (a): downward forces at prescribed positions (direct integration).
 
     Parameters
     ----------
     track : the line. scheme : time step and HHT parameter.
     wheel_x_m : (n_steps, n_wheels) load positions at t_k = k dt (m).
-    force_n : (n_wheels,) the forces (N).
+    force_n : (n_wheels,) the forces (N), constant; or (n_steps, n_wheels), each force
+        at each step (a given force history, e.g. a vehicle's wheel-rail forces).
     out_op : (n_out, 2 n_dof) output rows on [u; v].
     static_start : start from static equilibrium under the loads at t = 0 (else at rest
         undeformed, M a0 = f0; the same when every load is off the model at t = 0).
@@ -425,7 +426,8 @@ def integrate_moving_forces(track: TrackModel, scheme: Scheme, wheel_x_m: np.nda
     sys2 = _Second(track.M, track.C, track.K, scheme)
     dofs, wts = track.rail_shape(wheel_x_m.ravel())
     dofs = dofs.reshape(n_steps, 4 * n_w)
-    loads = (wts.reshape(n_steps, n_w, 4) * force_n[None, :, None]).reshape(n_steps, -1)
+    forces = np.broadcast_to(np.asarray(force_n, dtype=np.float64), (n_steps, n_w))
+    loads = (wts.reshape(n_steps, n_w, 4) * forces[:, :, None]).reshape(n_steps, -1)
     f = np.bincount(dofs[0], loads[0], minlength=n)
     if static_start:
         st = sys2.state(spla.splu(sp.csc_matrix(track.K)).solve(f))
