@@ -66,6 +66,27 @@ def test_p95_of_gaussian_errors():
     assert field.gaussian_p95(mixed) == pytest.approx(np.percentile(draws, 95), rel=0.01)
 
 
+def test_best_learns_the_site_from_its_slow_trains_and_weighs_the_fast_ones_on_it():
+    """`site_solve` on a site's day of constant forces (model a, nothing bounces): the
+    5 m/s train is weighed on its own site fit and teaches the site; the 20 m/s train is
+    weighed on the learnt site without a site fit of its own, as well as by its own fit
+    (the stiffnesses are the track's, whatever the speed), while the baseline refits."""
+    day = field.run_site(("fra-class-5", 3, (5.0, 20.0), False))
+    slow, fast = day
+    for key, (sol, _) in slow["fits"].items():
+        np.testing.assert_array_equal(sol.loads_n, slow["baseline"][key].loads_n)
+    for key, (sol, _) in fast["fits"].items():
+        base = fast["baseline"][key]
+        assert sol.site_delta.size == 0 and base.site_delta.size > 0
+        assert not np.array_equal(sol.loads_n, base.loads_n)
+    q = fast["static_n"]
+    rms = {e: float(np.sqrt(np.mean((s.loads_n / q - 1.0) ** 2)))
+           for e, s in (("learnt", fast["fits"]["real", 10][0]),
+                        ("own", fast["baseline"]["real", 10]))}
+    print("20 m/s, constant forces, realistic cells, axle rms (1):", rms)
+    assert rms["learnt"] < 1e-3 and rms["learnt"] < 1.2 * rms["own"]
+
+
 def test_lead_in_covers_three_decays_of_the_slowest_vehicle():
     slowest = max(field.slowest_decay_s(v) for v in field.CATALOGUE)
     assert 1.0 < slowest < 3.0  # body modes of 1-3 Hz, 5-20 % of critical damping

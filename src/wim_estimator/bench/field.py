@@ -43,6 +43,12 @@ whose static load lies within 2 reported standard errors of the estimate;
 zone (first to last instrumented sleeper) against its static load: what an
 estimator that measures the zone's mean force perfectly would report.
 
+Estimators: ``baseline``, the solver's constant loads, each passage with its own site
+fit (the seed benchmark's ``best``); ``best``, the site's track learnt from its slow
+trains (<= `SITE_LEARN_MAX_SPEED_MPS`, `site_solve`: the faster ones weighed on it),
+each vehicle's suspension modes fitted with the loads (`static_loads`) and the dynamic
+error model (`weigh_learning`).
+
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
 the Cramér-Rao bound of the constant-load model (the floor of any estimator) and the
@@ -67,7 +73,7 @@ from pathlib import Path
 import numpy as np
 from scipy.special import erfc
 
-from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.basis import Basis, BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
 from wim_estimator.dynamic import ESTIMATORS as TABLE_ESTIMATORS
 from wim_estimator.dynamic import (
@@ -85,7 +91,7 @@ from wim_estimator.dynamic import (
     weigh_learning,
 )
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.sensitivity import get_sensitivity
+from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
 from wim_model.irregularity import Profile, psd_function, random_profile
@@ -274,7 +280,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
              ) -> list[dict[str, object]]:
     """One site's day: a train at each speed, in order (model e; with a 4th item False,
     model a on the site's smooth rail: `simulate_passage`). Per passage and (load cell,
-    zone) the two fits, the solver's constant loads and `static_loads` (``fits``), and
+    zone) best's two fits, the solver's constant loads on the site learnt so far
+    (`site_solve`) and `static_loads` on them (``fits``), the baseline's (the passage's
+    own site fit, ``baseline``), and
     what the load cells' noise alone leaves in each vehicle's mass (``floor``: N, the
     standard errors of `noise_floor`'s two bounds), with the static loads, the zone
     means of the contact forces, every vehicle's type and the vehicle of every axle;
@@ -282,6 +290,7 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
     rail_class, site_seed, speeds = args[:3]
     dynamics = bool(args[3]) if len(args) > 3 else True
     bases = {n: (get_basis(basis_config(n)), get_sensitivity(basis_config(n))) for n in ZONES}
+    learnt: dict[tuple[str, int], SiteLearning] = {}  # best's site, per (load cell, zone)
     out = []
     for k, v in enumerate(speeds):
         rng = np.random.default_rng([site_seed, k, 1])
@@ -293,26 +302,64 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
             "rail_class": rail_class, "site": site_seed, "speed_mps": v,
             "static_n": train.static_wheel_loads_n("left"), "vehicle": train.vehicle_index,
             "types": tuple(veh.vehicle_type for veh in train.vehicles), "loco": loco,
-            "zone_mean_n": p.zone_mean_n, "fits": {}, "floor": {}}
+            "zone_mean_n": p.zone_mean_n, "fits": {}, "baseline": {}, "floor": {}}
         for lc in LOAD_CELLS:
             recorded = record(p, lc, np.random.default_rng([site_seed, k, 2, LOAD_CELLS.index(lc)]))
             for n in (ZONES if lc == ZONE_LOAD_CELL else ZONES[:1]):
                 basis, sens = bases[n]
                 y = p.samples(recorded, n)
                 ax, sp = _kinematics(p, np.random.default_rng([site_seed, k, 3]), n, y.shape[1])
-                sol = solve(y, ax, sp, basis, "best", sensitivity=sens)
+                base = solve(y, ax, sp, basis, "best", sensitivity=sens)
+                sol, model = site_solve(y, ax, sp, basis, sens, learnt.setdefault(
+                    (lc, n), SiteLearning()), v, base)
                 t_s = np.arange(y.shape[1]) * DT_S
-                st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
+                st = static_loads(y, ax, sp, model, sol, train.vehicles, train.vehicle_index,
                                   t_s)
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
+                rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0]:
-                    covs = noise_floor(y.shape[1], ax, sp, basis, sol, train.vehicles,
+                    covs = noise_floor(y.shape[1], ax, sp, model, sol, train.vehicles,
                                        train.vehicle_index, t_s, noise_rms_n(lc))
                     rec["floor"][lc, n] = {est: _vehicle_std(c, train.vehicle_index)
                                            for est, c in zip(TABLE_ESTIMATORS, covs,
                                                              strict=True)}
         out.append(rec)
     return out
+
+
+SITE_LEARN_MAX_SPEED_MPS = 10.0
+
+
+def site_solve(y: np.ndarray, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis,
+               sens: SiteSensitivity, learning: SiteLearning, speed_mps: float,
+               one_passage: Solution) -> tuple[Solution, Basis]:
+    """``best``'s fit of one passage at a site that learns its track from its slow trains,
+    and the basis it was fitted on (the site's, learnt; else ``basis``).
+
+    A passage at most `SITE_LEARN_MAX_SPEED_MPS` fast is fitted with the site fit from
+    what the earlier slow ones found (`SiteLearning`) and hands its stiffnesses on; a
+    faster one is weighed on the learnt site, without a site fit of its own (the nominal
+    basis corrected by the learnt stiffnesses, `SiteSensitivity.corrected`); before any
+    slow train, ``one_passage`` (the passage's own site fit) is kept. Why: one passage's
+    site fit takes a load that varies within the zone (a bounce: a trend along the
+    sleepers) for a pattern of sleeper stiffnesses, and its posterior, which assumes
+    constant loads, does not know it (on the development sites, realistic cells, 15-20
+    m/s: even a 1 % prior around the learnt stiffnesses is pulled off by the passage's
+    data and keeps most of the error); at 10 m/s the zone already averages a body mode
+    out (its sinc, docs/estimator.md), so the slow trains see the site, not the bounce.
+    """
+    prior = learning.prior("left")
+    if speed_mps <= SITE_LEARN_MAX_SPEED_MPS:
+        sol = (one_passage if prior is None else
+               solve(y, ax, speeds_mps, basis, "best", sensitivity=sens, site_prior=prior))
+        if sol.site is not None and sol.channel_used.all():
+            learning.update("left", sol.site)
+        return sol, basis
+    if prior is None:
+        return one_passage, basis
+    site = sens.corrected(basis, prior.sleeper_x_m, prior.delta)
+    site = site.with_values(site.values, f"{basis.key}:learnt")  # known: no site fit
+    return solve(y, ax, speeds_mps, site, "best"), site
 
 
 def _vehicle_std(cov: np.ndarray, vehicle_of: np.ndarray) -> np.ndarray:
@@ -331,7 +378,8 @@ def _kinds(table: DynamicTable, zone: ZoneTable, rec: dict[str, object], sol: So
 
 def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
     """What the estimators report (``rec["est"]``), train after train at one site in the
-    order run: ``baseline`` the solver's constant loads and their fit errors; ``best`` per
+    order run: ``baseline`` the solver's constant loads on the passage's own site fit and
+    their fit errors; ``best`` per
     vehicle the constant or the static loads (`weigh_dynamic`) with the dynamic error at
     the site's roughness, learnt (`DynamicLearning`) from the locomotives so far and the
     passage's own, whose static loads are known by their type."""
@@ -346,7 +394,9 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
             dyn = learning.setdefault(key, DynamicLearning())
             best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
                                   mu).solution
-            rec["est"][key] = {"baseline": _reported(sol, rec), "best": _reported(best, rec)}
+            # fits saved before best learnt its site have one solution for both
+            base = rec.get("baseline", {}).get(key, sol)
+            rec["est"][key] = {"baseline": _reported(base, rec), "best": _reported(best, rec)}
 
 
 def _reported(sol: Solution, rec: dict[str, object]
