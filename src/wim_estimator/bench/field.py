@@ -345,8 +345,9 @@ def site_solve(y: np.ndarray, ax: RigidAxles, speeds_mps: np.ndarray, basis: Bas
     sleepers) for a pattern of sleeper stiffnesses, and its posterior, which assumes
     constant loads, does not know it (on the development sites, realistic cells, 15-20
     m/s: even a 1 % prior around the learnt stiffnesses is pulled off by the passage's
-    data and keeps most of the error); at 10 m/s the zone already averages a body mode
-    out (its sinc, docs/estimator.md), so the slow trains see the site, not the bounce.
+    data and keeps most of the error); the dynamic part of the wheel forces grows steeply
+    with speed (the zone's mean force within 0.5-1.3 % of the static load at 10 m/s, p95,
+    1.6-4 % at 15 m/s: docs/estimator.md), so the slow trains see the site, not the bounce.
     """
     prior = learning.prior("left")
     if speed_mps <= SITE_LEARN_MAX_SPEED_MPS:
