@@ -10,10 +10,17 @@ import pytest
 from wim_estimator import basis as basis_mod
 from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.dynamic import (
+    KL_GRID,
+    KL_MAX,
     DynamicLearning,
+    DynamicPrior,
     DynamicTable,
+    Mode,
     StaticSolution,
     ZoneTable,
+    _design,
+    correlation_samples,
+    mode_functions,
     noise_floor,
     static_loads,
     vehicle_kind,
@@ -63,13 +70,21 @@ def _passage(basis, train, v, amp, rng):
     return y, ax, np.full(offs.size, v), t, q
 
 
-def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
-    rng = np.random.default_rng(4)
+def _two_wagons(basis, seed, amp):
+    """A loaded and an empty Shimmns bouncing at ``amp`` (`_passage`) at 20 m/s, and the
+    solver's fit of it (no site fit, no kinematic refinement)."""
     train = Train((shimmns("loaded", "a"), shimmns("empty", "b")))
-    y, ax, sp, t, q = _passage(basis, train, 20.0, 0.06, rng)
+    y, ax, sp, t, q = _passage(basis, train, 20.0, amp, np.random.default_rng(seed))
     opt = SolverOptions(site_fit=False, conservation_scale=False, refine_kinematics=False)
-    sol = solve(y, ax, sp, basis, "best", opt)
-    st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index, t)
+    return train, y, ax, sp, t, q, solve(y, ax, sp, basis, "best", opt)
+
+
+def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
+    train, y, ax, sp, t, q, sol = _two_wagons(basis, 4, 0.06)
+    # the prior of the amplitudes put in (the shipped one, 1 % for quiet cells, is tuned
+    # to the field's misfit, which these signals do not have)
+    st = static_loads(y, ax, sp, basis, sol, train.vehicles, train.vehicle_index, t,
+                      DynamicPrior(amplitude_rel=0.06, quiet_rel=0.06))
     e_const = np.abs(sol.loads_n / q - 1.0)
     e_modal = np.abs(st.loads_n / q - 1.0)
     assert e_const.max() > 0.01  # the bounce shows in the zone's mean force ...
@@ -80,7 +95,10 @@ def test_modal_fit_recovers_static_loads_that_constant_fitting_misses(basis):
     # of the 4 quadratures over the load squared is 2 x 0.06^2 / 4
     assert st.modal.tolist() == [True, True]
     assert [len(vehicle_modes(v)) for v in train.vehicles] == [2, 2]
-    np.testing.assert_allclose(st.energy, 0.06**2 / 2, rtol=0.2)
+    # (the fit's modes are damped, 6-21 % of critical: their prior prefers a drifting
+    # amplitude to this fixed sinusoid, and shrinks the energy of the empty wagon's,
+    # the more damped, by up to a third)
+    np.testing.assert_allclose(st.energy, 0.06**2 / 2, rtol=0.35)
 
 
 def test_noise_floor_is_the_spread_of_the_fit_on_noise_alone(basis):
@@ -111,6 +129,90 @@ def test_noise_floor_is_the_spread_of_the_fit_on_noise_alone(basis):
     modal_spread = np.std(np.array(modal), axis=0, ddof=1)
     assert np.all(modal_spread > 0.8 * spread)
     assert np.all(modal_spread < 1.35 * np.sqrt(np.diag(cov_m)))
+
+
+def test_an_undamped_modes_functions_are_its_two_quadratures():
+    t = np.linspace(0.0, 1.3, 1300)
+    funcs, var = mode_functions(Mode(2 * np.pi * 1.9, np.ones(4), 0.0), t)
+    assert funcs.shape[0] == 2
+    # cos and sin lie in their span, and their variances make A cos + B sin with A and B
+    # of unit variance: the prior's covariance at every time is cos^2 + sin^2 = 1 (to the
+    # linear interpolation between the 150 points of the decomposition: 0.1 rad a step)
+    for target in (np.cos(2 * np.pi * 1.9 * t), np.sin(2 * np.pi * 1.9 * t)):
+        coef, *_ = np.linalg.lstsq(funcs.T, target, rcond=None)
+        assert np.max(np.abs(funcs.T @ coef - target)) < 5e-3
+    np.testing.assert_allclose(np.einsum("l,lt,lt->t", var, funcs, funcs), 1.0, atol=5e-3)
+
+
+def test_a_damped_modes_functions_are_the_best_expansion_of_its_response():
+    # the stationary response of a damped oscillator to white noise, unit variance:
+    # R(tau) = exp(-z w |tau|) (cos w_d tau + z w / w_d sin w_d |tau|); on the
+    # decomposition's own points the functions are orthogonal of rms 1, and what they
+    # leave of R is what was dropped (Eckart-Young): positive semi-definite and no
+    # larger in any direction than the least variance kept
+    w, z = 2 * np.pi * 2.7, 0.21
+    t = np.linspace(0.0, 1.0, KL_GRID)
+    funcs, var = mode_functions(Mode(w, np.ones(4), z), t)
+    assert 2 < funcs.shape[0] <= KL_MAX and np.all(np.diff(var) <= 0)
+    np.testing.assert_allclose(funcs @ funcs.T / t.size, np.eye(var.size), atol=1e-9)
+    tau = np.abs(t[:, None] - t[None, :])
+    wd = w * np.sqrt(1 - z * z)
+    r = np.exp(-z * w * tau) * (np.cos(wd * tau) + z * w / wd * np.sin(wd * tau))
+    left = np.linalg.eigvalsh(r / t.size - (funcs.T * var) @ funcs / t.size)
+    assert left.min() > -1e-9 and left.max() <= var.min() + 1e-9
+    # a lightly damped mode is nearly its two quadratures: more of it is held by them
+    _, var_light = mode_functions(Mode(w, np.ones(4), 0.02), t)
+    assert var_light[:2].sum() > var[:2].sum() + 0.2
+
+
+def test_correlation_time_of_white_and_first_order_noise():
+    rng = np.random.default_rng(3)
+    used = np.ones(6, dtype=bool)
+    assert abs(correlation_samples(rng.normal(0, 1, (6, 4000)), used) - 1.0) < 0.15
+    rho, e = 0.9, rng.normal(0, 1, (6, 20000))
+    x = np.zeros_like(e)
+    for k in range(1, e.shape[1]):
+        x[:, k] = rho * x[:, k - 1] + e[:, k]
+    # a first-order process: 1 + 2 sum rho^k = (1 + rho) / (1 - rho) = 19
+    assert abs(correlation_samples(x, used) / 19.0 - 1.0) < 0.15
+
+
+def test_the_modal_fit_under_a_prior_is_its_regularised_least_squares(basis):
+    # an independent computation: the dense design (loads, modes' functions, offsets and
+    # drifts), the data weighed by the noise over the misfit's correlation time, the
+    # prior's rows appended, by lstsq; static_loads must give its loads for any prior
+    train, y, ax, sp, t, q, sol = _two_wagons(basis, 5, 0.05)
+    veh = train.vehicle_index
+    cb = _design(ax, sp, basis, sol, train.vehicles, veh, t, 4.0)
+    n_ch, n_s = y.shape
+    cols = [np.zeros((n_ch, n_s)) for _ in range(sum(b.shape[0] for _, _, b in cb.blocks))]
+    j = 0
+    for k0, k1, b in cb.blocks:
+        for row in b:
+            cols[j][:, k0:k1] = row
+            j += 1
+    drift = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
+    for c in range(n_ch):
+        for f in (np.ones(n_s), drift):
+            col = np.zeros((n_ch, n_s))
+            col[c] = f
+            cols.append(col)
+    x = np.array([c.ravel() for c in cols]).T
+    w = np.repeat(np.where(sol.channel_used, 1.0 / sol.noise**2, 0.0), n_s)
+    n_ax, n_amp = q.size, cb.prior_var.size
+    mean = np.array([sol.loads_n[veh == k].mean() for k in cb.amp_vehicle])
+    for rel in (0.01, 0.08):
+        st = static_loads(y, ax, sp, basis, sol, train.vehicles, veh, t,
+                          DynamicPrior(amplitude_rel=rel, quiet_rel=rel))
+        tau = st.tau_samples  # the data weigh as 1 / tau white samples
+        assert tau >= 1.0
+        prior_rows = np.zeros((n_amp, x.shape[1]))
+        prior_rows[np.arange(n_amp), n_ax + np.arange(n_amp)] = 1.0 / (
+            np.sqrt(cb.prior_var) * rel * mean)
+        a = np.vstack([x * np.sqrt(w / tau)[:, None], prior_rows])
+        b = np.concatenate([sol.residual.ravel() * np.sqrt(w / tau), np.zeros(n_amp)])
+        delta = np.linalg.lstsq(a, b, rcond=None)[0]
+        np.testing.assert_allclose(st.modal_loads_n, sol.loads_n + delta[:n_ax], rtol=1e-7)
 
 
 def _solution(q: np.ndarray, std_n: float) -> Solution:

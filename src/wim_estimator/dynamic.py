@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from scipy.linalg import eigh
 
 from wim_estimator.basis import AxlePositions, Basis, Windows
 from wim_estimator.solver import COV_BAND, Solution
@@ -42,18 +43,22 @@ from wim_msgs_py.errors import RecordError
 
 @dataclass(frozen=True)
 class Mode:
-    """One suspension mode of a vehicle on one rail: ``omega_rad_s`` and ``phi``
-    (n_axles,) the wheel force per unit modal amplitude, max |phi| = 1."""
+    """One suspension mode of a vehicle on one rail: ``omega_rad_s``, ``phi`` (n_axles,)
+    the wheel force per unit modal amplitude, max |phi| = 1, and ``zeta`` its damping
+    ratio (1: the modal damping phi^T C phi / (2 omega phi^T M phi) of the undamped mode
+    shape)."""
 
     omega_rad_s: float
     phi: np.ndarray
+    zeta: float = 0.0
 
 
 def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,
                   max_hz: float = 4.0) -> tuple[Mode, ...]:
-    """The undamped modes of ``veh``'s suspension below ``max_hz`` (wheels held), its
-    static loads scaled to the mass of ``wheel_loads_n`` (N per wheel on the left rail,
-    the estimate) when given: a loaded and an empty wagon of a type differ."""
+    """The undamped modes of ``veh``'s suspension below ``max_hz`` (wheels held) with their
+    damping ratios, its static loads scaled to the mass of ``wheel_loads_n`` (N per wheel
+    on the left rail, the estimate) when given: a loaded and an empty wagon of a type
+    differ."""
     if wheel_loads_n is not None:
         nominal = np.asarray(veh.axle_loads_n, dtype=float)
         est = 2.0 * float(np.sum(wheel_loads_n))
@@ -61,26 +66,108 @@ def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,
         veh = replace(veh, axle_loads_n=tuple(float(x) for x in nominal * s))
     vs = vehicle_system(Train((veh,)), "e", "left")
     free = np.setdiff1d(np.arange(vs.M.shape[0]), vs.wheel_dof)
-    m, k = vs.M[np.ix_(free, free)], vs.K[np.ix_(free, free)]
+    m, c, k = (a[np.ix_(free, free)] for a in (vs.M, vs.C, vs.K))
     w2, vec = np.linalg.eig(np.linalg.solve(m, k))
     out = []
     for j in np.argsort(w2.real):
         om = float(np.sqrt(max(w2[j].real, 0.0)))
         if om / (2 * np.pi) > max_hz:
             break
-        phi = -vs.K[np.ix_(vs.wheel_dof, free)] @ vec[:, j].real
-        out.append(Mode(om, phi / np.max(np.abs(phi))))
+        v = vec[:, j].real
+        zeta = float(v @ c @ v / (2.0 * om * (v @ m @ v))) if om > 0 else 0.0
+        phi = -vs.K[np.ix_(vs.wheel_dof, free)] @ v
+        out.append(Mode(om, phi / np.max(np.abs(phi)), zeta))
     return tuple(out)
+
+
+KL_GRID = 150  # points of the window on which a mode's covariance is decomposed
+KL_TOL = 1e-3  # functions kept: variance above this share of the largest one's
+KL_MAX = 8  # and at most this many per mode
+
+
+def mode_functions(mode: Mode, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How a mode's amplitude may vary over a window of times ``t_s`` (s, (n_t,)).
+
+    Over a passage a mode is a narrow-band random process, not a fixed sinusoid: its
+    stationary response to a broadband excitation (the rail's profile) has the
+    autocorrelation R(tau) = exp(-zeta w |tau|) (cos w_d tau + zeta w / w_d sin w_d |tau|),
+    w_d = w sqrt(1 - zeta^2), of unit variance (the displacement of a damped oscillator
+    driven by white noise). Its Karhunen-Loève expansion over the window, q(t) = sum_l
+    c_l f_l(t), c_l independent of variance var_l, is the form with the fewest unknowns
+    for that covariance: the leading eigenvectors of R on `KL_GRID` points (those above
+    `KL_TOL` of the largest, at most `KL_MAX`), of rms 1 over the grid, interpolated to
+    ``t_s``. Undamped (zeta 0), R = cos w tau and the functions span {cos wt, sin wt}:
+    the two quadratures A cos wt + B sin wt with A and B of variance 1 (the previous
+    model: a fixed sinusoid per mode).
+
+    Returns (n_f, n_t) functions and (n_f,) their variances (1: of the mode's amplitude).
+    """
+    t = np.asarray(t_s, dtype=float)
+    g = np.linspace(t[0], t[-1], KL_GRID) if t.size > 1 else np.array([t[0]] * 2)
+    tau = np.abs(g[:, None] - g[None, :])
+    w, z = mode.omega_rad_s, float(np.clip(mode.zeta, 0.0, 0.99))
+    wd = w * math.sqrt(1.0 - z * z)
+    r = np.exp(-z * w * tau) * (np.cos(wd * tau) + (z * w / wd) * np.sin(wd * tau))
+    # the leading ones only (what is kept): a fraction of the full decomposition's cost
+    lam, vec = eigh(r, subset_by_index=[max(0, g.size - KL_MAX), g.size - 1],
+                    driver="evr")
+    lam, vec = lam[::-1], vec[:, ::-1]
+    n_f = int(min(KL_MAX, np.sum(lam > KL_TOL * lam[0])))
+    funcs = np.array([np.interp(t, g, vec[:, j] * math.sqrt(g.size)) for j in range(n_f)])
+    return funcs, lam[:n_f] / g.size
 
 
 @dataclass(frozen=True)
 class DynamicPrior:
-    """Prior of the modal amplitudes: standard deviation ``amplitude_rel`` of the
-    vehicle's mean wheel load per mode and quadrature (A_m, B_m); ``significance``: the
-    chi^2 per amplitude below which a vehicle's modes are not used."""
+    """Prior of the modal amplitudes: standard deviation of the vehicle's mean wheel load
+    per mode (each quadrature of an undamped one, A_m and B_m; `mode_functions`),
+    ``amplitude_rel``, or ``quiet_rel`` for load cells quieter than ``quiet_noise_n`` (N
+    rms, the solver's estimate: `noise_level_n`); ``significance``: the chi^2 per
+    amplitude below which a vehicle's modes are not used.
 
-    amplitude_rel: float = 0.05
+    The two levels are the development set's (docs/estimator.md, "Tried"): with quiet
+    cells what the modes do not describe, not the noise, dominates the data, and a tight
+    prior keeps the modes from taking it up (1 %, against the seed's cells' 3 %; the
+    weighing over the misfit's correlation time tightens it further, `static_loads`)."""
+
+    amplitude_rel: float = 0.03
+    quiet_rel: float = 0.01
+    quiet_noise_n: float = 1000.0
     significance: float = 2.0
+
+    def rel(self, noise_n: float) -> float:
+        """The amplitudes' standard deviation (of the mean wheel load) for load cells of
+        ``noise_n`` N rms."""
+        return self.quiet_rel if noise_n < self.quiet_noise_n else self.amplitude_rel
+
+
+@dataclass(frozen=True, eq=False)
+class _ModalSystem:
+    """The modal fit's normal equations without the amplitudes' prior (solved twice by
+    `static_loads`: white, then over the misfit's correlation time).
+
+    normal, rhs : (n_u, n_u), (n_u,) of the loads' corrections, the amplitudes and the
+        channels' nuisances, at the white-noise weights. chi2 : the residual's chi^2 per
+        dof at those weights. prior_var : (n_amp,) each amplitude's prior variance per
+        unit of (prior std x mean wheel load)^2. amp_vehicle : (n_amp,) its vehicle.
+    gram : per vehicle the (n_amp_v, n_amp_v) matrix of its energy (the mean square of
+        its modal forces over its window, mean over its modes). mean_load_n :
+        (n_vehicles,) each vehicle's mean wheel load (N). n_modes : (n_vehicles,).
+    tau : the correlation time (samples) of what the fit leaves (`correlation_samples`):
+        the estimate weighs the data as 1 / tau white samples, i.e. the white-noise
+        problem with the prior's precision tau times larger; the reported covariance
+        stays the white problem's posterior (the noise's part).
+    """
+
+    normal: np.ndarray
+    rhs: np.ndarray
+    chi2: float
+    prior_var: np.ndarray
+    amp_vehicle: np.ndarray
+    gram: tuple[np.ndarray, ...]
+    mean_load_n: np.ndarray
+    n_modes: np.ndarray
+    tau: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,10 +175,13 @@ class StaticSolution:
     """Static loads (N per wheel) and their covariance from `static_loads`; ``modal``
     (n_vehicles,): the vehicles whose modes were fitted (the others keep the constant
     loads and the fit's variance: what they report is the constant-load estimate);
-    ``energy`` (n_vehicles,): the mean square of each vehicle's fitted modal amplitudes
-    over its mean wheel load squared (1; NaN for a vehicle without modes), how much it
-    bounced over the zone, whether or not its modes were used; ``modal_loads_n``: the
-    modal fit's loads of every vehicle, before the significance gate (None: not kept)."""
+    ``energy`` (n_vehicles,): the mean square of each vehicle's fitted modal forces over
+    its window (mean over its modes) over its mean wheel load squared (1; NaN for a
+    vehicle without modes), how much it bounced over the zone, whether or not its modes
+    were used; ``modal_loads_n``: the modal fit's loads of every vehicle, before the
+    significance gate (None: not kept); ``tau_samples``: the correlation time of what
+    the modes leave of the residual (`correlation_samples`), over which the data were
+    weighed."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -100,30 +190,65 @@ class StaticSolution:
     modal: np.ndarray
     energy: np.ndarray
     modal_loads_n: np.ndarray | None = None  # every vehicle's modal loads, ungated
+    tau_samples: float = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class _Blocks:
+    """The unknowns' columns in blocks of one sample window: ``blocks`` (k0, k1, (n_b,
+    n_ch, k1 - k0)) — one per axle's load, then one per vehicle with its modes'
+    functions; ``prior_var``, ``amp_vehicle``, ``gram`` as `_ModalSystem`."""
+
+    blocks: list[tuple[int, int, np.ndarray]]
+    prior_var: np.ndarray
+    amp_vehicle: np.ndarray
+    gram: tuple[np.ndarray, ...]
+    n_modes: np.ndarray
 
 
 def _columns(win: Windows, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]],
-             t_s: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
-    """Every unknown's column as (k0, k1, (n_ch, k1 - k0) block): the loads, then per
-    vehicle and mode the cos and sin columns."""
-    cols = [(int(win.k0[i]), int(win.k1[i]), win.values[i]) for i in range(win.n_axles)]
+             t_s: np.ndarray) -> _Blocks:
+    """Every unknown's column: the loads, then per vehicle and mode its wheel forces'
+    influence times each of the mode's functions over the vehicle's window
+    (`mode_functions`)."""
+    blocks = [(int(win.k0[i]), int(win.k1[i]), win.values[i][None])
+              for i in range(win.n_axles)]
+    var: list[np.ndarray] = []
+    amp_v: list[np.ndarray] = []
+    gram = []
     for k, vm in enumerate(modes):
+        if not vm:
+            gram.append(np.zeros((0, 0)))
+            continue
         axles = np.nonzero(vehicle_of == k)[0]
         k0, k1 = int(win.k0[axles].min()), int(win.k1[axles].max())
+        cols, fs = [], []
         for mode in vm:
             base = np.zeros((win.n_channels, k1 - k0))
             for i, ph in zip(axles, mode.phi, strict=True):
                 base[:, win.k0[i] - k0:win.k1[i] - k0] += ph * win.values[i]
-            tt = t_s[k0:k1]
-            cols.append((k0, k1, base * np.cos(mode.omega_rad_s * tt)))
-            cols.append((k0, k1, base * np.sin(mode.omega_rad_s * tt)))
-    return cols
+            funcs, v = mode_functions(mode, t_s[k0:k1])
+            cols += [base * f for f in funcs]
+            fs.append(funcs)
+            var.append(v)
+            amp_v.append(np.full(v.size, k))
+        blocks.append((k0, k1, np.array(cols)))
+        # energy: the mean square over the window of each mode's force, mean over modes
+        sizes = [f.shape[0] for f in fs]
+        g = np.zeros((sum(sizes), sum(sizes)))
+        j = 0
+        for f in fs:
+            g[j:j + f.shape[0], j:j + f.shape[0]] = f @ f.T / (f.shape[1] * len(fs))
+            j += f.shape[0]
+        gram.append(g)
+    return _Blocks(blocks, np.concatenate(var) if var else np.zeros(0),
+                   np.concatenate(amp_v).astype(int) if amp_v else np.zeros(0, dtype=int),
+                   tuple(gram), np.array([len(vm) for vm in modes]))
 
 
 def _design(ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
             train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
-            t_s: np.ndarray, max_hz: float
-            ) -> tuple[list[tuple[Mode, ...]], list[tuple[int, int, np.ndarray]]]:
+            t_s: np.ndarray, max_hz: float) -> _Blocks:
     """Each vehicle's modes and every unknown's column (`_columns`) at the kinematics
     ``sol`` refined."""
     x_ref = float(np.mean(basis.channel_x_m))
@@ -131,31 +256,35 @@ def _design(ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis, sol: Soluti
                         speeds_mps * sol.speed_scale)
     modes = [vehicle_modes(veh, sol.loads_n[vehicle_of == k], max_hz) if veh is not None
              else () for k, veh in enumerate(train_vehicles)]
-    return modes, _columns(win, vehicle_of, modes, t_s)
+    return _columns(win, vehicle_of, modes, t_s)
 
 
-def _normal(cols: list[tuple[int, int, np.ndarray]], w: np.ndarray, n_s: int,
+def _normal(blocks: list[tuple[int, int, np.ndarray]], w: np.ndarray, n_s: int,
             r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normal matrix and right-hand side (of residual ``r`` (n_ch, n_s); zeros when None)
-    of the columns, then per channel an offset and a zero drift (linear in time), with
-    the channels weighted by ``w`` (n_ch,) (0: not used; its nuisances pinned)."""
+    of the columns' blocks, then per channel an offset and a zero drift (linear in time),
+    with the channels weighted by ``w`` (n_ch,) (0: not used; its nuisances pinned)."""
     n_ch = w.size
-    n_c = len(cols)
+    start = np.cumsum([0] + [b.shape[0] for _, _, b in blocks])
+    n_c = int(start[-1])
     tau = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
     n_u = n_c + 2 * n_ch
     N = np.zeros((n_u, n_u))
     rhs = np.zeros(n_u)
-    for a, (k0a, k1a, ba) in enumerate(cols):
-        wa = ba * w[:, None]
+    for a, (k0a, k1a, ba) in enumerate(blocks):
+        sa = slice(start[a], start[a + 1])
+        wa = ba * w[None, :, None]
         if r is not None:
-            rhs[a] = np.sum(wa * r[:, k0a:k1a])
-        N[a, n_c:n_c + n_ch] = wa.sum(axis=1)
-        N[a, n_c + n_ch:] = wa @ tau[k0a:k1a]
-        for b in range(a, n_c):
-            k0b, k1b, bb = cols[b]
+            rhs[sa] = np.einsum("ics,cs->i", wa, r[:, k0a:k1a])
+        N[sa, n_c:n_c + n_ch] = wa.sum(axis=2)
+        N[sa, n_c + n_ch:] = wa @ tau[k0a:k1a]
+        for b in range(a, len(blocks)):
+            k0b, k1b, bb = blocks[b]
             lo, hi = max(k0a, k0b), min(k1a, k1b)
             if hi > lo:
-                N[a, b] = np.sum(wa[:, lo - k0a:hi - k0a] * bb[:, lo - k0b:hi - k0b])
+                xa = wa[:, :, lo - k0a:hi - k0a].reshape(wa.shape[0], -1)
+                xb = bb[:, :, lo - k0b:hi - k0b].reshape(bb.shape[0], -1)
+                N[sa, start[b]:start[b + 1]] = xa @ xb.T
     for j in range(n_ch):
         i0, i1 = n_c + j, n_c + n_ch + j
         if w[j] == 0.0:
@@ -167,12 +296,23 @@ def _normal(cols: list[tuple[int, int, np.ndarray]], w: np.ndarray, n_s: int,
     return np.triu(N) + np.triu(N, 1).T, rhs
 
 
-def _prior_precision(sol: Solution, vehicle_of: np.ndarray, modes: list[tuple[Mode, ...]],
-                     prior: DynamicPrior) -> np.ndarray:
-    """(n_modal,) the amplitudes' prior precision (1/N^2), in column order."""
-    scale = [np.mean(sol.loads_n[vehicle_of == k]) for k, vm in enumerate(modes)
-             for _ in range(2 * len(vm))]
-    return 1.0 / (prior.amplitude_rel * np.asarray(scale, dtype=float)) ** 2
+def correlation_samples(residual: np.ndarray, used: np.ndarray) -> float:
+    """The integrated autocorrelation time (samples, >= 1) of a fit's residual (n_ch, n_s)
+    over the channels ``used``: 1 + 2 sum of its normalised autocorrelation up to the
+    first negative lag, mean over the channels. A sum of n samples of a process with
+    this correlation time varies as n / tau_int independent ones would: white noise 1,
+    a first-order process of lag-one correlation rho (1 + rho) / (1 - rho)."""
+    res = np.nan_to_num(np.asarray(residual, dtype=float))[np.asarray(used, dtype=bool)]
+    if res.size == 0 or res.shape[1] < 4:
+        return 1.0
+    res = res - res.mean(axis=1, keepdims=True)
+    spec = np.fft.rfft(res, n=2 * res.shape[1], axis=1)
+    ac = np.fft.irfft(np.abs(spec) ** 2, axis=1)[:, :res.shape[1]].mean(axis=0)
+    if ac[0] <= 0:
+        return 1.0
+    ac = ac / ac[0]
+    cut = int(np.argmax(ac < 0)) if np.any(ac < 0) else ac.size
+    return float(max(1.0, 1.0 + 2.0 * ac[1:cut].sum()))
 
 
 def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
@@ -189,50 +329,101 @@ def static_loads(y: np.ndarray, ax: AxlePositions, speeds_mps: np.ndarray, basis
     train_vehicles : the vehicles by RFID type (their suspensions: `vehicle_modes`); None
         for a type the catalogue does not know (its loads stay constant forces).
     vehicle_of : (n_axles,) vehicle index of every axle. t_s : (n_s,) sample times (s).
-    prior : of the modal amplitudes. max_hz : the modes fitted (`vehicle_modes`).
+    prior : of the modal amplitudes (its level by the solver's noise estimate,
+        `noise_level_n`). max_hz : the modes fitted (`vehicle_modes`).
+
+    Each mode's amplitude varies over the vehicle's window as its damping allows
+    (`mode_functions`). The data are weighted by the channels' noise over the residual's
+    correlation time (`correlation_samples`): what the modes do not describe is smooth
+    in time, not white, so n samples of it weigh as n / tau_int (the realistic load
+    cells' residual: ~100 samples; the seed's, nearly white: 1-10).
     """
     prior = prior or DynamicPrior()
-    modes, cols = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
-    n_ax = sol.loads_n.size
+    cb = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
     used = sol.channel_used
     w = np.where(used, 1.0 / sol.noise**2, 0.0)
-    n_ch, n_s = y.shape
-    n_c = len(cols)
-    n_u = n_c + 2 * n_ch
+    n_s = y.shape[1]
     r = np.nan_to_num(sol.residual) if sol.residual.size else y
-    # per channel an offset and a zero drift (linear in time): nuisances the slow modal
-    # columns would otherwise take up
-    N, rhs = _normal(cols, w, n_s, r)
-    zi = np.arange(n_ax, n_c)
-    N[zi, zi] += _prior_precision(sol, vehicle_of, modes, prior)
-    # the residual's chi^2 per dof: the noise weights' scale (as the solver's covariance)
+    N, rhs = _normal(cb.blocks, w, n_s, r)
+    n_u = N.shape[0]
+    # the residual's chi^2 per dof at the white weights: the noise weights' scale (as
+    # the solver's covariance)
     chi2 = float(np.sum(w[:, None] * r**2) / max(1, used.sum() * n_s - n_u))
+    mean_load = np.array([float(np.mean(sol.loads_n[vehicle_of == k])) if np.any(vehicle_of == k)
+                          else 1.0 for k in range(len(cb.gram))])
+    rel = np.full(len(cb.gram), prior.rel(noise_level_n(sol)))
+    white = _ModalSystem(N, rhs, chi2, cb.prior_var, cb.amp_vehicle, cb.gram, mean_load,
+                        cb.n_modes)
+    # what the modal fit leaves is smooth in time, not white: the data weigh as many
+    # independent samples as its correlation time allows (a second solve)
+    _, delta = _posterior(white, sol.loads_n.size, rel)
+    tau = correlation_samples(_misfit(cb.blocks, r, delta, used.size), used)
+    return _solve_static(replace(white, tau=tau), sol, vehicle_of, rel, prior.significance)
+
+
+def _misfit(blocks: list[tuple[int, int, np.ndarray]], r: np.ndarray, delta: np.ndarray,
+            n_ch: int) -> np.ndarray:
+    """(n_ch, n_s) what the modal fit's solution ``delta`` (the columns' blocks', then the
+    channels' offsets and drifts) leaves of the residual ``r``."""
+    n_s = r.shape[1]
+    out = r.copy()
+    j = 0
+    for k0, k1, b in blocks:
+        out[:, k0:k1] -= np.einsum("i,ics->cs", delta[j:j + b.shape[0]], b)
+        j += b.shape[0]
+    tau = (np.arange(n_s) - 0.5 * (n_s - 1)) / n_s
+    out -= delta[j:j + n_ch, None] + delta[j + n_ch:j + 2 * n_ch, None] * tau[None, :]
+    return out
+
+
+def _posterior(system: _ModalSystem, n_ax: int, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """With the amplitudes' prior of standard deviations ``rel`` (n_vehicles,; of each
+    vehicle's mean wheel load): the posterior covariance per unit chi^2 of the
+    white-noise problem (what the load cells' noise leaves: the fit's variance, beside
+    which the dynamic table holds the rest), and the solution with the data weighed over
+    the misfit's correlation time ``system.tau`` (the white problem with the prior's
+    precision tau times larger)."""
+    zi = np.arange(n_ax, n_ax + system.prior_var.size)
+    s = rel[system.amp_vehicle] * system.mean_load_n[system.amp_vehicle]
+    prec = 1.0 / (system.prior_var * np.maximum(s, 1e-9) ** 2)
+    N = system.normal.copy()
+    N[zi, zi] += prec
     Ninv = np.linalg.inv(N)
-    delta = Ninv @ rhs
-    cov = Ninv[:n_ax, :n_ax] * chi2
+    if system.tau == 1.0:
+        return Ninv, Ninv @ system.rhs
+    N[zi, zi] += (system.tau - 1.0) * prec
+    return Ninv, np.linalg.solve(N, system.rhs)
+
+
+def _solve_static(system: _ModalSystem, sol: Solution, vehicle_of: np.ndarray,
+                  rel: np.ndarray, significance: float) -> StaticSolution:
+    """`static_loads`' solution of ``system`` with the prior standard deviations ``rel``
+    (n_vehicles,) and its significance gate."""
+    n_ax = sol.loads_n.size
+    n_amp = system.prior_var.size
+    Ninv, delta = _posterior(system, n_ax, rel)
+    cov = Ninv[:n_ax, :n_ax] * system.chi2
     loads = sol.loads_n + delta[:n_ax]
     modal_loads = loads.copy()
     # a vehicle whose modes the data do not show (chi^2 of its amplitudes below
     # `significance` per amplitude) keeps the constant-load fit: its modes would only
     # add variance (at low speed, on a smooth rail)
-    j = n_ax
-    modal = np.zeros(len(modes), dtype=bool)
-    energy = np.full(len(modes), np.nan)
-    for k, vm in enumerate(modes):
-        z = slice(j, j + 2 * len(vm))
-        j += 2 * len(vm)
+    n_v = system.mean_load_n.size
+    modal = np.zeros(n_v, dtype=bool)
+    energy = np.full(n_v, np.nan)
+    for k in range(n_v):
+        z = n_ax + np.nonzero(system.amp_vehicle == k)[0]
         m = vehicle_of == k
-        if vm:
-            energy[k] = float(np.mean(delta[z] ** 2) / np.mean(sol.loads_n[m]) ** 2)
-        cz = Ninv[z, z] * chi2
-        modal[k] = bool(vm) and delta[z] @ np.linalg.solve(cz, delta[z]) \
-            >= prior.significance * 2 * len(vm)
+        if z.size:
+            energy[k] = float(delta[z] @ system.gram[k] @ delta[z] / system.mean_load_n[k] ** 2)
+            cz = Ninv[np.ix_(z, z)] * system.chi2
+            modal[k] = bool(delta[z] @ np.linalg.solve(cz, delta[z]) >= significance * z.size)
         if not modal[k]:
             loads[m] = sol.loads_n[m]
             idx = np.nonzero(m)[0]
             cov[np.ix_(idx, idx)] = np.diag(sol.std_n[m] ** 2)
-    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_c], modal, energy,
-                          modal_loads)
+    return StaticSolution(loads, np.sqrt(np.diag(cov)), cov, delta[n_ax:n_ax + n_amp], modal,
+                          energy, modal_loads, system.tau)
 
 
 def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
@@ -250,17 +441,20 @@ def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basi
     unbiased estimator (Gauss-Markov). It knows the site's influence lines and the
     axles' positions, which the solver fits: a lower bound of what the solver can do,
     and of what any estimator of the modal model can (more unknowns only add variance).
-    ``modes``: the modal fit's posterior covariance (`static_loads`: the modes' columns,
-    a zero drift per channel, the amplitudes' prior) for that noise: the Bayesian bound
-    of the modal model, every vehicle's modes fitted, whatever the amplitudes.
+    ``modes``: the modal fit's posterior covariance (`static_loads`: the modes'
+    functions, a zero drift per channel, the amplitudes' prior) for that noise: the
+    Bayesian bound of the modal model, every vehicle's modes fitted, whatever the
+    amplitudes.
     """
     prior = prior or DynamicPrior()
-    modes, cols = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
-    n_ax, n_c, n_ch = sol.loads_n.size, len(cols), sol.channel_used.size
+    cb = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
+    n_ax, n_ch = sol.loads_n.size, sol.channel_used.size
     w = np.where(sol.channel_used, 1.0 / noise_n**2, 0.0)
-    N, _ = _normal(cols, w, n_s)
+    N, _ = _normal(cb.blocks, w, n_s)
+    n_c = N.shape[0] - 2 * n_ch
     zi = np.arange(n_ax, n_c)
-    N[zi, zi] += _prior_precision(sol, vehicle_of, modes, prior)
+    mean_load = np.array([np.mean(sol.loads_n[vehicle_of == k]) for k in cb.amp_vehicle])
+    N[zi, zi] += 1.0 / (cb.prior_var * (prior.rel(noise_n) * mean_load) ** 2)
     const = np.r_[np.arange(n_ax), np.arange(n_c, n_c + n_ch)]
     cov_c = np.linalg.inv(N[np.ix_(const, const)])[:n_ax, :n_ax]
     cov_m = np.linalg.inv(N)[:n_ax, :n_ax]
@@ -672,7 +866,9 @@ def cov_band(cov: np.ndarray) -> np.ndarray:
     return band
 
 
-__all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning", "DynamicPrior", "DynamicTable",
-           "Mode", "StaticSolution", "Weighed", "ZoneTable", "band_full", "cov_band", "noise_floor",
-           "noise_level_n", "static_loads", "unsprung_per_axle_kg", "vehicle_kind", "vehicle_modes",
-           "weigh_dynamic", "weigh_learning"]
+__all__ = ["FREIGHT_TYPES", "REFERENCE_PSD", "DynamicLearning",
+           "DynamicPrior", "DynamicTable", "Mode", "StaticSolution", "Weighed",
+           "ZoneTable", "band_full", "correlation_samples", "cov_band",
+           "mode_functions", "noise_floor", "noise_level_n", "static_loads",
+           "unsprung_per_axle_kg", "vehicle_kind", "vehicle_modes", "weigh_dynamic",
+           "weigh_learning"]
