@@ -818,11 +818,14 @@ def weigh_learning(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
                    unsprung_kg: np.ndarray | None = None) -> Weighed:
     """`weigh_dynamic` after the site learnt (``dyn``) from the passage's own reference
     axles ``ref`` ((n_axles,) bool: a locomotive's, of known static loads ``known_n``, N
-    per wheel): they crossed the same rail at the same speed as its wagons."""
+    per wheel; their constant loads' errors): they crossed the same rail at the same speed
+    as its wagons."""
     if ref.any():
-        first = weigh_dynamic(sol, st, vehicle_of, kinds, speed_mps, table, zone, dyn.k)
-        dyn.learn(first.solution.loads_n[ref] / known_n[ref] - 1.0,
-                  first.fit_std_n[ref] / known_n[ref], first.table_rel_std[vehicle_of][ref],
+        # from the references' constant loads: their fit variance is the noise's, where the
+        # modal fit's posterior holds the prior's share of the bounce as well
+        t = np.array([table.rel_std(zone, kinds[v], "constant", speed_mps)
+                      for v in vehicle_of[ref]])
+        dyn.learn(sol.loads_n[ref] / known_n[ref] - 1.0, sol.std_n[ref] / known_n[ref], t,
                   zone.ref_ms)
     parts = [(st.energy[v], table.energy_parts(zone, kind, speed_mps))
              for v, kind in enumerate(kinds)]

@@ -605,11 +605,14 @@ def _table_errors(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[flo
 
 def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
             ) -> float:
-    """Mean of (x^2 - f^2) / (a T)^2 over the reference axles (`ZoneTable.ref_ms`)."""
+    """Mean of (x^2 - f^2) / (a T)^2 over the reference axles (`ZoneTable.ref_ms`), of their
+    constant loads (what `weigh_learning` learns from)."""
     z2 = []
     for row in rows:
-        z, f2 = _standardised(row, table, vehicle_table, speeds)
-        z2.append((z**2 - f2)[row.loco])
+        j = speeds.index(row.v)
+        t = np.array([table[row.kinds[k]]["constant"]["axle"][j] for k in row.veh]) * row.scale
+        x, f2 = row.errs["constant"]
+        z2.append(((x**2 - f2) / t**2)[row.loco])
     both = np.concatenate(z2)
     return float(np.clip(both.mean(), 0.1, 10.0)) if both.size else 1.0
 
