@@ -245,7 +245,8 @@ def _static(loads: np.ndarray, std_n: float, modal: list[bool]) -> StaticSolutio
 def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     """Closed forms: vehicle 0 (kind a) takes the modal loads, whose table error of the
     mass is smaller; vehicle 1 (kind b) keeps the constant ones; every axle's variance
-    is the fit's plus (k T Q)^2, a vehicle's mass has the fit's plus the table's (k W M)^2,
+    is the constant fit's (the noise's, for either estimator) plus (k T Q)^2, a vehicle's
+    mass has the fit's plus the table's (k W M)^2,
     two vehicles of one kind are correlated by the table's kind_rho; the speed
     interpolates log-linearly."""
     q = np.full(8, 100e3)
@@ -260,7 +261,7 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     assert w.estimator == ("modes", "constant")
     np.testing.assert_allclose(w.solution.loads_n, np.r_[st.loads_n[:4], sol.loads_n[4:]])
     d = np.r_[np.full(4, k * 0.01 * 99e3), np.full(4, k * t_b * 101e3)]
-    fit = np.r_[np.full(4, 300.0), np.full(4, 200.0)]
+    fit = np.full(8, 200.0)  # the constant fit's (the noise's) for either estimator
     np.testing.assert_allclose(w.solution.std_n**2, fit**2 + d**2)
     mass = 4 * 101e3  # the table's mass error is relative to the constant fit's mass
     for m, w_rel in ((np.arange(4), 0.008), (np.arange(4, 8), w_b)):
@@ -270,7 +271,7 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     dd = k * 0.01 * 99e3
     # each vehicle's mass variance from the table, plus 0.8 dd^2 for each of the 2 x 16
     # axle pairs across the two vehicles
-    want = 8 * 300.0**2 + 2 * (k * 0.008 * mass) ** 2 + 2 * 16 * 0.8 * dd**2
+    want = 8 * 200.0**2 + 2 * (k * 0.008 * mass) ** 2 + 2 * 16 * 0.8 * dd**2
     assert same.train_std_n**2 == pytest.approx(want)
     # a type the table does not know keeps constant loads with the largest error
     unknown = weigh_dynamic(sol, st, veh, [None, "b"], v, TABLE, zone, k)
@@ -309,7 +310,7 @@ def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
     # an axle whose table error is smaller than its common part reports the common part
     light = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k,
                           mu * 100.0).solution
-    fit = np.r_[np.full(4, 300.0), np.full(4, 200.0)]  # modes, constant (as above)
+    fit = np.full(8, 200.0)  # the constant fit's for either estimator (as above)
     np.testing.assert_allclose(light.std_n**2, fit**2 + (100.0 * c) ** 2)
 
 

@@ -745,8 +745,8 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
                   zone: ZoneTable, k: float, unsprung_kg: np.ndarray | None = None
                   ) -> Weighed:
     """Per vehicle, the constant loads of ``sol`` or the static loads of ``st``, whichever
-    the table at the site's roughness ``k`` and the fit's variance say weighs the
-    vehicle's mass the more accurately (the modes help some kinds at some speeds and
+    the table at the site's roughness ``k`` says weighs the vehicle's mass the more
+    accurately (the modes help some kinds at some speeds and
     hurt others; a vehicle whose modes `static_loads` did not fit is a constant one),
     with a covariance that holds the dynamic part: per axle (k T Q)^2, correlated
     within the vehicle so that its mass has the table's vehicle error, by
@@ -754,16 +754,17 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     mass ``unsprung_kg`` ((n_axles,) kg per rail), by the wheelsets' common
     acceleration between any two axles: (k A)^2 m_i m_j (`ZoneTable.common`; the table's
     errors of an axle and a vehicle hold it, so the vehicle's own part is theirs less
-    it); the fit's correlations kept. Every standard error derived from it (axle, wheel,
-    bogie, vehicle, train) includes all of it."""
+    it). The fit's part is the constant fit's covariance for either estimator: the noise's
+    through the loads (the modal fit's posterior also holds its prior's share of the
+    bounce, and what its extra unknowns cost in noise is in the modal table, calibrated
+    on that fit's errors beyond the same variance). Every standard error derived from it
+    (axle, wheel, bogie, vehicle, train) includes all of it."""
     n = sol.loads_n.size
     loads = sol.loads_n.copy()
-    fit_std = sol.std_n.copy()
     d = np.zeros(n)
     rho = np.zeros((n, n))
     chosen: list[str] = []
     rel: list[float] = []
-    fit_var = {"constant": sol.std_n**2, "modes": np.diag(st.cov)}
     est_loads = {"constant": sol.loads_n, "modes": st.loads_n}
     # the common acceleration's part of each axle's error (N): the table's errors hold it
     c = np.zeros(n) if unsprung_kg is None else \
@@ -771,12 +772,10 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
-        cost = {e: float(fit_var[e][m].sum())
-                + (k * table.rel_std(zone, kind, e, speed_mps, "vehicle") * mass) ** 2
-                for e in ESTIMATORS}
+        cost = {e: table.rel_std(zone, kind, e, speed_mps, "vehicle") for e in ESTIMATORS}
         est: Estimator = "modes" if kind is not None and bool(st.modal[v_idx]) \
             and cost["modes"] < cost["constant"] else "constant"
-        loads[m], fit_std[m] = est_loads[est][m], np.sqrt(fit_var[est][m])
+        loads[m] = est_loads[est][m]
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
         # the vehicle's own part: the table's less the common acceleration's
         d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2, 0.0))
@@ -794,15 +793,12 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     rho[other] = zone.kind_rho
     np.fill_diagonal(rho, 1.0)
     dyn = np.outer(d, d) * rho + np.outer(c, c)
-    # the fit's part: its correlations (band) with each axle's chosen standard error
-    ratio = fit_std / np.where(sol.std_n > 0, sol.std_n, 1.0)
-    cov = band_full(sol.cov_band) * np.outer(ratio, ratio) + dyn
+    cov = band_full(sol.cov_band) + dyn
     # beyond the band the fit's correlations are in the solver's train variance only
-    var_train = (sol.train_std_n ** 2 + float(np.sum(fit_std**2 - sol.std_n**2))
-                 + float(dyn.sum()))
+    var_train = sol.train_std_n ** 2 + float(dyn.sum())
     out = replace(sol, loads_n=loads, std_n=np.sqrt(np.diag(cov)), cov_band=cov_band(cov),
                   train_std_n=float(np.sqrt(max(var_train, 0.0))))
-    return Weighed(out, tuple(chosen), fit_std, np.array(rel))
+    return Weighed(out, tuple(chosen), sol.std_n, np.array(rel))
 
 
 def noise_level_n(sol: Solution) -> float:

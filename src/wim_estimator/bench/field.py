@@ -442,7 +442,8 @@ class _Row:
     """One calibration passage: static loads q (N), vehicle of each axle, kinds, speed,
     the rail's amplitude, the reference axles, the vehicles whose modes were fitted, and
     per estimator the axles' relative errors and fit variances, the axles' unsprung
-    masses (kg per rail) and per estimator the fit's covariance (N^2)."""
+    masses (kg per rail) and the constant fit's covariance (N^2: the noise's, what either
+    estimator's errors are reckoned beyond, `weigh_dynamic`)."""
 
     q: np.ndarray
     veh: np.ndarray
@@ -453,7 +454,7 @@ class _Row:
     modal: np.ndarray
     errs: dict[str, tuple[np.ndarray, np.ndarray]]
     mu: np.ndarray
-    fit_cov: dict[str, np.ndarray]
+    fit_cov: np.ndarray
 
     def chosen(self, k: int, vehicle_table: dict[str, dict[str, tuple[float, ...]]],
                speeds: tuple[float, ...]) -> str:
@@ -482,8 +483,9 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
                             float(r["speed_mps"]))
         kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
                  for k, vt in enumerate(r["types"])]
+        # both beyond the constant fit's variance, the noise's (`weigh_dynamic`)
         errs = {"constant": (sol.loads_n / q - 1.0, sol.std_n**2 / q**2),
-                "modes": (st.loads_n / q - 1.0, np.diag(st.cov) / q**2)}
+                "modes": (st.loads_n / q - 1.0, sol.std_n**2 / q**2)}
         for est, (xs, f2s) in errs.items():
             for k, kind in enumerate(kinds):
                 if est == "modes" and not st.modal[k]:
@@ -498,7 +500,7 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
             if np.isfinite(e):
                 energy.setdefault((kind, v), []).append((scale**2, float(e)))
         rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, errs,
-                         _unsprung(r), {"constant": band_full(sol.cov_band), "modes": st.cov}))
+                         _unsprung(r), band_full(sol.cov_band)))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale both estimators alike
     for lv in LEVELS:
@@ -524,12 +526,10 @@ def _unsprung(rec: dict[str, object]) -> np.ndarray:
 def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...]
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Each axle's error (N) with the estimator `weigh_dynamic` would take for its vehicle,
-    and the fit's covariance of those errors (N^2; between two vehicles of which one took
-    the constant loads, the constant fit's: both fits see the same noise)."""
+    and the fit's covariance of those errors (N^2: the constant fit's, `_Row.fit_cov`)."""
     est = np.array([row.chosen(k, vehicle_table, speeds) for k in row.veh])
     x = np.where(est == "modes", row.errs["modes"][0], row.errs["constant"][0]) * row.q
-    both = (est[:, None] == "modes") & (est[None, :] == "modes")
-    return x, np.where(both, row.fit_cov["modes"], row.fit_cov["constant"])
+    return x, row.fit_cov
 
 
 def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
