@@ -730,13 +730,12 @@ class DynamicLearning:
 
 @dataclass(frozen=True, eq=False)
 class Weighed:
-    """`weigh_dynamic`'s result: the solution to report, each vehicle's estimator, the
-    fit's standard error of each load (N) and each vehicle's table error (relative, on
-    the reference rail: times the site's roughness k, the dynamic part)."""
+    """`weigh_dynamic`'s result: the solution to report, each vehicle's estimator and its
+    table error (relative, on the reference rail: times the site's roughness k, the
+    dynamic part); the fit's part of every error is the solution's constant fit's."""
 
     solution: Solution
     estimator: tuple[str, ...]
-    fit_std_n: np.ndarray
     table_rel_std: np.ndarray
 
 
@@ -798,7 +797,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     var_train = sol.train_std_n ** 2 + float(dyn.sum())
     out = replace(sol, loads_n=loads, std_n=np.sqrt(np.diag(cov)), cov_band=cov_band(cov),
                   train_std_n=float(np.sqrt(max(var_train, 0.0))))
-    return Weighed(out, tuple(chosen), sol.std_n, np.array(rel))
+    return Weighed(out, tuple(chosen), np.array(rel))
 
 
 def noise_level_n(sol: Solution) -> float:

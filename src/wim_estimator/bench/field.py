@@ -582,25 +582,26 @@ def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
 
 
 def _standardised(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[float, ...]
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each axle's error over its table error at the rail's amplitude, with the estimator
-    `weigh_dynamic` would take, and its fit variance on that scale."""
+    `weigh_dynamic` would take, its fit variance on that scale, and that table error
+    (`_table_errors`)."""
     t = _table_errors(row, table, vehicle_table, speeds)
     z, f2 = np.zeros(row.veh.size), np.zeros(row.veh.size)
     for k in range(len(row.kinds)):
         m = row.veh == k
         est = row.chosen(k, vehicle_table, speeds)
         z[m], f2[m] = row.errs[est][0][m] / t[m], row.errs[est][1][m] / t[m] ** 2
-    return z, f2
+    return z, f2, t
 
 
-def _table_errors(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[float, ...]
-                  ) -> np.ndarray:
-    """(n_axles,) each axle's table error at the rail's amplitude (relative), with the
-    estimator `weigh_dynamic` would take for its vehicle."""
+def _table_errors(row: _Row, table: dict, vehicle_table: dict, speeds: tuple[float, ...],
+                  estimator: str | None = None) -> np.ndarray:
+    """(n_axles,) each axle's table error at the rail's amplitude (relative), of
+    ``estimator`` or, when None, of the one `weigh_dynamic` would take for its vehicle."""
     j = speeds.index(row.v)
-    return np.array([table[row.kinds[k]][row.chosen(k, vehicle_table, speeds)]["axle"][j]
-                     for k in row.veh]) * row.scale
+    ests = [estimator or row.chosen(k, vehicle_table, speeds) for k in range(len(row.kinds))]
+    return np.array([table[row.kinds[k]][ests[k]]["axle"][j] for k in row.veh]) * row.scale
 
 
 def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...]
@@ -609,8 +610,7 @@ def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[fl
     constant loads (what `weigh_learning` learns from)."""
     z2 = []
     for row in rows:
-        j = speeds.index(row.v)
-        t = np.array([table[row.kinds[k]]["constant"]["axle"][j] for k in row.veh]) * row.scale
+        t = _table_errors(row, table, vehicle_table, speeds, "constant")
         x, f2 = row.errs["constant"]
         z2.append(((x**2 - f2) / t**2)[row.loco])
     both = np.concatenate(z2)
@@ -625,10 +625,9 @@ def _kind_rho(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[
     variance (the noise is independent between vehicles)."""
     pairs, square = [], []
     for row in rows:
-        z, f2 = _standardised(row, table, vehicle_table, speeds)
+        z, f2, t = _standardised(row, table, vehicle_table, speeds)
         kind_of = np.array(row.kinds)[row.veh]
         other = (row.veh[:, None] != row.veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
-        t = _table_errors(row, table, vehicle_table, speeds)
         c = row.scale * common[speeds.index(row.v)] * row.mu / (row.q * t)
         pairs.append((np.outer(z, z) - np.outer(c, c))[other])
         square.append(z**2 - f2)
