@@ -314,6 +314,35 @@ def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
     np.testing.assert_allclose(light.std_n**2, fit**2 + (100.0 * c) ** 2)
 
 
+def test_a_common_relative_error_correlates_every_two_axles_by_their_loads():
+    """Closed forms: with a relative error common to the train's loads, C = 0.2 % at
+    10 m/s and 0.8 % at 30 on the reference rail (log-linear: 0.4 % half way) and a gain
+    s = 0.1 % at 10 and 0.3 % at 30 on any rail (linear: 0.2 %), each axle's part
+    g = sqrt((k C)^2 + s^2) Q is taken out of its vehicle's table error and put back as
+    one rank-one term: every axle's and vehicle's variance stay the table's, two
+    vehicles' masses (of different kinds: no kind_rho) gain (sum g)(sum g); the gain
+    beyond the table's speeds is the nearest one's (it does not grow with the dynamics)."""
+    q = np.r_[np.full(4, 100e3), np.full(4, 30e3)]
+    veh = np.repeat([0, 1], 4)
+    sol = _solution(q * 1.01, 200.0)
+    st = _static(q * 0.99, 300.0, [True, True])
+    zone, k, v = TABLE.zone(10), 0.5, 20.0
+    table = replace(TABLE, zones={10: (replace(zone, common_rel=(0.002, 0.008),
+                                               gain=(0.001, 0.003)),)})
+    rel = np.hypot(k * 0.004, 0.002)
+    assert table.common_rel(table.zone(10), v, k) == pytest.approx(rel)
+    assert table.common_rel(table.zone(10), 50.0, 0.0) == pytest.approx(0.003)
+    plain = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k)
+    w = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k)
+    np.testing.assert_allclose(w.solution.std_n, plain.solution.std_n)
+    for m in (np.arange(4), np.arange(4, 8)):
+        assert group_std(w.solution.cov_band, m) == pytest.approx(
+            group_std(plain.solution.cov_band, m))
+    g = rel * w.solution.loads_n
+    assert w.solution.train_std_n**2 == pytest.approx(
+        plain.solution.train_std_n**2 + 2.0 * g[:4].sum() * g[4:].sum())
+
+
 def test_learning_finds_the_sites_roughness():
     """Reference axles whose errors are k T x N(0, 1) plus the fit's noise, T varying by
     kind and speed: the learnt k is the site's."""
@@ -377,9 +406,14 @@ def test_table_round_trip_and_bad_tables(tmp_path):
     again = DynamicTable.load(path)
     assert again.zone(12).kinds == TABLE.zone(10).kinds and again.zone(10).kind_rho == 0.8
     assert again.zone(10).energy == TABLE.zone(10).energy
+    common = replace(TABLE, zones={10: (replace(TABLE.zone(10), common_rel=(0.002, 0.008),
+                                                gain=(0.001, 0.0)),)})
+    common.save(path)
+    assert DynamicTable.load(path).zone(10) == common.zone(10)
     for where, bad in ((("kinds", "a", "modes", "axle"), [0.01, -1.0]),
                        (("energy", "a", "dynamic"), [1e-4, 0.0]),
-                       (("energy", "a", "noise"), [0.0]), (("noise_n",), float("nan"))):
+                       (("energy", "a", "noise"), [0.0]), (("noise_n",), float("nan")),
+                       (("gain",), [0.001, -0.001]), (("common_rel",), [0.001])):
         doc = TABLE.to_dict()
         node = doc["zones"]["10"][0]
         for step in where[:-1]:

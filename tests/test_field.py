@@ -103,11 +103,13 @@ TRAIN = (("loco_bobo", 105e3), ("shimmns", 110e3), ("sgns", 23e3), ("shimmns", 1
 RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard error
 
 
-def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0
-             ) -> list[list[dict]]:
+def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0,
+             common_rel: float = 0.0, gain_rel: float = 0.0) -> list[list[dict]]:
     """Per site a train at 10, 20, 40 m/s; ``common_mps2``: the rms at 20 m/s on the
     reference rail of an acceleration common to every wheelset of a train (its error
-    m_u a, the same for both estimators), growing as the errors do with speed."""
+    m_u a, the same for both estimators), growing as the errors do with speed;
+    ``common_rel``: the same of a relative error common to the train's loads (Q u);
+    ``gain_rel``: the rms of a relative error common to them on any rail, at any speed."""
     mu = np.repeat([0.5 * catalogue_vehicle(t).unsprung_mass_kg for t, _ in TRAIN], 4)
     out = []
     for s in range(sites):
@@ -120,11 +122,14 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
             kinds = ["loco_bobo", "shimmns:loaded", "sgns:empty", "shimmns:loaded"]
             fits = []
             a = common_mps2 * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
+            # drawn only when asked for: the other tests keep their draws
+            u = (common_rel * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
+                 + gain_rel * rng.standard_normal()) if common_rel or gain_rel else 0.0
             for est in (0, 1):
                 t = np.array([TRUE_T[kinds[k]][est] for k in veh]) * (v / 20.0) ** 1.5 * rough
                 shared = np.repeat(rng.standard_normal(len(TRAIN)), 4)
                 z = np.sqrt(RHO) * shared + np.sqrt(1 - RHO) * rng.standard_normal(q.size)
-                fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size)) + mu * a)
+                fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size) + u) + mu * a)
             band = np.zeros((q.size, 2 * COV_BAND + 1))
             band[:, COV_BAND] = (FIT * q) ** 2
             sol = Solution(fits[0], FIT * q, band, float(np.sqrt(band[:, COV_BAND].sum())),
@@ -202,6 +207,38 @@ def test_a_common_acceleration_is_found_and_makes_the_train_errors_true():
     assert 0.90 <= coverage["common"]["train_coverage_2sigma"] <= 0.99
     assert 0.92 <= coverage["common"]["coverage_2sigma"] <= 0.98
     assert coverage["none"]["train_coverage_2sigma"] < 0.85
+
+
+def test_a_common_relative_error_and_a_gain_are_told_apart_and_make_the_train_errors_true():
+    """Every axle of a train gains Q u, u = C(v) a x + s y (x, y standard normal per train;
+    C 0.8 % at 20 m/s on the reference rail, as v^1.5, a the site's roughness; s 0.2 %
+    on any rail: the site model's gain): `calibrate` on 120 sites finds C per speed and s
+    from the products of the errors of axles of different vehicles (the two rails'
+    amplitudes tell them apart) within their sampling error (s at 10-20 m/s: at 40 the
+    vehicles' own errors, 2.8 x those at 20, leave it anywhere in 0-0.8 %), and a common
+    acceleration only of the size of its sampling error; with them the trains' reported
+    errors cover 2 sigma (seeds 21-23: 0.956-0.994 of 180 trains), without them the
+    trains under-cover (0.81-0.86: their axles' errors share u's sign)."""
+    rng = np.random.default_rng(22)
+    table = field.calibrate([r for s in _records(rng, 0, 120, common_rel=0.008, gain_rel=0.002)
+                             for r in s], "test")
+    zone = table.zone(10)
+    assert zone.common_rel == pytest.approx(
+        [0.008 * (v / 20.0) ** 1.5 for v in table.speeds_mps], rel=0.3)
+    assert zone.gain[:2] == pytest.approx([0.002, 0.002], rel=0.3)
+    assert max(zone.common[:2]) < 0.35  # m/s^2, against the 1.2 of the acceleration test
+    test = _records(rng, 1000, 60, common_rel=0.008, gain_rel=0.002)
+    coverage = {}
+    for name, t in (("common", table), ("none", replace(table, zones={10: (
+            replace(zone, common_rel=(), gain=()),)}))):
+        sites = copy.deepcopy(test)
+        for site in sites:
+            field.weigh_site(site, t)
+        coverage[name] = field._stats(field._errors([r for s in sites for r in s],
+                                                    ("real", 10), "best"))
+    assert 0.90 <= coverage["common"]["train_coverage_2sigma"] <= 0.99
+    assert 0.92 <= coverage["common"]["coverage_2sigma"] <= 0.98
+    assert coverage["none"]["train_coverage_2sigma"] < 0.87
 
 
 def test_fits_round_trip_and_bad_files(tmp_path):

@@ -516,6 +516,17 @@ class ZoneTable:
         v^2). It does not average out in a train's mass, and no fit of one passage can
         tell it from the static loads (a force fixed in position). It correlates the
         errors of every two axles of a train (`weigh_dynamic`). Empty: not modelled.
+    common_rel : (n_v,) per speed, the rms relative error common to every axle's load of a
+        train on the reference rail, C (1): measured beside ``common`` from the same
+        products of errors, it is most of what the trains' axles share (load-
+        proportional, and on class 6 0.4-0.47 of class 5: the rail's doing).
+    gain : (n_v,) per speed, the rms relative error common to every axle of a train that
+        is not the rail's (1, the same on any rail), s: the site model's, a gain on all
+        the loads of a passage (the influence lines fitted or learnt from a few passages,
+        the cells' biases and zero drifts under them; at 5 m/s, where the dynamics are
+        small, most of the trains' error with the realistic cells: 0.09-0.12 % of the
+        train's mass, 20-30 x the fit's standard error). With ``common_rel`` it
+        correlates every two axles by ((k C)^2 + s^2) Q_i Q_j. Empty: not modelled.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
@@ -524,6 +535,8 @@ class ZoneTable:
     ref_ms: float = 1.0
     energy: dict[str, dict[str, tuple[float, ...]]] = field(default_factory=dict)
     common: tuple[float, ...] = ()
+    common_rel: tuple[float, ...] = ()
+    gain: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -585,6 +598,16 @@ class DynamicTable:
         interpolates; 0 when the table has none."""
         return self._by_speed(zone.common, speed_mps) if zone.common else 0.0
 
+    def common_rel(self, zone: ZoneTable, speed_mps: float, k: float) -> float:
+        """The rms relative error common to a train's loads (1) at ``speed_mps`` on a rail
+        of roughness ``k``: sqrt((k C)^2 + s^2), C as `rel_std` interpolates
+        (`ZoneTable.common_rel`), s linear between the table's speeds and the nearest
+        one's beyond (`ZoneTable.gain`: the site model's error does not grow with the
+        dynamics); 0 when the table has neither."""
+        c = k * self._by_speed(zone.common_rel, speed_mps) if zone.common_rel else 0.0
+        s = float(np.interp(speed_mps, self.speeds_mps, zone.gain)) if zone.gain else 0.0
+        return float(np.hypot(c, s))
+
     def _by_speed(self, values: Sequence[float], speed_mps: float) -> float:
         """``values`` (one per table speed) at ``speed_mps``: log-linear between the
         table's speeds, ∝ v^1.5 beyond."""
@@ -611,7 +634,8 @@ class DynamicTable:
                 "source": self.source,
                 "zones": {str(n): [{"kinds": z.kinds, "kind_rho": z.kind_rho,
                                     "noise_n": z.noise_n, "ref_ms": z.ref_ms,
-                                    "energy": z.energy, "common": list(z.common)}
+                                    "energy": z.energy, "common": list(z.common),
+                                    "common_rel": list(z.common_rel), "gain": list(z.gain)}
                                    for z in zs]
                           for n, zs in self.zones.items()}}
 
@@ -626,7 +650,8 @@ class DynamicTable:
                      for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]),
                 float(z["noise_n"]), float(z["ref_ms"]),
                 {k: {p: tuple(float(x) for x in z["energy"][k][p]) for p in ENERGY_PARTS}
-                 for k in z["energy"]}, tuple(float(x) for x in z.get("common", ())))
+                 for k in z["energy"]},
+                *(tuple(float(x) for x in z.get(p, ())) for p in ("common", "common_rel", "gain")))
                 for z in zs),
                 key=lambda z: z.noise_n)) for n, zs in doc["zones"].items()}
             lo, hi = (float(x) for x in doc["load_classes_t"])
@@ -643,9 +668,11 @@ class DynamicTable:
                 if len(e["dynamic"]) != len(speeds) or len(e["noise"]) != len(speeds)
                 or not all(math.isfinite(x) and x > 0 for x in e["dynamic"])
                 or not all(math.isfinite(x) and x >= 0 for x in e["noise"])]
-        bad += [f"common {z.common}" for zs in zones.values() for z in zs
-                if z.common and (len(z.common) != len(speeds)
-                                 or not all(math.isfinite(x) and x >= 0 for x in z.common))]
+        bad += [f"{name} {part}" for zs in zones.values() for z in zs
+                for name, part in (("common", z.common), ("common_rel", z.common_rel),
+                                   ("gain", z.gain))
+                if part and (len(part) != len(speeds)
+                             or not all(math.isfinite(x) and x >= 0 for x in part))]
         if not zones or not all(zones.values()) or len(speeds) < 2 \
                 or list(speeds) != sorted(speeds) or bad:
             raise RecordError(path, f"needs increasing speeds, a table per zone and positive "
@@ -751,12 +778,14 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     within the vehicle so that its mass has the table's vehicle error, by
     ``zone.kind_rho`` between vehicles of one kind, and, given each axle's unsprung
     mass ``unsprung_kg`` ((n_axles,) kg per rail), by the wheelsets' common
-    acceleration between any two axles: (k A)^2 m_i m_j (`ZoneTable.common`; the table's
-    errors of an axle and a vehicle hold it, so the vehicle's own part is theirs less
-    it). The fit's part is the constant fit's covariance for either estimator: the noise's
-    through the loads (the modal fit's posterior also holds its prior's share of the
-    bounce, and what its extra unknowns cost in noise is in the modal table, calibrated
-    on that fit's errors beyond the same variance). Every standard error derived from it
+    acceleration between any two axles: (k A)^2 m_i m_j (`ZoneTable.common`), and by the
+    relative error common to the train's loads, the rail's and the site model's:
+    ((k C)^2 + s^2) Q_i Q_j (`DynamicTable.common_rel`); the table's errors of an axle
+    and a vehicle hold these, so the vehicle's own part is theirs less them. The fit's
+    part is the constant fit's covariance for either estimator: the noise's through the
+    loads (the modal fit's posterior also holds its prior's share of the bounce, and what
+    its extra unknowns cost in noise is in the modal table, calibrated on that fit's
+    errors beyond the same variance). Every standard error derived from it
     (axle, wheel, bogie, vehicle, train) includes all of it."""
     n = sol.loads_n.size
     loads = sol.loads_n.copy()
@@ -768,6 +797,8 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     # the common acceleration's part of each axle's error (N): the table's errors hold it
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
+    g = np.zeros(n)  # and the common relative error's (N), set with the loads
+    s_gain = table.common_rel(zone, speed_mps, k)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
@@ -775,13 +806,14 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         est: Estimator = "modes" if kind is not None and bool(st.modal[v_idx]) \
             and cost["modes"] < cost["constant"] else "constant"
         loads[m] = est_loads[est][m]
+        g[m] = s_gain * np.abs(loads[m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
-        # the vehicle's own part: the table's less the common acceleration's
-        d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2, 0.0))
+        # the vehicle's own part: the table's less the train's common parts
+        d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2 - g[m] ** 2, 0.0))
         # the within-vehicle correlation that gives the mass its table error
         s1, s2 = float(d[m].sum()), float((d[m] ** 2).sum())
         target = max((k * table.rel_std(zone, kind, est, speed_mps, "vehicle") * mass) ** 2
-                     - float(c[m].sum()) ** 2, 0.0)
+                     - float(c[m].sum()) ** 2 - float(g[m].sum()) ** 2, 0.0)
         n_v = int(m.sum())
         r = (target - s2) / (s1**2 - s2) if n_v > 1 and s1**2 > s2 else 0.0
         rho[np.ix_(m, m)] = float(np.clip(r, -1.0 / max(n_v - 1, 1), 1.0))
@@ -791,7 +823,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     other = (vehicle_of[:, None] != vehicle_of[None, :]) & (kind_of[:, None] == kind_of[None, :])
     rho[other] = zone.kind_rho
     np.fill_diagonal(rho, 1.0)
-    dyn = np.outer(d, d) * rho + np.outer(c, c)
+    dyn = np.outer(d, d) * rho + np.outer(c, c) + np.outer(g, g)
     cov = band_full(sol.cov_band) + dyn
     # beyond the band the fit's correlations are in the solver's train variance only
     var_train = sol.train_std_n ** 2 + float(dyn.sum())

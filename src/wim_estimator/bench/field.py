@@ -71,6 +71,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import nnls
 from scipy.special import erfc
 
 from wim_estimator.basis import Basis, BasisConfig, RigidAxles, get_basis
@@ -512,10 +513,11 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
     table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
              for kind in levels["axle"]}
     vehicle_table = {k: {e: t["vehicle"] for e, t in ests.items()} for k, ests in table.items()}
-    common = _common(rows, vehicle_table, speeds)
-    return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds, common),
+    common, common_rel, gain = _common(rows, vehicle_table, speeds)
+    return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds, common, common_rel,
+                                      gain),
                      float(np.median(noise)), _ref_ms(rows, table, vehicle_table, speeds),
-                     _energy_table(energy, speeds), common)
+                     _energy_table(energy, speeds), common, common_rel, gain)
 
 
 def _unsprung(rec: dict[str, object]) -> np.ndarray:
@@ -533,24 +535,34 @@ def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...]
 
 
 def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
-            ) -> tuple[float, ...]:
-    """Per speed, the rms common acceleration of the wheelsets over the zone on the
-    reference rail (m/s^2, `ZoneTable.common`): every pair of axles of two vehicles of
-    different kinds has E[X_i X_j] = m_i m_j (a A)^2 beyond the fit's covariance (X the
-    errors in N, m the unsprung masses, a the rail's amplitude), so A^2 is the least
-    squares of those products on m_i m_j (a^2), clipped at 0."""
-    out = []
+            ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """Per speed, what is common to every axle of a train (`ZoneTable`): the rms common
+    acceleration of the wheelsets on the reference rail (m/s^2, ``common``), the rms
+    relative error common to its loads on the reference rail (1, ``common_rel``) and the
+    site model's rms gain error on any rail (1, ``gain``). Every pair of axles of two
+    vehicles of different kinds has E[X_i X_j] = m_i m_j (a A)^2 + Q_i Q_j ((a C)^2 + s^2)
+    beyond the fit's covariance (X the errors in N, m the unsprung masses, a the rail's
+    amplitude, Q the static loads): A^2, C^2 and s^2 are the non-negative least squares
+    of those products on the three regressors (the two rails' amplitudes tell C from s)."""
+    parts: list[tuple[float, float, float]] = []
     for v in speeds:
-        num = den = 0.0
+        cols: list[np.ndarray] = []
+        prods: list[np.ndarray] = []
         for row in (r for r in rows if r.v == v):
             x, fit = _chosen_errors(row, vehicle_table, speeds)
             kind_of = np.array(row.kinds)[row.veh]
             pair = np.triu(kind_of[:, None] != kind_of[None, :], 1)
-            mm = np.outer(row.mu, row.mu)[pair] * row.scale**2
-            num += float(np.sum((np.outer(x, x) - fit)[pair] * mm))
-            den += float(np.sum(mm**2))
-        out.append(float(np.sqrt(max(num / den, 0.0))) if den > 0 else 0.0)
-    return tuple(out)
+            qq = np.outer(row.q, row.q)[pair]
+            cols.append(np.column_stack([np.outer(row.mu, row.mu)[pair] * row.scale**2,
+                                         qq * row.scale**2, qq]))
+            prods.append((np.outer(x, x) - fit)[pair])
+        a = np.concatenate(cols) if cols else np.zeros((0, 3))
+        # scaled columns: m_i m_j (kg^2) and Q_i Q_j (N^2) are 10 orders apart
+        norm = np.maximum(np.sqrt(np.sum(a**2, axis=0)), 1e-300)
+        x = nnls(a / norm, np.concatenate(prods))[0] / norm if a.shape[0] else np.zeros(3)
+        parts.append(tuple(float(np.sqrt(max(u, 0.0))) for u in x))
+    common, common_rel, gain = zip(*parts, strict=True)
+    return common, common_rel, gain
 
 
 def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
@@ -618,18 +630,21 @@ def _ref_ms(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[fl
 
 
 def _kind_rho(rows: list[_Row], table: dict, vehicle_table: dict, speeds: tuple[float, ...],
-              common: tuple[float, ...]) -> float:
+              common: tuple[float, ...], common_rel: tuple[float, ...],
+              gain: tuple[float, ...]) -> float:
     """Correlation of the axles' errors between two vehicles of one kind in one train: the
-    mean product of their errors, each over its table error, less the common
-    acceleration's part (``common``: `_common`), over the mean square beyond the fit's
-    variance (the noise is independent between vehicles)."""
+    mean product of their errors, each over its table error, less the train's common
+    parts (``common``, ``common_rel``, ``gain``: `_common`), over the mean square beyond
+    the fit's variance (the noise is independent between vehicles)."""
     pairs, square = [], []
     for row in rows:
         z, f2, t = _standardised(row, table, vehicle_table, speeds)
         kind_of = np.array(row.kinds)[row.veh]
         other = (row.veh[:, None] != row.veh[None, :]) & (kind_of[:, None] == kind_of[None, :])
-        c = row.scale * common[speeds.index(row.v)] * row.mu / (row.q * t)
-        pairs.append((np.outer(z, z) - np.outer(c, c))[other])
+        j = speeds.index(row.v)
+        c = row.scale * common[j] * row.mu / (row.q * t)
+        g = np.hypot(row.scale * common_rel[j], gain[j]) / t
+        pairs.append((np.outer(z, z) - np.outer(c, c) - np.outer(g, g))[other])
         square.append(z**2 - f2)
     both = np.concatenate(pairs)
     return float(np.clip(both.mean() / np.concatenate(square).mean(), 0.0, 1.0)) \
