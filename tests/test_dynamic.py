@@ -2,6 +2,7 @@
 estimator's own influence lines with known modal forces: the model holds exactly, so the
 static loads must come back where constant-load fitting returns the zone's means."""
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -129,6 +130,24 @@ def test_noise_floor_is_the_spread_of_the_fit_on_noise_alone(basis):
     modal_spread = np.std(np.array(modal), axis=0, ddof=1)
     assert np.all(modal_spread > 0.8 * spread)
     assert np.all(modal_spread < 1.35 * np.sqrt(np.diag(cov_m)))
+
+
+def test_the_bounces_bayesian_bound_grows_with_its_variance(basis):
+    """The modal model's posterior covariance for amplitudes of a given size (``rel`` per
+    vehicle): the prior's level reproduces the default; a larger bounce leaves more in
+    every load (Loewner order: the posterior precision falls with the prior's), and none
+    leaves less than the constant-load bound (the modes and drifts are extra unknowns)."""
+    train, y, ax, sp, t, _, sol = _two_wagons(basis, 3, 0.0)
+    args = (y.shape[1], ax, sp, basis, sol, train.vehicles, train.vehicle_index, t, 300.0)
+    cov_c, cov_m = noise_floor(*args)
+    level = DynamicPrior().rel(300.0)
+    np.testing.assert_allclose(noise_floor(*args, rel=np.full(2, level))[1], cov_m)
+    covs = [noise_floor(*args, rel=np.array(r))[1]
+            for r in ((1e-4, 1e-4), (0.005, 0.02), (0.01, 0.02), (0.01, 0.08))]
+    for small, large in itertools.pairwise(covs):
+        assert np.linalg.eigvalsh(large - small).min() > -1e-6 * np.abs(large).max()
+        assert np.trace(large) > np.trace(small)
+    assert np.linalg.eigvalsh(covs[0] - cov_c).min() > -1e-6 * np.abs(cov_c).max()
 
 
 def test_an_undamped_modes_functions_are_its_two_quadratures():

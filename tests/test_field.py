@@ -273,6 +273,11 @@ def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_pa
         assert b["wagon_noise_floor_pct_p95"] == pytest.approx(
             field.gaussian_p95(100.0 * floor["constant"][wagons] / mass))
         assert b["wagon_modal_floor_pct_p95"] > b["wagon_noise_floor_pct_p95"]
+        # the bounce's bound: the modal model at the bounce's own variance, a sqrt(D)
+        # per vehicle, above the constant loads' (more unknowns)
+        assert b["wagon_bounce_floor_pct_p95"] == pytest.approx(
+            field.gaussian_p95(100.0 * floor["bounce"][wagons] / mass))
+        assert b["wagon_bounce_floor_pct_p95"] > b["wagon_noise_floor_pct_p95"]
         assert b["goal_wagon_p95"] == pytest.approx(0.5 * b["baseline_wagon_p95"])
         assert b["goal_above_noise_floor"] == (b["goal_wagon_p95"] > b["wagon_noise_floor_pct_p95"])
         below = b["goal_wagon_p95"] <= b["wagon_modal_floor_pct_p95"]

@@ -429,8 +429,8 @@ def _solve_static(system: _ModalSystem, sol: Solution, vehicle_of: np.ndarray,
 def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basis,
                 sol: Solution, train_vehicles: Sequence[Vehicle | None],
                 vehicle_of: np.ndarray, t_s: np.ndarray, noise_n: float,
-                prior: DynamicPrior | None = None, max_hz: float = 4.0
-                ) -> tuple[np.ndarray, np.ndarray]:
+                prior: DynamicPrior | None = None, max_hz: float = 4.0,
+                rel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """What white noise alone leaves in the loads: their covariances (N^2, (n_axles,
     n_axles)) for load cells of ``noise_n`` N rms per sample, on the channels and at the
     kinematics of ``sol``, over ``n_s`` samples (the other arguments as `static_loads`).
@@ -443,8 +443,11 @@ def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basi
     and of what any estimator of the modal model can (more unknowns only add variance).
     ``modes``: the modal fit's posterior covariance (`static_loads`: the modes'
     functions, a zero drift per channel, the amplitudes' prior) for that noise: the
-    Bayesian bound of the modal model, every vehicle's modes fitted, whatever the
-    amplitudes.
+    Bayesian bound of the modal model, every vehicle's modes fitted, for amplitudes of
+    the prior's standard deviation: ``rel`` ((n_vehicles,), of each vehicle's mean wheel
+    load) instead of the prior's level gives the bound for amplitudes of that size (the
+    posterior covariance of a linear Gaussian model depends on the amplitudes' variance,
+    not on the amplitudes, and grows with it).
     """
     prior = prior or DynamicPrior()
     cb = _design(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, t_s, max_hz)
@@ -454,7 +457,9 @@ def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basi
     n_c = N.shape[0] - 2 * n_ch
     zi = np.arange(n_ax, n_c)
     mean_load = np.array([np.mean(sol.loads_n[vehicle_of == k]) for k in cb.amp_vehicle])
-    N[zi, zi] += 1.0 / (cb.prior_var * (prior.rel(noise_n) * mean_load) ** 2)
+    level = np.full(len(cb.gram), prior.rel(noise_n)) if rel is None else np.asarray(rel)
+    N[zi, zi] += 1.0 / (cb.prior_var * (np.maximum(level[cb.amp_vehicle], 1e-9)
+                                        * mean_load) ** 2)
     const = np.r_[np.arange(n_ax), np.arange(n_c, n_c + n_ch)]
     cov_c = np.linalg.inv(N[np.ix_(const, const)])[:n_ax, :n_ax]
     cov_m = np.linalg.inv(N)[:n_ax, :n_ax]

@@ -51,9 +51,12 @@ error model (`weigh_learning`).
 
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
-the Cramér-Rao bound of the constant-load model (the floor of any estimator) and the
-modal fit's posterior (the floor of the modal model); ``--dynamics off`` runs the same
-sites, trains and noise with model (a) on smooth rails, the Monte-Carlo check of both.
+the Cramér-Rao bound of the constant-load model (the floor of any estimator), the
+modal fit's posterior at its prior (the floor of that fit) and the modal model's
+posterior for amplitudes of the bounce's own size on that rail (`bounce_rel`: the
+Bayesian bound of an estimator that knows the bounce only by its variance);
+``--dynamics off`` runs the same sites, trains and noise with model (a) on smooth
+rails, the Monte-Carlo check of the first two.
 """
 
 from __future__ import annotations
@@ -81,6 +84,7 @@ from wim_estimator.dynamic import (
     LEVELS,
     REFERENCE_PSD,
     DynamicLearning,
+    DynamicPrior,
     DynamicTable,
     ZoneTable,
     band_full,
@@ -319,13 +323,38 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0]:
-                    covs = noise_floor(y.shape[1], ax, sp, model, sol, train.vehicles,
-                                       train.vehicle_index, t_s, noise_rms_n(lc))
+                    args = (y.shape[1], ax, sp, model, sol, train.vehicles,
+                            train.vehicle_index, t_s, noise_rms_n(lc))
+                    covs = noise_floor(*args)
                     rec["floor"][lc, n] = {est: _vehicle_std(c, train.vehicle_index)
                                            for est, c in zip(TABLE_ESTIMATORS, covs,
                                                              strict=True)}
+                    rel = bounce_rel(rail_class, v, train, n, noise_level_n(sol))
+                    rec["floor"][lc, n]["bounce"] = _vehicle_std(
+                        noise_floor(*args, rel=rel)[1], train.vehicle_index)
         out.append(rec)
     return out
+
+
+def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
+               noise_n: float) -> np.ndarray:
+    """(n_vehicles,) the rms of each vehicle's modal amplitudes (of its mean wheel load)
+    on a rail of ``rail_class`` at ``speed_mps``: a sqrt(D), a the rail's amplitude and
+    D the dynamics' part of the kind's modal energy on the reference rail (the shipped
+    table's `ZoneTable.energy`, kinds by the static masses); a kind the table does not
+    know gets the modal fit's prior (`DynamicPrior`). The amplitudes' variance of the
+    bounce's Bayesian bound (`bounds`)."""
+    table = DynamicTable.load()
+    zone = table.zone(n_sleepers, noise_n)
+    q = train.static_wheel_loads_n("left")
+    out = []
+    for k, veh in enumerate(train.vehicles):
+        parts = table.energy_parts(zone, vehicle_kind(
+            veh.vehicle_type, 2.0 * float(q[train.vehicle_index == k].sum()) / (G_MPS2 * 1e3)),
+            speed_mps)
+        out.append(amplitude(rail_class) * math.sqrt(parts[0]) if parts is not None
+                   else DynamicPrior().rel(noise_n))
+    return np.array(out)
 
 
 SITE_LEARN_MAX_SPEED_MPS = 10.0
@@ -758,16 +787,19 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
 
 def _floors(recs: list[dict[str, object]], key: tuple[str, int]) -> dict[str, np.ndarray]:
     """Per wagon (%, of its static mass): the standard errors the noise alone leaves
-    (``constant``, ``modes``: `noise_floor`) and the error of the modal fit of every
-    vehicle, before the significance gate (``modes_all``)."""
-    out: dict[str, list[float]] = {"constant": [], "modes": [], "modes_all": []}
+    (``constant``, ``modes``: `noise_floor`), the modal model's Bayesian bound for the
+    bounce's own variance (``bounce``, `bounce_rel`; absent from fits saved before it)
+    and the error of the modal fit of every vehicle, before the significance gate
+    (``modes_all``)."""
+    out: dict[str, list[float]] = {"constant": [], "modes": [], "bounce": [], "modes_all": []}
     for r in recs:
         q, veh = r["static_n"], r["vehicle"]
         st = r["fits"][key][1]
         for k in np.unique(veh[~r["loco"]]):
             mass = float(q[veh == k].sum())
-            for est in TABLE_ESTIMATORS:
-                out[est].append(100.0 * float(r["floor"][key][est][k]) / mass)
+            for est in (*TABLE_ESTIMATORS, "bounce"):
+                if est in r["floor"][key]:
+                    out[est].append(100.0 * float(r["floor"][key][est][k]) / mass)
             if st.modal_loads_n is not None:
                 out["modes_all"].append(
                     100.0 * abs(float(st.modal_loads_n[veh == k].sum()) / mass - 1.0))
@@ -792,10 +824,12 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
            speeds: Sequence[float]) -> dict[str, dict[str, object]]:
     """Per case, the goal (best's wagon p95 <= 0.5 x baseline's) against what the load
     cells' noise alone allows: the wagon p95 of the constant-load model's Cramér-Rao
-    bound (the floor of any estimator; `noise_floor`) and of the modal fit's posterior
-    (the floor of the modal model), each the p95 of the wagons' Gaussian errors of
-    those standard errors (`gaussian_p95`); and what the modal fit of every vehicle
-    (ungated) achieved."""
+    bound (the floor of any estimator; `noise_floor`), of the modal fit's posterior at
+    its prior (the floor of that fit) and of the modal model's posterior for amplitudes
+    of the bounce's own size (``bounce``: the Bayesian bound of any estimator that does
+    not know the bounce beyond its variance, `bounce_rel`), each the p95 of the wagons'
+    Gaussian errors of those standard errors (`gaussian_p95`); and what the modal fit of
+    every vehicle (ungated) achieved."""
     out = {}
     for rc in RAIL_CLASSES:
         for v in speeds:
@@ -805,15 +839,18 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
                 f = _floors(sel, (lc, 10))
                 base = doc["baseline"][case]["wagon_mass_error_pct_p95"]
                 floor_c, floor_m = gaussian_p95(f["constant"]), gaussian_p95(f["modes"])
+                floor_b = gaussian_p95(f["bounce"]) if f["bounce"].size else float("nan")
                 out[case] = {
                     "baseline_wagon_p95": base, "goal_wagon_p95": 0.5 * base,
                     "best_wagon_p95": doc["best"][case]["wagon_mass_error_pct_p95"],
                     "wagon_noise_floor_pct_p95": floor_c,
                     "wagon_modal_floor_pct_p95": floor_m,
+                    "wagon_bounce_floor_pct_p95": floor_b,
                     "modes_all_wagon_error_pct_p95": float(np.percentile(f["modes_all"], 95))
                     if f["modes_all"].size else float("nan"),
                     "goal_above_noise_floor": bool(0.5 * base > floor_c),
-                    "goal_above_modal_floor": bool(0.5 * base > floor_m)}
+                    "goal_above_modal_floor": bool(0.5 * base > floor_m),
+                    "goal_above_bounce_floor": bool(not 0.5 * base <= floor_b)}
     return out
 
 
@@ -879,6 +916,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
                                          if not doc["bounds"][k]["goal_above_noise_floor"]],
         "goal_below_modal_floor_cases": [k for k in fast
                                          if not doc["bounds"][k]["goal_above_modal_floor"]],
+        "goal_below_bounce_floor_cases": [k for k in fast
+                                          if not doc["bounds"][k]["goal_above_bounce_floor"]],
         "baseline_coverage_2sigma_min": min(c["coverage_2sigma"]
                                             for c in doc["baseline"].values()),
         "zones_speeds_ge_15": zones,
@@ -939,15 +978,17 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['train_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
           f"{s['cases_ge_15_worse_than_baseline']}")
     print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
-          "noise floor (constant loads' CRB), modal fit's floor, modal fit ungated")
+          "noise floor (constant loads' CRB), modal fit's floor, the bounce's Bayesian bound, "
+          "modal fit ungated")
     for key, b in doc["bounds"].items():
         print(f"  {key:28s}" + "".join(f"{b[m]:8.3f}" for m in (
             "baseline_wagon_p95", "goal_wagon_p95", "best_wagon_p95",
             "wagon_noise_floor_pct_p95", "wagon_modal_floor_pct_p95",
-            "modes_all_wagon_error_pct_p95")))
+            "wagon_bounce_floor_pct_p95", "modes_all_wagon_error_pct_p95")))
     print(f"cases >= 15 m/s whose goal is below the noise floor: "
           f"{s['goal_below_noise_floor_cases']}; below the modal fit's: "
-          f"{s['goal_below_modal_floor_cases']}")
+          f"{s['goal_below_modal_floor_cases']}; below the bounce's bound: "
+          f"{s['goal_below_bounce_floor_cases']}")
     print(f"zone length ({ZONE_LOAD_CELL} load cells, speeds >= 15 m/s pooled): "
           "wagon p95 / axle p95 (%)")
     for n, z in s["zones_speeds_ge_15"].items():
