@@ -803,7 +803,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     g = np.zeros(n)  # and the common relative error's (N), set with the loads
-    s_gain = table.common_rel(zone, speed_mps, k)
+    rel_common = table.common_rel(zone, speed_mps, k)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
@@ -811,7 +811,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         est: Estimator = "modes" if kind is not None and bool(st.modal[v_idx]) \
             and cost["modes"] < cost["constant"] else "constant"
         loads[m] = est_loads[est][m]
-        g[m] = s_gain * np.abs(loads[m])
+        g[m] = rel_common * np.abs(loads[m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
         # the vehicle's own part: the table's less the train's common parts
         d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2 - g[m] ** 2, 0.0))
