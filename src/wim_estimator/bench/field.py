@@ -341,11 +341,14 @@ def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
     """(n_vehicles,) the rms of each vehicle's modal amplitudes (of its mean wheel load)
     on a rail of ``rail_class`` at ``speed_mps``: a sqrt(D), a the rail's amplitude and
     D the dynamics' part of the kind's modal energy on the reference rail (the shipped
-    table's `ZoneTable.energy`, kinds by the static masses); a kind the table does not
-    know gets the modal fit's prior (`DynamicPrior`). The amplitudes' variance of the
-    bounce's Bayesian bound (`bounds`)."""
+    table's `ZoneTable.energy`, kinds by the static masses), of the quietest load cells'
+    table whatever ``noise_n``: the bounce is the vehicle's, and the fitted amplitudes
+    it is measured from are shrunk towards 0 by the fit's prior the more, the noisier
+    the cells (so D is, if anything, short of the bounce's). A kind the table does not
+    know gets the modal fit's prior for cells of ``noise_n`` (`DynamicPrior`). The
+    amplitudes' variance of the bounce's Bayesian bound (`bounds`)."""
     table = DynamicTable.load()
-    zone = table.zone(n_sleepers, noise_n)
+    zone = table.zone(n_sleepers)
     q = train.static_wheel_loads_n("left")
     out = []
     for k, veh in enumerate(train.vehicles):
