@@ -178,3 +178,31 @@ def test_conservation_scale_recovers_train_mass_with_a_stiff_sleeper(basis):
     assert err_old > 0.3  # the bias the scale is there for
     assert err_new < 0.2 * err_old
     assert new.load_scale != 1.0 and old.load_scale == 1.0
+
+
+def test_model_error_is_the_unexplained_share_of_the_signal_whatever_the_noise(basis):
+    """``model_error``: an exact model leaves nothing beyond the noise (to within what the
+    noise's variance, estimated from the quiet samples, is known: a few % of it, a few %
+    of the signal under the seed's noise); a signal it cannot take (a 97 Hz tone while the
+    axles are over the channels, 3 % of the signal's rms there) reads as 3 % (in quadrature
+    with that), under the seed's noise (+-5 kN) as under a quiet cell's (+-50 N), while the chi^2/dof of the
+    same fits moves by orders of magnitude between them."""
+    v = 20.0
+    y0, ax = passage(LOADS, OFFS, v)
+    rel = ax[:, None, :] - CH_X[None, :, None]  # (axle, channel, sample)
+    busy = np.any((rel >= -7.0) & (rel <= 9.0), axis=0)  # the basis's window
+    t = np.arange(y0.shape[1]) / RATE
+    tone = np.sqrt(2.0) * np.sin(2 * np.pi * 97.0 * t)[None, :] * busy
+    tone *= 0.03 * np.sqrt(np.mean(y0[busy] ** 2) / np.mean(tone[busy] ** 2))
+    quality = {}
+    for noise in (5e3, 50.0):
+        rng = np.random.default_rng(4)
+        y = y0 + rng.uniform(-noise, noise, size=y0.shape)
+        exact = solve(y, ax, np.full(8, v), basis)
+        assert exact.model_error < (0.025 if noise > 1e3 else 0.002), noise
+        sol = solve(y + tone, ax, np.full(8, v), basis)
+        # the unexplained powers add: the tone's and what the noise's estimate leaves
+        assert sol.model_error**2 == pytest.approx(0.03**2 + exact.model_error**2,
+                                                   rel=0.1), noise
+        quality[noise] = sol.quality
+    assert quality[50.0] > 100 * quality[5e3]

@@ -31,7 +31,8 @@ at every sample time (from the kinematics) and a :class:`~wim_estimator.basis.Ba
   depend on the individual sleeper stiffnesses, the per-channel shapes do);
 - a standard error per axle from the covariance scaled by the reduced chi^2,
   and fit-quality figures (weighted residual RMS, chi^2 per degree of freedom
-  against the noise seen where no axle is near).
+  against the noise seen where no axle is near, and the signal the model leaves
+  unexplained beyond that noise, relative).
 """
 
 from __future__ import annotations
@@ -113,7 +114,13 @@ class Solution:
     fit_rms : weighted RMS residual (channel unit).
     quality : chi^2 per degree of freedom, residuals against each channel's
         noise where no axle is near (1 = the model explains everything but the
-        noise; NaN when there are no quiet samples).
+        noise; NaN when there are no quiet samples). With a quiet load cell it is
+        the model's error that it measures: realistic cells (0.05 % of range) give
+        3-50 on sound trains at 5-10 m/s, where the seed's (+-5 %) give 1.
+    model_error : the rms of the residuals under the axles beyond the quiet samples'
+        noise, relative to the rms of the fitted signal there (0.01: the model leaves
+        1 % of the signal unexplained); unlike ``quality``, the same whatever the
+        noise. NaN as ``quality`` (``paper``: not computed).
     shift_m, speed_scale : the kinematic refinement (x += shift + (scale - 1)
         * (x - x_ref)); 0 and 1 when not refined.
     load_scale : the load-conservation scale applied to the loads (1 when not
@@ -137,6 +144,7 @@ class Solution:
     channel_used: np.ndarray
     fit_rms: float
     quality: float
+    model_error: float = float("nan")
     shift_m: float = 0.0
     speed_scale: float = 1.0
     load_scale: float = 1.0
@@ -411,6 +419,7 @@ def _solve_best(
         if cs is not None:
             a, band, var_sum, scale = _rescaled(a, band, var_sum, *cs)
     R = fit.r.reshape(n_ch, n_s)
+    quality, model_error = _fit_figures(y, R, fit.b, _active(fit.win), state.used)
     return Solution(
         loads_n=a,
         std_n=np.sqrt(np.maximum(band[:, COV_BAND], 0.0)),
@@ -420,7 +429,8 @@ def _solve_best(
         noise=state.sigma,
         channel_used=state.used,
         fit_rms=float(np.sqrt(np.mean(R[state.used] ** 2))),
-        quality=_quality(R, _active(fit.win), state.used),
+        quality=quality,
+        model_error=model_error,
         shift_m=fit.shift,
         speed_scale=1.0 + fit.eps,
         load_scale=scale,
@@ -795,9 +805,13 @@ def _healthy(
     return ok
 
 
-def _quality(R: np.ndarray, active: np.ndarray, used: np.ndarray) -> float:
-    """chi^2/dof of the residuals under the axles against the noise of the quiet samples."""
-    num, den = 0.0, 0
+def _fit_figures(y: np.ndarray, R: np.ndarray, offsets: np.ndarray, active: np.ndarray,
+                 used: np.ndarray) -> tuple[float, float]:
+    """(quality, model error) of a fit: the chi^2/dof of the residuals under the axles
+    against the noise of the quiet samples, and the rms of those residuals beyond that
+    noise relative to the rms of the fitted signal there (the signal the model leaves
+    unexplained, whatever the noise: `Solution.model_error`). NaN without quiet samples."""
+    num, den, excess, signal = 0.0, 0, 0.0, 0.0
     for j in np.nonzero(used)[0]:
         quiet = R[j, ~active[j]]
         busy = R[j, active[j]]
@@ -806,6 +820,11 @@ def _quality(R: np.ndarray, active: np.ndarray, used: np.ndarray) -> float:
         s2 = float(np.var(quiet))
         if s2 <= 0:
             continue
-        num += float(np.sum((busy - quiet.mean()) ** 2)) / s2
+        ss = float(np.sum((busy - quiet.mean()) ** 2))
+        num += ss / s2
         den += busy.size
-    return num / den if den else float("nan")
+        excess += ss - busy.size * s2
+        signal += float(np.sum((y[j, active[j]] - busy - offsets[j]) ** 2))
+    if not den:
+        return float("nan"), float("nan")
+    return num / den, float(np.sqrt(max(excess, 0.0) / signal)) if signal > 0 else float("inf")
