@@ -73,15 +73,22 @@ def test_site_fit_and_its_opt_out(run_dir, fast_config, monkeypatch, capsys):
 
 def test_site_state_is_learnt_and_kept_across_runs(run_dir, fast_config, monkeypatch,
                                                   capsys, tmp_path):
-    """--site-state: the second invocation starts from what the first one learnt."""
+    """--site-state: the second invocation starts from what the first one learnt; the
+    run's train (20 m/s) teaches the site only with --site-learn-max-speed above that."""
     from wim_estimator.sensitivity import SiteLearning
 
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
     state = tmp_path / "site.json"
+    assert cli.main([str(run_dir), "--json", "--site-state", str(state)]) == 0
+    capsys.readouterr()
+    assert SiteLearning.load(state).rails == {}  # too fast to teach by default (10 m/s)
     for passages in (1, 2):
-        assert cli.main([str(run_dir), "--json", "--site-state", str(state)]) == 0
+        assert cli.main([str(run_dir), "--json", "--site-state", str(state),
+                         "--site-learn-max-speed", "25"]) == 0
         capsys.readouterr()
         assert SiteLearning.load(state).rails["left"].passages == passages
+    assert cli.main([str(run_dir), "--site-learn-max-speed", "nan"]) == 2
+    assert "site_learn_max_speed_mps" in capsys.readouterr().err
     state.write_text("{broken")
     assert cli.main([str(run_dir), "--site-state", str(state)]) == 2
     assert "site.json" in capsys.readouterr().err

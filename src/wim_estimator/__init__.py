@@ -33,6 +33,7 @@ from wim_estimator.errors import (
 from wim_estimator.estimate import EstimatorConfig, estimate_passage
 from wim_estimator.health import ChannelHealthMonitor, HealthLimits
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
+from wim_estimator.learnt_site import SiteSolve, site_solve
 from wim_estimator.passage import BufferStats, Passage, PassageBuffer, passage_kinematics
 from wim_estimator.results import build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, SiteStiffness, get_sensitivity
@@ -62,6 +63,7 @@ __all__ = [
     "SiteCalibration",
     "SiteLearning",
     "SiteSensitivity",
+    "SiteSolve",
     "SiteStiffness",
     "Solution",
     "SolverError",
@@ -80,6 +82,7 @@ __all__ = [
     "get_basis",
     "get_sensitivity",
     "passage_kinematics",
+    "site_solve",
     "solve",
     "tonnes_to_n",
     "train_layout",

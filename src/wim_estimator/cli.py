@@ -39,6 +39,7 @@ from wim_estimator.estimate import (
     load_calibrations,
     rail_channels,
 )
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.sequencer import StreamRestart, StreamSequencer, stream_time_ns
@@ -179,8 +180,14 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--no-site-fit", action="store_true",
                    help="best: keep the nominal sleeper stiffnesses (load-conservation scale)")
     p.add_argument("--no-site-learning", action="store_true",
-                   help="best: fit each passage's sleeper stiffnesses afresh, not from the "
-                        "earlier passages' (as the estimator node's site_learning)")
+                   help="best: fit each passage's sleeper stiffnesses afresh, not learnt from "
+                        "the slow passages (as the estimator node's site_learning)")
+    p.add_argument("--site-learn-max-speed", type=float, default=SITE_LEARN_MAX_SPEED_MPS,
+                   metavar="MPS",
+                   help="site learning: passages at most this fast (m/s) fit and teach the "
+                        "site, faster ones are weighed on what they taught, without a site "
+                        "fit ('inf': every passage fits and teaches; the node's "
+                        "site_learn_max_speed_mps)")
     p.add_argument("--site-state", type=Path, default=None, metavar="FILE",
                    help="start from the stiffnesses learnt in FILE (if it exists), save there")
     p.add_argument("--calibration", type=Path, action="append", default=[],
@@ -266,7 +273,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         conditioning = ConditioningConfig(filter=spec)
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
                                  calibrations=load_calibrations(args.calibration),
-                                 solver=SolverOptions(site_fit=not args.no_site_fit))
+                                 solver=SolverOptions(site_fit=not args.no_site_fit),
+                                 site_learn_max_speed_mps=args.site_learn_max_speed)
         if args.make_calibration is not None:
             for path in make_calibration(args.data, args.make_calibration, config, conditioning):
                 print(f"wrote {path}")

@@ -66,6 +66,7 @@ from wim_estimator.errors import (
     SolverError,
 )
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
@@ -108,6 +109,10 @@ class EstimatorConfig:
         errors the noise's and the fit's alone.
     flat_limits, wheels : the ``wheel_flat`` alarm limits and how wheels are judged from
         the site's impact channels (`wim_estimator.wheels`).
+    site_learn_max_speed_mps : with site learning (``best``, site fit), the trains at most
+        this fast (m/s) teach the site its sleeper stiffnesses and the faster ones are
+        weighed on what they taught, without a site fit of their own
+        (`wim_estimator.learnt_site`); ``inf``: every train fits and teaches the site.
     """
 
     mode: str = "best"
@@ -121,6 +126,7 @@ class EstimatorConfig:
     dynamic_k0: float | None = None
     flat_limits: FlatLimits = field(default_factory=FlatLimits)
     wheels: WheelConfig = field(default_factory=WheelConfig)
+    site_learn_max_speed_mps: float = SITE_LEARN_MAX_SPEED_MPS
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -128,6 +134,10 @@ class EstimatorConfig:
         k0 = self.dynamic_k0
         if k0 is not None and not (isinstance(k0, (int, float)) and 0 < k0 <= 10):
             raise ConfigError("estimator.dynamic_k0", f"must be in (0, 10], got {k0!r}")
+        v = self.site_learn_max_speed_mps
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and v > 0):
+            raise ConfigError("estimator.site_learn_max_speed_mps",
+                              f"must be a speed > 0 (m/s; inf: every train), got {v!r}")
 
 
 def rail_channels(site: SiteInfo) -> dict[str, np.ndarray]:
@@ -217,13 +227,18 @@ def fit_passage(
 ) -> PassageFit:
     """Estimate every axle of one passage; the report and what each rail fitted.
 
-    With ``learning``, each rail's site fit starts from the sleeper stiffnesses
-    the earlier passages found, and a passage whose fit is sound (fit quality
-    within ``config.confidence.max_quality``, no channel dropped) hands its own
-    on (`SiteLearning`); a passage that contradicts what was learnt
+    With ``learning`` (``best`` with the site fit), the site learns its sleeper
+    stiffnesses from its slow trains (`wim_estimator.learnt_site.site_solve`): a passage
+    at most ``config.site_learn_max_speed_mps`` fast (its mean axle speed over the
+    section) starts its site fit from what the earlier slow ones found and, when sound
+    (every channel used, at most `learnt_site.MAX_MODEL_ERROR` of the signal
+    unexplained), hands its own on; one that contradicts what was learnt
     (`SiteLearning.site_changed`: the track was worked on) is weighed again on its own
-    data and the rail learns afresh from it. With ``config.dynamic_k0``, the static loads and their
-    dynamic errors (`weigh_static`); ``dynamics`` (rail -> `DynamicLearning`, filled
+    data and the rail learns afresh from it. A faster passage is weighed on the learnt
+    site with no site fit of its own, so it neither teaches the site nor can tell that
+    it changed; before the first slow train it gets its own site fit. With
+    ``config.dynamic_k0``, the static loads and their dynamic errors (`weigh_static`, on
+    the basis the loads were fitted on); ``dynamics`` (rail -> `DynamicLearning`, filled
     on first use) keeps what the site learns of its dynamics from passage to passage.
 
     Raises
@@ -265,21 +280,19 @@ def fit_passage(
         model = rail_model(basis_config(site, idx, cfg, rail), cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
-        prior = learning.prior(rail) if learning is not None else None
-        sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
-                    model.sensitivity, prior)
-        if (learning is not None and prior is not None and sol.site is not None
-                and learning.site_changed(prior, sol.site)):
-            # the site is not the one learnt: weigh this train on its own data, relearn
-            learning.forget(rail)
+        if learning is not None and model.sensitivity is not None:
+            fit = site_solve(y[:, keep], axles, speeds, model.basis, model.sensitivity,
+                             learning, rail, options=cfg.solver,
+                             max_speed_mps=cfg.site_learn_max_speed_mps)
+            sol, basis = fit.solution, fit.basis
+        else:
             sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
                         model.sensitivity)
-        if learning is not None:
-            learn_from(learning, rail, sol, cfg.confidence.max_quality)
+            basis = model.basis
         if cfg.dynamic_k0 is not None and cfg.mode == "best":
             dyn = (dynamics if dynamics is not None else {}).setdefault(
                 rail, DynamicLearning(k0=cfg.dynamic_k0))
-            sol = weigh_static(y[:, keep], axles, speeds, model.basis, sol, passage.layout(),
+            sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
                                t[keep] - t[keep][0], dyn, rail)
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
@@ -528,15 +541,6 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
 def dynamic_table() -> DynamicTable:
     """The `DynamicTable` shipped with the package."""
     return DynamicTable.load()
-
-
-def learn_from(learning: SiteLearning, rail: str, sol: Solution, max_quality: float) -> bool:
-    """Hand a passage's fitted stiffnesses on when its fit is sound: every channel used
-    and the fit quality within ``max_quality`` (a wild passage must not teach the site)."""
-    if sol.site is None or not sol.channel_used.all() or sol.quality > max_quality:
-        return False
-    learning.update(rail, sol.site)
-    return True
 
 
 def reference_passage(passage: Passage, site: SiteInfo, rail: str,

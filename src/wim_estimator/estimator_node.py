@@ -46,6 +46,7 @@ from pathlib import Path
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
 from wim_estimator.journal import Journal
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning, stiffness_status
 from wim_estimator.sequencer import (
@@ -96,7 +97,11 @@ _LIMITS = alarms.AlarmLimits()
 PARAMS = (
     Param("mode", "best", "solver: 'paper' (seed eq. 10) or 'best'", choices=("paper", "best")),
     Param("site_fit", True, "best: fit the sleepers' support stiffnesses with every passage"),
-    Param("site_learning", True, "best: start each site fit from what earlier trains found"),
+    Param("site_learning", True, "best: learn the sleepers' stiffnesses from the slow trains, "
+          "weigh the faster ones on them"),
+    Param("site_learn_max_speed_mps", SITE_LEARN_MAX_SPEED_MPS, "site_learning: trains at most "
+          "this fast fit and teach the site, faster ones are weighed on what they taught, "
+          "without a site fit (.inf: every train fits and teaches)", minimum=0.1),
     Param("journal_file", "auto", "keep the passages in progress in this JSON file, so that "
           "a restarted estimator reports them not weighed ('auto': $WIM_STATE_DIR, default "
           "~/.local/state/wim, journal-<domain>-<node>.json; '' : off)"),
@@ -259,6 +264,7 @@ class EstimatorNode(GuardedNode):
                 mode=self.p["mode"], filter_spec=self.filter, alarms=self.limits,
                 flat_limits=self.flat_limits,
                 solver=SolverOptions(site_fit=bool(self.p["site_fit"])),
+                site_learn_max_speed_mps=self.p["site_learn_max_speed_mps"],
                 cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None)
         except RecordError as exc:
             self.health.reject("config", str(exc))

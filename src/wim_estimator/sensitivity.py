@@ -289,7 +289,8 @@ class SiteLearning:
     ``save``/``load`` keep it across restarts (JSON, written atomically).
     """
 
-    CHANGE_P = 1e-3  # false "site changed" rate per passage on an unchanged site
+    CHANGE_P = 1e-3  # false "site changed" rate per passage on an unchanged site, ideally
+    DISPERSION_MIN = 4.0  # the innovation chi^2 of bouncing trains' fits: `site_changed`
 
     def __init__(self, drift: float = 0.002) -> None:
         if not (math.isfinite(drift) and drift >= 0):
@@ -312,14 +313,35 @@ class SiteLearning:
         """Start ``rail`` afresh (its site changed: `site_changed`)."""
         self.rails.pop(rail, None)
 
-    def site_changed(self, prior: SiteStiffness, posterior: SiteStiffness) -> bool:
-        """True when a passage fitted with ``prior`` contradicts it (`SiteStiffness.conflict`
-        beyond the chi^2 quantile 1 - ``CHANGE_P`` of its n_m degrees of freedom): the
-        sleepers were re-tamped, replaced, or a support failed, and the prior, confident
-        and wrong, would bias the loads (on traffic that changes the site with every
-        train: innovation chi^2 73-2169 for 14 sleepers, where one site's trains give
-        4-26; the 0.999 quantile is 36)."""
-        return prior.conflict(posterior) > float(chdtri(prior.delta.size, self.CHANGE_P))
+    def site_changed(self, prior: SiteStiffness, posterior: SiteStiffness,
+                     quality: float = 1.0) -> bool:
+        """True when a passage fitted with ``prior`` contradicts it: its innovation chi^2
+        (`SiteStiffness.conflict`) beyond the chi^2 quantile 1 - ``CHANGE_P`` of its n_m
+        degrees of freedom times the passage's dispersion, max(``quality``,
+        ``DISPERSION_MIN``), ``quality`` being that of the passage's own fit (without the
+        prior, which, wrong, raises the quality of the fit it constrains): the sleepers
+        were re-tamped, replaced, or a support failed, and the prior, confident and wrong,
+        would bias the loads.
+
+        Why a dispersion: the posteriors take the residual for white noise at the quiet
+        samples' level and the loads for constant. A real train bounces: where the
+        residual under the axles is ``quality`` (`Solution.quality`) times that noise
+        (realistic load cells), the stiffnesses are known about that many times less well
+        than they say; where the noise hides it (the seed's cells, quality 1.0-1.1) the
+        bounce still moves them by more than their posterior. Measured (model e, the field
+        benchmark's sites 1000-1001 and 2000-2002 on FRA class 6 and 5 rails, 14 sleepers,
+        quantile 36.1; the site learnt from trains at 5, 7.5, 10 m/s, then one at 8 m/s):
+        one site's trains give 5.6-81 with the seed's cells (126 on site 1002, class 5)
+        and 2.9-29 times the quality with realistic ones (quality 4-96, 30 trains); the
+        site with one sleeper's support 30 % softer 4059-5361 (seed's) and 638-3842 times
+        the quality (realistic), 50 % softer 11348-15159 and 1245-7090 times, another
+        site 1266-15724 and 842-8396 times. None of these is judged wrongly against
+        max(quality, 4). On smooth rails (model a, the seed's noise, quality 1) this
+        raises the limit from 36 to 144: traffic that changes the site with every train
+        gave 73-2169 there, one site's trains 4-26."""
+        limit = float(chdtri(prior.delta.size, self.CHANGE_P))
+        dispersion = quality if math.isfinite(quality) else 1.0
+        return prior.conflict(posterior) > limit * max(dispersion, self.DISPERSION_MIN)
 
     def save(self, path: str | Path) -> None:
         path = Path(path)

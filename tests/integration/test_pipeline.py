@@ -87,12 +87,13 @@ def _listen(listener: Listener) -> None:
 
 
 def _start_chain(procs: Processes, sim_params: list[str], listener: Listener, *,
-                 cond_params: tuple[str, ...] = ()) -> None:
+                 cond_params: tuple[str, ...] = (), est_params: tuple[str, ...] = ()) -> None:
     """Conditioning and estimator first; the simulator once the listener hears the
     estimator's outputs (a report sent before that match would be lost)."""
     cond = [a for p in ("wait_for_subscribers:=1", *cond_params) for a in ("-p", p)]
     procs.start("cond", ["-m", COND, "--ros-args", *SIM_TIME, *cond])
-    procs.start("est", ["-m", EST, "--ros-args", *SIM_TIME])
+    procs.start("est", ["-m", EST, "--ros-args", *SIM_TIME,
+                        *[a for p in est_params for a in ("-p", p)]])
     listener.wait_for_publishers(topics.PASSAGES.name, 1)
     listener.wait_for_publishers(topics.ALARMS.name, 1)
     params = ["wait_for_subscribers.axle_counter:=2", "wait_for_subscribers.train_info:=1",
@@ -153,8 +154,11 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
     ``wim-estimate`` command on the same run; levels: against the same cores fed in
     the sim node's order."""
     _listen(listener)
+    # paper-8 runs at 20 m/s: the node learns the site from it with a limit above that
+    # (its one passage, nothing learnt before, is weighed on its own site fit either way)
     _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"], listener,
-                 cond_params=(f"tare.section_from:={section_from}",))
+                 cond_params=(f"tare.section_from:={section_from}",),
+                 est_params=("site_learn_max_speed_mps:=25.0",))
     if section_from == "counter":
         (expected,) = wim_estimate_reports("paper-8", tmp_path / "run")
     else:

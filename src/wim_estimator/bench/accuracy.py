@@ -69,9 +69,8 @@ from wim_estimator.basis import (
 )
 from wim_estimator.bench.campaign import Campaign
 from wim_estimator.calibration import ReferencePassage, calibrated_basis, fit_calibration
-from wim_estimator.estimate import learn_from
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.results import ConfidenceLimits
+from wim_estimator.learnt_site import learn_from
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import Solution, SolverOptions, group_std, solve
 from wim_model.sensor import apply_bandwidth
@@ -258,7 +257,7 @@ def learn_site(site_seed: int, cond: Conditions, basis: Basis, sens: SiteSensiti
     for sim, ax, sp in reference_runs(site_seed, cond):
         sol = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens,
                     site_prior=learning.prior("left"))
-        learn_from(learning, "left", sol, ConfidenceLimits().max_quality)
+        learn_from(learning, "left", sol)
     return learning
 
 
@@ -398,7 +397,7 @@ def run_traffic(site_seed: int) -> list[tuple[float, ...]]:
         single = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens)
         learned = solve(sim.samples, ax, sp, basis, "best", sensitivity=sens,
                         site_prior=learning.prior("left"))
-        learn_from(learning, "left", learned, ConfidenceLimits().max_quality)
+        learn_from(learning, "left", learned)
         total = float(train.wheel_n.sum())
         out.append(tuple(float(x) for x in (
             (single.loads_n.sum() / total - 1) * 100, (learned.loads_n.sum() / total - 1) * 100,

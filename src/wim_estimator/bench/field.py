@@ -77,7 +77,7 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.special import erfc
 
-from wim_estimator.basis import Basis, BasisConfig, RigidAxles, get_basis
+from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
 from wim_estimator.dynamic import ESTIMATORS as TABLE_ESTIMATORS
 from wim_estimator.dynamic import (
@@ -96,7 +96,8 @@ from wim_estimator.dynamic import (
     weigh_learning,
 )
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
+from wim_estimator.learnt_site import site_solve
+from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
 from wim_model.irregularity import Profile, psd_function, random_profile
@@ -315,8 +316,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 y = p.samples(recorded, n)
                 ax, sp = _kinematics(p, np.random.default_rng([site_seed, k, 3]), n, y.shape[1])
                 base = solve(y, ax, sp, basis, "best", sensitivity=sens)
-                sol, model = site_solve(y, ax, sp, basis, sens, learnt.setdefault(
-                    (lc, n), SiteLearning()), v, base)
+                fit = site_solve(y, ax, sp, basis, sens, learnt.setdefault(
+                    (lc, n), SiteLearning()), "left", speed_mps=v, own_fit=base)
+                sol, model = fit.solution, fit.basis
                 t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, model, sol, train.vehicles, train.vehicle_index,
                                   t_s)
@@ -358,42 +360,6 @@ def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
         out.append(amplitude(rail_class) * math.sqrt(parts[0]) if parts is not None
                    else DynamicPrior().rel(noise_n))
     return np.array(out)
-
-
-SITE_LEARN_MAX_SPEED_MPS = 10.0
-
-
-def site_solve(y: np.ndarray, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis,
-               sens: SiteSensitivity, learning: SiteLearning, speed_mps: float,
-               one_passage: Solution) -> tuple[Solution, Basis]:
-    """``best``'s fit of one passage at a site that learns its track from its slow trains,
-    and the basis it was fitted on (the site's, learnt; else ``basis``).
-
-    A passage at most `SITE_LEARN_MAX_SPEED_MPS` fast is fitted with the site fit from
-    what the earlier slow ones found (`SiteLearning`) and hands its stiffnesses on; a
-    faster one is weighed on the learnt site, without a site fit of its own (the nominal
-    basis corrected by the learnt stiffnesses, `SiteSensitivity.corrected`); before any
-    slow train, ``one_passage`` (the passage's own site fit) is kept. Why: one passage's
-    site fit takes a load that varies within the zone (a bounce: a trend along the
-    sleepers) for a pattern of sleeper stiffnesses, and its posterior, which assumes
-    constant loads, does not know it (on the development sites, realistic cells, 15-20
-    m/s: even a 1 % prior around the learnt stiffnesses is pulled off by the passage's
-    data and keeps most of the error); the dynamic part of the wheel forces grows steeply
-    with speed (the zone's mean force within 0.5-1.3 % of the static load at 10 m/s, p95,
-    1.6-4 % at 15 m/s: docs/estimator.md), so the slow trains see the site, not the bounce.
-    """
-    prior = learning.prior("left")
-    if speed_mps <= SITE_LEARN_MAX_SPEED_MPS:
-        sol = (one_passage if prior is None else
-               solve(y, ax, speeds_mps, basis, "best", sensitivity=sens, site_prior=prior))
-        if sol.site is not None and sol.channel_used.all():
-            learning.update("left", sol.site)
-        return sol, basis
-    if prior is None:
-        return one_passage, basis
-    site = sens.corrected(basis, prior.sleeper_x_m, prior.delta)
-    site = site.with_values(site.values, f"{basis.key}:learnt")  # known: no site fit
-    return solve(y, ax, speeds_mps, site, "best"), site
 
 
 def _vehicle_std(cov: np.ndarray, vehicle_of: np.ndarray) -> np.ndarray:

@@ -1,0 +1,166 @@
+"""A site that learns its track from its slow trains (`wim_estimator.learnt_site`), in
+the product (`fit_passage`) and on bouncing trains (model e, the field benchmark's
+physics): the fast trains are weighed on what the slow ones taught, realistic load cells
+teach, a faulty passage does not, a changed support is noticed."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wim_estimator.basis import RigidAxles, get_basis
+from wim_estimator.bench import field
+from wim_estimator.cli import passages_of
+from wim_estimator.conditioning import ConditioningConfig
+from wim_estimator.errors import ConfigError
+from wim_estimator.estimate import EstimatorConfig, fit_passage
+from wim_estimator.learnt_site import MAX_MODEL_ERROR, learn_from, site_solve
+from wim_estimator.results import ConfidenceLimits
+from wim_estimator.sensitivity import SiteLearning, get_sensitivity
+from wim_estimator.solver import solve
+from wim_model import track as track_mod
+from wim_model.vehicles import Train, locomotive_bobo, shimmns
+from wim_sim.run import run_scenario
+from wim_sim.scenario import load_scenario
+
+TRAIN = Train((locomotive_bobo("loco"), shimmns("loaded", "v1")))  # short: 8 axles
+STATIC_N = TRAIN.static_wheel_loads_n("left")
+
+
+@pytest.mark.parametrize("bad", [0.0, -5.0, float("nan"), True, "10"])
+def test_the_speed_limit_is_validated(bad):
+    with pytest.raises(ConfigError, match="site_learn_max_speed_mps"):
+        EstimatorConfig(site_learn_max_speed_mps=bad)
+    assert EstimatorConfig(site_learn_max_speed_mps=math.inf).site_learn_max_speed_mps == math.inf
+
+
+@pytest.fixture(scope="module")
+def paper8_day(tmp_path_factory):
+    """The paper-8 train (model a, Table 3 disturbances) over one site at 5 then 20 m/s."""
+    out = []
+    for v in (5.0, 20.0):
+        run = run_scenario(load_scenario("paper-8", {"model": "a", "motion.speed_mps": v}))
+        (passage,) = passages_of(run, ConditioningConfig())
+        out.append((run, passage))
+    return out, tmp_path_factory.mktemp("cache")
+
+
+def test_fit_passage_weighs_the_fast_train_on_what_the_slow_one_taught(paper8_day):
+    (slow, fast), cache = paper8_day
+    config = EstimatorConfig(speeds_mps=(5.0, 20.0), cache_dir=Path(cache))
+    learning = SiteLearning()
+    fit_passage(fast[1], fast[0].site, config, learning)  # nothing learnt yet: own site fit,
+    assert learning.rails == {}  # and too fast to teach
+    first = fit_passage(slow[1], slow[0].site, config, learning)
+    assert first.rails["left"].solution.site is not None
+    assert learning.rails["left"].passages == 1
+    again = fit_passage(fast[1], fast[0].site, config, learning)
+    sol = again.rails["left"].solution
+    assert sol.site is None and sol.site_delta.size == 0  # no site fit of its own
+    assert learning.rails["left"].passages == 1
+    true = np.array([a.left_n for a in fast[0].truth.axles])
+    assert np.abs(sol.loads_n / true - 1).max() < 0.03
+    # inf: every train fits and teaches the site, as before the speed rule
+    every = SiteLearning()
+    config_all = EstimatorConfig(speeds_mps=(5.0, 20.0), cache_dir=Path(cache),
+                                 site_learn_max_speed_mps=math.inf)
+    for run, passage in (slow, fast):
+        fit_passage(passage, run.site, config_all, every)
+    assert every.rails["left"].passages == 2
+
+
+@pytest.fixture(scope="module")
+def zone():
+    cfg = field.basis_config(10)
+    return get_basis(cfg), get_sensitivity(cfg)
+
+
+def _passage(site_seed: int, k: int, speed_mps: float, kt_scale: float | None = None,
+             monkeypatch: pytest.MonkeyPatch | None = None
+             ) -> tuple[np.ndarray, RigidAxles, np.ndarray]:
+    """``TRAIN`` over field site ``site_seed`` (FRA class 5, perturbed 5-10 %), model e,
+    realistic load cells; ``kt_scale``: the support of the sleeper at x = 2.7 m scaled."""
+    if kt_scale is not None:
+        params = track_mod.track_preset(field.TRACK)
+        kt = np.ones(params.n_sleepers)
+        kt[int(np.argmin(np.abs(track_mod.build_track(params).sleeper_x_m - 2.7)))] = kt_scale
+        build = track_mod.build_track
+        monkeypatch.setattr(field, "build_track", lambda p, **kw: build(
+            p, scales=track_mod.TrackScales(kt=kt), **kw))
+    p = field.simulate_passage("fra-class-5", site_seed, speed_mps, TRAIN)
+    if kt_scale is not None:
+        monkeypatch.undo()
+    y = p.samples(field.record(p, "real", np.random.default_rng([site_seed, k])), 10)
+    ax, sp = field._kinematics(p, np.random.default_rng([site_seed, k, 3]), 10, y.shape[1])
+    return y, ax, sp
+
+
+def _rms_pct(*loads_n: np.ndarray) -> float:
+    """RMS (%) of the relative errors of the axle loads of the trains ``loads_n``."""
+    err = np.concatenate([a / STATIC_N - 1.0 for a in loads_n])
+    return float(np.sqrt(np.mean(err**2)) * 100)
+
+
+def test_a_bouncing_fast_train_is_weighed_better_on_the_learnt_site(zone):
+    """One site (class 5), realistic cells: the 5 m/s train teaches the site (its fit's
+    chi^2/dof far above the old gate of 4, the cells being quiet and the model not exact),
+    the 15 and 20 m/s trains are weighed on it without a site fit, and their axle loads
+    lie closer to the static loads than with each passage's own site fit (measured on
+    sites 1-4: better in 7 of 8 fast passages, 2.03 / 2.66 % rms against 2.50 / 3.17 % here)."""
+    basis, sens = zone
+    learning = SiteLearning()
+    slow = site_solve(*_passage(1, 0, 5.0), basis, sens, learning, "left")
+    assert slow.learnt and slow.basis is basis
+    assert slow.solution.quality > ConfidenceLimits().max_quality
+    assert learning.rails["left"].passages == 1
+    own, learnt = [], []
+    for k, v in ((1, 15.0), (2, 20.0)):
+        y, ax, sp = _passage(1, k, v)
+        fit = site_solve(y, ax, sp, basis, sens, learning, "left")
+        assert not fit.learnt and fit.solution.site is None
+        assert fit.basis.key == basis.key + ":learnt" and fit.basis.calibrated
+        learnt.append(fit.solution.loads_n)
+        own.append(solve(y, ax, sp, basis, "best", sensitivity=sens).loads_n)
+    assert learning.rails["left"].passages == 1  # the fast ones taught nothing
+    print("axle rms % own / learnt:", [_rms_pct(a) for a in own], [_rms_pct(a) for a in learnt])
+    assert _rms_pct(*learnt) < 0.9 * _rms_pct(*own)
+
+
+def test_a_faulty_passage_does_not_teach_the_site(zone):
+    """The same slow passage teaches when sound; with the RFID's offsets 0.3 m off behind
+    the fourth axle, or the counter's speed 5 % off, its model leaves far more than
+    `MAX_MODEL_ERROR` of the signal unexplained and it teaches nothing."""
+    basis, sens = zone
+    y, ax, sp = _passage(2, 0, 7.5)
+    sound = solve(y, ax, sp, basis, "best", sensitivity=sens)
+    assert sound.model_error < 0.5 * MAX_MODEL_ERROR
+    assert learn_from(SiteLearning(), "left", sound)
+    offsets = np.array(ax.offsets_m, dtype=float)
+    offsets[4:] += 0.3
+    x_c = 2.7
+    faults = {"offsets": (RigidAxles(ax.x_ref_m, offsets), sp),
+              "speed": (RigidAxles(x_c + 1.05 * (ax.x_ref_m - x_c), ax.offsets_m), 1.05 * sp)}
+    for name, (axles, speeds) in faults.items():
+        sol = solve(y, axles, speeds, basis, "best", sensitivity=sens)
+        learning = SiteLearning()
+        assert sol.model_error > 1.5 * MAX_MODEL_ERROR, name
+        assert not learn_from(learning, "left", sol) and learning.rails == {}, name
+
+
+def test_a_changed_support_is_noticed_an_unchanged_site_is_not(zone, monkeypatch):
+    """After a 5 m/s train, a 9 m/s train over the same site agrees with what was learnt
+    (it teaches it too); one over the site with a sleeper's support 30 % softer
+    contradicts it: weighed on its own data, the site learnt afresh from it."""
+    basis, sens = zone
+    learning = SiteLearning()
+    assert site_solve(*_passage(3, 0, 5.0), basis, sens, learning, "left").learnt
+    same = SiteLearning()
+    same.update("left", learning.rails["left"])
+    fit = site_solve(*_passage(3, 1, 9.0), basis, sens, same, "left")
+    assert not fit.relearnt and fit.learnt and same.rails["left"].passages == 2
+    y, ax, sp = _passage(3, 1, 9.0, kt_scale=0.7, monkeypatch=monkeypatch)
+    fit = site_solve(y, ax, sp, basis, sens, learning, "left")
+    assert fit.relearnt and fit.learnt and learning.rails["left"].passages == 1
+    own = solve(y, ax, sp, basis, "best", sensitivity=sens)
+    np.testing.assert_array_equal(fit.solution.loads_n, own.loads_n)
