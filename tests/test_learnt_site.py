@@ -15,7 +15,7 @@ from wim_estimator.cli import passages_of
 from wim_estimator.conditioning import ConditioningConfig
 from wim_estimator.errors import ConfigError
 from wim_estimator.estimate import EstimatorConfig, fit_passage
-from wim_estimator.learnt_site import MAX_MODEL_ERROR, learn_from, site_solve
+from wim_estimator.learnt_site import MAX_MODEL_ERROR, MAX_SPEED_REFINE, learn_from, site_solve
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import solve
@@ -130,21 +130,28 @@ def test_a_bouncing_fast_train_is_weighed_better_on_the_learnt_site(zone):
 def test_a_faulty_passage_does_not_teach_the_site(zone):
     """The same slow passage teaches when sound; with the RFID's offsets 0.3 m off behind
     the fourth axle, or the counter's speed 5 % off, its model leaves far more than
-    `MAX_MODEL_ERROR` of the signal unexplained and it teaches nothing."""
+    `MAX_MODEL_ERROR` of the signal unexplained; with the speed 20 % off the solver's
+    correction of the speed is far beyond `MAX_SPEED_REFINE`: none of them teaches."""
     basis, sens = zone
     y, ax, sp = _passage(2, 0, 7.5)
     sound = solve(y, ax, sp, basis, "best", sensitivity=sens)
     assert sound.model_error < 0.5 * MAX_MODEL_ERROR
+    assert abs(sound.speed_scale - 1.0) < 0.5 * MAX_SPEED_REFINE
     assert learn_from(SiteLearning(), "left", sound)
     offsets = np.array(ax.offsets_m, dtype=float)
     offsets[4:] += 0.3
     x_c = 2.7
-    faults = {"offsets": (RigidAxles(ax.x_ref_m, offsets), sp),
-              "speed": (RigidAxles(x_c + 1.05 * (ax.x_ref_m - x_c), ax.offsets_m), 1.05 * sp)}
+
+    def faster(f: float) -> tuple[RigidAxles, np.ndarray]:
+        return RigidAxles(x_c + f * (ax.x_ref_m - x_c), ax.offsets_m), f * sp
+
+    faults = {"offsets": (RigidAxles(ax.x_ref_m, offsets), sp), "speed 5 %": faster(1.05),
+              "speed 20 %": faster(1.2)}
     for name, (axles, speeds) in faults.items():
         sol = solve(y, axles, speeds, basis, "best", sensitivity=sens)
         learning = SiteLearning()
-        assert sol.model_error > 1.5 * MAX_MODEL_ERROR, name
+        assert (sol.model_error > 1.5 * MAX_MODEL_ERROR
+                or abs(sol.speed_scale - 1.0) > 3.0 * MAX_SPEED_REFINE), name
         assert not learn_from(learning, "left", sol) and learning.rails == {}, name
 
 

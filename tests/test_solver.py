@@ -181,28 +181,23 @@ def test_conservation_scale_recovers_train_mass_with_a_stiff_sleeper(basis):
 
 
 def test_model_error_is_the_unexplained_share_of_the_signal_whatever_the_noise(basis):
-    """``model_error``: an exact model leaves nothing beyond the noise (to within what the
-    noise's variance, estimated from the quiet samples, is known: a few % of it, a few %
-    of the signal under the seed's noise); a signal it cannot take (a 97 Hz tone while the
-    axles are over the channels, 3 % of the signal's rms there) reads as 3 % (in quadrature
-    with that), under the seed's noise (+-5 kN) as under a quiet cell's (+-50 N), while the chi^2/dof of the
-    same fits moves by orders of magnitude between them."""
+    """``model_error``: an exact model leaves nothing beyond the noise; a signal it cannot
+    take (a 97 Hz tone while the axles are over the channels) reads as its share of the
+    signal's rms there, less what the noise could hide: 3 % under a quiet cell's noise
+    (+-50 N, chi^2/dof in the hundreds), 12 % under the seed's (+-5 kN, whose chi^2/dof
+    stays below the old learning gate of 4); the seed's noise hides a 3 % tone."""
     v = 20.0
     y0, ax = passage(LOADS, OFFS, v)
     rel = ax[:, None, :] - CH_X[None, :, None]  # (axle, channel, sample)
     busy = np.any((rel >= -7.0) & (rel <= 9.0), axis=0)  # the basis's window
     t = np.arange(y0.shape[1]) / RATE
     tone = np.sqrt(2.0) * np.sin(2 * np.pi * 97.0 * t)[None, :] * busy
-    tone *= 0.03 * np.sqrt(np.mean(y0[busy] ** 2) / np.mean(tone[busy] ** 2))
-    quality = {}
-    for noise in (5e3, 50.0):
-        rng = np.random.default_rng(4)
-        y = y0 + rng.uniform(-noise, noise, size=y0.shape)
-        exact = solve(y, ax, np.full(8, v), basis)
-        assert exact.model_error < (0.025 if noise > 1e3 else 0.002), noise
-        sol = solve(y + tone, ax, np.full(8, v), basis)
-        # the unexplained powers add: the tone's and what the noise's estimate leaves
-        assert sol.model_error**2 == pytest.approx(0.03**2 + exact.model_error**2,
-                                                   rel=0.1), noise
-        quality[noise] = sol.quality
-    assert quality[50.0] > 100 * quality[5e3]
+    tone *= np.sqrt(np.mean(y0[busy] ** 2) / np.mean(tone[busy] ** 2))  # 100 % of the signal
+    for noise, share in ((50.0, 0.03), (5e3, 0.12)):
+        y = y0 + np.random.default_rng(4).uniform(-noise, noise, size=y0.shape)
+        assert solve(y, ax, np.full(8, v), basis).model_error < 0.002, noise
+        sol = solve(y + share * tone, ax, np.full(8, v), basis)
+        assert 0.9 * share < sol.model_error <= 1.01 * share, noise
+        assert (sol.quality > 100) if noise < 1e3 else (sol.quality < 4), noise
+    hidden = y0 + np.random.default_rng(4).uniform(-5e3, 5e3, size=y0.shape) + 0.03 * tone
+    assert solve(hidden, ax, np.full(8, v), basis).model_error < 0.02

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wim_estimator.basis import AxlePositions, Basis
+from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, SiteStiffness
 from wim_estimator.solver import Solution, SolverOptions, solve
 
@@ -42,25 +43,37 @@ benchmark's development sites the 10 m/s trains' bounce already biases the site 
 little (the 5 m/s train's site alone does better), 15 m/s ones by several times more;
 the value was not tuned."""
 
-MAX_MODEL_ERROR = 0.06
+MAX_MODEL_ERROR = 0.05
 """A passage whose model leaves more than this fraction of the signal unexplained
-(`Solution.model_error`) does not teach the site: it is not the site the data show
-but a fault. Measured (model e, the field benchmark's sites 1000-1001 on FRA class 6
-and 5 rails, both load-cell options, one train at each speed, docs/estimator.md):
-sound trains leave 0.8-2.0 % (realistic cells) and up to 3.6 % (the seed's, whose
-noise the estimate subtracts) at 5-10 m/s, 2-5.4 % at 20 m/s, up to 9.4 % at 30 m/s on
-class 5 (the bounce); a train whose RFID offsets are 0.3 m off behind its fourth
-axle leaves 11-16 %, a counter 5-20 % off in speed 27-116 %, the fit's chi^2/dof
-(``quality``) of these faults being 1.0-1.5 with the seed's cells."""
+(`Solution.model_error`) does not teach the site: it is not the site the data show but a
+fault. Measured (model e, the field benchmark's sites 1000-1001 on FRA class 6 and 5
+rails, both load-cell options, a train at each of 5, 10, 20, 30 m/s, the faults injected
+into the same passages): sound trains leave 0.8-2.0 % (realistic cells; the seed's noise
+hides it: 0) at 5-10 m/s, up to 5.4 % at 20 m/s and 8.9 % at 30 m/s (the bounce); a
+train whose RFID offsets are 0.3 m off behind its fourth axle 10-17 %, 1 m off 25-51 %,
+a counter's speed 5 % off 33-117 %, their chi^2/dof (``quality``) with the seed's cells
+being 1.2-1.5, 2.5-4.5 and 3.9-15 (the old gate, 4, passed most). 5 % is about the
+geometric middle of 2.0 and 10. A cell whose gain is off (0.8: 4.2-5.3 %, realistic) may
+teach: it looks like its sleeper's support, for every train alike; one at half gain is
+dropped by the solver's health test with realistic cells (then nothing is learnt), not
+with the seed's (up to 4.6 %)."""
+
+MAX_SPEED_REFINE = ConfidenceLimits().speed_refine_tol
+"""A passage whose counter speed the solver had to correct by more than this (relative,
+``speed_refined``) does not teach the site. Sound passages need at most 0.64 % (0.22 %
+at 5-10 m/s); a counter 5-20 % off is corrected by 4.7-31 %, and with the axles that far
+off the samples taken for quiet hold signal, so ``model_error`` can read 0."""
 
 
 def learn_from(learning: SiteLearning, rail: str, sol: Solution,
                max_model_error: float = MAX_MODEL_ERROR) -> bool:
-    """Hand a passage's fitted stiffnesses on when its fit is sound: every channel used
-    and at most ``max_model_error`` of the signal unexplained (a wild passage must not
-    teach the site). True when it did."""
+    """Hand a passage's fitted stiffnesses on when its fit is sound: every channel used,
+    at most ``max_model_error`` of the signal unexplained and the counter's speed
+    refined by at most `MAX_SPEED_REFINE` (a wild passage must not teach the site).
+    True when it did."""
     if (sol.site is None or not sol.channel_used.all()
-            or not sol.model_error <= max_model_error):
+            or not sol.model_error <= max_model_error
+            or not abs(sol.speed_scale - 1.0) <= MAX_SPEED_REFINE):
         return False
     learning.update(rail, sol.site)
     return True

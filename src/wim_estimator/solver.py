@@ -118,9 +118,10 @@ class Solution:
         the model's error that it measures: realistic cells (0.05 % of range) give
         3-50 on sound trains at 5-10 m/s, where the seed's (+-5 %) give 1.
     model_error : the rms of the residuals under the axles beyond the quiet samples'
-        noise, relative to the rms of the fitted signal there (0.01: the model leaves
-        1 % of the signal unexplained); unlike ``quality``, the same whatever the
-        noise. NaN as ``quality`` (``paper``: not computed).
+        noise (less three times the noise's own standard error of it), relative to
+        the rms of the fitted signal there (0.01: the model leaves at least 1 % of the
+        signal unexplained); unlike ``quality``, the same whatever the noise, where the
+        noise lets it be seen. NaN as ``quality`` (``paper``: not computed).
     shift_m, speed_scale : the kinematic refinement (x += shift + (scale - 1)
         * (x - x_ref)); 0 and 1 when not refined.
     load_scale : the load-conservation scale applied to the loads (1 when not
@@ -809,9 +810,12 @@ def _fit_figures(y: np.ndarray, R: np.ndarray, offsets: np.ndarray, active: np.n
                  used: np.ndarray) -> tuple[float, float]:
     """(quality, model error) of a fit: the chi^2/dof of the residuals under the axles
     against the noise of the quiet samples, and the rms of those residuals beyond that
-    noise relative to the rms of the fitted signal there (the signal the model leaves
-    unexplained, whatever the noise: `Solution.model_error`). NaN without quiet samples."""
-    num, den, excess, signal = 0.0, 0, 0.0, 0.0
+    noise relative to the rms of the fitted signal there (`Solution.model_error`). The
+    excess is taken less three times its standard error under white noise (the quiet
+    samples' variance is an estimate: without that, short trains under the seed's +-5 %
+    read up to 11 % of unexplained signal that was noise, model a, 1-3 Shimmns at
+    12-25 m/s). NaN without quiet samples."""
+    num, den, excess, var_excess, signal = 0.0, 0, 0.0, 0.0, 0.0
     for j in np.nonzero(used)[0]:
         quiet = R[j, ~active[j]]
         busy = R[j, active[j]]
@@ -824,7 +828,11 @@ def _fit_figures(y: np.ndarray, R: np.ndarray, offsets: np.ndarray, active: np.n
         num += ss / s2
         den += busy.size
         excess += ss - busy.size * s2
+        # var of a sum of n squares of N(0, s2): 2 n s2^2; of n times a variance of m
+        # samples: n^2 2 s2^2 / m
+        var_excess += 2.0 * s2**2 * (busy.size + busy.size**2 / quiet.size)
         signal += float(np.sum((y[j, active[j]] - busy - offsets[j]) ** 2))
     if not den:
         return float("nan"), float("nan")
-    return num / den, float(np.sqrt(max(excess, 0.0) / signal)) if signal > 0 else float("inf")
+    unexplained = max(excess - 3.0 * np.sqrt(var_excess), 0.0)
+    return num / den, float(np.sqrt(unexplained / signal)) if signal > 0 else float("inf")
