@@ -1,5 +1,7 @@
 """Report assembly: sums over groups, error propagation, wheels, flags, alarms."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -63,6 +65,25 @@ def test_two_rails_sum_wheels_and_report_them():
     assert a.left_n == pytest.approx(tonnes_to_n(11.0))
     assert a.std_n == pytest.approx(500.0)
     assert "one_rail" not in rep.flags
+
+
+def test_poor_fit_is_the_share_of_the_signal_the_model_leaves():
+    """`poor_fit` from the model error, whatever the noise: quiet cells on a sound
+    bouncing train (chi^2/dof 40, 2 % unexplained) are not flagged, a fault under the
+    seed's noise (chi^2/dof 1.3, 30 % unexplained) is; without a model error (``paper``)
+    the fit quality decides."""
+
+    def flagged(quality: float, model_error: float) -> bool:
+        sol = replace(solution(WHEEL_T), quality=quality, model_error=model_error)
+        return "poor_fit" in build_report(META, {"left": sol}, KIN, LAYOUT).flags
+
+    assert not flagged(40.0, 0.02) and flagged(1.3, 0.30)
+    assert flagged(40.0, 0.11) and not flagged(1.0, 0.09)
+    assert flagged(6.0, float("nan")) and not flagged(1.0, float("nan"))
+    # both rails: the worse one
+    left = replace(solution(WHEEL_T), model_error=0.01)
+    right = replace(solution(WHEEL_T), model_error=0.2)
+    assert "poor_fit" in build_report(META, {"left": left, "right": right}, KIN, LAYOUT).flags
 
 
 def test_flags_and_alarms():

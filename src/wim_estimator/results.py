@@ -13,7 +13,9 @@ solver's variance of the sum.
 Low-confidence flags (per axle ``AxleResult.flags``, per passage
 ``PassageReport.flags``): ``high_std`` (standard error above
 ``max_rel_std`` of the load), ``channel_dropped:<rail>:<j>``, ``poor_fit``
-(chi^2 per dof above ``max_quality``), ``speed_refined`` (the counter's speed
+(the model leaves more than ``max_model_error`` of the signal under the axles
+unexplained, `Solution.model_error`; where that is not known, chi^2 per dof above
+``max_quality``), ``speed_refined`` (the counter's speed
 was corrected by more than ``speed_refine_tol``), ``non_positive_load``.
 """
 
@@ -33,9 +35,19 @@ from wim_msgs_py.vocabulary import AxleFlag, PassageFlag, channel_dropped, parse
 
 @dataclass(frozen=True)
 class ConfidenceLimits:
-    """Thresholds of the low-confidence flags (module doc)."""
+    """Thresholds of the low-confidence flags (module doc).
+
+    ``max_model_error``: 10 % of the signal under the axles unexplained. Not the fit
+    quality (chi^2 per dof against the quiet samples' noise): with quiet load cells
+    (0.05 % of range) every sound passage has a model error many times the noise
+    (quality 6-1000 on the field benchmark's traffic), so a gate of 4 flagged all of
+    them. Sound traffic leaves 0-9 % at 5-20 m/s and up to 16 % at 30-40 m/s on FRA
+    class 5 rails (constant loads of a bouncing train); a counter or RFID fault 10-117 %
+    (`learnt_site`): the flag says the loads are not what the model explains, which at
+    line speed on a rough rail is true of sound trains too."""
 
     max_rel_std: float = 0.02
+    max_model_error: float = 0.10
     max_quality: float = 4.0
     speed_refine_tol: float = 0.01
 
@@ -116,6 +128,12 @@ class _Rails:
         return max(qs) if qs else float("nan")
 
     @property
+    def model_error(self) -> float:
+        es = [self.solutions[r].model_error for r in self.rails
+              if np.isfinite(self.solutions[r].model_error)]
+        return max(es) if es else float("nan")
+
+    @property
     def fit_rms_n(self) -> float:
         return float(np.sqrt(np.mean([self.solutions[r].fit_rms ** 2 for r in self.rails])))
 
@@ -127,7 +145,8 @@ def _passage_flags(meta: PassageMeta, rs: _Rails, lim: ConfidenceLimits) -> list
         flags.append(PassageFlag.ONE_RAIL)
     for r in rs.rails:
         flags += [channel_dropped(r, j) for j in np.nonzero(~rs.solutions[r].channel_used)[0]]
-    if rs.quality > lim.max_quality:
+    error = rs.model_error
+    if (error > lim.max_model_error if np.isfinite(error) else rs.quality > lim.max_quality):
         flags.append(PassageFlag.POOR_FIT)
     if abs(rs.speed_scale - 1.0) > lim.speed_refine_tol:
         flags.append(PassageFlag.SPEED_REFINED)
