@@ -139,8 +139,10 @@ def site_solve(y: np.ndarray, axles: AxlePositions | np.ndarray, speeds_mps: np.
         sol = own()
         return SiteSolve(sol, basis, learn_from(learning, rail, sol))
     sol = solve(y, axles, speeds_mps, basis, "best", opt, sens, prior)
+    if sol.site is None:  # no site fit: nothing to test, nothing to teach
+        return SiteSolve(sol, basis)
     alone = own()  # its quality is the dispersion: a wrong prior raises the prior fit's
-    changed = sol.site is not None and learning.site_changed(prior, sol.site, alone.quality)
+    changed = learning.site_changed(prior, sol.site, alone.quality)
     if changed:  # the site is not the one learnt: weigh this train on its own data, relearn
         learning.forget(rail)
         sol = alone
