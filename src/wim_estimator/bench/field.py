@@ -95,6 +95,7 @@ from wim_estimator.dynamic import (
     vehicle_kind,
     weigh_learning,
 )
+from wim_estimator.estimate import dynamic_table
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.learnt_site import site_solve
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
@@ -349,7 +350,7 @@ def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
     the cells (so D is, if anything, short of the bounce's). A kind the table does not
     know gets the modal fit's prior for cells of ``noise_n`` (`DynamicPrior`). The
     amplitudes' variance of the bounce's Bayesian bound (`bounds`)."""
-    table = DynamicTable.load()
+    table = dynamic_table()
     zone = table.zone(n_sleepers)
     q = train.static_wheel_loads_n("left")
     out = []
