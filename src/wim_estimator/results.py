@@ -121,17 +121,19 @@ class _Rails:
     def speed_scale(self) -> float:
         return float(np.mean([self.solutions[r].speed_scale for r in self.rails]))
 
+    def _worst(self, figure: str) -> float:
+        """The rails' largest finite ``figure`` of their solutions; NaN when none is."""
+        xs = [x for x in (getattr(self.solutions[r], figure) for r in self.rails)
+              if np.isfinite(x)]
+        return max(xs) if xs else float("nan")
+
     @property
     def quality(self) -> float:
-        qs = [self.solutions[r].quality for r in self.rails
-              if np.isfinite(self.solutions[r].quality)]
-        return max(qs) if qs else float("nan")
+        return self._worst("quality")
 
     @property
     def model_error(self) -> float:
-        es = [self.solutions[r].model_error for r in self.rails
-              if np.isfinite(self.solutions[r].model_error)]
-        return max(es) if es else float("nan")
+        return self._worst("model_error")
 
     @property
     def fit_rms_n(self) -> float:
