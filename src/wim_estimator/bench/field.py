@@ -45,7 +45,7 @@ estimator that measures the zone's mean force perfectly would report.
 
 Estimators: ``baseline``, the solver's constant loads, each passage with its own site
 fit (the seed benchmark's ``best``); ``best``, the site's track learnt from its slow
-trains (<= `SITE_LEARN_MAX_SPEED_MPS`, `site_solve`: the faster ones weighed on it),
+trains (<= `learnt_site.SITE_LEARN_MAX_SPEED_MPS`, `site_solve`: the faster ones weighed on it),
 each vehicle's suspension modes fitted with the loads (`static_loads`) and the dynamic
 error model (`weigh_learning`).
 
