@@ -10,7 +10,7 @@ import pytest
 
 from wim_estimator import basis as basis_mod
 from wim_estimator.bench import field
-from wim_estimator.dynamic import DynamicTable, StaticSolution
+from wim_estimator.dynamic import DynamicTable, StaticSolution, weigh_dynamic
 from wim_estimator.solver import COV_BAND, Solution
 from wim_model.vehicles import catalogue_vehicle
 
@@ -104,12 +104,15 @@ RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard
 
 
 def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0,
-             common_rel: float = 0.0, gain_rel: float = 0.0) -> list[list[dict]]:
+             common_rel: float = 0.0, gain_rel: float = 0.0,
+             profile_t: dict[str, float] | None = None) -> list[list[dict]]:
     """Per site a train at 10, 20, 40 m/s; ``common_mps2``: the rms at 20 m/s on the
     reference rail of an acceleration common to every wheelset of a train (its error
     m_u a, the same for both estimators), growing as the errors do with speed;
     ``common_rel``: the same of a relative error common to the train's loads (Q u);
-    ``gain_rel``: the rms of a relative error common to them on any rail, at any speed."""
+    ``gain_rel``: the rms of a relative error common to them on any rail, at any speed;
+    ``profile_t``: per kind the rms error of a third estimate (the rail profile fit's) at
+    20 m/s, fitted only above 10 m/s."""
     mu = np.repeat([0.5 * catalogue_vehicle(t).unsprung_mass_kg for t, _ in TRAIN], 4)
     out = []
     for s in range(sites):
@@ -125,8 +128,11 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
             # drawn only when asked for: the other tests keep their draws
             u = (common_rel * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
                  + gain_rel * rng.standard_normal()) if common_rel or gain_rel else 0.0
-            for est in (0, 1):
-                t = np.array([TRUE_T[kinds[k]][est] for k in veh]) * (v / 20.0) ** 1.5 * rough
+            laws = [[TRUE_T[kinds[k]][est] for k in veh] for est in (0, 1)]
+            if profile_t is not None and v > 10.0:
+                laws.append([profile_t[kinds[k]] for k in veh])
+            for law in laws:
+                t = np.array(law) * (v / 20.0) ** 1.5 * rough
                 shared = np.repeat(rng.standard_normal(len(TRAIN)), 4)
                 z = np.sqrt(RHO) * shared + np.sqrt(1 - RHO) * rng.standard_normal(q.size)
                 fits.append(q * (1 + t * z + FIT * rng.standard_normal(q.size) + u) + mu * a)
@@ -139,7 +145,8 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
             energy = np.array([TRUE_D[kinds[k]] * (v / 20.0) ** 2 * rough**2
                                * rng.lognormal(-0.125, 0.5) + TRUE_N for k in range(4)])
             st = StaticSolution(fits[1], FIT * q, np.diag((FIT * q) ** 2), np.zeros(0),
-                                np.ones(len(TRAIN), dtype=bool), energy)
+                                np.ones(len(TRAIN), dtype=bool), energy,
+                                profile_loads_n=fits[2] if len(fits) > 2 else None)
             site.append({"rail_class": rail, "site": first_site + s, "speed_mps": v,
                          "static_n": q, "vehicle": veh, "types": tuple(t for t, _ in TRAIN),
                          "loco": veh == 0, "zone_mean_n": {10: q},
@@ -179,6 +186,39 @@ def test_the_calibrated_table_tells_the_truth_on_other_sites():
     assert stats["baseline"]["coverage_2sigma"] < 0.3  # the fit's errors alone
     assert stats["best"]["wagon_mass_error_pct_p95"] < stats["baseline"][
         "wagon_mass_error_pct_p95"]
+
+
+def test_a_third_estimate_is_tabled_and_taken_where_it_is_the_better():
+    """With the rail profile fit's loads beside the others (above 10 m/s; below it the
+    constant loads stand for it), `calibrate` tables its error law too, and `weigh_site`
+    takes it for the kinds whose profile error is the smallest (the Bo'Bo' and the empty
+    Sgns here), the modes for the loaded Shimmns, and the error bars still cover."""
+    profile_t = {"loco_bobo": 0.004, "shimmns:loaded": 0.012, "sgns:empty": 0.006}
+    rng = np.random.default_rng(12)
+    table = field.calibrate([r for s in _records(rng, 0, 60, profile_t=profile_t) for r in s],
+                            "test")
+    zone = table.zone(10)
+    for kind, t in profile_t.items():
+        # 10 m/s: the constant loads (the same errors, shrunk towards their own kind's
+        # factor); 20 m/s: the profile fit's law (an rms at the axle)
+        got = zone.kinds[kind]["profile"]["axle"]
+        assert got[0] == pytest.approx(zone.kinds[kind]["constant"]["axle"][0], rel=0.05)
+        assert got[1] == pytest.approx(t, rel=0.2), kind
+    test = _records(rng, 1000, 60, profile_t=profile_t)
+    chosen = []
+    for site in test:
+        field.weigh_site(site, table)
+        for r in site:
+            if r["speed_mps"] == 20.0:
+                sol, st = r["fits"]["real", 10]
+                kinds = field._kinds(table, zone, r, sol)
+                chosen.append(weigh_dynamic(sol, st, r["vehicle"], kinds, 20.0, table, zone,
+                                            1.0).estimator)
+    assert set(chosen) == {("profile", "modes", "profile", "modes")}
+    recs = [r for s in test for r in s]
+    stats = {e: field._stats(field._errors(recs, ("real", 10), e)) for e in field.ESTIMATORS}
+    assert 0.92 <= stats["best"]["coverage_2sigma"] <= 0.98
+    assert 0.90 <= stats["best"]["wagon_coverage_2sigma"] <= 0.98
 
 
 def test_a_common_acceleration_is_found_and_makes_the_train_errors_true():

@@ -53,6 +53,16 @@ class Mode:
     zeta: float = 0.0
 
 
+def scaled_vehicle(veh: Vehicle, wheel_loads_n: np.ndarray) -> Vehicle:
+    """``veh`` with its nominal axle loads scaled to the mass of ``wheel_loads_n`` (N per
+    wheel on one rail, the estimate; the scale clipped to 0.5-2): a loaded and an empty
+    wagon of one type have different suspensions' frequencies."""
+    nominal = np.asarray(veh.axle_loads_n, dtype=float)
+    est = 2.0 * float(np.sum(wheel_loads_n))
+    s = float(np.clip(est / nominal.sum(), 0.5, 2.0)) if np.isfinite(est) else 1.0
+    return replace(veh, axle_loads_n=tuple(float(x) for x in nominal * s))
+
+
 def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,
                   max_hz: float = 4.0) -> tuple[Mode, ...]:
     """The undamped modes of ``veh``'s suspension below ``max_hz`` (wheels held) with their
@@ -60,10 +70,7 @@ def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,
     on the left rail, the estimate) when given: a loaded and an empty wagon of a type
     differ."""
     if wheel_loads_n is not None:
-        nominal = np.asarray(veh.axle_loads_n, dtype=float)
-        est = 2.0 * float(np.sum(wheel_loads_n))
-        s = float(np.clip(est / nominal.sum(), 0.5, 2.0)) if np.isfinite(est) else 1.0
-        veh = replace(veh, axle_loads_n=tuple(float(x) for x in nominal * s))
+        veh = scaled_vehicle(veh, wheel_loads_n)
     vs = vehicle_system(Train((veh,)), "e", "left")
     free = np.setdiff1d(np.arange(vs.M.shape[0]), vs.wheel_dof)
     m, c, k = (a[np.ix_(free, free)] for a in (vs.M, vs.C, vs.K))
@@ -181,7 +188,9 @@ class StaticSolution:
     were used; ``modal_loads_n``: the modal fit's loads of every vehicle, before the
     significance gate (None: not kept); ``tau_samples``: the correlation time of what
     the modes leave of the residual (`correlation_samples`), over which the data were
-    weighed."""
+    weighed; ``profile_loads_n``: the loads of the fit with the rail's profile as the
+    train's shared unknown (`rail_profile.add_profile`; None: not fitted, as below
+    `rail_profile.PROFILE_MIN_SPEED_MPS`)."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -191,6 +200,7 @@ class StaticSolution:
     energy: np.ndarray
     modal_loads_n: np.ndarray | None = None  # every vehicle's modal loads, ungated
     tau_samples: float = 1.0
+    profile_loads_n: np.ndarray | None = None  # the rail profile fit's (None: not fitted)
 
 
 @dataclass(frozen=True, eq=False)
@@ -468,8 +478,9 @@ def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basi
 
 REFERENCE_PSD = "fra-class-5"  # the table's roughness: the site's level is relative to it
 TABLE_SCHEMA = "wim/dynamic_table/2"
-Estimator = Literal["constant", "modes"]
-ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")
+Estimator = Literal["constant", "modes", "profile"]
+ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile")
+REQUIRED_ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")  # in every zone's table
 ENERGY_PARTS = ("dynamic", "noise")
 Level = Literal["axle", "vehicle"]
 LEVELS: tuple[Level, ...] = ("axle", "vehicle")
@@ -493,10 +504,11 @@ class ZoneTable:
     """The residual dynamic error of each vehicle kind over one zone length.
 
     kinds : kind (`DynamicTable.kind`) -> estimator (``constant``: the solver's loads,
-        ``modes``: `static_loads`) -> level (``axle``: an axle's load, ``vehicle``: the
-        vehicle's mass) -> (n_v,) error scale relative to the static load or mass (1) at
-        each of the table's speeds, on a rail of the reference roughness, beyond what
-        the fit's own covariance says.
+        ``modes``: `static_loads`, ``profile``: `rail_profile.profile_loads` where it was
+        fitted, the constant loads below its speed; a zone's table may lack it) -> level
+        (``axle``: an axle's load, ``vehicle``: the vehicle's mass) -> (n_v,) error scale
+        relative to the static load or mass (1) at each of the table's speeds, on a rail
+        of the reference roughness, beyond what the fit's own covariance says.
     kind_rho : correlation of the axles' errors between two vehicles of the same kind
         in one train (the same suspension over the same rail at the same speed: nearly
         the same response); within a vehicle it follows from its two levels.
@@ -595,6 +607,8 @@ class DynamicTable:
         loads are constant forces)."""
         if kind is None:
             return max(self.rel_std(zone, k, "constant", speed_mps, level) for k in zone.kinds)
+        if estimator not in zone.kinds[kind]:
+            return math.inf  # an estimator the table was not made with: never the better
         return self._by_speed(zone.kinds[kind][estimator][level], speed_mps)
 
     def common_mps2(self, zone: ZoneTable, speed_mps: float) -> float:
@@ -652,7 +666,8 @@ class DynamicTable:
             speeds = tuple(float(v) for v in doc["speeds_mps"])
             zones = {int(n): tuple(sorted((ZoneTable(
                 {k: {e: {lv: tuple(float(x) for x in z["kinds"][k][e][lv]) for lv in LEVELS}
-                     for e in ESTIMATORS} for k in z["kinds"]}, float(z["kind_rho"]),
+                     for e in ESTIMATORS if e in REQUIRED_ESTIMATORS or e in z["kinds"][k]}
+                 for k in z["kinds"]}, float(z["kind_rho"]),
                 float(z["noise_n"]), float(z["ref_ms"]),
                 {k: {p: tuple(float(x) for x in z["energy"][k][p]) for p in ENERGY_PARTS}
                  for k in z["energy"]},
@@ -771,14 +786,24 @@ class Weighed:
     table_rel_std: np.ndarray
 
 
+def choose_estimator(cost: dict[str, float], modal: bool, profile: bool) -> Estimator:
+    """The estimator of the smallest ``cost`` (a vehicle's expected mass error) among those
+    that weighed it: the constant loads always, the modal ones if its modes were fitted
+    (``modal``), the profile fit's if it ran (``profile``); a tie keeps the simpler."""
+    avail: list[Estimator] = ["constant"] + (["modes"] if modal else []) \
+        + (["profile"] if profile else [])
+    return min(avail, key=lambda e: cost[e])
+
+
 def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
                   kinds: Sequence[str | None], speed_mps: float, table: DynamicTable,
                   zone: ZoneTable, k: float, unsprung_kg: np.ndarray | None = None
                   ) -> Weighed:
-    """Per vehicle, the constant loads of ``sol`` or the static loads of ``st``, whichever
-    the table at the site's roughness ``k`` says weighs the vehicle's mass the more
-    accurately (the modes help some kinds at some speeds and
-    hurt others; a vehicle whose modes `static_loads` did not fit is a constant one),
+    """Per vehicle, the constant loads of ``sol``, the modal loads of ``st`` or its rail
+    profile fit's, whichever the table at the site's roughness ``k`` says weighs the
+    vehicle's mass the most accurately (`choose_estimator`: the modes help some kinds at
+    some speeds and hurt others; a vehicle whose modes `static_loads` did not fit is not a
+    modal one),
     with a covariance that holds the dynamic part: per axle (k T Q)^2, correlated
     within the vehicle so that its mass has the table's vehicle error, by
     ``zone.kind_rho`` between vehicles of one kind, and, given each axle's unsprung
@@ -798,7 +823,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     rho = np.zeros((n, n))
     chosen: list[str] = []
     rel: list[float] = []
-    est_loads = {"constant": sol.loads_n, "modes": st.loads_n}
+    est_loads = {"constant": sol.loads_n, "modes": st.loads_n, "profile": st.profile_loads_n}
     # the common acceleration's part of each axle's error (N): the table's errors hold it
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
@@ -808,8 +833,8 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
         cost = {e: table.rel_std(zone, kind, e, speed_mps, "vehicle") for e in ESTIMATORS}
-        est: Estimator = "modes" if kind is not None and bool(st.modal[v_idx]) \
-            and cost["modes"] < cost["constant"] else "constant"
+        est = choose_estimator(cost, bool(st.modal[v_idx]), st.profile_loads_n is not None) \
+            if kind is not None else "constant"
         loads[m] = est_loads[est][m]
         g[m] = rel_common * np.abs(loads[m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")

@@ -68,10 +68,12 @@ from wim_estimator.errors import (
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
+from wim_estimator.rail_profile import ProfileModel, add_profile
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
 from wim_estimator.wheels import WheelConfig, passage_wheels
+from wim_model.rough_rail import point_stiffness_n_per_m
 from wim_model.track import TrackParams
 from wim_model.vehicles import REFERENCE_TYPES, catalogue_vehicle
 from wim_msgs_py.errors import RecordError
@@ -277,7 +279,8 @@ def fit_passage(
         if not keep.all():
             flags.append(PassageFlag.SAMPLES_DROPPED)
         keep &= ~stand
-        model = rail_model(basis_config(site, idx, cfg, rail), cfg)
+        config = basis_config(site, idx, cfg, rail)
+        model = rail_model(config, cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
         if learning is not None and model.sensitivity is not None:
@@ -293,7 +296,8 @@ def fit_passage(
             dyn = (dynamics if dynamics is not None else {}).setdefault(
                 rail, DynamicLearning(k0=cfg.dynamic_k0))
             sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
-                               t[keep] - t[keep][0], dyn, rail)
+                               t[keep] - t[keep][0], dyn, rail,
+                               ProfileModel(track_k_n_per_m=track_stiffness(config.track)))
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
@@ -509,10 +513,12 @@ def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int
 
 def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,
                  sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
-                 dyn: DynamicLearning, rail: str) -> Solution:
+                 dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None
+                 ) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
-    dynamics (`static_loads`, `weigh_dynamic`); the site learns its roughness from the
-    passage's reference vehicles (locomotives of known mass) before the rest is weighed."""
+    dynamics (`static_loads`, `rail_profile.add_profile` with ``profile``,
+    `weigh_dynamic`); the site learns its roughness from the passage's reference
+    vehicles (locomotives of known mass) before the rest is weighed."""
     n = sol.loads_n.size
     if layout is None or layout.n_axles != n:
         vehicle_of, vehicles = np.zeros(n, dtype=int), [None]
@@ -521,7 +527,8 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         vehicle_of = np.asarray(layout.vehicle_of_axle)
         types = layout.vehicle_types
         vehicles = [catalogue_vehicle(vt) for vt in types]
-    st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
+    st = add_profile(static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s),
+                     axles, speeds, basis, sol, vehicles, vehicle_of, profile)
     speed = float(np.mean(speeds))
     table = dynamic_table()
     zone = table.zone(basis.n_channels, noise_level_n(sol))
@@ -535,6 +542,13 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)
     return weigh_learning(sol, st, vehicle_of, kinds, speed, table, zone, dyn, ref, known,
                           unsprung_per_axle_kg(vehicles, vehicle_of)).solution
+
+
+@lru_cache(maxsize=8)
+def track_stiffness(track: TrackParams) -> float:
+    """The site's track's static point stiffness (N/m: `point_stiffness_n_per_m`), the
+    rail profile fit's track spring."""
+    return point_stiffness_n_per_m(track)
 
 
 @lru_cache(maxsize=1)

@@ -88,6 +88,7 @@ from wim_estimator.dynamic import (
     DynamicTable,
     ZoneTable,
     band_full,
+    choose_estimator,
     noise_floor,
     noise_level_n,
     static_loads,
@@ -98,6 +99,7 @@ from wim_estimator.dynamic import (
 from wim_estimator.estimate import dynamic_table
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.learnt_site import site_solve
+from wim_estimator.rail_profile import add_profile
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
@@ -323,6 +325,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, model, sol, train.vehicles, train.vehicle_index,
                                   t_s)
+                if n == ZONES[0]:  # the longer zones: the site-design comparison, as before
+                    st = add_profile(st, ax, sp, model, sol, train.vehicles,
+                                     train.vehicle_index)
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0]:
@@ -330,7 +335,7 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                             train.vehicle_index, t_s, noise_rms_n(lc))
                     covs = noise_floor(*args)
                     rec["floor"][lc, n] = {est: _vehicle_std(c, train.vehicle_index)
-                                           for est, c in zip(TABLE_ESTIMATORS, covs,
+                                           for est, c in zip(("constant", "modes"), covs,
                                                              strict=True)}
                     rel = bounce_rel(rail_class, v, train, n, noise_level_n(sol))
                     rec["floor"][lc, n]["bounce"] = _vehicle_std(
@@ -452,6 +457,7 @@ class _Row:
     scale: float
     loco: np.ndarray
     modal: np.ndarray
+    profile: bool
     errs: dict[str, tuple[np.ndarray, np.ndarray]]
     mu: np.ndarray
     fit_cov: np.ndarray
@@ -459,14 +465,13 @@ class _Row:
     def chosen(self, k: int, vehicle_table: dict[str, dict[str, tuple[float, ...]]],
                speeds: tuple[float, ...]) -> str:
         """The estimator `weigh_dynamic` takes for vehicle ``k`` at the rail's amplitude:
-        the smaller expected mass error (fit variance + table), modes only if fitted."""
-        if not self.modal[k]:
-            return "constant"
+        the smaller expected mass error (fit variance + table) of those that weighed it
+        (`choose_estimator`)."""
         j, m = speeds.index(self.v), self.veh == k
         cost = {e: _mass_error(self.errs[e][0][m], self.errs[e][1][m], self.q[m])[1]
                 + (self.scale * vehicle_table[self.kinds[k]][e][j]) ** 2
-                for e in TABLE_ESTIMATORS}
-        return "modes" if cost["modes"] < cost["constant"] else "constant"
+                if e in vehicle_table[self.kinds[k]] else math.inf for e in TABLE_ESTIMATORS}
+        return choose_estimator(cost, bool(self.modal[k]), self.profile)
 
 
 def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
@@ -484,8 +489,12 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
                  for k, vt in enumerate(r["types"])]
         # both beyond the constant fit's variance, the noise's (`weigh_dynamic`)
-        errs = {"constant": (sol.loads_n / q - 1.0, sol.std_n**2 / q**2),
-                "modes": (st.loads_n / q - 1.0, sol.std_n**2 / q**2)}
+        f2s = sol.std_n**2 / q**2
+        errs = {"constant": (sol.loads_n / q - 1.0, f2s), "modes": (st.loads_n / q - 1.0, f2s)}
+        # below its speed the profile fit does not run and the constant loads stand for it
+        if key[1] == ZONES[0]:
+            errs["profile"] = (st.profile_loads_n / q - 1.0, f2s) \
+                if st.profile_loads_n is not None else errs["constant"]
         for est, (xs, f2s) in errs.items():
             for k, kind in enumerate(kinds):
                 if est == "modes" and not st.modal[k]:
@@ -499,8 +508,9 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         for kind, e in zip(kinds, st.energy, strict=True):
             if np.isfinite(e):
                 energy.setdefault((kind, v), []).append((scale**2, float(e)))
-        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, errs,
-                         _unsprung(r), band_full(sol.cov_band)))
+        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal,
+                         st.profile_loads_n is not None, errs, _unsprung(r),
+                         band_full(sol.cov_band)))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale both estimators alike
     for lv in LEVELS:
@@ -509,7 +519,8 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         levels[lv] = {kind: {e: tuple(cj * x for cj, x in zip(c, t, strict=True))
                              for e, t in ests.items()}
                       for kind, ests in levels[lv].items()}
-    table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS}
+    table = {kind: {e: {lv: levels[lv][kind][e] for lv in LEVELS} for e in TABLE_ESTIMATORS
+                    if e in levels["axle"][kind]}
              for kind in levels["axle"]}
     vehicle_table = {k: {e: t["vehicle"] for e, t in ests.items()} for k, ests in table.items()}
     common, common_rel, gain = _common(rows, vehicle_table, speeds)
@@ -528,8 +539,10 @@ def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...]
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Each axle's error (N) with the estimator `weigh_dynamic` would take for its vehicle,
     and the fit's covariance of those errors (N^2: the constant fit's, `_Row.fit_cov`)."""
-    est = np.array([row.chosen(k, vehicle_table, speeds) for k in row.veh])
-    x = np.where(est == "modes", row.errs["modes"][0], row.errs["constant"][0]) * row.q
+    x = np.zeros(row.veh.size)
+    for k in range(len(row.kinds)):
+        m = row.veh == k
+        x[m] = row.errs[row.chosen(k, vehicle_table, speeds)][0][m] * row.q[m]
     return x, row.fit_cov
 
 
@@ -664,7 +677,7 @@ def _shrunk(acc: dict[tuple[str, float, str], list[np.ndarray]], speeds: tuple[f
 
     kinds = sorted({k for k, _, _ in acc})
     out: dict[str, dict[str, tuple[float, ...]]] = {k: {} for k in kinds}
-    for est in TABLE_ESTIMATORS:
+    for est in (e for e in TABLE_ESTIMATORS if any(x == e for _, _, x in acc)):
         pooled = {v: ms([a for (k, u, e), c in acc.items() if u == v and e == est for a in c])
                   for v in speeds}
         for kind in kinds:
@@ -758,21 +771,23 @@ def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
 def _floors(recs: list[dict[str, object]], key: tuple[str, int]) -> dict[str, np.ndarray]:
     """Per wagon (%, of its static mass): the standard errors the noise alone leaves
     (``constant``, ``modes``: `noise_floor`), the modal model's Bayesian bound for the
-    bounce's own variance (``bounce``, `bounce_rel`; absent from fits saved before it)
-    and the error of the modal fit of every vehicle, before the significance gate
-    (``modes_all``)."""
-    out: dict[str, list[float]] = {"constant": [], "modes": [], "bounce": [], "modes_all": []}
+    bounce's own variance (``bounce``, `bounce_rel`; absent from fits saved before it),
+    the error of the modal fit of every vehicle, before the significance gate
+    (``modes_all``), and of the rail profile fit where it ran (``profile``)."""
+    out: dict[str, list[float]] = {"constant": [], "modes": [], "bounce": [], "modes_all": [],
+                                   "profile": []}
     for r in recs:
         q, veh = r["static_n"], r["vehicle"]
         st = r["fits"][key][1]
         for k in np.unique(veh[~r["loco"]]):
             mass = float(q[veh == k].sum())
-            for est in (*TABLE_ESTIMATORS, "bounce"):
+            for est in ("constant", "modes", "bounce"):
                 if est in r["floor"][key]:
                     out[est].append(100.0 * float(r["floor"][key][est][k]) / mass)
-            if st.modal_loads_n is not None:
-                out["modes_all"].append(
-                    100.0 * abs(float(st.modal_loads_n[veh == k].sum()) / mass - 1.0))
+            for name, loads in (("modes_all", st.modal_loads_n),
+                                ("profile", getattr(st, "profile_loads_n", None))):
+                if loads is not None:  # (fits saved before the profile fit have none)
+                    out[name].append(100.0 * abs(float(loads[veh == k].sum()) / mass - 1.0))
     return {k: np.array(v) for k, v in out.items()}
 
 
@@ -799,7 +814,7 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
     of the bounce's own size (``bounce``: the Bayesian bound of any estimator that does
     not know the bounce beyond its variance, `bounce_rel`), each the p95 of the wagons'
     Gaussian errors of those standard errors (`gaussian_p95`); and what the modal fit of
-    every vehicle (ungated) achieved."""
+    every vehicle (ungated) and the rail profile fit of every vehicle achieved."""
     out = {}
     for rc in RAIL_CLASSES:
         for v in speeds:
@@ -816,8 +831,8 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
                     "wagon_noise_floor_pct_p95": floor_c,
                     "wagon_modal_floor_pct_p95": floor_m,
                     "wagon_bounce_floor_pct_p95": floor_b,
-                    "modes_all_wagon_error_pct_p95": float(np.percentile(f["modes_all"], 95))
-                    if f["modes_all"].size else float("nan"),
+                    **{f"{name}_wagon_error_pct_p95": float(np.percentile(f[name], 95))
+                       if f[name].size else float("nan") for name in ("modes_all", "profile")},
                     "goal_above_noise_floor": bool(0.5 * base > floor_c),
                     "goal_above_modal_floor": bool(0.5 * base > floor_m),
                     "goal_above_bounce_floor": bool(not 0.5 * base <= floor_b)}

@@ -1,0 +1,245 @@
+"""Static loads with the site's rail profile as the train's one shared unknown.
+
+Every vehicle of a train runs over the same rail, and its wheel forces are those of a
+linear system driven by that rail's vertical profile (`wim_model.rough_rail`: the
+vehicle's suspension on its contact springs, which reproduces the simulated contact
+forces at a correlation of 0.99). So instead of giving each vehicle its own free modal
+amplitudes (`dynamic.static_loads`), the profile itself can be the unknown: over the
+stretch behind and under the zone (a period of `ProfileModel.period_m`) it is a sum of
+harmonics r(x) = sum_k a_k cos Omega_k (x - x_e) + b_k sin Omega_k (x - x_e), and every
+axle's dynamic force is linear in (a, b) through its vehicle's transfer function at
+omega = Omega v. The profile's spectrum is its prior: the rail class's PSD S(Omega)
+gives a_k, b_k independent of variance S(Omega_k) dOmega (a stationary Gaussian
+profile on the period), times the site's roughness squared relative to the reference
+rail. One passage's fit (`profile_loads`) then has the static loads (flat prior), the
+profile's harmonics and an offset and a zero drift per channel as unknowns, and its
+posterior holds what every axle's force over the zone tells of the rail and so of every
+other vehicle's bounce: the information one vehicle's modes alone do not have (their
+amplitudes are tied across vehicles, and to the forced response at the profile's
+wavelengths).
+
+The data are weighed in two passes, as `static_loads` does: white at the channels'
+noise, then, over the first fit's residual, by its correlation time (`dynamic.
+correlation_samples`) and its chi^2 per degree of freedom beyond 1 (what the model does
+not describe counts as noise of that size). Samples are averaged in blocks of
+`ProfileModel.decimate` (the signals are band-limited by the load cells' G(s), 20 Hz;
+blocks of 10 ms keep 94 % of a 20 Hz component and cost 10x less).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from wim_estimator.basis import Basis, RigidAxles
+from wim_estimator.dynamic import (
+    REFERENCE_PSD,
+    StaticSolution,
+    correlation_samples,
+    scaled_vehicle,
+)
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
+from wim_estimator.solver import Solution
+from wim_model.irregularity import psd_function
+from wim_model.rough_rail import wheel_force_transfer
+from wim_model.vehicles import Vehicle
+from wim_msgs_py.errors import RecordError
+
+# the paper track's static point stiffness over a sleeper (wim_model.rough_rail.
+# point_stiffness_n_per_m(track_preset("paper")): 1.23e8 N/m; the Winkler value is 1.225e8)
+PAPER_TRACK_K_N_PER_M = 1.23e8
+
+
+@dataclass(frozen=True)
+class ProfileModel:
+    """The rail profile's representation and prior.
+
+    period_m : the stretch the harmonics describe, ending ``lead_m`` past the zone's last
+        channel (m): longer than a vehicle's memory of the rail behind it (its slowest
+        free decay, 1.74 s in the catalogue, times the speed) plus a train's length.
+    band_m : (shortest, longest) wavelength of the harmonics (m).
+    psd : the spectrum's shape (`wim_model.irregularity.PSDS`), ``roughness`` its
+        amplitude (1: the spectrum as named; FRA class 6 is 0.40 of class 5's).
+    track_k_n_per_m : the track's static point stiffness, in series with the contact.
+    decimate : samples averaged per row of the fit.
+    """
+
+    period_m: float = 256.0
+    band_m: tuple[float, float] = (2.0, 100.0)
+    psd: str = REFERENCE_PSD
+    roughness: float = 0.4
+    track_k_n_per_m: float = PAPER_TRACK_K_N_PER_M
+    lead_m: float = 10.0
+    decimate: int = 10
+
+    def validate(self, path: str = "profile") -> None:
+        """Raise `RecordError` naming the first bad field."""
+        lo, hi = self.band_m
+        checks = {
+            "period_m": math.isfinite(self.period_m) and self.period_m >= hi,
+            "band_m": math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi,
+            "roughness": math.isfinite(self.roughness) and self.roughness > 0,
+            "track_k_n_per_m": math.isfinite(self.track_k_n_per_m) and self.track_k_n_per_m > 0,
+            "lead_m": math.isfinite(self.lead_m) and self.lead_m >= 0,
+            "decimate": self.decimate >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise RecordError(f"{path}.{name}", f"out of range: {getattr(self, name)!r}")
+        psd_function(self.psd)
+
+    def harmonics(self) -> np.ndarray:
+        """(n_k,) the harmonics' spatial frequencies Omega_k = 2 pi k / period (rad/m)
+        inside the band."""
+        k = np.arange(1, int(self.period_m / self.band_m[0]) + 1)
+        om = 2.0 * math.pi * k / self.period_m
+        return om[(om >= 2.0 * math.pi / self.band_m[1]) & (om <= 2.0 * math.pi / self.band_m[0])]
+
+    def prior_var(self) -> np.ndarray:
+        """(2 n_k,) the prior variances of (a, b) (m^2): S(Omega_k) dOmega roughness^2."""
+        om = self.harmonics()
+        v = psd_function(self.psd)(om) * (2.0 * math.pi / self.period_m) * self.roughness**2
+        return np.r_[v, v]
+
+
+@dataclass(frozen=True, eq=False)
+class ProfileSolution:
+    """`profile_loads`' result: ``loads_n`` (n_axles,) the static loads (N per wheel),
+    ``cov`` (n_axles, n_axles) their posterior covariance (N^2: the noise's and the
+    profile's share, the data weighed as the second pass did), ``profile`` (2 n_k,) the
+    harmonics' posterior mean (m), ``data_scale`` the second pass's factor on the noise
+    variance (correlation time x chi^2 per dof, >= 1 per block of samples)."""
+
+    loads_n: np.ndarray
+    cov: np.ndarray
+    profile: np.ndarray
+    data_scale: float
+
+
+def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
+    """The block means over rows of ``dec`` samples of ``a`` (..., n_t) starting at sample
+    ``k0``: (first row, (..., n_rows_covered)), zeros outside."""
+    r0 = k0 // dec
+    pad = k0 - r0 * dec
+    n_t = a.shape[-1]
+    n_b = min(-(-(pad + n_t) // dec), n_rows - r0)
+    full = np.zeros((*a.shape[:-1], n_b * dec))
+    m = min(n_t, n_b * dec - pad)
+    full[..., pad:pad + m] = a[..., :m]
+    return r0, full.reshape(*a.shape[:-1], n_b, dec).mean(axis=-1)
+
+
+def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
+                    vehicle_of: np.ndarray, loads_n: np.ndarray, offsets_m: np.ndarray,
+                    speed_mps: np.ndarray) -> list[np.ndarray | None]:
+    """Per axle, (n_k,) complex z_ik = sum_j T_ij e^{i Omega (o_i - o_j)} over its
+    vehicle's wheels j (None: a vehicle the catalogue does not know)."""
+    om = model.harmonics()
+    out: list[np.ndarray | None] = [None] * vehicle_of.size
+    for k, veh in enumerate(train_vehicles):
+        axles = np.nonzero(vehicle_of == k)[0]
+        if veh is None or axles.size != veh.n_axles:
+            continue
+        v = float(np.mean(speed_mps[axles]))
+        t = wheel_force_transfer(scaled_vehicle(veh, loads_n[axles]), om * v,
+                                 model.track_k_n_per_m)
+        o = offsets_m[axles]
+        for a, i in enumerate(axles):
+            out[i] = np.einsum("kj,kj->k", t[:, a, :],
+                               np.exp(1j * om[:, None] * (o[a] - o[None, :])))
+    return out
+
+
+def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
+                  train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
+                  model: ProfileModel | None = None) -> ProfileSolution:
+    """Static wheel loads of one passage with the rail profile as the shared unknown.
+
+    Parameters
+    ----------
+    ax, speeds_mps : the rigid train's axle positions and speeds (m/s, (n_axles,)) given
+        to `solve`.
+    basis : the basis ``sol`` was fitted on (the site's, learnt or not).
+    sol : its `best` solution, with its residual (n_ch, n_s) kept.
+    train_vehicles : the vehicles by RFID type (None: unknown, its loads stay constant).
+    vehicle_of : (n_axles,) vehicle index of every axle.
+    model : the profile's representation and prior (`ProfileModel`).
+    """
+    model = model or ProfileModel()
+    model.validate()
+    if sol.residual.size == 0:
+        raise RecordError("solution.residual", "profile_loads needs the fit's residual")
+    r = np.nan_to_num(sol.residual)
+    n_ch, n_s = r.shape
+    n_ax = sol.loads_n.size
+    dec = model.decimate
+    n_rows = -(-n_s // dec)
+    om = model.harmonics()
+    n_c = 2 * om.size
+    x_ref = float(np.mean(basis.channel_x_m))
+    adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
+    sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
+    win = basis.windows(adj, sp)
+    offsets = np.asarray(adj.offsets_m, dtype=float)
+    z = _axle_functions(model, train_vehicles, vehicle_of, sol.loads_n, offsets, sp)
+    x_e = float(np.max(basis.channel_x_m)) + model.lead_m
+    n_u = n_ax + n_c + 2 * n_ch
+    design = np.zeros((n_u, n_ch, n_rows))
+    for i in range(n_ax):
+        k0 = int(win.k0[i])
+        r0, vals = _block_mean(win.values[i], k0, dec, n_rows)
+        design[i, :, r0:r0 + vals.shape[-1]] = vals
+        if z[i] is None:
+            continue
+        e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - x_e))
+        force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each harmonic
+        r0, cols = _block_mean(force[:, None, :] * win.values[i][None], k0, dec, n_rows)
+        design[n_ax:n_ax + n_c, :, r0:r0 + cols.shape[-1]] += cols
+    tau = _block_mean(((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None], 0, dec, n_rows)[1][0]
+    for j in range(n_ch):
+        design[n_ax + n_c + j, j] = 1.0
+        design[n_ax + n_c + n_ch + j, j] = tau
+    used = np.asarray(sol.channel_used, dtype=bool)
+    w = np.where(used, dec / np.maximum(sol.noise, 1e-300) ** 2, 0.0)
+    x_mat = design.reshape(n_u, -1)
+    rows = _block_mean(r, 0, dec, n_rows)[1].ravel()
+    w_rows = np.repeat(w, n_rows)
+    ci = np.arange(n_ax, n_ax + n_c)
+    prec = 1.0 / model.prior_var()
+    pinned = np.r_[n_ax + n_c + np.nonzero(~used)[0], n_ax + n_c + n_ch + np.nonzero(~used)[0]]
+
+    def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
+        xw = x_mat * (w_rows / scale)
+        n_mat = xw @ x_mat.T
+        n_mat[ci, ci] += prec
+        n_mat[pinned, pinned] = 1.0
+        n_inv = np.linalg.inv(n_mat)
+        return n_inv, n_inv @ (xw @ rows)
+
+    _, delta = posterior(1.0)
+    misfit = (rows - x_mat.T @ delta).reshape(n_ch, n_rows)
+    dof = max(1, int(used.sum()) * n_rows - n_u)
+    chi2 = float(np.sum(w[:, None] * misfit**2) / dof)
+    scale = correlation_samples(misfit, used) * max(chi2, 1.0)
+    n_inv, delta = posterior(scale)
+    return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci], scale)
+
+
+PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site's track
+
+
+def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis,
+                sol: Solution, train_vehicles: Sequence[Vehicle | None],
+                vehicle_of: np.ndarray, model: ProfileModel | None = None,
+                min_speed_mps: float = PROFILE_MIN_SPEED_MPS) -> StaticSolution:
+    """``st`` with the rail profile fit's loads (`profile_loads`) when the passage is faster
+    than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a slower train's dynamics
+    are small (the zone averages them: docs/estimator.md) and it is the one that teaches
+    the site's track (`learnt_site`); and unchanged when ``sol`` kept no residual."""
+    if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
+        return st
+    fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model)
+    return replace(st, profile_loads_n=fit.loads_n)
