@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from wim_estimator.basis import Basis, RigidAxles
+from wim_estimator.basis import Basis, RigidAxles, Windows
 from wim_estimator.dynamic import (
     REFERENCE_PSD,
     StaticSolution,
@@ -65,6 +65,8 @@ class ProfileModel:
         amplitude (1: the spectrum as named; FRA class 6 is 0.40 of class 5's).
     track_k_n_per_m : the track's static point stiffness, in series with the contact.
     decimate : samples averaged per row of the fit.
+    mass_passes : fits, each with the vehicles scaled to the previous one's masses
+        (`profile_loads`).
     """
 
     period_m: float = 256.0
@@ -74,6 +76,7 @@ class ProfileModel:
     track_k_n_per_m: float = PAPER_TRACK_K_N_PER_M
     lead_m: float = 10.0
     decimate: int = 10
+    mass_passes: int = 2
 
     def validate(self, path: str = "profile") -> None:
         """Raise `RecordError` naming the first bad field."""
@@ -85,6 +88,7 @@ class ProfileModel:
             "track_k_n_per_m": math.isfinite(self.track_k_n_per_m) and self.track_k_n_per_m > 0,
             "lead_m": math.isfinite(self.lead_m) and self.lead_m >= 0,
             "decimate": self.decimate >= 1,
+            "mass_passes": self.mass_passes >= 1,
         }
         for name, ok in checks.items():
             if not ok:
@@ -167,65 +171,104 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     train_vehicles : the vehicles by RFID type (None: unknown, its loads stay constant).
     vehicle_of : (n_axles,) vehicle index of every axle.
     model : the profile's representation and prior (`ProfileModel`).
+
+    A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
+    at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
+    resonance by a fifth), known only through the loads being estimated: each vehicle is
+    scaled to the constant loads' mass, then (``model.mass_passes`` = 2) refitted scaled
+    to the first profile fit's.
     """
     model = model or ProfileModel()
     model.validate()
     if sol.residual.size == 0:
         raise RecordError("solution.residual", "profile_loads needs the fit's residual")
-    r = np.nan_to_num(sol.residual)
-    n_ch, n_s = r.shape
-    n_ax = sol.loads_n.size
-    dec = model.decimate
-    n_rows = -(-n_s // dec)
-    om = model.harmonics()
-    n_c = 2 * om.size
-    x_ref = float(np.mean(basis.channel_x_m))
-    adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
-    sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
-    win = basis.windows(adj, sp)
-    offsets = np.asarray(adj.offsets_m, dtype=float)
-    z = _axle_functions(model, train_vehicles, vehicle_of, sol.loads_n, offsets, sp)
-    x_e = float(np.max(basis.channel_x_m)) + model.lead_m
-    n_u = n_ax + n_c + 2 * n_ch
-    design = np.zeros((n_u, n_ch, n_rows))
-    for i in range(n_ax):
-        k0 = int(win.k0[i])
-        r0, vals = _block_mean(win.values[i], k0, dec, n_rows)
-        design[i, :, r0:r0 + vals.shape[-1]] = vals
-        if z[i] is None:
-            continue
-        e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - x_e))
-        force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each harmonic
-        r0, cols = _block_mean(force[:, None, :] * win.values[i][None], k0, dec, n_rows)
-        design[n_ax:n_ax + n_c, :, r0:r0 + cols.shape[-1]] += cols
-    tau = _block_mean(((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None], 0, dec, n_rows)[1][0]
-    for j in range(n_ch):
-        design[n_ax + n_c + j, j] = 1.0
-        design[n_ax + n_c + n_ch + j, j] = tau
-    used = np.asarray(sol.channel_used, dtype=bool)
-    w = np.where(used, dec / np.maximum(sol.noise, 1e-300) ** 2, 0.0)
-    x_mat = design.reshape(n_u, -1)
-    rows = _block_mean(r, 0, dec, n_rows)[1].ravel()
-    w_rows = np.repeat(w, n_rows)
-    ci = np.arange(n_ax, n_ax + n_c)
-    prec = 1.0 / model.prior_var()
-    pinned = np.r_[n_ax + n_c + np.nonzero(~used)[0], n_ax + n_c + n_ch + np.nonzero(~used)[0]]
+    system = _System.build(ax, speeds_mps, basis, sol, model)
+    fit = system.solve(model, train_vehicles, vehicle_of, sol.loads_n)
+    for _ in range(model.mass_passes - 1):
+        fit = system.solve(model, train_vehicles, vehicle_of, fit.loads_n)
+    return fit
 
-    def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
-        xw = x_mat * (w_rows / scale)
-        n_mat = xw @ x_mat.T
-        n_mat[ci, ci] += prec
-        n_mat[pinned, pinned] = 1.0
-        n_inv = np.linalg.inv(n_mat)
-        return n_inv, n_inv @ (xw @ rows)
 
-    _, delta = posterior(1.0)
-    misfit = (rows - x_mat.T @ delta).reshape(n_ch, n_rows)
-    dof = max(1, int(used.sum()) * n_rows - n_u)
-    chi2 = float(np.sum(w[:, None] * misfit**2) / dof)
-    scale = correlation_samples(misfit, used) * max(chi2, 1.0)
-    n_inv, delta = posterior(scale)
-    return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci], scale)
+@dataclass(frozen=True, eq=False)
+class _System:
+    """What the profile fit's design shares between passes: the passage's windows at the
+    solver's kinematics, the residual's block means and the channels' weights."""
+
+    sol: Solution
+    win: Windows
+    offsets_m: np.ndarray
+    speeds_mps: np.ndarray
+    x_e: float
+    rows: np.ndarray  # (n_ch, n_rows) block means of the residual
+    w: np.ndarray  # (n_ch,) weight of one block mean (1 / its noise variance)
+    n_s: int
+
+    @classmethod
+    def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
+              model: ProfileModel) -> _System:
+        x_ref = float(np.mean(basis.channel_x_m))
+        adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
+        sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
+        r = np.nan_to_num(sol.residual)
+        n_rows = -(-r.shape[1] // model.decimate)
+        used = np.asarray(sol.channel_used, dtype=bool)
+        w = np.where(used, model.decimate / np.maximum(sol.noise, 1e-300) ** 2, 0.0)
+        return cls(sol, basis.windows(adj, sp), np.asarray(adj.offsets_m, dtype=float), sp,
+                   float(np.max(basis.channel_x_m)) + model.lead_m,
+                   _block_mean(r, 0, model.decimate, n_rows)[1], w, r.shape[1])
+
+    def solve(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
+              vehicle_of: np.ndarray, scale_loads_n: np.ndarray) -> ProfileSolution:
+        """The two-pass posterior with every vehicle scaled to ``scale_loads_n``."""
+        sol, win, dec = self.sol, self.win, model.decimate
+        n_ch, n_rows = self.rows.shape
+        n_ax = sol.loads_n.size
+        om = model.harmonics()
+        n_c = 2 * om.size
+        z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
+                            self.speeds_mps)
+        n_u = n_ax + n_c + 2 * n_ch
+        design = np.zeros((n_u, n_ch, n_rows))
+        for i in range(n_ax):
+            k0 = int(win.k0[i])
+            r0, vals = _block_mean(win.values[i], k0, dec, n_rows)
+            design[i, :, r0:r0 + vals.shape[-1]] = vals
+            if z[i] is None:
+                continue
+            e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - self.x_e))
+            force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each harmonic
+            r0, cols = _block_mean(force[:, None, :] * win.values[i][None], k0, dec, n_rows)
+            design[n_ax:n_ax + n_c, :, r0:r0 + cols.shape[-1]] += cols
+        tau = _block_mean(((np.arange(self.n_s) - 0.5 * (self.n_s - 1)) / self.n_s)[None],
+                          0, dec, n_rows)[1][0]
+        for j in range(n_ch):
+            design[n_ax + n_c + j, j] = 1.0
+            design[n_ax + n_c + n_ch + j, j] = tau
+        used = self.w > 0
+        x_mat = design.reshape(n_u, -1)
+        rows = self.rows.ravel()
+        w_rows = np.repeat(self.w, n_rows)
+        ci = np.arange(n_ax, n_ax + n_c)
+        prec = 1.0 / model.prior_var()
+        pinned = np.r_[n_ax + n_c + np.nonzero(~used)[0],
+                       n_ax + n_c + n_ch + np.nonzero(~used)[0]]
+
+        def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
+            xw = x_mat * (w_rows / scale)
+            n_mat = xw @ x_mat.T
+            n_mat[ci, ci] += prec
+            n_mat[pinned, pinned] = 1.0
+            n_inv = np.linalg.inv(n_mat)
+            return n_inv, n_inv @ (xw @ rows)
+
+        _, delta = posterior(1.0)
+        misfit = (rows - x_mat.T @ delta).reshape(n_ch, n_rows)
+        dof = max(1, int(used.sum()) * n_rows - n_u)
+        chi2 = float(np.sum(self.w[:, None] * misfit**2) / dof)
+        scale = correlation_samples(misfit, used) * max(chi2, 1.0)
+        n_inv, delta = posterior(scale)
+        return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
+                               scale)
 
 
 PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site's track

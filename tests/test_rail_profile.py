@@ -1,0 +1,151 @@
+"""The rail profile as the train's shared unknown (`wim_estimator.rail_profile`), on
+signals built from the estimator's own influence lines with wheel forces driven by a
+profile drawn from the model's prior: the model holds exactly, so the static loads must
+come back, and the posterior must be calibrated (a Bayesian posterior under its own
+prior: errors over standard errors of unit rms)."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from wim_estimator import basis as basis_mod
+from wim_estimator import rail_profile
+from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.dynamic import StaticSolution
+from wim_estimator.rail_profile import ProfileModel, add_profile, profile_loads
+from wim_estimator.solver import SolverOptions, solve
+from wim_model.irregularity import psd_function
+from wim_model.rough_rail import wheel_force_transfer
+from wim_model.track import track_preset
+from wim_model.vehicles import Train, passenger_coach, sgns, shimmns
+from wim_msgs_py.errors import RecordError
+from wim_msgs_py.records import SensorDynamics
+
+RATE = 1000.0
+CH = tuple(0.6 * k for k in range(10))
+MODEL = ProfileModel(roughness=1.0)
+
+
+@pytest.fixture(scope="module")
+def basis(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("WIM_CACHE_DIR", str(tmp_path_factory.mktemp("basis")))
+    mp.setattr(basis_mod, "_MEMO", {})
+    yield get_basis(BasisConfig(track_preset("paper"), CH, RATE, SensorDynamics(20.0, 0.7),
+                                speeds_mps=(15.0, 20.0, 25.0)))
+    mp.undo()
+
+
+def _passage(basis, train, v, rng, noise_n=20.0):
+    """Samples of ``train`` at ``v`` on a profile drawn from `MODEL`'s prior: each wheel's
+    force is its static load plus the sum over the profile's harmonics of the vehicle's
+    response (`wheel_force_transfer`) to the harmonic under every one of its wheels."""
+    offs = train.axle_offsets_m
+    q = train.static_wheel_loads_n("left")
+    x0 = CH[0] - 4.0 - 0.5 * v
+    n_s = int((CH[-1] + 4.0 + offs[-1] - x0) / v * RATE + 0.25 * RATE)
+    t = np.arange(n_s) / RATE
+    ax = RigidAxles(x0 + v * t, offs)
+    om = MODEL.harmonics()
+    sd = np.sqrt(MODEL.prior_var())
+    c = sd[:om.size] * rng.standard_normal(om.size) - 1j * sd[om.size:] * rng.standard_normal(
+        om.size)  # r(x) = Re[c e^{i Omega (x - x_e)}] = a cos + b sin
+    x_e = max(CH) + MODEL.lead_m
+    force = np.repeat(q[:, None], n_s, axis=1)
+    start = 0
+    for veh in train.vehicles:
+        n = veh.n_axles
+        tr = wheel_force_transfer(veh, om * v, MODEL.track_k_n_per_m)
+        for j in range(n):  # the profile under wheel j
+            under = c[None, :] * np.exp(1j * np.outer(x0 + v * t - offs[start + j] - x_e, om))
+            force[start:start + n] += np.real(under @ tr[:, :, j]).T
+        start += n
+    win = basis.windows(ax, np.full(offs.size, v))
+    y = np.zeros((len(CH), n_s))
+    for i in range(offs.size):
+        y[:, win.k0[i]:win.k1[i]] += win.values[i] * force[i, win.k0[i]:win.k1[i]]
+    y += rng.normal(0.0, noise_n, y.shape)
+    return y, ax, np.full(offs.size, v), q, force
+
+
+OPT = SolverOptions(site_fit=False, conservation_scale=False, refine_kinematics=False)
+TRAIN = Train((shimmns("loaded", "a"), sgns("part", "b"), passenger_coach("c")))
+
+
+def _errors(basis, model, draws=12):
+    rng = np.random.default_rng(3)
+    e_const, e_prof, z = [], [], []
+    for _ in range(draws):
+        y, ax, sp, q, _ = _passage(basis, TRAIN, 20.0, rng)
+        sol = solve(y, ax, sp, basis, "best", OPT)
+        fit = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, model)
+        e_const.append(sol.loads_n / q - 1.0)
+        e_prof.append(fit.loads_n / q - 1.0)
+        z.append((fit.loads_n - q) / np.sqrt(np.diag(fit.cov)))
+    return tuple(float(np.sqrt(np.mean(np.concatenate(a) ** 2))) for a in (e_const, e_prof, z))
+
+
+def test_the_profile_fit_recovers_the_static_loads_and_its_posterior_is_calibrated(
+        basis, monkeypatch):
+    """With each vehicle's mass known (its suspension as simulated), the model holds
+    exactly: the posterior mean takes out what the constant loads carry of the bounce, and
+    the errors are as large as the posterior says."""
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads: veh)
+    const, prof, z = _errors(basis, MODEL, draws=30)  # one profile per draw: 30 samples
+    print(f"masses known: axle error rms, constant loads {100 * const:.2f} %, profile fit "
+          f"{100 * prof:.2f} %; z rms {z:.2f}")
+    assert const > 0.01  # the dynamics show in the zone's mean forces ...
+    assert prof < 0.15 * const  # ... and the profile takes them out
+    assert 0.75 < z < 1.3  # a calibrated posterior (30 draws: the rms within ~25 %)
+
+
+def test_the_masses_estimated_cost_a_little_and_a_second_pass_wins_most_of_it_back(basis):
+    """With each vehicle scaled to its estimated mass (the product's case: the constant
+    loads are off by the bounce, and a loaded wagon's response near resonance moves by a
+    fifth for 3 % of mass), the second pass, scaled to the first profile fit's masses, is
+    nearer the known-mass fit; the posterior, which takes the mass as known, is then too
+    sure (the dynamic table carries that in the field)."""
+    const, one, z_one = _errors(basis, replace(MODEL, mass_passes=1))
+    _, two, z_two = _errors(basis, MODEL)
+    print(f"masses estimated: axle error rms, constant loads {100 * const:.2f} %, profile "
+          f"fit one pass {100 * one:.2f} % (z rms {z_one:.2f}), two {100 * two:.2f} % "
+          f"(z rms {z_two:.2f})")
+    assert two < 0.8 * one < 0.3 * const
+    assert z_two < z_one
+
+
+def test_prior_variance_is_the_spectrum_over_the_band():
+    """Sum of the harmonics' variances = the integral of the one-sided PSD over the band
+    (the profile's variance), to the discretisation's accuracy: 1 % with the shipped
+    256 m period, 0.2 % with 2048 m (the steep long-wavelength end sets the error)."""
+    for period_m, rel in ((256.0, 0.02), (2048.0, 0.002)):
+        m = ProfileModel(period_m=period_m)
+        lo, hi = 2 * math.pi / m.band_m[1], 2 * math.pi / m.band_m[0]
+        exact = quad(psd_function(m.psd), lo, hi, limit=400)[0] * m.roughness**2
+        got = float(np.sum(m.prior_var()[:m.harmonics().size]))
+        assert got == pytest.approx(exact, rel=rel), period_m
+        assert m.harmonics().min() >= lo - 1e-12 and m.harmonics().max() <= hi + 1e-12
+
+
+@pytest.mark.parametrize(("field", "value"), [("roughness", -1.0), ("period_m", 50.0),
+                                              ("band_m", (3.0, 2.0)), ("decimate", 0),
+                                              ("track_k_n_per_m", math.nan)])
+def test_bad_models_name_the_field(field, value):
+    with pytest.raises(RecordError, match=field):
+        replace(ProfileModel(), **{field: value}).validate()
+
+
+def test_slow_trains_and_solutions_without_residual_keep_the_static_solution(basis):
+    y, ax, sp, q, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(5))
+    sol = solve(y, ax, sp, basis, "best", OPT)
+    st = StaticSolution(sol.loads_n, sol.std_n, np.diag(sol.std_n**2), np.zeros(0),
+                        np.zeros(3, dtype=bool), np.full(3, np.nan))
+    assert add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index,
+                       min_speed_mps=25.0) is st
+    assert add_profile(st, ax, sp, basis, replace(sol, residual=np.zeros((0, 0))),
+                       TRAIN.vehicles, TRAIN.vehicle_index) is st
+    got = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
+    assert got.profile_loads_n is not None and got.profile_loads_n.shape == q.shape
