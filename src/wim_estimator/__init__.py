@@ -35,6 +35,7 @@ from wim_estimator.health import ChannelHealthMonitor, HealthLimits
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, fit_kinematics, train_layout
 from wim_estimator.learnt_site import SiteSolve, site_solve
 from wim_estimator.passage import BufferStats, Passage, PassageBuffer, passage_kinematics
+from wim_estimator.rail_profile import ProfileModel, profile_loads
 from wim_estimator.results import build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, SiteStiffness, get_sensitivity
 from wim_estimator.solver import Solution, SolverOptions, solve
@@ -58,6 +59,7 @@ __all__ = [
     "KinematicsError",
     "Passage",
     "PassageBuffer",
+    "ProfileModel",
     "RigidAxles",
     "SectionOccupancy",
     "SiteCalibration",
@@ -82,6 +84,7 @@ __all__ = [
     "get_basis",
     "get_sensitivity",
     "passage_kinematics",
+    "profile_loads",
     "site_solve",
     "solve",
     "tonnes_to_n",

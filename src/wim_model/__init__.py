@@ -6,7 +6,8 @@ both import (same physics everywhere): the rail on discrete supports
 (`track`, beam elements in `beam`), the vehicle models (a)-(e) and their
 catalogue (`vehicles`), wheel-rail contact (`contact`), time integration
 (`dynamics`), one passage (`simulate`, with the superposition path of seed
-eq. 5), the vertical rail profile (`irregularity`) and the sensor's own
+eq. 5), the vertical rail profile (`irregularity`), a vehicle's wheel forces on it in
+the frequency domain (`rough_rail`) and the sensor's own
 dynamics G(s) of seed eq. 11 (`sensor`). It imports numpy, scipy and the
 contract's records only: no scenario, YAML, traffic, detector or ROS module.
 
@@ -23,6 +24,7 @@ True
 """
 
 from wim_model.irregularity import PSDS, Profile, psd_function, random_profile
+from wim_model.rough_rail import point_stiffness_n_per_m, wheel_force_transfer
 from wim_model.sensor import apply_bandwidth, discrete_bandwidth
 from wim_model.simulate import (
     DT_DEFAULT_S,
@@ -77,10 +79,12 @@ __all__ = [
     "paper8_train",
     "passenger_coach",
     "perturbation_scales",
+    "point_stiffness_n_per_m",
     "psd_function",
     "random_profile",
     "shimmns",
     "simulate",
     "superpose",
     "track_preset",
+    "wheel_force_transfer",
 ]
