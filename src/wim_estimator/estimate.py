@@ -105,8 +105,8 @@ class EstimatorConfig:
         (`wim_estimator.dynamic`: per vehicle, by its RFID type, the constant loads, its
         suspension's modes fitted with them or, above 10 m/s, the fit with the rail's
         profile as the train's shared unknown (`rail_profile`), whichever the shipped
-        `DynamicTable` says is the most accurate) and report standard errors that include the dynamic
-        part, starting from this rail roughness relative to FRA class 5 (class 6 is
+        `DynamicTable` says is the most accurate) and report standard errors that
+        include the dynamic part, starting from this rail roughness relative to FRA class 5 (class 6 is
         0.40; 0.63 lies between) and learning the site's own from locomotives of known
         mass (`DynamicLearning`). None: the loads are the zone's mean forces, the
         errors the noise's and the fit's alone.
