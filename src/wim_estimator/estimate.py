@@ -106,9 +106,10 @@ class EstimatorConfig:
         suspension's modes fitted with them or, above 10 m/s, the fit with the rail's
         profile as the train's shared unknown (`rail_profile`), whichever the shipped
         `DynamicTable` says is the most accurate) and report standard errors that
-        include the dynamic part, starting from this rail roughness relative to FRA class 5 (class 6 is
-        0.40; 0.63 lies between) and learning the site's own from locomotives of known
-        mass (`DynamicLearning`). None: the loads are the zone's mean forces, the
+        include the dynamic part, starting from this rail roughness relative to FRA
+        class 5 (class 6 is 0.40; 0.63 lies between) and learning the site's own from
+        locomotives of known mass (`DynamicLearning`). None: the loads are the zone's
+        mean forces, the
         errors the noise's and the fit's alone.
     flat_limits, wheels : the ``wheel_flat`` alarm limits and how wheels are judged from
         the site's impact channels (`wim_estimator.wheels`).
