@@ -109,8 +109,7 @@ class EstimatorConfig:
         include the dynamic part, starting from this rail roughness relative to FRA
         class 5 (class 6 is 0.40; 0.63 lies between) and learning the site's own from
         locomotives of known mass (`DynamicLearning`). None: the loads are the zone's
-        mean forces, the
-        errors the noise's and the fit's alone.
+        mean forces, the errors the noise's and the fit's alone.
     flat_limits, wheels : the ``wheel_flat`` alarm limits and how wheels are judged from
         the site's impact channels (`wim_estimator.wheels`).
     site_learn_max_speed_mps : with site learning (``best``, site fit), the trains at most
