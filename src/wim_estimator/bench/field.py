@@ -46,8 +46,10 @@ estimator that measures the zone's mean force perfectly would report.
 Estimators: ``baseline``, the solver's constant loads, each passage with its own site
 fit (the seed benchmark's ``best``); ``best``, the site's track learnt from its slow
 trains (<= `learnt_site.SITE_LEARN_MAX_SPEED_MPS`, `site_solve`: the faster ones weighed on it),
-each vehicle's suspension modes fitted with the loads (`static_loads`) and the dynamic
-error model (`weigh_learning`).
+each vehicle's suspension modes fitted with the loads (`static_loads`), above that speed
+on the 10-sleeper zone the fit with the rail's profile as the train's shared unknown
+(`rail_profile.add_profile`), per vehicle the one of the three the dynamic table says is
+the most accurate, and the dynamic error model (`weigh_learning`).
 
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
