@@ -149,3 +149,20 @@ def test_slow_trains_and_solutions_without_residual_keep_the_static_solution(bas
                        TRAIN.vehicles, TRAIN.vehicle_index) is st
     got = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
     assert got.profile_loads_n is not None and got.profile_loads_n.shape == q.shape
+
+
+def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):
+    """The normal equations accumulated over chunks of rows (memory bounded for a long
+    train) equal those of one chunk, and a vehicle the catalogue does not know keeps
+    constant forces in the fit and is not called profile-fitted."""
+    y, ax, sp, q, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(8))
+    sol = solve(y, ax, sp, basis, "best", OPT)
+    whole = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, MODEL)
+    monkeypatch.setattr(rail_profile, "CHUNK_ROWS", 7)
+    chunked = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, MODEL)
+    np.testing.assert_allclose(chunked.loads_n, whole.loads_n, rtol=1e-7)  # to rounding
+    np.testing.assert_allclose(chunked.cov, whole.cov, rtol=1e-6)
+    assert whole.fitted.tolist() == [True, True, True]
+    unknown = profile_loads(ax, sp, basis, sol, (TRAIN.vehicles[0], None, TRAIN.vehicles[2]),
+                            TRAIN.vehicle_index, MODEL)
+    assert unknown.fitted.tolist() == [True, False, True]

@@ -190,7 +190,9 @@ class StaticSolution:
     the modes leave of the residual (`correlation_samples`), over which the data were
     weighed; ``profile_loads_n``: the loads of the fit with the rail's profile as the
     train's shared unknown (`rail_profile.add_profile`; None: not fitted, as below
-    `rail_profile.PROFILE_MIN_SPEED_MPS`)."""
+    `rail_profile.PROFILE_MIN_SPEED_MPS`); ``profile_fitted`` (n_vehicles,): the vehicles
+    whose forces that fit drove by the rail (a type the catalogue does not know keeps
+    constant forces in it: its profile loads are not a profile estimate)."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -201,6 +203,12 @@ class StaticSolution:
     modal_loads_n: np.ndarray | None = None  # every vehicle's modal loads, ungated
     tau_samples: float = 1.0
     profile_loads_n: np.ndarray | None = None  # the rail profile fit's (None: not fitted)
+    profile_fitted: np.ndarray | None = None  # (n_vehicles,) whose forces it modelled
+
+    def profile_for(self, vehicle: int) -> bool:
+        """Whether the profile fit weighed ``vehicle`` (its forces driven by the rail)."""
+        return self.profile_loads_n is not None and (
+            self.profile_fitted is None or bool(self.profile_fitted[vehicle]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -833,7 +841,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
         cost = {e: table.rel_std(zone, kind, e, speed_mps, "vehicle") for e in ESTIMATORS}
-        est = choose_estimator(cost, bool(st.modal[v_idx]), st.profile_loads_n is not None) \
+        est = choose_estimator(cost, bool(st.modal[v_idx]), st.profile_for(v_idx)) \
             if kind is not None else "constant"
         loads[m] = est_loads[est][m]
         g[m] = rel_common * np.abs(loads[m])

@@ -29,7 +29,7 @@ blocks of 10 ms keep 94 % of a 20 Hz component and cost 10x less).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -115,12 +115,15 @@ class ProfileSolution:
     ``cov`` (n_axles, n_axles) their posterior covariance (N^2: the noise's and the
     profile's share, the data weighed as the second pass did), ``profile`` (2 n_k,) the
     harmonics' posterior mean (m), ``data_scale`` the second pass's factor on the noise
-    variance (correlation time x chi^2 per dof, >= 1 per block of samples)."""
+    variance (correlation time x chi^2 per dof, >= 1 per block of samples), ``fitted``
+    (n_vehicles,) the vehicles whose forces the profile drives (a type the catalogue does
+    not know, or whose axles are not its type's, keeps constant forces in the fit)."""
 
     loads_n: np.ndarray
     cov: np.ndarray
     profile: np.ndarray
     data_scale: float
+    fitted: np.ndarray
 
 
 def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
@@ -189,10 +192,15 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     return fit
 
 
+CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch x this)
+
+
 @dataclass(frozen=True, eq=False)
 class _System:
     """What the profile fit's design shares between passes: the passage's windows at the
-    solver's kinematics, the residual's block means and the channels' weights."""
+    solver's kinematics, the residual's block means, each row's weight and the drift's
+    column. A row is the mean of ``decimate`` samples (the last one of fewer, weighed by
+    how many)."""
 
     sol: Solution
     win: Windows
@@ -200,8 +208,9 @@ class _System:
     speeds_mps: np.ndarray
     x_e: float
     rows: np.ndarray  # (n_ch, n_rows) block means of the residual
-    w: np.ndarray  # (n_ch,) weight of one block mean (1 / its noise variance)
-    n_s: int
+    w: np.ndarray  # (n_ch, n_rows) weight of each row: 1 / its noise variance
+    ones: np.ndarray  # (n_rows,) the offset's column: the share of the block with samples
+    drift: np.ndarray  # (n_rows,) the zero drift's column (time over the passage, -1/2..1/2)
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
@@ -210,65 +219,96 @@ class _System:
         adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
         sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
         r = np.nan_to_num(sol.residual)
-        n_rows = -(-r.shape[1] // model.decimate)
+        dec, n_s = model.decimate, r.shape[1]
+        n_rows = -(-n_s // dec)
         used = np.asarray(sol.channel_used, dtype=bool)
-        w = np.where(used, model.decimate / np.maximum(sol.noise, 1e-300) ** 2, 0.0)
+        ones = _block_mean(np.ones((1, n_s)), 0, dec, n_rows)[1][0]
+        # a block mean of n' <= dec white samples (the sum over dec) has variance
+        # n' sigma^2 / dec^2
+        w = np.where(used[:, None], 1.0 / (np.maximum(sol.noise, 1e-300)[:, None] ** 2
+                                           * ones[None, :] / dec), 0.0)
+        tau = ((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None]
         return cls(sol, basis.windows(adj, sp), np.asarray(adj.offsets_m, dtype=float), sp,
                    float(np.max(basis.channel_x_m)) + model.lead_m,
-                   _block_mean(r, 0, model.decimate, n_rows)[1], w, r.shape[1])
+                   _block_mean(r, 0, dec, n_rows)[1], w, ones,
+                   _block_mean(tau, 0, dec, n_rows)[1][0])
+
+    def _chunks(self, model: ProfileModel, z: list[np.ndarray | None]
+                ) -> Iterator[tuple[int, int, np.ndarray]]:
+        """The design's rows in chunks of `CHUNK_ROWS`: (first row, end row, (n_u, n_ch,
+        rows) columns of the loads, the harmonics, the offsets and the drifts)."""
+        win, dec = self.win, model.decimate
+        n_ch, n_rows = self.rows.shape
+        n_ax = self.sol.loads_n.size
+        om = model.harmonics()
+        n_c = 2 * om.size
+        first = win.k0 // dec
+        last = -(-win.k1 // dec)
+        for c0 in range(0, n_rows, CHUNK_ROWS):
+            c1 = min(n_rows, c0 + CHUNK_ROWS)
+            design = np.zeros((n_ax + n_c + 2 * n_ch, n_ch, c1 - c0))
+            for i in np.nonzero((last > c0) & (first < c1))[0]:
+                k0 = int(win.k0[i])
+                cols = win.values[i][None]
+                if z[i] is not None:
+                    e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - self.x_e))
+                    force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each
+                    cols = np.concatenate([cols, force[:, None, :] * win.values[i][None]])
+                r0, bm = _block_mean(cols, k0, dec, n_rows)
+                lo, hi = max(r0, c0), min(r0 + bm.shape[-1], c1)
+                if hi <= lo:
+                    continue
+                design[i, :, lo - c0:hi - c0] = bm[0, :, lo - r0:hi - r0]
+                if z[i] is not None:
+                    design[n_ax:n_ax + n_c, :, lo - c0:hi - c0] += bm[1:, :, lo - r0:hi - r0]
+            for j in range(n_ch):
+                design[n_ax + n_c + j, j] = self.ones[c0:c1]
+                design[n_ax + n_c + n_ch + j, j] = self.drift[c0:c1]
+            yield c0, c1, design
 
     def solve(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
               vehicle_of: np.ndarray, scale_loads_n: np.ndarray) -> ProfileSolution:
         """The two-pass posterior with every vehicle scaled to ``scale_loads_n``."""
-        sol, win, dec = self.sol, self.win, model.decimate
+        sol = self.sol
         n_ch, n_rows = self.rows.shape
         n_ax = sol.loads_n.size
-        om = model.harmonics()
-        n_c = 2 * om.size
+        n_c = 2 * model.harmonics().size
+        n_u = n_ax + n_c + 2 * n_ch
         z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
                             self.speeds_mps)
-        n_u = n_ax + n_c + 2 * n_ch
-        design = np.zeros((n_u, n_ch, n_rows))
-        for i in range(n_ax):
-            k0 = int(win.k0[i])
-            r0, vals = _block_mean(win.values[i], k0, dec, n_rows)
-            design[i, :, r0:r0 + vals.shape[-1]] = vals
-            if z[i] is None:
-                continue
-            e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - self.x_e))
-            force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each harmonic
-            r0, cols = _block_mean(force[:, None, :] * win.values[i][None], k0, dec, n_rows)
-            design[n_ax:n_ax + n_c, :, r0:r0 + cols.shape[-1]] += cols
-        tau = _block_mean(((np.arange(self.n_s) - 0.5 * (self.n_s - 1)) / self.n_s)[None],
-                          0, dec, n_rows)[1][0]
-        for j in range(n_ch):
-            design[n_ax + n_c + j, j] = 1.0
-            design[n_ax + n_c + n_ch + j, j] = tau
-        used = self.w > 0
-        x_mat = design.reshape(n_u, -1)
-        rows = self.rows.ravel()
-        w_rows = np.repeat(self.w, n_rows)
+        n_data, rhs = np.zeros((n_u, n_u)), np.zeros(n_u)
+        for c0, c1, design in self._chunks(model, z):
+            x_mat = design.reshape(n_u, -1)
+            xw = x_mat * self.w[:, c0:c1].ravel()
+            n_data += xw @ x_mat.T
+            rhs += xw @ self.rows[:, c0:c1].ravel()
+        used = self.w.max(axis=1) > 0
         ci = np.arange(n_ax, n_ax + n_c)
         prec = 1.0 / model.prior_var()
         pinned = np.r_[n_ax + n_c + np.nonzero(~used)[0],
                        n_ax + n_c + n_ch + np.nonzero(~used)[0]]
 
         def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
-            xw = x_mat * (w_rows / scale)
-            n_mat = xw @ x_mat.T
+            n_mat = n_data / scale
             n_mat[ci, ci] += prec
             n_mat[pinned, pinned] = 1.0
-            n_inv = np.linalg.inv(n_mat)
-            return n_inv, n_inv @ (xw @ rows)
+            # scaled to a unit diagonal first: loads (N) and harmonics (m) are 1e9 apart
+            d = 1.0 / np.sqrt(np.maximum(np.diag(n_mat), 1e-300))
+            n_inv = d[:, None] * np.linalg.inv(d[:, None] * n_mat * d[None, :]) * d[None, :]
+            return n_inv, n_inv @ (rhs / scale)
 
         _, delta = posterior(1.0)
-        misfit = (rows - x_mat.T @ delta).reshape(n_ch, n_rows)
+        misfit = self.rows.copy()
+        for c0, c1, design in self._chunks(model, z):
+            misfit[:, c0:c1] -= np.einsum("u,ucr->cr", delta, design)
         dof = max(1, int(used.sum()) * n_rows - n_u)
-        chi2 = float(np.sum(self.w[:, None] * misfit**2) / dof)
+        chi2 = float(np.sum(self.w * misfit**2) / dof)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
         n_inv, delta = posterior(scale)
+        fitted = np.array([any(z[i] is not None for i in np.nonzero(vehicle_of == k)[0])
+                           for k in range(len(train_vehicles))], dtype=bool)
         return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
-                               scale)
+                               scale, fitted)
 
 
 PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site's track
@@ -281,8 +321,12 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     """``st`` with the rail profile fit's loads (`profile_loads`) when the passage is faster
     than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a slower train's dynamics
     are small (the zone averages them: docs/estimator.md) and it is the one that teaches
-    the site's track (`learnt_site`); and unchanged when ``sol`` kept no residual."""
+    the site's track (`learnt_site`); and unchanged when ``sol`` kept no residual or the
+    fit is singular."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st
-    fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model)
-    return replace(st, profile_loads_n=fit.loads_n)
+    try:
+        fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model)
+    except np.linalg.LinAlgError:
+        return st  # a singular fit (an axle without samples): the other estimators stand
+    return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted)

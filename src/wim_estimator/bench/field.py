@@ -327,7 +327,7 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, model, sol, train.vehicles, train.vehicle_index,
                                   t_s)
-                if n == ZONES[0]:  # the longer zones: the site-design comparison, as before
+                if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
                     st = add_profile(st, ax, sp, model, sol, train.vehicles,
                                      train.vehicle_index)
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
@@ -459,7 +459,7 @@ class _Row:
     scale: float
     loco: np.ndarray
     modal: np.ndarray
-    profile: bool
+    profile: np.ndarray
     errs: dict[str, tuple[np.ndarray, np.ndarray]]
     mu: np.ndarray
     fit_cov: np.ndarray
@@ -473,7 +473,7 @@ class _Row:
         cost = {e: _mass_error(self.errs[e][0][m], self.errs[e][1][m], self.q[m])[1]
                 + (self.scale * vehicle_table[self.kinds[k]][e][j]) ** 2
                 if e in vehicle_table[self.kinds[k]] else math.inf for e in TABLE_ESTIMATORS}
-        return choose_estimator(cost, bool(self.modal[k]), self.profile)
+        return choose_estimator(cost, bool(self.modal[k]), bool(self.profile[k]))
 
 
 def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
@@ -494,9 +494,12 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         f2s = sol.std_n**2 / q**2
         errs = {"constant": (sol.loads_n / q - 1.0, f2s), "modes": (st.loads_n / q - 1.0, f2s)}
         # below its speed the profile fit does not run and the constant loads stand for it
+        # (also for a vehicle whose forces it did not model)
         if key[1] == ZONES[0]:
-            errs["profile"] = (st.profile_loads_n / q - 1.0, f2s) \
-                if st.profile_loads_n is not None else errs["constant"]
+            fitted = np.array([st.profile_for(k) for k in range(len(kinds))])[veh]
+            loads = np.where(fitted, st.profile_loads_n if st.profile_loads_n is not None
+                             else sol.loads_n, sol.loads_n)
+            errs["profile"] = (loads / q - 1.0, f2s)
         for est, (xs, f2s) in errs.items():
             for k, kind in enumerate(kinds):
                 if est == "modes" and not st.modal[k]:
@@ -511,8 +514,8 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
             if np.isfinite(e):
                 energy.setdefault((kind, v), []).append((scale**2, float(e)))
         rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal,
-                         st.profile_loads_n is not None, errs, _unsprung(r),
-                         band_full(sol.cov_band)))
+                         np.array([st.profile_for(k) for k in range(len(kinds))]), errs,
+                         _unsprung(r), band_full(sol.cov_band)))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale both estimators alike
     for lv in LEVELS:
