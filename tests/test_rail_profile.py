@@ -155,7 +155,7 @@ def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):
     """The normal equations accumulated over chunks of rows (memory bounded for a long
     train) equal those of one chunk, and a vehicle the catalogue does not know keeps
     constant forces in the fit and is not called profile-fitted."""
-    y, ax, sp, q, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(8))
+    y, ax, sp, _, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(8))
     sol = solve(y, ax, sp, basis, "best", OPT)
     whole = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, MODEL)
     monkeypatch.setattr(rail_profile, "CHUNK_ROWS", 7)
