@@ -166,3 +166,20 @@ def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):
     unknown = profile_loads(ax, sp, basis, sol, (TRAIN.vehicles[0], None, TRAIN.vehicles[2]),
                             TRAIN.vehicle_index, MODEL)
     assert unknown.fitted.tolist() == [True, False, True]
+
+
+def test_block_means_are_the_padded_windows_means():
+    """`_block_mean` (sums by `np.add.reduceat`) against the plain definition: the window
+    placed at its first sample in a zero row of whole blocks, averaged block by block."""
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        dec, n_s = int(rng.integers(1, 13)), int(rng.integers(1, 200))
+        n_rows = -(-n_s // dec)
+        k0 = int(rng.integers(0, n_s))
+        a = rng.standard_normal((2, int(rng.integers(1, n_s - k0 + 1))))
+        full = np.zeros((2, n_rows * dec))
+        full[:, k0:k0 + a.shape[1]] = a
+        means = full.reshape(2, n_rows, dec).mean(axis=-1)
+        r0, got = rail_profile._block_mean(a, k0, dec, n_rows)
+        np.testing.assert_allclose(got, means[:, r0:r0 + got.shape[1]], atol=1e-12)
+        assert r0 == k0 // dec and r0 + got.shape[1] == -(-(k0 + a.shape[1]) // dec)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from wim_estimator.basis import Basis, RigidAxles, Windows
+from wim_estimator.basis import Basis, RigidAxles
 from wim_estimator.dynamic import (
     REFERENCE_PSD,
     StaticSolution,
@@ -128,15 +128,16 @@ class ProfileSolution:
 
 def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
     """The block means over rows of ``dec`` samples of ``a`` (..., n_t) starting at sample
-    ``k0``: (first row, (..., n_rows_covered)), zeros outside."""
+    ``k0``: (first row, (..., n_rows_covered)), each the sum of the block's samples in
+    ``a`` over ``dec`` (zeros outside)."""
     r0 = k0 // dec
-    pad = k0 - r0 * dec
     n_t = a.shape[-1]
-    n_b = min(-(-(pad + n_t) // dec), n_rows - r0)
-    full = np.zeros((*a.shape[:-1], n_b * dec))
-    m = min(n_t, n_b * dec - pad)
-    full[..., pad:pad + m] = a[..., :m]
-    return r0, full.reshape(*a.shape[:-1], n_b, dec).mean(axis=-1)
+    n_b = min(-(-(k0 + n_t) // dec) - r0, n_rows - r0)
+    if n_t == 0 or n_b <= 0:
+        return r0, np.zeros((*a.shape[:-1], 0), dtype=np.result_type(a, float))
+    starts = np.maximum((r0 + np.arange(n_b)) * dec - k0, 0)
+    m = min(n_t, (r0 + n_b) * dec - k0)  # (samples past the last row are not counted)
+    return r0, np.add.reduceat(a[..., :m], starts, axis=-1) / dec
 
 
 def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
@@ -197,20 +198,23 @@ CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch 
 
 @dataclass(frozen=True, eq=False)
 class _System:
-    """What the profile fit's design shares between passes: the passage's windows at the
-    solver's kinematics, the residual's block means, each row's weight and the drift's
-    column. A row is the mean of ``decimate`` samples (the last one of fewer, weighed by
-    how many)."""
+    """What the profile fit's design shares between passes: the residual's block means,
+    each row's weight, the offset's and the drift's columns, and per axle its first row,
+    the block means of its influence (n_ch, n_b) and of its influence times each
+    harmonic's e^{i Omega (x - x_e)} ((n_k, n_ch, n_b) complex: a vehicle's response is
+    a complex factor per harmonic, so the mass passes only rescale these). A row is the
+    mean of ``decimate`` samples (the last one of fewer, weighed by how many)."""
 
     sol: Solution
-    win: Windows
     offsets_m: np.ndarray
     speeds_mps: np.ndarray
-    x_e: float
     rows: np.ndarray  # (n_ch, n_rows) block means of the residual
     w: np.ndarray  # (n_ch, n_rows) weight of each row: 1 / its noise variance
     ones: np.ndarray  # (n_rows,) the offset's column: the share of the block with samples
     drift: np.ndarray  # (n_rows,) the zero drift's column (time over the passage, -1/2..1/2)
+    first: np.ndarray  # (n_axles,) each axle's first row
+    values: tuple[np.ndarray, ...]  # per axle (n_ch, n_b)
+    phases: tuple[np.ndarray, ...]  # per axle (n_k, n_ch, n_b) complex
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
@@ -218,6 +222,7 @@ class _System:
         x_ref = float(np.mean(basis.channel_x_m))
         adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
         sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
+        win = basis.windows(adj, sp)
         r = np.nan_to_num(sol.residual)
         dec, n_s = model.decimate, r.shape[1]
         n_rows = -(-n_s // dec)
@@ -228,42 +233,44 @@ class _System:
         w = np.where(used[:, None], 1.0 / (np.maximum(sol.noise, 1e-300)[:, None] ** 2
                                            * ones[None, :] / dec), 0.0)
         tau = ((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None]
-        return cls(sol, basis.windows(adj, sp), np.asarray(adj.offsets_m, dtype=float), sp,
-                   float(np.max(basis.channel_x_m)) + model.lead_m,
+        om = model.harmonics()
+        x_e = float(np.max(basis.channel_x_m)) + model.lead_m
+        first, values, phases = [], [], []
+        for i in range(win.n_axles):
+            k0 = int(win.k0[i])
+            r0, vb = _block_mean(win.values[i], k0, dec, n_rows)
+            e = np.exp(1j * om[:, None] * (win.x_m[i][None, :] - x_e))
+            first.append(r0)
+            values.append(vb)
+            phases.append(_block_mean(e[:, None, :] * win.values[i][None], k0, dec, n_rows)[1])
+        return cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
                    _block_mean(r, 0, dec, n_rows)[1], w, ones,
-                   _block_mean(tau, 0, dec, n_rows)[1][0])
+                   _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
+                   tuple(values), tuple(phases))
 
     def _chunks(self, model: ProfileModel, z: list[np.ndarray | None]
                 ) -> Iterator[tuple[int, int, np.ndarray]]:
         """The design's rows in chunks of `CHUNK_ROWS`: (first row, end row, (n_u, n_ch,
         rows) columns of the loads, the harmonics, the offsets and the drifts)."""
-        win, dec = self.win, model.decimate
         n_ch, n_rows = self.rows.shape
         n_ax = self.sol.loads_n.size
-        om = model.harmonics()
-        n_c = 2 * om.size
-        first = win.k0 // dec
-        last = -(-win.k1 // dec)
+        n_k = model.harmonics().size
+        last = self.first + np.array([v.shape[-1] for v in self.values], dtype=int)
         for c0 in range(0, n_rows, CHUNK_ROWS):
             c1 = min(n_rows, c0 + CHUNK_ROWS)
-            design = np.zeros((n_ax + n_c + 2 * n_ch, n_ch, c1 - c0))
-            for i in np.nonzero((last > c0) & (first < c1))[0]:
-                k0 = int(win.k0[i])
-                cols = win.values[i][None]
+            design = np.zeros((n_ax + 2 * n_k + 2 * n_ch, n_ch, c1 - c0))
+            for i in np.nonzero((last > c0) & (self.first < c1))[0]:
+                r0 = int(self.first[i])
+                lo, hi = max(r0, c0), min(int(last[i]), c1)
+                design[i, :, lo - c0:hi - c0] = self.values[i][:, lo - r0:hi - r0]
                 if z[i] is not None:
-                    e = z[i][:, None] * np.exp(1j * om[:, None] * (win.x_m[i][None, :] - self.x_e))
-                    force = np.concatenate([e.real, e.imag])  # (n_c, n_t) N per m of each
-                    cols = np.concatenate([cols, force[:, None, :] * win.values[i][None]])
-                r0, bm = _block_mean(cols, k0, dec, n_rows)
-                lo, hi = max(r0, c0), min(r0 + bm.shape[-1], c1)
-                if hi <= lo:
-                    continue
-                design[i, :, lo - c0:hi - c0] = bm[0, :, lo - r0:hi - r0]
-                if z[i] is not None:
-                    design[n_ax:n_ax + n_c, :, lo - c0:hi - c0] += bm[1:, :, lo - r0:hi - r0]
+                    # the force per unit (a_k, b_k): Re and Im of z e^{i Omega (x - x_e)}
+                    f = z[i][:, None, None] * self.phases[i][:, :, lo - r0:hi - r0]
+                    design[n_ax:n_ax + n_k, :, lo - c0:hi - c0] += f.real
+                    design[n_ax + n_k:n_ax + 2 * n_k, :, lo - c0:hi - c0] += f.imag
             for j in range(n_ch):
-                design[n_ax + n_c + j, j] = self.ones[c0:c1]
-                design[n_ax + n_c + n_ch + j, j] = self.drift[c0:c1]
+                design[n_ax + 2 * n_k + j, j] = self.ones[c0:c1]
+                design[n_ax + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
             yield c0, c1, design
 
     def solve(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
