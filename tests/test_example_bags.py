@@ -128,16 +128,34 @@ def test_traffic_trains_are_separated_by_empty_track(records):
         assert np.allclose(q.std(axis=1), 5e3 / np.sqrt(3), rtol=0.05)
 
 
+def _same_blocks(got: tuple, want: tuple) -> None:
+    """Blocks equal in time, rate and channels, their samples to 1 uN: the simulation's
+    floating point differs between CPU types by ~3e-9 N (the shipped bag was written on
+    another machine than some that run this; an AMD EPYC differs in 26 of its 34 blocks)."""
+    assert len(got) == len(want)
+    for a, b in zip(got, want, strict=True):
+        assert (a.stamp_ns, a.rate_hz, a.channels) == (b.stamp_ns, b.rate_hz, b.channels)
+        np.testing.assert_allclose(a.data, b.data, rtol=0.0, atol=1e-6)
+
+
 def test_paper8_bag_is_the_scenario_run_again(records, tmp_path):
     run = run_scenario(load_scenario("paper-8"))
     rec = records["paper-8"]
-    assert rec.blocks == tuple(iter_blocks(run, 100))
+    _same_blocks(rec.blocks, tuple(iter_blocks(run, 100)))
     assert rec.site == run.site and rec.truth == run.truth
     assert rec.detections == run.detections and rec.vehicle_reads == run.vehicle_reads
-    # `wim-sim run --bag` writes the same bag, byte for byte.
-    assert wim_sim(["run", "paper-8", "--bag", str(tmp_path / "paper-8"), "--quiet"]) == 0
+    # `wim-sim run --bag` writes the same bag as shipped (to the CPU's rounding), and on one
+    # machine the same bag byte for byte every time
+    for out in ("a", "b"):
+        bag = str(tmp_path / out / "paper-8")
+        assert wim_sim(["run", "paper-8", "--bag", bag, "--quiet"]) == 0
     (shipped,) = (BAGS / "paper-8").glob("*.mcap")
-    assert (tmp_path / "paper-8" / shipped.name).read_bytes() == shipped.read_bytes()
+    assert (tmp_path / "a" / "paper-8" / shipped.name).read_bytes() == \
+        (tmp_path / "b" / "paper-8" / shipped.name).read_bytes()
+    written = read_records_bag(tmp_path / "a" / "paper-8", lenient=False)
+    _same_blocks(written.blocks, rec.blocks)
+    assert (written.site, written.truth, written.detections, written.vehicle_reads) == \
+        (rec.site, rec.truth, rec.detections, rec.vehicle_reads)
 
 
 def test_wim_sim_run_writes_files_and_bag_together_and_wants_one(tmp_path, capsys):
