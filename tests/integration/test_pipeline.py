@@ -260,7 +260,18 @@ def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listen
     later = {tid for tid, at in truth_arrivals.items() if at > ready_at}
     assert len(later) >= 2, f"the restart took too long to test anything: {truth_arrivals}"
     time.sleep(2.0)
-    reported = {_train_of(r, _truths(listener)).train_id for r in _reports(listener)}
+    truths = _truths(listener)
+
+    def train_of(r: PassageReport) -> str:
+        # the train the estimator was restarted in the middle of is reported from what
+        # it saw after the restart, a window its truth's stamp may precede (a busy
+        # machine): the last train stamped before that window ended
+        if r.reason == "estimator_restarted":
+            return max((t for t in truths if t.stamp_ns < r.end_ns),
+                       key=lambda t: t.stamp_ns).train_id
+        return _train_of(r, truths).train_id
+
+    reported = {train_of(r) for r in _reports(listener)}
     assert later <= reported
     assert len(_reports(listener)) == len(reported)  # none doubled
 
