@@ -2,8 +2,8 @@
 
 Every vehicle of a train runs over the same rail, and its wheel forces are those of a
 linear system driven by that rail's vertical profile (`wim_model.rough_rail`: the
-vehicle's suspension on its contact springs, which reproduces the simulated contact
-forces at a correlation of 0.99). So instead of giving each vehicle its own free modal
+vehicle's suspension on its contact springs, which reproduces the coupled simulation's
+contact forces at a correlation of 0.999: tests/test_rough_rail.py). So instead of giving each vehicle its own free modal
 amplitudes (`dynamic.static_loads`), the profile itself can be the unknown: over the
 stretch behind and under the zone (a period of `ProfileModel.period_m`) it is a sum of
 harmonics r(x) = sum_k a_k cos Omega_k (x - x_e) + b_k sin Omega_k (x - x_e), and every
@@ -24,6 +24,10 @@ correlation_samples`) and its chi^2 per degree of freedom beyond 1 (what the mod
 not describe counts as noise of that size). Samples are averaged in blocks of
 `ProfileModel.decimate` (the signals are band-limited by the load cells' G(s), 20 Hz;
 blocks of 10 ms keep 94 % of a 20 Hz component and cost 10x less).
+
+On the field benchmark (`wim-bench field`, docs/estimator.md) `best` takes it per vehicle
+where the dynamic table says it is the most accurate: the wagon-mass p95 at 15-40 m/s is
+0.14-0.69 of the constant loads' (0.34-0.96 with the modal fit alone).
 """
 
 from __future__ import annotations
