@@ -3,8 +3,9 @@
 Every vehicle of a train runs over the same rail, and its wheel forces are those of a
 linear system driven by that rail's vertical profile (`wim_model.rough_rail`: the
 vehicle's suspension on its contact springs, which reproduces the coupled simulation's
-contact forces at a correlation of 0.999: tests/test_rough_rail.py). So instead of giving each vehicle its own free modal
-amplitudes (`dynamic.static_loads`), the profile itself can be the unknown: over the
+contact forces at a correlation of 0.999: tests/test_rough_rail.py). So instead of
+giving each vehicle its own free modal amplitudes (`dynamic.static_loads`), the profile
+itself can be the unknown: over the
 stretch behind and under the zone (a period of `ProfileModel.period_m`) it is a sum of
 harmonics r(x) = sum_k a_k cos Omega_k (x - x_e) + b_k sin Omega_k (x - x_e), and every
 axle's dynamic force is linear in (a, b) through its vehicle's transfer function at
