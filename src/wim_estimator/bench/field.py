@@ -517,7 +517,7 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
                          np.array([st.profile_for(k) for k in range(len(kinds))]), errs,
                          _unsprung(r), band_full(sol.cov_band)))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
-    choice = levels["vehicle"]  # the coverage factors scale both estimators alike
+    choice = levels["vehicle"]  # the coverage factors scale every estimator alike
     for lv in LEVELS:
         c = [_coverage_factor([r for r in rows if r.v == v], levels[lv], choice, speeds, lv)
              for v in speeds]
