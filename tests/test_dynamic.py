@@ -8,8 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wim_estimator import basis as basis_mod
-from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.basis import RigidAxles
 from wim_estimator.dynamic import (
     KL_GRID,
     KL_MAX,
@@ -29,23 +28,9 @@ from wim_estimator.dynamic import (
     weigh_dynamic,
 )
 from wim_estimator.solver import COV_BAND, Solution, SolverOptions, group_std, solve
-from wim_model.track import track_preset
 from wim_model.vehicles import Train, shimmns
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import SensorDynamics
-
-RATE = 1000.0
-CH = tuple(0.6 * k for k in range(10))
-
-
-@pytest.fixture(scope="module")
-def basis(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("WIM_CACHE_DIR", str(tmp_path_factory.mktemp("basis")))
-    mp.setattr(basis_mod, "_MEMO", {})
-    yield get_basis(BasisConfig(track_preset("paper"), CH, RATE, SensorDynamics(20.0, 0.7),
-                                speeds_mps=(15.0, 20.0, 25.0)))
-    mp.undo()
+from zone_basis import CH, RATE
 
 
 def _passage(basis, train, v, amp, rng):

@@ -11,32 +11,18 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from wim_estimator import basis as basis_mod
 from wim_estimator import rail_profile
-from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.basis import RigidAxles
 from wim_estimator.dynamic import StaticSolution
 from wim_estimator.rail_profile import ProfileModel, add_profile, profile_loads
 from wim_estimator.solver import SolverOptions, solve
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
-from wim_model.track import track_preset
 from wim_model.vehicles import Train, passenger_coach, sgns, shimmns
 from wim_msgs_py.errors import RecordError
-from wim_msgs_py.records import SensorDynamics
+from zone_basis import CH, RATE
 
-RATE = 1000.0
-CH = tuple(0.6 * k for k in range(10))
 MODEL = ProfileModel(roughness=1.0)
-
-
-@pytest.fixture(scope="module")
-def basis(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("WIM_CACHE_DIR", str(tmp_path_factory.mktemp("basis")))
-    mp.setattr(basis_mod, "_MEMO", {})
-    yield get_basis(BasisConfig(track_preset("paper"), CH, RATE, SensorDynamics(20.0, 0.7),
-                                speeds_mps=(15.0, 20.0, 25.0)))
-    mp.undo()
 
 
 def _passage(basis, train, v, rng, noise_n=20.0):
