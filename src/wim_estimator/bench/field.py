@@ -495,9 +495,9 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         errs = {"constant": (sol.loads_n / q - 1.0, f2s), "modes": (st.loads_n / q - 1.0, f2s)}
         # below its speed the profile fit does not run and the constant loads stand for it
         # (also for a vehicle whose forces it did not model)
+        profiled = np.array([st.profile_for(k) for k in range(len(kinds))])
         if key[1] == ZONES[0]:
-            fitted = np.array([st.profile_for(k) for k in range(len(kinds))])[veh]
-            loads = np.where(fitted, st.profile_loads_n if st.profile_loads_n is not None
+            loads = np.where(profiled[veh], st.profile_loads_n if st.profile_loads_n is not None
                              else sol.loads_n, sol.loads_n)
             errs["profile"] = (loads / q - 1.0, f2s)
         for est, (xs, f2s) in errs.items():
@@ -513,9 +513,8 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         for kind, e in zip(kinds, st.energy, strict=True):
             if np.isfinite(e):
                 energy.setdefault((kind, v), []).append((scale**2, float(e)))
-        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal,
-                         np.array([st.profile_for(k) for k in range(len(kinds))]), errs,
-                         _unsprung(r), band_full(sol.cov_band)))
+        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, profiled,
+                         errs, _unsprung(r), band_full(sol.cov_band)))
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale every estimator alike
     for lv in LEVELS:
