@@ -30,7 +30,12 @@ from wim_estimator.dynamic import (
 from wim_estimator.solver import COV_BAND, Solution, SolverOptions, group_std, solve
 from wim_model.vehicles import Train, shimmns
 from wim_msgs_py.errors import RecordError
-from zone_basis import CH, RATE
+from zone_basis import CH, RATE, tabulated
+
+
+@pytest.fixture(scope="module")
+def basis(tmp_path_factory):
+    yield from tabulated(tmp_path_factory)
 
 
 def _passage(basis, train, v, amp, rng):

@@ -20,9 +20,15 @@ from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
 from wim_model.vehicles import Train, passenger_coach, sgns, shimmns
 from wim_msgs_py.errors import RecordError
-from zone_basis import CH, RATE
+from zone_basis import CH, RATE, tabulated
 
 MODEL = ProfileModel(roughness=1.0)
+
+
+
+@pytest.fixture(scope="module")
+def basis(tmp_path_factory):
+    yield from tabulated(tmp_path_factory)
 
 
 def _passage(basis, train, v, rng, noise_n=20.0):
