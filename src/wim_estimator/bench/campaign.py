@@ -13,6 +13,14 @@ depends on its item only, never on which worker ran it or in which order, so
 every way of running gives identical results (tests/test_campaign.py runs one
 campaign through a separate scheduler and two worker processes and compares).
 Results come back in the order of ``items``.
+
+The local cluster's workers start without Dask's default ``MALLOC_TRIM_THRESHOLD_=65536``
+(``distributed.nanny.pre-spawn-environ``): setting any glibc malloc threshold switches
+off its dynamic mmap threshold, so every numpy array above 128 kB became a fresh
+``mmap``/page-fault/``munmap``, and one field-benchmark site took 128 s (54 s of it in
+the kernel) instead of 59 s (1.6 s). Workers of an existing cluster are the user's:
+start them with ``dask worker --no-nanny`` (or a Dask config that sets that key to
+null) for the same speed.
 """
 
 from __future__ import annotations
@@ -24,6 +32,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from wim_msgs_py import progress
+
+
+_TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 
 
 @dataclass(frozen=True)
@@ -62,14 +73,17 @@ class Campaign:
 
     def __enter__(self) -> Campaign:
         if self.scheduler is not None or self.workers > 1:
+            import dask
             from distributed import Client, LocalCluster
 
             if self.scheduler is not None:
                 self._client = Client(self.scheduler, timeout="30s")
             else:
-                self._cluster = LocalCluster(
-                    n_workers=self.workers, threads_per_worker=1, processes=True,
-                    dashboard_address=":0", silence_logs=logging.ERROR)
+                # None unsets the variable; the one-thread BLAS settings stay (module doc)
+                with dask.config.set({_TRIM_KEY: None}):
+                    self._cluster = LocalCluster(
+                        n_workers=self.workers, threads_per_worker=1, processes=True,
+                        dashboard_address=":0", silence_logs=logging.ERROR)
                 self._client = Client(self._cluster)
         return self
 
