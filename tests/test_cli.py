@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -103,3 +104,14 @@ def test_console_script_lists_the_shipped_scenarios():
     ).stdout
     names = [line.split()[0] for line in out.splitlines()]
     assert {"paper-8", "paper-8-ideal"} <= set(names)
+
+
+def test_bench_json_is_strict_and_keeps_every_finite_figure():
+    from wim_msgs_py.cli_io import json_text
+
+    doc = {"case": {"p95": np.float64("nan"), "ratio": 0.25, "n": 3},
+           "rows": ((1.0, float("-inf")), [np.float64(2.5), None, "NaN"])}
+    text = json_text(doc, indent=1)
+    back = json.loads(text, parse_constant=lambda t: pytest.fail(f"bare {t}"))
+    assert back == {"case": {"p95": None, "ratio": 0.25, "n": 3},
+                    "rows": [[1.0, None], [2.5, None, "NaN"]]}

@@ -296,12 +296,16 @@ def test_fits_round_trip_and_bad_files(tmp_path):
             field.load_fits([tmp_path / name])
 
 
+def _no_bare_nan(token):
+    raise AssertionError(f"--json wrote {token}: not JSON (RFC 8259)")
+
+
 def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_path, capsys):
     # the same day as a class 6 site too: the report needs both rails (plumbing only)
     sites = [copy.deepcopy(one_site), [dict(r, rail_class="fra-class-6") for r in one_site]]
     field.save_fits(tmp_path / "fits.pkl", sites, 3.0, "one site")
     assert field.main(["--fits", str(tmp_path / "fits.pkl"), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    doc = json.loads(capsys.readouterr().out, parse_constant=_no_bare_nan)
     s = doc["summary"]
     assert s["campaign_s"] is None and s["campaign_cpu_s"] == 3.0 and s["fits"] == "one site"
     for lc in field.LOAD_CELLS:

@@ -1,14 +1,17 @@
-"""What every command-line entry point shares: defaults in ``--help``, and a quiet end
-when the reader of its output goes away (``wim-estimate ... | head``)."""
+"""What every command-line entry point shares: defaults in ``--help``, a quiet end
+when the reader of its output goes away (``wim-estimate ... | head``), and strict JSON
+for the benchmarks' ``--json`` (`json_text`)."""
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
+import math
 import os
 import sys
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., int])
 
@@ -53,3 +56,26 @@ def pipe_safe(main: F) -> F:
             return 0
 
     return wrapped  # type: ignore[return-value]
+
+
+def _strict(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+def json_text(doc: Any, indent: int | None = None) -> str:
+    """``doc`` as strict JSON (RFC 8259): a figure that is not defined (NaN, an
+    infinity: no samples in a case, an estimator that did not run) is ``null``, as
+    ``jq`` and every JSON parser expect, never the bare ``NaN`` Python writes.
+
+    Example
+    -------
+    >>> json_text({"p95": float("nan"), "n": [1, float("inf")]})
+    '{"p95": null, "n": [1, null]}'
+    """
+    return json.dumps(_strict(doc), indent=indent, allow_nan=False)

@@ -44,7 +44,6 @@ noise, bias or counter jitter. Figure 18: the largest axle error over
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -78,7 +77,7 @@ from wim_model.simulate import Motion
 from wim_model.track import build_track, track_preset
 from wim_model.vehicles import Train, paper8_train, shimmns
 from wim_msgs_py import progress
-from wim_msgs_py.cli_io import HelpFormatter
+from wim_msgs_py.cli_io import HelpFormatter, json_text
 from wim_msgs_py.records import AxleDetection, SensorDynamics
 from wim_msgs_py.vocabulary import AlarmKind, Severity
 from wim_sim.detectors import axle_counter
@@ -725,7 +724,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         doc["false_overload"] = res["false_overload"]
         doc["vehicle_model"] = "a (superposition of one unit-load response)"
         doc["elapsed_s"] = res["elapsed_s"]
-        print(json.dumps(doc, indent=1))
+        print(json_text(doc, indent=1))
     else:
         print_report(res)
         for f in files:

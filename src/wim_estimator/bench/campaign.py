@@ -33,7 +33,6 @@ from typing import Any
 
 from wim_msgs_py import progress
 
-
 _TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 
 

@@ -64,7 +64,6 @@ rails, the Monte-Carlo check of the first two.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import pickle
@@ -120,6 +119,7 @@ from wim_model.vehicles import (
     sgns,
     shimmns,
 )
+from wim_msgs_py.cli_io import json_text
 from wim_msgs_py.records import G_MPS2, SensorDynamics
 from wim_sim.detectors import axle_counter
 from wim_sim.sensors import LoadCellSpec, disturb
@@ -1088,7 +1088,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out:
         write_plot(doc, speeds, args.out)
     if args.json:
-        print(json.dumps(doc, indent=1))
+        print(json_text(doc, indent=1))
     else:
         print_report(doc, speeds)
     return 0

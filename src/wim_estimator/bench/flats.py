@@ -75,6 +75,7 @@ from wim_model.irregularity import Profile
 from wim_model.simulate import Response
 from wim_model.track import TrackModel
 from wim_model.vehicles import Train
+from wim_msgs_py.cli_io import json_text
 
 LENGTHS_MM = (10, 20, 30, 40, 50, 60, 80)
 SPEEDS_MPS = (5.0, 10.0, 20.0, 30.0, 40.0)
@@ -530,7 +531,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         limits, report = train(rows)
         report.update(campaign_s=stats.wall_s, campaign_cpu_s=stats.cpu_s, cases=stats.cases,
                       campaign_seed=seed, limits=dataclasses.asdict(limits))
-        print(json.dumps(report) if args.json else _training_text(report))
+        print(json_text(report) if args.json else _training_text(report))
         return 0
     summary = summarise(rows)
     summary["campaign_s"] = stats.wall_s
@@ -545,7 +546,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     del curves
     met = {k: _meets(summary[k], g) for k, g in GOALS.items()}
     if args.json:
-        print(json.dumps({**summary, "goals": {k: f"{op}{g:g}" for k, (op, g) in GOALS.items()},
+        print(json_text({**summary, "goals": {k: f"{op}{g:g}" for k, (op, g) in GOALS.items()},
                           "met": met}))
     else:
         print(f"wim-bench flats: shear bridges in {N_CRIBS} cribs ({N_CRIBS * 0.6:g} m), "

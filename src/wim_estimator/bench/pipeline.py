@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import sys
 import tempfile
@@ -33,7 +32,7 @@ from pathlib import Path
 
 from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
-from wim_msgs_py.cli_io import HelpFormatter
+from wim_msgs_py.cli_io import HelpFormatter, json_text
 from wim_msgs_py.nodes import BackgroundNode
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
@@ -218,7 +217,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     out = {"realtime": rt, "fast": fast, "goals_met": goals}
     if args.json:
-        print(json.dumps(out))
+        print(json_text(out))
     else:
         print("real time, 1 kHz x 10 channels:")
         for k, v in rt.items():

@@ -49,7 +49,7 @@ from pathlib import Path
 from wim_estimator.bench.pipeline import Tap, _env, _wait, logs_dir
 from wim_estimator.pipeline import Chain, quiet_domain_id
 from wim_msgs_py import convert, topics
-from wim_msgs_py.cli_io import HelpFormatter
+from wim_msgs_py.cli_io import HelpFormatter, json_text
 from wim_msgs_py.records import PassageReport, TrainTruth
 from wim_msgs_py.vocabulary import PassageFlag, PassageStatus
 
@@ -362,7 +362,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "rss_growth_pct <= 10": growth is not None and growth <= GOALS["rss_growth_pct_max"],
     }
     if args.json:
-        print(json.dumps(out))
+        print(json_text(out))
     else:
         for k, v in out.items():
             print(f"{k}: {v}")
