@@ -19,8 +19,8 @@ The local cluster's workers start without Dask's default ``MALLOC_TRIM_THRESHOLD
 off its dynamic mmap threshold, so every numpy array above 128 kB became a fresh
 ``mmap``/page-fault/``munmap``, and one field-benchmark site took 128 s (54 s of it in
 the kernel) instead of 59 s (1.6 s). Workers of an existing cluster are the user's:
-start them with ``dask worker --no-nanny`` (or a Dask config that sets that key to
-null) for the same speed.
+``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 dask worker ADDRESS --nthreads 1 --no-nanny``
+(or, with a nanny, a Dask config file that sets that key to null) for the same speed.
 """
 
 from __future__ import annotations
