@@ -160,6 +160,24 @@ def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):
     assert unknown.fitted.tolist() == [True, False, True]
 
 
+def test_phases_made_per_chunk_are_the_kept_ones(basis, monkeypatch):
+    """Beyond `PHASE_CACHE_BYTES` (a long train) the harmonics' block means are made again
+    for every chunk from the axles' samples, not kept: the same sums over the same
+    samples, so the same fit to the last bit, with chunks that cut axles' rows anywhere
+    (7 rows: 70 samples, against a 3-sample block and an axle's ~1000)."""
+    y, ax, sp, _, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(9))
+    sol = solve(y, ax, sp, basis, "best", OPT)
+    monkeypatch.setattr(rail_profile, "CHUNK_ROWS", 7)
+    model = replace(MODEL, decimate=3)
+    kept = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, model)
+    assert rail_profile._System.build(ax, sp, basis, sol, model).phases is not None
+    monkeypatch.setattr(rail_profile, "PHASE_CACHE_BYTES", 0.0)
+    assert rail_profile._System.build(ax, sp, basis, sol, model).phases is None
+    made = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, model)
+    np.testing.assert_array_equal(made.loads_n, kept.loads_n)
+    np.testing.assert_array_equal(made.cov, kept.cov)
+
+
 def test_block_means_are_the_padded_windows_means():
     """`_block_mean` (sums by `np.add.reduceat`) against the plain definition: the window
     placed at its first sample in a zero row of whole blocks, averaged block by block."""

@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from wim_estimator.basis import Basis, RigidAxles
+from wim_estimator.basis import Basis, RigidAxles, Windows
 from wim_estimator.dynamic import (
     REFERENCE_PSD,
     StaticSolution,
@@ -199,6 +199,13 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
 
 
 CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch x this)
+# The harmonics' block means of every axle, kept between the fit's four passes over the
+# design when they fit in this (bytes): 2.2 MB an axle at 20 m/s, 126 harmonics, 10
+# channels (a 5-vehicle train 40 MB; 100 wagons 0.9 GB, and 1/v longer when slower).
+# Beyond it they are made again for each chunk from the axle's samples: the same
+# numbers (the same sums over the same samples), memory bounded by the chunk, the fit
+# about twice the CPU.
+PHASE_CACHE_BYTES = 256e6
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,9 +213,11 @@ class _System:
     """What the profile fit's design shares between passes: the residual's block means,
     each row's weight, the offset's and the drift's columns, and per axle its first row,
     the block means of its influence (n_ch, n_b) and of its influence times each
-    harmonic's e^{i Omega (x - x_e)} ((n_k, n_ch, n_b) complex: a vehicle's response is
-    a complex factor per harmonic, so the mass passes only rescale these). A row is the
-    mean of ``decimate`` samples (the last one of fewer, weighed by how many)."""
+    harmonic's e^{i Omega (x - x_e)} ((n_k, n_ch, n_b) complex, `phase_rows`: a vehicle's
+    response is a complex factor per harmonic, so the mass passes only rescale these;
+    kept when they fit in `PHASE_CACHE_BYTES`, else made per chunk from the axle's
+    samples). A row is the mean of ``decimate`` samples (the last one of fewer, weighed
+    by how many)."""
 
     sol: Solution
     offsets_m: np.ndarray
@@ -219,7 +228,11 @@ class _System:
     drift: np.ndarray  # (n_rows,) the zero drift's column (time over the passage, -1/2..1/2)
     first: np.ndarray  # (n_axles,) each axle's first row
     values: tuple[np.ndarray, ...]  # per axle (n_ch, n_b)
-    phases: tuple[np.ndarray, ...]  # per axle (n_k, n_ch, n_b) complex
+    phases: tuple[np.ndarray, ...] | None  # per axle (n_k, n_ch, n_b) complex, if kept
+    win: Windows  # the axles' influence at every sample: what the phases are made of
+    x_e_m: float
+    om: np.ndarray  # (n_k,) the harmonics' wavenumbers (rad/m)
+    dec: int
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
@@ -240,18 +253,32 @@ class _System:
         tau = ((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None]
         om = model.harmonics()
         x_e = float(np.max(basis.channel_x_m)) + model.lead_m
-        first, values, phases = [], [], []
-        for i in range(win.n_axles):
-            k0 = int(win.k0[i])
-            r0, vb = _block_mean(win.values[i], k0, dec, n_rows)
-            e = np.exp(1j * om[:, None] * (win.x_m[i][None, :] - x_e))
-            first.append(r0)
-            values.append(vb)
-            phases.append(_block_mean(e[:, None, :] * win.values[i][None], k0, dec, n_rows)[1])
-        return cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
-                   _block_mean(r, 0, dec, n_rows)[1], w, ones,
-                   _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
-                   tuple(values), tuple(phases))
+        first, values = zip(*(_block_mean(win.values[i], int(win.k0[i]), dec, n_rows)
+                              for i in range(win.n_axles)), strict=True)
+        system = cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
+                     _block_mean(r, 0, dec, n_rows)[1], w, ones,
+                     _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
+                     tuple(values), None, win, x_e, om, dec)
+        size = 16.0 * om.size * len(basis.channel_x_m) * sum(v.shape[-1] for v in values)
+        if size > PHASE_CACHE_BYTES:
+            return system
+        return replace(system, phases=tuple(system.phase_rows(i, f, f + v.shape[-1])
+                                            for i, (f, v) in enumerate(zip(first, values,
+                                                                           strict=True))))
+
+    def phase_rows(self, i: int, lo: int, hi: int) -> np.ndarray:
+        """(n_k, n_ch, hi - lo) complex: axle ``i``'s block means of its influence times
+        e^{i Omega (x - x_e)} over rows lo..hi (within its own rows)."""
+        r0 = int(self.first[i])
+        if self.phases is not None:
+            return self.phases[i][:, :, lo - r0:hi - r0]
+        k0 = int(self.win.k0[i])
+        # from the first sample of row lo (or the axle's first) to the end of row hi - 1:
+        # the same sums over the same samples as the whole axle's
+        s0, s1 = max(lo * self.dec - k0, 0), max(hi * self.dec - k0, 0)
+        e = np.exp(1j * self.om[:, None] * (self.win.x_m[i][None, s0:s1] - self.x_e_m))
+        return _block_mean(e[:, None, :] * self.win.values[i][None, :, s0:s1], k0 + s0,
+                           self.dec, hi)[1]
 
     def _chunks(self, model: ProfileModel, z: list[np.ndarray | None]
                 ) -> Iterator[tuple[int, int, np.ndarray]]:
@@ -270,7 +297,7 @@ class _System:
                 design[i, :, lo - c0:hi - c0] = self.values[i][:, lo - r0:hi - r0]
                 if z[i] is not None:
                     # the force per unit (a_k, b_k): Re and Im of z e^{i Omega (x - x_e)}
-                    f = z[i][:, None, None] * self.phases[i][:, :, lo - r0:hi - r0]
+                    f = z[i][:, None, None] * self.phase_rows(i, lo, hi)
                     design[n_ax:n_ax + n_k, :, lo - c0:hi - c0] += f.real
                     design[n_ax + n_k:n_ax + 2 * n_k, :, lo - c0:hi - c0] += f.imag
             for j in range(n_ch):
