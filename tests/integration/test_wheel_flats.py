@@ -53,7 +53,12 @@ def test_a_flat_wheel_alarms_on_the_wire_and_the_recorded_bag_says_the_same(
     params = [f"scenario:={scenario}", "wait_for_subscribers.raw_blocks:=2",
               "wait_for_subscribers.axle_counter:=3", "wait_for_subscribers.train_info:=2",
               "wait_for_subscribers.truth:=1", "wait_for_subscribers.rail_strain:=2",
-              "wait_for_subscribers.settle_s:=2.0",  # every reader matched both ways
+              # the sim counts its writers' matches; a reader may match the writer later,
+              # and a sample sent before that waits for the writer's next heartbeat (Fast
+              # DDS: 3 s). Under load the estimator once got the RFID reads only after the
+              # train was weighed (its alarm then named the axle, not the wagon): settle
+              # past a heartbeat
+              "wait_for_subscribers.settle_s:=5.0",
               "speedup:=5.0", "tail_s:=40.0"]  # the clock runs on: the timers with it
     procs.start("sim", ["-m", "wim_sim.node", "--ros-args",
                         *[a for p in params for a in ("-p", p)]])
