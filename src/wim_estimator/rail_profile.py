@@ -204,7 +204,7 @@ CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch 
 # channels (a 5-vehicle train 40 MB; 100 wagons 0.9 GB, and 1/v longer when slower).
 # Beyond it they are made again for each chunk from the axle's samples: the same
 # numbers (the same sums over the same samples), memory bounded by the chunk, the fit
-# about twice the CPU.
+# 1.7 x the CPU (404 axles: 29 CPU-s, 276 MB peak against 17 CPU-s, 1.13 GB).
 PHASE_CACHE_BYTES = 256e6
 
 
@@ -253,8 +253,9 @@ class _System:
         tau = ((np.arange(n_s) - 0.5 * (n_s - 1)) / n_s)[None]
         om = model.harmonics()
         x_e = float(np.max(basis.channel_x_m)) + model.lead_m
-        first, values = zip(*(_block_mean(win.values[i], int(win.k0[i]), dec, n_rows)
-                              for i in range(win.n_axles)), strict=True)
+        means = [_block_mean(win.values[i], int(win.k0[i]), dec, n_rows)
+                 for i in range(win.n_axles)]
+        first, values = [f for f, _ in means], [v for _, v in means]
         system = cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
                      _block_mean(r, 0, dec, n_rows)[1], w, ones,
                      _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
