@@ -25,7 +25,7 @@ load-dependent limit), the bare peak
 ratio, cepstrum and wavelet; and the ROC of the seed's 20 Hz load cells alone, per rail
 (`load_cell_statistic`).
 
-    wim-bench flats [--json] [--reps N] [--round-wagons N] [--workers N]
+    wim-bench flats [--json] [--reps N] [--round-wagons N] [--workers N] [--scheduler ADDRESS]
                     [--lengths-mm L ...] [--no-load-cells] [--plot DIR] [--calibrate]
 
 Confidence: besides the point rates, the one-sided 95 % Clopper-Pearson bounds
@@ -373,7 +373,7 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     return lower, upper
 
 
-def calibrate(workers: int) -> ImpactTable:
+def calibrate(workers: int, scheduler: str | None = None) -> ImpactTable:
     """The length table on the nominal site (smooth rail, no noise, exact loads)."""
     items = []
     for qi, load in enumerate(("empty", "loaded")):
@@ -385,7 +385,7 @@ def calibrate(workers: int) -> ImpactTable:
                                   "angle_rad": 2 * math.pi * a / TABLE_ANGLES, "load": load,
                                   "psd": None, "noise_ue": 0.0, "perturb": False,
                                   "qi": qi})
-    out, _ = run(_calibration_case, items, workers=workers)
+    out, _ = run(_calibration_case, items, workers=workers, scheduler=scheduler)
     shape = (2, len(TABLE_SPEEDS_MPS), len(TABLE_LENGTHS_MM), TABLE_ANGLES)
     ratios = np.array(out).reshape(shape)
     loads = [float(_static_load(load)) for load in ("empty", "loaded")]
@@ -492,6 +492,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--round-wagons", type=int, default=20, help="wagons with round wheels")
     p.add_argument("--noise-ue", type=float, default=1.0, help="gauge noise, microstrain rms")
     p.add_argument("--workers", type=int, default=2, help="campaign processes")
+    p.add_argument("--scheduler", default=None,
+                   help="address of an existing Dask scheduler (tcp://host:port)")
     p.add_argument("--lengths-mm", type=int, nargs="+", default=list(LENGTHS_MM),
                    help="flat lengths of the campaign (mm)")
     p.add_argument("--no-load-cells", action="store_true",
@@ -508,7 +510,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="read the rows of an earlier campaign (--save-rows) instead of running")
     args = p.parse_args(argv)
     if args.calibrate:
-        table = calibrate(args.workers)
+        table = calibrate(args.workers, args.scheduler)
         table.to_json(table_path())
         print(f"wrote {table_path()}")
         return 0
@@ -523,7 +525,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         items = [dict(it, table=table) for it in cases(
             args.reps, args.round_wagons, args.noise_ue, seed=seed,
             lengths_mm=args.lengths_mm, load_cells=not (args.no_load_cells or args.train))]
-        out, stats = run(run_case, items, workers=args.workers)
+        out, stats = run(run_case, items, workers=args.workers, scheduler=args.scheduler)
         rows = [r for case_rows in out for r in case_rows]
     if args.save_rows is not None:
         args.save_rows.write_text(json.dumps(rows))
@@ -538,8 +540,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary["campaign_cpu_s"] = stats.cpu_s
     summary["cases"] = stats.cases
     summary["seed"] = seed
-    summary["engine"] = f"Dask campaign ({args.workers} workers)" if args.workers > 1 else \
-        "in-process"
+    summary["engine"] = (f"Dask campaign ({args.scheduler})" if args.scheduler
+                         else f"Dask campaign ({args.workers} workers)" if args.workers > 1
+                         else "in-process")
     if args.plot is not None:
         summary["plots"] = [str(x) for x in plot(summary, args.plot)]
     curves = summary.pop("_roc_curves")
