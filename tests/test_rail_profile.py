@@ -164,7 +164,7 @@ def test_phases_made_per_chunk_are_the_kept_ones(basis, monkeypatch):
     """Beyond `PHASE_CACHE_BYTES` (a long train) the harmonics' block means are made again
     for every chunk from the axles' samples, not kept: the same sums over the same
     samples, so the same fit to the last bit, with chunks that cut axles' rows anywhere
-    (7 rows: 70 samples, against a 3-sample block and an axle's ~1000)."""
+    (chunks of 7 rows of 3 samples, against an axle's ~1000 samples)."""
     y, ax, sp, _, _ = _passage(basis, TRAIN, 20.0, np.random.default_rng(9))
     sol = solve(y, ax, sp, basis, "best", OPT)
     monkeypatch.setattr(rail_profile, "CHUNK_ROWS", 7)
