@@ -205,11 +205,11 @@ class EstimatorNode(GuardedNode):
                                  topics.SITE.qos_profile())
         self.create_subscription(topics.CONDITIONING.msg_class(), topics.CONDITIONING.name,
                                  self._on_filter, topics.CONDITIONING.qos_profile())
-        for t, kind, decode in INPUTS:
-            self.create_subscription(
-                t.msg_class(), t.name,
-                lambda msg, kind=kind, decode=decode: self._on_input(kind, decode, msg),
-                t.qos_profile())
+        # kept to report how many writers each input has matched (is the RFID reader on?)
+        self._inputs = {kind: self.create_subscription(
+            t.msg_class(), t.name,
+            lambda msg, kind=kind, decode=decode: self._on_input(kind, decode, msg),
+            t.qos_profile()) for t, kind, decode in INPUTS}
         self.create_subscription(topics.RAIL_STRAIN.msg_class(), topics.RAIL_STRAIN.name,
                                  self._on_strain, topics.RAIL_STRAIN.qos_profile())
         if self.p["poll_with_clock"]:
@@ -537,6 +537,8 @@ class EstimatorNode(GuardedNode):
         else:
             level, message = "ok", "estimating"
         self.health.values["basis_ready"] = str(self._basis_ready)
+        self.health.values.update({f"publishers.{kind}": str(sub.get_publisher_count())
+                                   for kind, sub in self._inputs.items()})
         if self.buffer is not None:
             self.health.values.update(
                 {f"buffer.{k}": str(v) for k, v in vars(self.buffer.stats).items()})

@@ -32,6 +32,17 @@ def two_wagons(tmp_path):
     return path
 
 
+def _estimator_value(listener, key):
+    """The latest value of ``key`` in the estimator's /diagnostics status (-1: none yet)."""
+    for msg in reversed(listener.got(topics.DIAGNOSTICS.name)):
+        for status in msg.status:
+            if status.name.endswith("/estimator"):
+                values = {kv.key: kv.value for kv in status.values}
+                if key in values:
+                    return int(values[key])
+    return -1
+
+
 def flat_alarms(alarms):
     return [(a.severity, a.subject) for a in alarms if a.kind == "wheel_flat"]
 
@@ -50,18 +61,25 @@ def test_a_flat_wheel_alarms_on_the_wire_and_the_recorded_bag_says_the_same(
                         "-p", "diagnostics_period_s:=0.2"])
     listener.wait_for_publishers(topics.PASSAGES.name, 1)
     listener.wait_for_publishers(topics.ALARMS.name, 1)
+    # The RFID reads must reach the estimator before its train is weighed, or the flat's
+    # alarm names the axle, not the wagon. The sim counts only its writers' matches, so it
+    # also waits for this test's own train_info reader, which subscribes once the
+    # estimator's diagnostics say its reader has matched. And the clock runs at 1x: a
+    # read's packet lost to a full socket buffer while the stream starts is repaired at
+    # the writer's next heartbeat (Fast DDS: 3 s), and at 5x the train was weighed 1.3 s
+    # after its reads (seen: matched both ways, no read taken, the recorder had both);
+    # in the field the reader stands seconds upstream of the zone.
     params = [f"scenario:={scenario}", "wait_for_subscribers.raw_blocks:=2",
-              "wait_for_subscribers.axle_counter:=3", "wait_for_subscribers.train_info:=2",
+              "wait_for_subscribers.axle_counter:=3", "wait_for_subscribers.train_info:=3",
               "wait_for_subscribers.truth:=1", "wait_for_subscribers.rail_strain:=2",
-              # the sim counts its writers' matches; a reader may match the writer later,
-              # and a sample sent before that waits for the writer's next heartbeat (Fast
-              # DDS: 3 s). Under load the estimator once got the RFID reads only after the
-              # train was weighed (its alarm then named the axle, not the wagon): settle
-              # past a heartbeat
-              "wait_for_subscribers.settle_s:=5.0",
-              "speedup:=5.0", "tail_s:=40.0"]  # the clock runs on: the timers with it
+              "wait_for_subscribers.settle_s:=2.0", "wait_for_subscribers.timeout_s:=120.0",
+              "speedup:=1.0", "tail_s:=25.0"]  # the clock runs on: the timers with it
     procs.start("sim", ["-m", "wim_sim.node", "--ros-args",
                         *[a for p in params for a in ("-p", p)]])
+    wait_until(lambda: _estimator_value(listener, "publishers.vehicle") >= 1, 60,
+               "the estimator's RFID reader matched")
+    listener.subscribe(topics.TRAIN_INFO.name, topics.TRAIN_INFO.msg_class(),
+                       topics.TRAIN_INFO.qos_profile())
     wait_until(lambda: listener.got(topics.PASSAGES.name), 150, "the train's report")
     (report,) = [convert.report_from_msg(m) for m in listener.got(topics.PASSAGES.name)]
     assert report.status == "weighed" and report.impact_status == "measured"
