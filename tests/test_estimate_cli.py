@@ -159,3 +159,26 @@ def test_static_loads_with_dynamic_errors_through_the_estimator(run_dir, fast_co
     assert b.train.std_n > a.train.std_n
     with pytest.raises(Exception, match="dynamic_k0"):
         fast_config(dynamic_k0=float("nan"))
+
+
+def test_the_site_learns_its_rail_from_one_passage_to_the_next(run_dir, fast_config, capsys):
+    """With dynamic_k0 the profile fit's evidence of the site's rail is kept from one
+    passage to the next (`DynamicLearning.rail`), each passage weighed before its own
+    is added; and `wim-estimate --dynamic-k0` weighs that way (its error bars hold the
+    dynamic part: wider than the plain run's)."""
+    cfg = fast_config(mode="best", dynamic_k0=0.5)
+    dynamics: dict = {}
+    _, first = cli.run(run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
+    rails = [d.rail for d in dynamics.values()]
+    assert rails and all(r is not None and r.passages == 1 for r in rails)
+    _, second = cli.run(run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
+    assert all(d.rail.passages == 2 for d in dynamics.values())
+    # the same samples weighed again, now given the first's rail: another estimate
+    assert [a.load_n for a in second[0].axles] != [a.load_n for a in first[0].axles]
+    capsys.readouterr()
+    args = [str(run_dir), "--json", "--quiet"]
+    assert cli.main(args) == 0
+    plain = json.loads(capsys.readouterr().out)["passages"][0]
+    assert cli.main([*args, "--dynamic-k0", "0.5"]) == 0
+    dyn = json.loads(capsys.readouterr().out)["passages"][0]
+    assert dyn["train"]["std_n"] > plain["train"]["std_n"]

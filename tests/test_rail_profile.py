@@ -14,7 +14,7 @@ from scipy.integrate import quad
 from wim_estimator import rail_profile
 from wim_estimator.basis import RigidAxles
 from wim_estimator.dynamic import StaticSolution
-from wim_estimator.rail_profile import ProfileModel, add_profile, profile_loads
+from wim_estimator.rail_profile import ProfileModel, RailEvidence, add_profile, profile_loads
 from wim_estimator.solver import SolverOptions, solve
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
@@ -31,10 +31,19 @@ def basis(tmp_path_factory):
     yield from tabulated(tmp_path_factory)
 
 
-def _passage(basis, train, v, rng, noise_n=20.0):
-    """Samples of ``train`` at ``v`` on a profile drawn from `MODEL`'s prior: each wheel's
-    force is its static load plus the sum over the profile's harmonics of the vehicle's
-    response (`wheel_force_transfer`) to the harmonic under every one of its wheels."""
+def _rail(rng):
+    """A profile drawn from `MODEL`'s prior: (n_k,) complex c, r(x) = Re[c e^{i Omega (x -
+    x_e)}] = a cos + b sin."""
+    sd = np.sqrt(MODEL.prior_var())
+    n_k = MODEL.harmonics().size
+    return sd[:n_k] * rng.standard_normal(n_k) - 1j * sd[n_k:] * rng.standard_normal(n_k)
+
+
+def _passage(basis, train, v, rng, noise_n=20.0, c=None):
+    """Samples of ``train`` at ``v`` on the profile ``c`` (`_rail`; None: drawn from
+    ``rng``): each wheel's force is its static load plus the sum over the profile's
+    harmonics of the vehicle's response (`wheel_force_transfer`) to the harmonic under
+    every one of its wheels."""
     offs = train.axle_offsets_m
     q = train.static_wheel_loads_n("left")
     x0 = CH[0] - 4.0 - 0.5 * v
@@ -42,9 +51,7 @@ def _passage(basis, train, v, rng, noise_n=20.0):
     t = np.arange(n_s) / RATE
     ax = RigidAxles(x0 + v * t, offs)
     om = MODEL.harmonics()
-    sd = np.sqrt(MODEL.prior_var())
-    c = sd[:om.size] * rng.standard_normal(om.size) - 1j * sd[om.size:] * rng.standard_normal(
-        om.size)  # r(x) = Re[c e^{i Omega (x - x_e)}] = a cos + b sin
+    c = _rail(rng) if c is None else c
     x_e = max(CH) + MODEL.lead_m
     force = np.repeat(q[:, None], n_s, axis=1)
     start = 0
@@ -109,6 +116,45 @@ def test_the_masses_estimated_cost_a_little_and_a_second_pass_wins_most_of_it_ba
     assert z_two < z_one
 
 
+def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fit(
+        basis, monkeypatch):
+    """`RailEvidence` is the harmonics' likelihood with the loads, offsets and drifts
+    integrated out: the posterior mean of the harmonics is (prior precision + evidence)^-1
+    shift (the Gaussian identity, computed here from the evidence alone against the fit's
+    full inverse). And the rail is the site's: a train fitted with what another train
+    over the same profile told of it (a different train, speed and noise) weighs closer
+    to its static loads than alone."""
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads: veh)
+    model = replace(MODEL, mass_passes=1)
+    other = Train((sgns("loaded", "d"), shimmns("empty", "e"), passenger_coach("f")))
+    rng = np.random.default_rng(11)
+    alone, helped = [], []
+    for _ in range(8):
+        c = _rail(rng)
+        y, ax, sp, q, _ = _passage(basis, TRAIN, 20.0, rng, c=c)
+        sol = solve(y, ax, sp, basis, "best", OPT)
+        fit = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, model)
+        ev = fit.evidence
+        mean = np.linalg.solve(np.diag(1.0 / model.prior_var()) + ev.precision, ev.shift)
+        # (two routes through systems of condition ~1e7 after scaling: agreement ~1e-5)
+        assert mean == pytest.approx(fit.profile, abs=1e-3 * np.abs(fit.profile).max())
+        y2, ax2, sp2, _, _ = _passage(basis, other, 28.0, rng, c=c)
+        sol2 = solve(y2, ax2, sp2, basis, "best", OPT)
+        seen = profile_loads(ax2, sp2, basis, sol2, other.vehicles, other.vehicle_index,
+                             model).evidence
+        with_rail = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index,
+                                  model, rail=seen)
+        alone.append(fit.loads_n / q - 1.0)
+        helped.append(with_rail.loads_n / q - 1.0)
+    rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (alone, helped)]
+    print(f"axle error rms: alone {100 * rms[0]:.3f} %, with another train's rail "
+          f"{100 * rms[1]:.3f} %")
+    assert rms[1] < 0.8 * rms[0]
+    with pytest.raises(RecordError, match="rail"):
+        profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index, model,
+                      rail=RailEvidence(np.eye(2), np.zeros(2), 1))
+
+
 def test_prior_variance_is_the_spectrum_over_the_band():
     """Sum of the harmonics' variances = the integral of the one-sided PSD over the band
     (the profile's variance), to the discretisation's accuracy: 1 % with the shipped
@@ -136,11 +182,12 @@ def test_slow_trains_and_solutions_without_residual_keep_the_static_solution(bas
     st = StaticSolution(sol.loads_n, sol.std_n, np.diag(sol.std_n**2), np.zeros(0),
                         np.zeros(3, dtype=bool), np.full(3, np.nan))
     assert add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index,
-                       min_speed_mps=25.0) is st
+                       min_speed_mps=25.0) == (st, None)
     assert add_profile(st, ax, sp, basis, replace(sol, residual=np.zeros((0, 0))),
-                       TRAIN.vehicles, TRAIN.vehicle_index) is st
-    got = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
+                       TRAIN.vehicles, TRAIN.vehicle_index) == (st, None)
+    got, evidence = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
     assert got.profile_loads_n is not None and got.profile_loads_n.shape == q.shape
+    assert evidence is not None and evidence.passages == 1
 
 
 def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from wim_estimator.conditioning import Conditioner, ConditioningConfig, SectionOccupancy
+from wim_estimator.dynamic import DynamicLearning
 from wim_estimator.errors import EstimatorError
 from wim_estimator.estimate import (
     EstimatorConfig,
@@ -188,6 +189,12 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                         "site, faster ones are weighed on what they taught, without a site "
                         "fit ('inf': every passage fits and teaches; the node's "
                         "site_learn_max_speed_mps)")
+    p.add_argument("--dynamic-k0", type=float, default=None, metavar="K",
+                   help="best: weigh the STATIC loads of bouncing trains (the vehicles' "
+                        "dynamics by their RFID types, the site's roughness and rail learnt "
+                        "from one passage to the next) with error bars that hold the "
+                        "dynamic part, starting from rail roughness K relative to FRA "
+                        "class 5 (class 6: 0.4); default: the zone's mean forces")
     p.add_argument("--site-state", type=Path, default=None, metavar="FILE",
                    help="start from the stiffnesses learnt in FILE (if it exists), save there")
     p.add_argument("--calibration", type=Path, action="append", default=[],
@@ -224,14 +231,18 @@ def read_data(data: Path) -> SimRun | BagRecords:
 def run(data: Path, config: EstimatorConfig, conditioning: ConditioningConfig,
         learning: SiteLearning | None = None,
         on_fit: Callable[[PassageFit, SiteInfo], object] | None = None,
+        dynamics: dict[str, DynamicLearning] | None = None,
         ) -> tuple[SimRun | BagRecords, list[PassageReport]]:
     """Read a run and estimate each of its passages in order (learning the site's
-    sleeper stiffnesses from one to the next with ``learning``); ``on_fit`` sees each
-    passage's fit (e.g. to plot it)."""
+    sleeper stiffnesses from one to the next with ``learning``, and with
+    ``config.dynamic_k0`` its roughness and rail in ``dynamics``, rail -> what it learnt:
+    one dict given to every run of one site); ``on_fit`` sees each passage's fit (e.g. to
+    plot it)."""
     sim = read_data(data)
     reports = []
+    dynamics = {} if dynamics is None else dynamics
     for p in passages_of(sim, conditioning):
-        fit = fit_or_not_weighed(p, sim.site, config, learning)
+        fit = fit_or_not_weighed(p, sim.site, config, learning, dynamics)
         if on_fit is not None and fit.rails:
             on_fit(fit, sim.site)
         reports.append(fit.report)
@@ -274,7 +285,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = EstimatorConfig(mode=args.mode, filter_spec=spec,
                                  calibrations=load_calibrations(args.calibration),
                                  solver=SolverOptions(site_fit=not args.no_site_fit),
-                                 site_learn_max_speed_mps=args.site_learn_max_speed)
+                                 site_learn_max_speed_mps=args.site_learn_max_speed,
+                                 dynamic_k0=args.dynamic_k0)
         if args.make_calibration is not None:
             for path in make_calibration(args.data, args.make_calibration, config, conditioning):
                 print(f"wrote {path}")
@@ -291,7 +303,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             def on_fit(fit: PassageFit, site: SiteInfo) -> None:
                 plot_passage(fit, site, args.plot, config.alarms)
 
-        results = [run(d, config, conditioning, learning, on_fit) for d in args.data]
+        dynamics: dict[str, DynamicLearning] = {}
+        results = [run(d, config, conditioning, learning, on_fit, dynamics)
+                   for d in args.data]
         if learning is not None and args.site_state:
             learning.save(args.site_state)
     except RecordError as exc:

@@ -29,7 +29,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from scipy.linalg import eigh
@@ -38,6 +38,9 @@ from wim_estimator.basis import AxlePositions, Basis, Windows
 from wim_estimator.solver import COV_BAND, Solution
 from wim_model.dynamics import vehicle_system
 from wim_model.vehicles import Train, Vehicle
+
+if TYPE_CHECKING:  # (rail_profile builds on this module)
+    from wim_estimator.rail_profile import RailEvidence
 from wim_msgs_py.errors import RecordError
 
 
@@ -743,6 +746,10 @@ class DynamicLearning:
     how much of it is noise (`_add`), from a prior ``k0`` worth ``n0`` observations. A
     passage teaches before its vehicles are weighed: they crossed the same rail at the
     same speed.
+
+    ``rail``: what the site's profile-fitted passages told of its rail profile
+    (`rail_profile.RailEvidence`, `rail_profile.learn_rail`), given to the next one's
+    profile fit; a passage's own is added after it is weighed.
     """
 
     def __init__(self, k0: float = 0.63, n0: float = 1.0) -> None:
@@ -750,6 +757,7 @@ class DynamicLearning:
         # observation: a site's roughness is not known before its traffic is seen
         self.sum_e2 = n0 * k0**2
         self.n = n0
+        self.rail: RailEvidence | None = None
 
     @property
     def k(self) -> float:

@@ -68,7 +68,7 @@ from wim_estimator.errors import (
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
-from wim_estimator.rail_profile import ProfileModel, add_profile
+from wim_estimator.rail_profile import SITE_RAIL_PASSAGES, ProfileModel, add_profile, learn_rail
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
@@ -517,9 +517,10 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                  dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None
                  ) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
-    dynamics (`static_loads`, `rail_profile.add_profile` with ``profile``,
-    `weigh_dynamic`); the site learns its roughness from the passage's reference
-    vehicles (locomotives of known mass) before the rest is weighed."""
+    dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
+    site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
+    learns its roughness from the passage's reference vehicles (locomotives of known
+    mass) before the rest is weighed, and its rail from the passage after."""
     n = sol.loads_n.size
     if layout is None or layout.n_axles != n:
         vehicle_of, vehicles = np.zeros(n, dtype=int), [None]
@@ -528,8 +529,11 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         vehicle_of = np.asarray(layout.vehicle_of_axle)
         types = layout.vehicle_types
         vehicles = [catalogue_vehicle(vt) for vt in types]
-    st = add_profile(static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s),
-                     axles, speeds, basis, sol, vehicles, vehicle_of, profile)
+    st, seen = add_profile(
+        static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s), axles, speeds,
+        basis, sol, vehicles, vehicle_of, profile,
+        rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
+    dyn.rail = learn_rail(dyn.rail, seen)
     speed = float(np.mean(speeds))
     table = dynamic_table()
     zone = table.zone(basis.n_channels, noise_level_n(sol))

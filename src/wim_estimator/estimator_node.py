@@ -45,6 +45,7 @@ from pathlib import Path
 
 from wim_estimator import alarms, estimate
 from wim_estimator.alarms import tonnes_to_n
+from wim_estimator.dynamic import DynamicLearning
 from wim_estimator.journal import Journal
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.passage import Passage, PassageBuffer
@@ -102,6 +103,10 @@ PARAMS = (
     Param("site_learn_max_speed_mps", SITE_LEARN_MAX_SPEED_MPS, "site_learning: trains at most "
           "this fast fit and teach the site, faster ones are weighed on what they taught, "
           "without a site fit (.inf: every train fits and teaches)", minimum=0.1),
+    Param("dynamic_k0", 0.0, "best: weigh the STATIC loads of bouncing trains (the vehicles' "
+          "dynamics by their RFID types, the site's rail learnt from its traffic) with error "
+          "bars that hold the dynamic part, starting from this rail roughness relative to "
+          "FRA class 5 (class 6: 0.4; 0: off, the zone's mean forces)", minimum=0.0),
     Param("journal_file", "auto", "keep the passages in progress in this JSON file, so that "
           "a restarted estimator reports them not weighed ('auto': $WIM_STATE_DIR, default "
           "~/.local/state/wim, journal-<domain>-<node>.json; '' : off)"),
@@ -183,6 +188,8 @@ class EstimatorNode(GuardedNode):
         self.buffer: PassageBuffer | None = None
         self.config: estimate.EstimatorConfig | None = None
         self.learning = self._load_learning() if self.p["site_learning"] else None
+        # rail -> (dynamic_k0) its roughness and profile, learnt from the site's traffic
+        self.dynamics: dict[str, DynamicLearning] = {}
         self._site_statuses: list[HealthStatus] = []  # of the learnt stiffnesses
         self._pending: deque[tuple[str, Decoder, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
@@ -265,11 +272,13 @@ class EstimatorNode(GuardedNode):
                 flat_limits=self.flat_limits,
                 solver=SolverOptions(site_fit=bool(self.p["site_fit"])),
                 site_learn_max_speed_mps=self.p["site_learn_max_speed_mps"],
-                cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None)
+                cache_dir=Path(self.p["basis_cache"]) if self.p["basis_cache"] else None,
+                dynamic_k0=self.p["dynamic_k0"] or None)
         except RecordError as exc:
             self.health.reject("config", str(exc))
             return
         self.config = config
+        self.dynamics = {}  # (learnt afresh for a new site or configuration)
         self._basis_ready = False
         self._pool.submit(self._warm_up, self.site, config)
         waiting, self._unconfigured = self._unconfigured, []
@@ -395,17 +404,19 @@ class EstimatorNode(GuardedNode):
                 with self._lock:
                     self._journal.in_flight[passage.passage_id] = (
                         passage.passage_id, passage.start_ns, passage.end_ns, False)
-            self._pool.submit(self._estimate, passage, self.site, self.config, self.learning)
+            self._pool.submit(self._estimate, passage, self.site, self.config, self.learning,
+                              self.dynamics)
         self._keep_journal()
 
     # ------------------------------------------------------------ outputs
     def _estimate(self, passage: Passage, site: SiteInfo, config: estimate.EstimatorConfig,
-                  learning: SiteLearning | None) -> None:
+                  learning: SiteLearning | None, dynamics: dict[str, DynamicLearning]
+                  ) -> None:
         """In the worker: solve, publish the report and its alarms (never raises; a train
         whose estimate fails is reported not weighed, never dropped)."""
         t0 = time.perf_counter()
         try:
-            fit = estimate.fit_or_not_weighed(passage, site, config, learning)
+            fit = estimate.fit_or_not_weighed(passage, site, config, learning, dynamics)
             report: PassageReport = fit.report
             detail = fit.detail
         except Exception as exc:  # a bug: counted, and the train still reported

@@ -115,6 +115,50 @@ class ProfileModel:
 
 
 @dataclass(frozen=True, eq=False)
+class RailEvidence:
+    """What passages told of a site's rail profile: the likelihood of the harmonics
+    (a, b) of `ProfileModel.harmonics`, their static loads, offsets and drifts
+    integrated out, in information form: ``precision`` (2 n_k, 2 n_k) (1/m^2) and
+    ``shift`` (2 n_k,) (1/m), the harmonics' maximum-likelihood estimate solving
+    precision x = shift. The rail is the same for every train over the site, and in a
+    linear Gaussian model independent passages' evidence adds: a fit given the site's
+    evidence (`profile_loads` ``rail``) has the posterior of the spectrum's prior times
+    every passage's likelihood. ``passages``: how many were added.
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> e = RailEvidence(np.eye(2), np.ones(2), 1)
+    >>> (e + e - e).passages, float((e + e).shift[0])
+    (1, 2.0)
+    >>> four = e + e + e + e
+    >>> four.worth(2.0).passages, float(four.worth(2.0).shift[0]), four.worth(8.0) is four
+    (2.0, 2.0, True)
+    """
+
+    precision: np.ndarray
+    shift: np.ndarray
+    passages: float
+
+    def worth(self, passages: float) -> RailEvidence:
+        """This evidence counted as at most ``passages`` passages (scaled by passages /
+        self.passages when it holds more): what the model misses at one site is much
+        the same for every train over it, so it does not average out over them."""
+        if self.passages <= passages:
+            return self
+        f = passages / self.passages
+        return RailEvidence(f * self.precision, f * self.shift, passages)
+
+    def __add__(self, other: RailEvidence) -> RailEvidence:
+        return RailEvidence(self.precision + other.precision, self.shift + other.shift,
+                            self.passages + other.passages)
+
+    def __sub__(self, other: RailEvidence) -> RailEvidence:
+        return RailEvidence(self.precision - other.precision, self.shift - other.shift,
+                            self.passages - other.passages)
+
+
+@dataclass(frozen=True, eq=False)
 class ProfileSolution:
     """`profile_loads`' result: ``loads_n`` (n_axles,) the static loads (N per wheel),
     ``cov`` (n_axles, n_axles) their posterior covariance (N^2: the noise's and the
@@ -122,13 +166,16 @@ class ProfileSolution:
     harmonics' posterior mean (m), ``data_scale`` the second pass's factor on the noise
     variance (correlation time x chi^2 per dof, >= 1 per block of samples), ``fitted``
     (n_vehicles,) the vehicles whose forces the profile drives (a type the catalogue does
-    not know, or whose axles are not its type's, keeps constant forces in the fit)."""
+    not know, or whose axles are not its type's, keeps constant forces in the fit),
+    ``evidence`` what this passage alone tells of the rail (`RailEvidence`, the data
+    weighed as the second pass did)."""
 
     loads_n: np.ndarray
     cov: np.ndarray
     profile: np.ndarray
     data_scale: float
     fitted: np.ndarray
+    evidence: RailEvidence
 
 
 def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
@@ -168,7 +215,8 @@ def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None
 
 def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
                   train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
-                  model: ProfileModel | None = None) -> ProfileSolution:
+                  model: ProfileModel | None = None, rail: RailEvidence | None = None,
+                  masses_n: np.ndarray | None = None) -> ProfileSolution:
     """Static wheel loads of one passage with the rail profile as the shared unknown.
 
     Parameters
@@ -180,6 +228,11 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     train_vehicles : the vehicles by RFID type (None: unknown, its loads stay constant).
     vehicle_of : (n_axles,) vehicle index of every axle.
     model : the profile's representation and prior (`ProfileModel`).
+    rail : what other passages over the site told of its rail (`RailEvidence`, of the
+        same ``model``'s harmonics), added to the spectrum's prior; None: the prior alone.
+    masses_n : (n_axles,) the loads each vehicle is scaled to (N per wheel), fitted once:
+        a refit of a passage fitted before (given the site's rail, from the first fit's
+        loads); None: the constant loads', then ``model.mass_passes`` - 1 refits.
 
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
@@ -191,10 +244,16 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     model.validate()
     if sol.residual.size == 0:
         raise RecordError("solution.residual", "profile_loads needs the fit's residual")
+    n_c = 2 * model.harmonics().size
+    if rail is not None and (rail.precision.shape != (n_c, n_c) or rail.shift.shape != (n_c,)):
+        raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
+                          f"{n_c}")
     system = _System.build(ax, speeds_mps, basis, sol, model)
-    fit = system.solve(model, train_vehicles, vehicle_of, sol.loads_n)
+    if masses_n is not None:
+        return system.solve(model, train_vehicles, vehicle_of, masses_n, rail)
+    fit = system.solve(model, train_vehicles, vehicle_of, sol.loads_n, rail)
     for _ in range(model.mass_passes - 1):
-        fit = system.solve(model, train_vehicles, vehicle_of, fit.loads_n)
+        fit = system.solve(model, train_vehicles, vehicle_of, fit.loads_n, rail)
     return fit
 
 
@@ -307,8 +366,10 @@ class _System:
             yield c0, c1, design
 
     def solve(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
-              vehicle_of: np.ndarray, scale_loads_n: np.ndarray) -> ProfileSolution:
-        """The two-pass posterior with every vehicle scaled to ``scale_loads_n``."""
+              vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
+              rail: RailEvidence | None = None) -> ProfileSolution:
+        """The two-pass posterior with every vehicle scaled to ``scale_loads_n``, the
+        harmonics' prior the spectrum's and ``rail``'s."""
         sol = self.sol
         n_ch, n_rows = self.rows.shape
         n_ax = sol.loads_n.size
@@ -329,44 +390,85 @@ class _System:
                        n_ax + n_c + n_ch + np.nonzero(~used)[0]]
 
         def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
-            n_mat = n_data / scale
+            n_mat, b = n_data / scale, rhs / scale
             n_mat[ci, ci] += prec
+            if rail is not None:
+                n_mat[np.ix_(ci, ci)] += rail.precision
+                b[ci] += rail.shift
             n_mat[pinned, pinned] = 1.0
-            # scaled to a unit diagonal first: loads (N) and harmonics (m) are 1e9 apart
-            d = 1.0 / np.sqrt(np.maximum(np.diag(n_mat), 1e-300))
-            n_inv = d[:, None] * np.linalg.inv(d[:, None] * n_mat * d[None, :]) * d[None, :]
-            return n_inv, n_inv @ (rhs / scale)
+            return _inverse(n_mat), b
 
-        _, delta = posterior(1.0)
+        def evidence(scale: float) -> RailEvidence:
+            # the harmonics' likelihood, the other unknowns (flat) integrated out: the
+            # Schur complement of the data's information
+            n_mat, b = n_data / scale, rhs / scale
+            n_mat[pinned, pinned] = 1.0
+            o = np.setdiff1d(np.arange(n_u), ci)
+            g = _inverse(n_mat[np.ix_(o, o)]) @ n_mat[np.ix_(o, ci)]
+            j = n_mat[np.ix_(ci, ci)] - n_mat[np.ix_(ci, o)] @ g
+            return RailEvidence(0.5 * (j + j.T), b[ci] - g.T @ b[o], 1)
+
+        n_inv, b = posterior(1.0)
+        delta = n_inv @ b
         misfit = self.rows.copy()
         for c0, c1, design in self._chunks(model, z):
             misfit[:, c0:c1] -= np.einsum("u,ucr->cr", delta, design)
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
-        n_inv, delta = posterior(scale)
+        n_inv, b = posterior(scale)
+        delta = n_inv @ b
         fitted = np.array([any(z[i] is not None for i in np.nonzero(vehicle_of == k)[0])
                            for k in range(len(train_vehicles))], dtype=bool)
         return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
-                               scale, fitted)
+                               scale, fitted, evidence(scale))
+
+
+def _inverse(n_mat: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive definite ``n_mat``, scaled to a unit diagonal
+    first: loads (N) and harmonics (m) are 1e9 apart."""
+    d = 1.0 / np.sqrt(np.maximum(np.diag(n_mat), 1e-300))
+    return d[:, None] * np.linalg.inv(d[:, None] * n_mat * d[None, :]) * d[None, :]
 
 
 PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site's track
+# A fit is given what the site's other passages told of its rail counted as at most this
+# many passages (`RailEvidence.worth`). On the development sites (2004-2011, 8 per rail
+# class, 15-40 m/s, the day's 3-4 other profile-fitted trains), the wagons' mass error rms
+# over the fit alone: 0.874 at full weight, 0.856 at half, 0.852 at a quarter.
+SITE_RAIL_PASSAGES = 2.0
+# The site keeps its rail's evidence over about this many passages (`learn_rail`: each
+# new one counts 1, what was learnt before is scaled to this less one): a rail changes
+# slowly (wear, settlement), and tamping changes it at once.
+SITE_RAIL_MEMORY = 50.0
+
+
+def learn_rail(known: RailEvidence | None, seen: RailEvidence | None,
+               memory: float = SITE_RAIL_MEMORY) -> RailEvidence | None:
+    """What a site knows of its rail after a passage that told ``seen`` (None: not
+    profile-fitted), having known ``known``: the passages' evidence summed, the older
+    kept at most ``memory`` - 1 passages' worth (an exponential memory)."""
+    if seen is None:
+        return known
+    return seen if known is None else known.worth(memory - 1.0) + seen
 
 
 def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis,
                 sol: Solution, train_vehicles: Sequence[Vehicle | None],
                 vehicle_of: np.ndarray, model: ProfileModel | None = None,
-                min_speed_mps: float = PROFILE_MIN_SPEED_MPS) -> StaticSolution:
-    """``st`` with the rail profile fit's loads (`profile_loads`) when the passage is faster
-    than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a slower train's dynamics
-    are small (the zone averages them: docs/estimator.md) and it is the one that teaches
-    the site's track (`learnt_site`); and unchanged when ``sol`` kept no residual or the
-    fit is singular."""
+                min_speed_mps: float = PROFILE_MIN_SPEED_MPS, rail: RailEvidence | None = None
+                ) -> tuple[StaticSolution, RailEvidence | None]:
+    """``st`` with the rail profile fit's loads (`profile_loads`, given the site's ``rail``)
+    when the passage is faster than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a
+    slower train's dynamics are small (the zone averages them: docs/estimator.md) and it
+    is the one that teaches the site's track (`learnt_site`); and unchanged when ``sol``
+    kept no residual or the fit is singular. Second: what the passage told of the rail
+    (`ProfileSolution.evidence`; None where it was not fitted)."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
-        return st
+        return st, None
     try:
-        fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model)
+        fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model,
+                            rail)
     except np.linalg.LinAlgError:
-        return st  # a singular fit (an axle without samples): the other estimators stand
-    return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted)
+        return st, None  # a singular fit (an axle without samples): the others stand
+    return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted), fit.evidence
