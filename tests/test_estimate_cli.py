@@ -161,22 +161,39 @@ def test_static_loads_with_dynamic_errors_through_the_estimator(run_dir, fast_co
         fast_config(dynamic_k0=float("nan"))
 
 
-def test_the_site_learns_its_rail_from_one_passage_to_the_next(run_dir, fast_config, capsys):
+@pytest.fixture(scope="module")
+def led_run_dir(tmp_path_factory):
+    """paper-8's two wagons behind a Bo'Bo' (the reference load), model (e) on FRA class 5
+    at 20 m/s, the seed's load cells."""
+    out = tmp_path_factory.mktemp("led")
+    train = ("train={preset: null, vehicles: [{type: loco_bobo}, "
+             "{type: shimmns, axle_loads_t: [22, 22, 21, 21]}, "
+             "{type: shimmns, axle_loads_t: [9.5, 13, 16.5, 17]}]}")
+    assert sim_cli.main(["run", "paper-8", "--out", str(out), "--set", "model=e", "--set",
+                         "irregularity={psd: fra-class-5}", "--set", train, "--quiet"]) == 0
+    return out
+
+
+def test_the_site_learns_its_rail_from_one_passage_to_the_next(led_run_dir, run_dir,
+                                                               fast_config, capsys):
     """With dynamic_k0 the profile fit's evidence of the site's rail is kept from one
     passage to the next (`DynamicLearning.rail`), each passage weighed before its own
-    is added; and `wim-estimate --dynamic-k0` weighs that way (its error bars hold the
-    dynamic part: wider than the plain run's)."""
+    is added; a train without a locomotive is not profile-fitted (the table's errors are
+    of locomotive-led trains) and teaches nothing of the rail; and `wim-estimate
+    --dynamic-k0` weighs that way (its error bars hold the dynamic part: wider than the
+    plain run's)."""
     cfg = fast_config(mode="best", dynamic_k0=0.5)
     dynamics: dict = {}
-    _, first = cli.run(run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
-    rails = [d.rail for d in dynamics.values()]
-    assert rails and all(r is not None and r.passages == 1 for r in rails)
-    _, second = cli.run(run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
+    cli.run(run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
+    assert dynamics and all(d.rail is None for d in dynamics.values())
+    _, first = cli.run(led_run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
+    assert all(d.rail is not None and d.rail.passages == 1 for d in dynamics.values())
+    _, second = cli.run(led_run_dir, cfg, ConditioningConfig(), dynamics=dynamics)
     assert all(d.rail.passages == 2 for d in dynamics.values())
     # the same samples weighed again, now given the first's rail: another estimate
     assert [a.load_n for a in second[0].axles] != [a.load_n for a in first[0].axles]
     capsys.readouterr()
-    args = [str(run_dir), "--json", "--quiet"]
+    args = [str(led_run_dir), "--json", "--quiet"]
     assert cli.main(args) == 0
     plain = json.loads(capsys.readouterr().out)["passages"][0]
     assert cli.main([*args, "--dynamic-k0", "0.5"]) == 0

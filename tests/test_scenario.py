@@ -72,7 +72,13 @@ def test_yaml_copy_loads_back_equal(tmp_path):
         (
             {"train.preset": None, "train.vehicles": [{"type": "tram"}]},
             "train.vehicles.0.type",
-            "must be one of shimmns, passenger_coach",
+            "must be one of shimmns, passenger_coach, loco_bobo, loco_coco",
+        ),
+        (
+            {"train.preset": None,
+             "train.vehicles": [{"type": "loco_coco", "flats": [{"axle": 0, "length_m": 0.05}]}]},
+            "train.vehicles.0.flats",
+            "not loco_coco",
         ),
         (
             {
@@ -185,6 +191,19 @@ def test_vehicle_list_builds_the_catalogue_train():
     assert [f is None for f in w.flats] == [True, True, False, True]
     assert c.vehicle_id == "coach-1" and c.vehicle_type == "passenger_coach"
     assert train.n_axles == 8
+
+
+def test_a_locomotive_leads_a_scenario_s_train():
+    """A locomotive of the catalogue (the known reference load the dynamic weighing
+    learns from): its type, its axles and its catalogue mass."""
+    from wim_sim.scenario import build_train
+
+    s = parse_scenario({"train": {"vehicles": [{"type": "loco_coco", "id": "L1"},
+                                               {"type": "shimmns"}]}})
+    loco, wagon = build_train(s.train).vehicles
+    assert (loco.vehicle_id, loco.vehicle_type, loco.n_axles) == ("L1", "loco_coco", 6)
+    assert sum(loco.axle_loads_n) / 9.80665 == pytest.approx(126_000.0)
+    assert wagon.vehicle_type == "shimmns"
 
 
 def test_an_empty_scenario_is_every_dataclass_default():

@@ -37,7 +37,7 @@ from scipy.linalg import eigh
 from wim_estimator.basis import AxlePositions, Basis, Windows
 from wim_estimator.solver import COV_BAND, Solution
 from wim_model.dynamics import vehicle_system
-from wim_model.vehicles import Train, Vehicle
+from wim_model.vehicles import Train, Vehicle, at_loads
 
 if TYPE_CHECKING:  # (rail_profile builds on this module)
     from wim_estimator.rail_profile import RailEvidence
@@ -57,13 +57,15 @@ class Mode:
 
 
 def scaled_vehicle(veh: Vehicle, wheel_loads_n: np.ndarray) -> Vehicle:
-    """``veh`` with its nominal axle loads scaled to the mass of ``wheel_loads_n`` (N per
-    wheel on one rail, the estimate; the scale clipped to 0.5-2): a loaded and an empty
-    wagon of one type have different suspensions' frequencies."""
+    """``veh``'s type with its nominal axle loads scaled to the mass of ``wheel_loads_n``
+    (N per wheel on one rail, the estimate; the scale clipped to 0.2-2: from the
+    catalogue's loaded wagon, 90 t, its empty one is 0.25), built again at that load
+    (`wim_model.vehicles.at_loads`): a loaded and an empty wagon of one type have
+    different suspensions' frequencies, springs and pitch inertia."""
     nominal = np.asarray(veh.axle_loads_n, dtype=float)
     est = 2.0 * float(np.sum(wheel_loads_n))
-    s = float(np.clip(est / nominal.sum(), 0.5, 2.0)) if np.isfinite(est) else 1.0
-    return replace(veh, axle_loads_n=tuple(float(x) for x in nominal * s))
+    s = float(np.clip(est / nominal.sum(), 0.2, 2.0)) if np.isfinite(est) else 1.0
+    return at_loads(veh, nominal * s)
 
 
 def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,

@@ -520,7 +520,14 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
     site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
     learns its roughness from the passage's reference vehicles (locomotives of known
-    mass) before the rest is weighed, and its rail from the passage after."""
+    mass) before the rest is weighed, and its rail from the passage after.
+
+    The profile fit runs only for a train with a reference vehicle: the table's errors
+    are of the field benchmark's traffic, every train led by a locomotive, and without
+    one the fit is less tied (the benchmark's class 5 sites 2004-2006 at 20 m/s, the
+    seed's two wagons behind a Bo'Bo' and alone: wagon mass errors at most 1.8 and
+    3.1 %, mean 0.7 and 1.7 %).
+    """
     n = sol.loads_n.size
     if layout is None or layout.n_axles != n:
         vehicle_of, vehicles = np.zeros(n, dtype=int), [None]
@@ -529,19 +536,20 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         vehicle_of = np.asarray(layout.vehicle_of_axle)
         types = layout.vehicle_types
         vehicles = [catalogue_vehicle(vt) for vt in types]
-    st, seen = add_profile(
-        static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s), axles, speeds,
-        basis, sol, vehicles, vehicle_of, profile,
-        rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
-    dyn.rail = learn_rail(dyn.rail, seen)
+    ref = np.array([types[k] in REFERENCE_TYPES and vehicles[k] is not None
+                    and vehicles[k].n_axles == int((vehicle_of == k).sum())
+                    for k in vehicle_of])
+    st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
+    if ref.any():  # (the table's profile errors are of locomotive-led trains: see below)
+        st, seen = add_profile(
+            st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
+            rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
+        dyn.rail = learn_rail(dyn.rail, seen)
     speed = float(np.mean(speeds))
     table = dynamic_table()
     zone = table.zone(basis.n_channels, noise_level_n(sol))
     kinds = [table.kind(zone, vt, 2.0 * float(sol.loads_n[vehicle_of == k].sum())
                         / (G_MPS2 * 1e3)) for k, vt in enumerate(types)]
-    ref = np.array([types[k] in REFERENCE_TYPES and vehicles[k] is not None
-                    and vehicles[k].n_axles == int((vehicle_of == k).sum())
-                    for k in vehicle_of])
     known = np.zeros(n)
     for k in np.unique(vehicle_of[ref]):
         known[vehicle_of == k] = vehicles[k].wheel_loads_n(rail)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -455,6 +455,24 @@ def catalogue_vehicle(vehicle_type: str) -> Vehicle | None:
     return make() if make is not None else None
 
 
+def at_loads(veh: Vehicle, axle_loads_n: Sequence[float]) -> Vehicle:
+    """``veh``'s type at other static axle loads (N, one per axle): a Y25 wagon (Shimmns,
+    Sgns) is built again, its primary springs' load state and its body's pitch inertia
+    following the load; any other vehicle keeps its suspension, its loads replaced.
+
+    Example
+    -------
+    >>> empty = at_loads(shimmns("loaded"), [22_500.0 * G_MPS2 / 4.0] * 4)
+    >>> empty.primary_k_n_per_m == shimmns("empty").primary_k_n_per_m
+    True
+    """
+    loads = tuple(float(q) for q in axle_loads_n)
+    if veh.vehicle_type in ("shimmns", "sgns") and len(loads) == 4:
+        return CATALOGUE[veh.vehicle_type](loads, vehicle_id=veh.vehicle_id,
+                                           left_share=veh.left_share, flats=veh.flats)
+    return replace(veh, axle_loads_n=loads)
+
+
 PAPER8_AXLE_LOADS_T = ((22.0, 22.0, 21.0, 21.0), (9.5, 13.0, 16.5, 17.0))
 
 
@@ -473,6 +491,7 @@ __all__ = [
     "Train",
     "Vehicle",
     "WheelFlat",
+    "at_loads",
     "catalogue_vehicle",
     "locomotive_bobo",
     "locomotive_coco",

@@ -32,7 +32,8 @@ from wim_sim.errors import ScenarioError
 from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
 
 LAYOUTS = ("one-rail", "two-rail")
-VEHICLE_TYPES = ("shimmns", "passenger_coach")
+VEHICLE_TYPES = ("shimmns", "passenger_coach", "loco_bobo", "loco_coco")
+LOCOMOTIVES = ("loco_bobo", "loco_coco")  # the reference loads: no flats, balanced
 SHIMMNS_LOADS = ("empty", "loaded")
 TRAIN_PRESETS = ("paper-8",)
 GAUGE_KINDS = ("bending_strain", "shear_strain")
@@ -398,6 +399,11 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
         left_share=_shares(f.raw("left_share"), f.at("left_share")),
         flats=tuple(_flat(_Fields(item, path)) for path, item in f.items("flats")),
     )
+    if kind in LOCOMOTIVES:
+        for name in ("flats", "left_share"):
+            if f.raw(name) is not None:
+                _fail(f.at(name), f"applies to wagons and coaches, not {kind} (a locomotive "
+                                  "is the catalogue's, of known mass)")
     axles = [fl.axle for fl in spec.flats]
     for i, fl in enumerate(spec.flats):
         if fl.axle > 3:
@@ -619,8 +625,11 @@ def parse_scenario(data: object, name: str = "scenario") -> Scenario:
 
 def build_vehicle(spec: VehicleSpec) -> Vehicle:
     """The catalogue vehicle of one scenario entry (loads t -> N, flat angles deg -> rad)."""
-    from wim_model.vehicles import passenger_coach, shimmns
+    from wim_model.vehicles import locomotive_bobo, locomotive_coco, passenger_coach, shimmns
 
+    if spec.type in LOCOMOTIVES:
+        make = locomotive_bobo if spec.type == "loco_bobo" else locomotive_coco
+        return make(spec.vehicle_id)
     flats: list[WheelFlat | None] = [None] * 4
     for f in spec.flats:
         flats[f.axle] = WheelFlat(

@@ -315,6 +315,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
         p = simulate_passage(rail_class, site_seed, v, train, dynamics)
         loco = np.array([train.vehicles[i].vehicle_type in REFERENCE_TYPES
                          for i in train.vehicle_index])
+        # what the estimator knows of each vehicle: its RFID type (the catalogue's), not
+        # its load state, suspension or inertia
+        known = tuple(catalogue_vehicle(veh.vehicle_type) for veh in train.vehicles)
         rec: dict[str, object] = {
             "rail_class": rail_class, "site": site_seed, "speed_mps": v,
             "static_n": train.static_wheel_loads_n("left"), "vehicle": train.vehicle_index,
@@ -331,13 +334,12 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                     (lc, n), SiteLearning()), "left", speed_mps=v, own_fit=base)
                 sol, model = fit.solution, fit.basis
                 t_s = np.arange(y.shape[1]) * DT_S
-                st = static_loads(y, ax, sp, model, sol, train.vehicles, train.vehicle_index,
-                                  t_s)
+                st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
-                    st, seen = add_profile(st, ax, sp, model, sol, train.vehicles,
-                                           train.vehicle_index)
+                    st, seen = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
                     if seen is not None:
-                        rails[lc].append((k, seen, (ax, sp, model, sol, train)))
+                        rails[lc].append((k, seen, (ax, sp, model, sol, known,
+                                                    train.vehicle_index)))
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0]:
@@ -370,10 +372,10 @@ def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
     total = seen[0][1]
     for _, evidence, _ in seen[1:]:
         total = total + evidence
-    for k, evidence, (ax, sp, basis, sol, train) in seen:
+    for k, evidence, (ax, sp, basis, sol, vehicles, vehicle_of) in seen:
         kept, st = recs[k]["fits"][load_cell, ZONES[0]]
         try:
-            fit = profile_loads(ax, sp, basis, sol, train.vehicles, train.vehicle_index,
+            fit = profile_loads(ax, sp, basis, sol, vehicles, vehicle_of,
                                 rail=(total - evidence).worth(SITE_RAIL_PASSAGES),
                                 masses_n=st.profile_loads_n)
         except np.linalg.LinAlgError:
