@@ -138,29 +138,33 @@ def _expected_alarms(truth: TrainTruth, lim: AlarmLimits) -> tuple[set, set]:
     return must, must_not
 
 
-def wim_estimate_reports(scenario: str, out_dir: Path) -> list[dict]:
-    """``wim-estimate --json`` on the run written by the simulator core."""
+def wim_estimate_reports(scenario: str, out_dir: Path, *args: str) -> list[dict]:
+    """``wim-estimate --json`` (and ``args``) on the run written by the simulator core."""
     write_run(run_scenario(load_scenario(scenario)), out_dir)
     wim_estimate = Path(sys.executable).with_name("wim-estimate")  # the console script
-    done = subprocess.run([str(wim_estimate), str(out_dir), "--json"],
+    done = subprocess.run([str(wim_estimate), str(out_dir), "--json", *args],
                           capture_output=True, text=True, check=True, timeout=120)
     return json.loads(done.stdout)["passages"]
 
 
-@pytest.mark.parametrize("section_from", ["counter", "levels"])
+@pytest.mark.parametrize(("section_from", "dynamic"), [("counter", False), ("levels", False),
+                                                      ("counter", True)])
 def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listener, tmp_path,
-                                                                   section_from):
+                                                                   section_from, dynamic):
     """counter (the node's default, and wim-estimate's rule): against the
     ``wim-estimate`` command on the same run; levels: against the same cores fed in
-    the sim node's order."""
+    the sim node's order; dynamic: the node's ``dynamic_k0`` against ``wim-estimate
+    --dynamic-k0`` (static loads, error bars with the dynamic part)."""
     _listen(listener)
     # paper-8 runs at 20 m/s: the node learns the site from it with a limit above that
     # (its one passage, nothing learnt before, is weighed on its own site fit either way)
+    dyn = ("dynamic_k0:=0.5",) if dynamic else ()
     _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"], listener,
                  cond_params=(f"tare.section_from:={section_from}",),
-                 est_params=("site_learn_max_speed_mps:=25.0",))
+                 est_params=("site_learn_max_speed_mps:=25.0", *dyn))
     if section_from == "counter":
-        (expected,) = wim_estimate_reports("paper-8", tmp_path / "run")
+        (expected,) = wim_estimate_reports("paper-8", tmp_path / "run",
+                                           *(("--dynamic-k0", "0.5") if dynamic else ()))
     else:
         (expected,) = [dataclasses.asdict(r)
                        for r in offline_reports("paper-8", section_from="levels")]

@@ -48,8 +48,11 @@ fit (the seed benchmark's ``best``); ``best``, the site's track learnt from its 
 trains (<= `learnt_site.SITE_LEARN_MAX_SPEED_MPS`, `site_solve`: the faster ones weighed on it),
 each vehicle's suspension modes fitted with the loads (`static_loads`), above that speed
 on the 10-sleeper zone the fit with the rail's profile as the train's shared unknown
-(`rail_profile.add_profile`), per vehicle the one of the three the dynamic table says is
-the most accurate, and the dynamic error model (`weigh_learning`).
+(`rail_profile.add_profile`), given what the day's other trains told of the site's rail
+(`_with_site_rail`: a site in service has weighed its traffic before), per vehicle the one
+of the three the dynamic table says is the most accurate, and the dynamic error model
+(`weigh_learning`). The estimators know each vehicle by its RFID type (the catalogue's
+vehicle), not its load state.
 
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
