@@ -1,13 +1,15 @@
 """`wim-estimate` and `estimate_passage` over a real `wim-sim run` directory (paper-8)."""
 
+import dataclasses
 import functools
 import json
 
 import pytest
 
-from wim_estimator import cli
+from wim_estimator import cli, estimate
 from wim_estimator.conditioning import ConditioningConfig
 from wim_estimator.estimate import EstimatorConfig, dynamic_table
+from wim_estimator.sensitivity import SiteLearning
 from wim_msgs_py.jsoncodec import reports_from_json
 from wim_sim import cli as sim_cli
 from wim_sim.io import read_run
@@ -199,3 +201,20 @@ def test_the_site_learns_its_rail_from_one_passage_to_the_next(led_run_dir, run_
     assert cli.main([*args, "--dynamic-k0", "0.5"]) == 0
     dyn = json.loads(capsys.readouterr().out)["passages"][0]
     assert dyn["train"]["std_n"] > plain["train"]["std_n"]
+
+
+def test_a_site_that_was_worked_on_forgets_its_rail(led_run_dir, fast_config, monkeypatch):
+    """When the learnt sleepers are contradicted (`SiteSolve.relearnt`: the track was
+    worked on), what the site knew of its rail is forgotten too (tamping leaves another
+    profile): the rail then holds that passage's evidence alone."""
+    cfg = fast_config(mode="best", dynamic_k0=0.5)
+    dynamics: dict = {}
+    learning = SiteLearning()
+    for _ in range(2):
+        cli.run(led_run_dir, cfg, ConditioningConfig(), learning, dynamics=dynamics)
+    assert all(d.rail.passages == 2 for d in dynamics.values())
+    real = estimate.site_solve
+    monkeypatch.setattr(estimate, "site_solve",
+                        lambda *a, **k: dataclasses.replace(real(*a, **k), relearnt=True))
+    cli.run(led_run_dir, cfg, ConditioningConfig(), learning, dynamics=dynamics)
+    assert all(d.rail.passages == 1 for d in dynamics.values())

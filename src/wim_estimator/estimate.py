@@ -284,11 +284,12 @@ def fit_passage(
         model = rail_model(config, cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
+        relearnt = False
         if learning is not None and model.sensitivity is not None:
             fit = site_solve(y[:, keep], axles, speeds, model.basis, model.sensitivity,
                              learning, rail, options=cfg.solver,
                              max_speed_mps=cfg.site_learn_max_speed_mps)
-            sol, basis = fit.solution, fit.basis
+            sol, basis, relearnt = fit.solution, fit.basis, fit.relearnt
         else:
             sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
                         model.sensitivity)
@@ -296,6 +297,8 @@ def fit_passage(
         if cfg.dynamic_k0 is not None and cfg.mode == "best":
             dyn = (dynamics if dynamics is not None else {}).setdefault(
                 rail, DynamicLearning(k0=cfg.dynamic_k0))
+            if relearnt:  # the track was worked on: tamping leaves another rail profile
+                dyn.rail = None
             sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
                                t[keep] - t[keep][0], dyn, rail,
                                ProfileModel(track_k_n_per_m=track_stiffness(config.track)))
