@@ -144,6 +144,8 @@ def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fi
                              model).evidence
         with_rail = profile_loads(ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index,
                                   model, rail=seen)
+        # the refit on the first fit's design is that fit (the masses known here)
+        assert fit.given(seen).loads_n == pytest.approx(with_rail.loads_n, rel=1e-9)
         alone.append(fit.loads_n / q - 1.0)
         helped.append(with_rail.loads_n / q - 1.0)
     rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (alone, helped)]
@@ -185,9 +187,9 @@ def test_slow_trains_and_solutions_without_residual_keep_the_static_solution(bas
                        min_speed_mps=25.0) == (st, None)
     assert add_profile(st, ax, sp, basis, replace(sol, residual=np.zeros((0, 0))),
                        TRAIN.vehicles, TRAIN.vehicle_index) == (st, None)
-    got, evidence = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
+    got, fit = add_profile(st, ax, sp, basis, sol, TRAIN.vehicles, TRAIN.vehicle_index)
     assert got.profile_loads_n is not None and got.profile_loads_n.shape == q.shape
-    assert evidence is not None and evidence.passages == 1
+    assert fit is not None and fit.evidence.passages == 1
 
 
 def test_the_design_built_in_chunks_is_the_same_fit(basis, monkeypatch):

@@ -544,10 +544,10 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                     for k in vehicle_of])
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
     if ref.any():  # (the table's profile errors are of locomotive-led trains: see below)
-        st, seen = add_profile(
+        st, fit = add_profile(
             st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
             rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
-        dyn.rail = learn_rail(dyn.rail, seen)
+        dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)
     speed = float(np.mean(speeds))
     table = dynamic_table()
     zone = table.zone(basis.n_channels, noise_level_n(sol))

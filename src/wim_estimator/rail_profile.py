@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -176,6 +176,18 @@ class ProfileSolution:
     data_scale: float
     fitted: np.ndarray
     evidence: RailEvidence
+    _design: _System | None = field(default=None, repr=False)
+    _inputs: tuple = field(default=(), repr=False)  # (model, vehicles, vehicle of axle)
+
+    def given(self, rail: RailEvidence | None) -> ProfileSolution:
+        """The same passage fitted again given what other passages told of the site's
+        ``rail`` (`RailEvidence`), on this fit's design (its data's block means and
+        harmonics, not built again), in one pass with each vehicle scaled to this
+        fit's masses."""
+        if self._design is None:
+            raise RecordError("profile_solution", "was not made by profile_loads")
+        model, vehicles, vehicle_of = self._inputs
+        return self._design.fit(model, vehicles, vehicle_of, self.loads_n, rail)
 
 
 def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
@@ -215,8 +227,8 @@ def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None
 
 def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
                   train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
-                  model: ProfileModel | None = None, rail: RailEvidence | None = None,
-                  masses_n: np.ndarray | None = None) -> ProfileSolution:
+                  model: ProfileModel | None = None, rail: RailEvidence | None = None
+                  ) -> ProfileSolution:
     """Static wheel loads of one passage with the rail profile as the shared unknown.
 
     Parameters
@@ -230,9 +242,6 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     model : the profile's representation and prior (`ProfileModel`).
     rail : what other passages over the site told of its rail (`RailEvidence`, of the
         same ``model``'s harmonics), added to the spectrum's prior; None: the prior alone.
-    masses_n : (n_axles,) the loads each vehicle is scaled to (N per wheel), fitted once:
-        a refit of a passage fitted before (given the site's rail, from the first fit's
-        loads); None: the constant loads', then ``model.mass_passes`` - 1 refits.
 
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
@@ -249,11 +258,9 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
     system = _System.build(ax, speeds_mps, basis, sol, model)
-    if masses_n is not None:
-        return system.solve(model, train_vehicles, vehicle_of, masses_n, rail)
-    fit = system.solve(model, train_vehicles, vehicle_of, sol.loads_n, rail)
+    fit = system.fit(model, train_vehicles, vehicle_of, sol.loads_n, rail)
     for _ in range(model.mass_passes - 1):
-        fit = system.solve(model, train_vehicles, vehicle_of, fit.loads_n, rail)
+        fit = system.fit(model, train_vehicles, vehicle_of, fit.loads_n, rail)
     return fit
 
 
@@ -365,9 +372,9 @@ class _System:
                 design[n_ax + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
             yield c0, c1, design
 
-    def solve(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
-              vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
-              rail: RailEvidence | None = None) -> ProfileSolution:
+    def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
+            vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
+            rail: RailEvidence | None = None) -> ProfileSolution:
         """The two-pass posterior with every vehicle scaled to ``scale_loads_n``, the
         harmonics' prior the spectrum's and ``rail``'s."""
         sol = self.sol
@@ -421,7 +428,8 @@ class _System:
         fitted = np.array([any(z[i] is not None for i in np.nonzero(vehicle_of == k)[0])
                            for k in range(len(train_vehicles))], dtype=bool)
         return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
-                               scale, fitted, evidence(scale))
+                               scale, fitted, evidence(scale), self,
+                               (model, tuple(train_vehicles), vehicle_of))
 
 
 def _inverse(n_mat: np.ndarray) -> np.ndarray:
@@ -457,13 +465,13 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
                 sol: Solution, train_vehicles: Sequence[Vehicle | None],
                 vehicle_of: np.ndarray, model: ProfileModel | None = None,
                 min_speed_mps: float = PROFILE_MIN_SPEED_MPS, rail: RailEvidence | None = None
-                ) -> tuple[StaticSolution, RailEvidence | None]:
+                ) -> tuple[StaticSolution, ProfileSolution | None]:
     """``st`` with the rail profile fit's loads (`profile_loads`, given the site's ``rail``)
     when the passage is faster than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a
     slower train's dynamics are small (the zone averages them: docs/estimator.md) and it
     is the one that teaches the site's track (`learnt_site`); and unchanged when ``sol``
-    kept no residual or the fit is singular. Second: what the passage told of the rail
-    (`ProfileSolution.evidence`; None where it was not fitted)."""
+    kept no residual or the fit is singular. Second: the fit (its ``evidence``: what the
+    passage told of the rail; None where it did not run)."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
@@ -471,4 +479,4 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
                             rail)
     except np.linalg.LinAlgError:
         return st, None  # a singular fit (an axle without samples): the others stand
-    return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted), fit.evidence
+    return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted), fit

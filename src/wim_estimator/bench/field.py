@@ -103,12 +103,7 @@ from wim_estimator.dynamic import (
 from wim_estimator.estimate import dynamic_table
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.learnt_site import site_solve
-from wim_estimator.rail_profile import (
-    SITE_RAIL_PASSAGES,
-    RailEvidence,
-    add_profile,
-    profile_loads,
-)
+from wim_estimator.rail_profile import SITE_RAIL_PASSAGES, ProfileSolution, add_profile
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
@@ -310,7 +305,7 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
     dynamics = bool(args[3]) if len(args) > 3 else True
     bases = {n: (get_basis(basis_config(n)), get_sensitivity(basis_config(n))) for n in ZONES}
     learnt: dict[tuple[str, int], SiteLearning] = {}  # best's site, per (load cell, zone)
-    rails: dict[str, list[tuple[int, RailEvidence, tuple]]] = {lc: [] for lc in LOAD_CELLS}
+    rails: dict[str, list[tuple[int, ProfileSolution]]] = {lc: [] for lc in LOAD_CELLS}
     out = []
     for k, v in enumerate(speeds):
         rng = np.random.default_rng([site_seed, k, 1])
@@ -339,10 +334,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
-                    st, seen = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
-                    if seen is not None:
-                        rails[lc].append((k, seen, (ax, sp, model, sol, known,
-                                                    train.vehicle_index)))
+                    st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
+                    if alone is not None:
+                        rails[lc].append((k, alone))
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0]:
@@ -362,28 +356,25 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
 
 
 def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
-                    seen: list[tuple[int, RailEvidence, tuple]]) -> None:
-    """Refit best's rail profile fit of every passage in ``seen`` (its index in ``recs``,
-    what it told of the rail, its fit's inputs) given what the site's other passages
-    with the same load cells told of the rail: the rail is the site's, and a site in
-    service has weighed its traffic before; the day's other trains stand for it
-    (leave-one-out: no passage is given its own data), counted as at most
-    `rail_profile.SITE_RAIL_PASSAGES` passages, as the product counts its own. One
-    pass, each vehicle scaled to the first fit's mass (`profile_loads` ``masses_n``)."""
+                    seen: list[tuple[int, ProfileSolution]]) -> None:
+    """Refit best's rail profile fit of every passage in ``seen`` (its index in ``recs``
+    and its fit) given what the site's other passages with the same load cells told of
+    the rail: the rail is the site's, and a site in service has weighed its traffic
+    before; the day's other trains stand for it (leave-one-out: no passage is given its
+    own data), counted as at most `rail_profile.SITE_RAIL_PASSAGES` passages, as the
+    product counts its own (`ProfileSolution.given`: one pass on the fit's design)."""
     if len(seen) < 2:
         return
-    total = seen[0][1]
-    for _, evidence, _ in seen[1:]:
-        total = total + evidence
-    for k, evidence, (ax, sp, basis, sol, vehicles, vehicle_of) in seen:
+    total = seen[0][1].evidence
+    for _, fit in seen[1:]:
+        total = total + fit.evidence
+    for k, fit in seen:
         kept, st = recs[k]["fits"][load_cell, ZONES[0]]
         try:
-            fit = profile_loads(ax, sp, basis, sol, vehicles, vehicle_of,
-                                rail=(total - evidence).worth(SITE_RAIL_PASSAGES),
-                                masses_n=st.profile_loads_n)
+            refit = fit.given((total - fit.evidence).worth(SITE_RAIL_PASSAGES))
         except np.linalg.LinAlgError:
             continue  # (as add_profile: the fit alone stands)
-        recs[k]["fits"][load_cell, ZONES[0]] = (kept, replace(st, profile_loads_n=fit.loads_n))
+        recs[k]["fits"][load_cell, ZONES[0]] = (kept, replace(st, profile_loads_n=refit.loads_n))
 
 
 def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
