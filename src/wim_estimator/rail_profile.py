@@ -27,8 +27,9 @@ not describe counts as noise of that size). Samples are averaged in blocks of
 blocks of 10 ms keep 94 % of a 20 Hz component and cost 10x less).
 
 On the field benchmark (`wim-bench field`, docs/estimator.md) `best` takes it per vehicle
-where the dynamic table says it is the most accurate: the wagon-mass p95 at 15-40 m/s is
-0.14-0.69 of the constant loads' (0.34-0.96 with the modal fit alone).
+where the dynamic table says it is the most accurate, given what the site's other trains
+told of the rail (`RailEvidence`): the wagon-mass p95 at 15-40 m/s is 0.10-0.59 of the
+constant loads' (0.34-0.96 with the modal fit alone).
 """
 
 from __future__ import annotations
