@@ -543,7 +543,7 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                     and vehicles[k].n_axles == int((vehicle_of == k).sum())
                     for k in vehicle_of])
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
-    if ref.any():  # (the table's profile errors are of locomotive-led trains: see below)
+    if ref.any():  # (the table's profile errors are of locomotive-led trains: docstring)
         st, fit = add_profile(
             st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
             rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
