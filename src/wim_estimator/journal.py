@@ -2,7 +2,8 @@
 estimator says what the one that died had not reported.
 
 One small JSON file, rewritten atomically (write, fsync, rename) whenever a passage
-opens or closes, and at most every ``REFRESH_S`` while one is open (its latest time):
+opens, closes or is reported, and at most every ``REFRESH_S`` while one is open (its
+latest time):
 ``{"site_id": ..., "passages": [[passage_id, start_ns, last_ns, open], ...]}``
 (``last_ns``: the latest time known of the train; ``open``: its passage had not
 closed). A damaged or foreign file reads as empty: the journal can only add
@@ -44,10 +45,12 @@ class Journal:
     def write(self, site_id: str, pending: list[Entry]) -> None:
         """Record ``pending`` and what is in flight, if that changed (atomically)."""
         entries = sorted({*pending, *self.in_flight.values()})
-        same_ids = self._written is not None and [e[0] for e in entries] == [
-            e[0] for e in self._written]
+        # a passage that opened, closed or went is written at once; only a moving last_ns
+        # waits (closed in the file as open, a kill would give its report a stale end)
+        same = self._written is not None and [(e[0], e[3]) for e in entries] == [
+            (e[0], e[3]) for e in self._written]
         if entries == self._written or (
-                same_ids and time.monotonic() - self._written_at < REFRESH_S):
+                same and time.monotonic() - self._written_at < REFRESH_S):
             return
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         with open(tmp, "w") as f:

@@ -275,9 +275,17 @@ def test_killing_and_restarting_the_estimator_loses_no_later_train(procs, listen
                        key=lambda t: t.stamp_ns).train_id
         return _train_of(r, truths).train_id
 
-    reported = {train_of(r) for r in _reports(listener)}
-    assert later <= reported
-    assert len(_reports(listener)) == len(reported)  # none doubled
+    # At least once: killed between publishing a report and rewriting its journal, the
+    # estimator leaves the passage listed, and the restarted one reports it again under
+    # the same passage_id, not weighed; a consumer keeps a passage's first report.
+    first: dict[str, PassageReport] = {}
+    for r in _reports(listener):
+        if r.passage_id in first:
+            assert r.reason == "estimator_restarted", f"{r.passage_id} reported twice: {r}"
+        first.setdefault(r.passage_id, r)
+    reported = [train_of(r) for r in first.values()]
+    assert later <= set(reported)
+    assert len(reported) == len(set(reported)), reported  # no train under two passage ids
 
 
 def _children(pid: int) -> list[int]:
