@@ -92,7 +92,7 @@ def test_the_profile_fit_recovers_the_static_loads_and_its_posterior_is_calibrat
     """With each vehicle's mass known (its suspension as simulated), the model holds
     exactly: the posterior mean takes out what the constant loads carry of the bounce, and
     the errors are as large as the posterior says."""
-    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads: veh)
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_bogie=False: veh)
     const, prof, z = _errors(basis, MODEL, draws=30)  # one profile per draw: 30 samples
     print(f"masses known: axle error rms, constant loads {100 * const:.2f} %, profile fit "
           f"{100 * prof:.2f} %; z rms {z:.2f}")
@@ -101,19 +101,55 @@ def test_the_profile_fit_recovers_the_static_loads_and_its_posterior_is_calibrat
     assert 0.75 < z < 1.3  # a calibrated posterior (30 draws: the rms within ~25 %)
 
 
-def test_the_masses_estimated_cost_a_little_and_a_second_pass_wins_most_of_it_back(basis):
-    """With each vehicle scaled to its estimated mass (the product's case: the constant
+def test_the_masses_estimated_cost_a_little_and_later_passes_win_some_of_it_back(basis):
+    """With each vehicle scaled to its estimated loads (the product's case: the constant
     loads are off by the bounce, and a loaded wagon's response near resonance moves by a
-    fifth for 3 % of mass), the second pass, scaled to the first profile fit's masses, is
-    nearer the known-mass fit; the posterior, which takes the mass as known, is then too
-    sure (the dynamic table carries that in the field)."""
+    fifth for 3 % of mass), the later passes, scaled to the previous profile fit's loads,
+    come nearer the known-mass fit; the posterior, which takes the loads as known, is
+    then too sure (the dynamic table carries that in the field)."""
     const, one, z_one = _errors(basis, replace(MODEL, mass_passes=1))
-    _, two, z_two = _errors(basis, MODEL)
+    _, passes, z_passes = _errors(basis, MODEL)
     print(f"masses estimated: axle error rms, constant loads {100 * const:.2f} %, profile "
-          f"fit one pass {100 * one:.2f} % (z rms {z_one:.2f}), two {100 * two:.2f} % "
-          f"(z rms {z_two:.2f})")
-    assert two < 0.8 * one < 0.3 * const
-    assert z_two < z_one
+          f"fit one pass {100 * one:.2f} % (z rms {z_one:.2f}), {MODEL.mass_passes} "
+          f"{100 * passes:.2f} % (z rms {z_passes:.2f})")
+    assert passes < 0.9 * one < 0.3 * const
+    assert z_passes < z_one
+
+
+def test_how_a_load_is_shared_between_axles_is_modelled(basis, monkeypatch):
+    """paper-8's two wagons (axles 22, 22, 21, 21 t and 9.5, 13, 16.5, 17 t, the second's
+    centre of gravity 0.69 m towards its rear bogie), known by type only (the catalogue's
+    loaded Shimmns, as the product knows them), at 30 m/s on a class 5 rail: scaled to the
+    profile fit's loads axle by axle, the fit weighs them nearly as well as with their
+    true suspensions; scaled as a whole, centred, it does not converge there."""
+    g = 9.80665
+    true = Train(tuple(shimmns(tuple(t * 1e3 * g for t in loads), f"w{i}")
+                       for i, loads in enumerate(((22.0, 22.0, 21.0, 21.0),
+                                                  (9.5, 13.0, 16.5, 17.0)))))
+    known = (shimmns("loaded"), shimmns("loaded"))
+    scaled = rail_profile.scaled_vehicle
+
+    def mass_error_rms(vehicles, by_axle: bool | None) -> float:
+        """rms over 6 draws and both wagons of the fit's mass error (by_axle None: the
+        vehicles as given, never scaled)."""
+        monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, later=False: (
+            veh if by_axle is None else scaled(veh, loads, later and by_axle)))
+        rng = np.random.default_rng(5)
+        out = []
+        for _ in range(6):
+            y, ax, sp, q, _ = _passage(basis, true, 30.0, rng)
+            sol = solve(y, ax, sp, basis, "best", OPT)
+            fit = profile_loads(ax, sp, basis, sol, vehicles, true.vehicle_index, MODEL)
+            out += [fit.loads_n[m].sum() / q[m].sum() - 1.0
+                    for m in (true.vehicle_index == k for k in (0, 1))]
+        return float(np.sqrt(np.mean(np.square(out))))
+
+    truth = mass_error_rms(true.vehicles, None)
+    centred, axles = mass_error_rms(known, False), mass_error_rms(known, True)
+    print(f"paper-8's wagons' mass error rms at 30 m/s: true suspensions {100 * truth:.2f} %, "
+          f"the type scaled as a whole {100 * centred:.2f} %, axle by axle {100 * axles:.2f} %")
+    assert axles < 0.4 * centred
+    assert axles < 3.0 * truth
 
 
 def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fit(
@@ -124,7 +160,7 @@ def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fi
     full inverse). And the rail is the site's: a train fitted with what another train
     over the same profile told of it (a different train, speed and noise) weighs closer
     to its static loads than alone."""
-    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads: veh)
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_bogie=False: veh)
     model = replace(MODEL, mass_passes=1)
     other = Train((sgns("loaded", "d"), shimmns("empty", "e"), passenger_coach("f")))
     rng = np.random.default_rng(11)

@@ -56,16 +56,47 @@ class Mode:
     zeta: float = 0.0
 
 
-def scaled_vehicle(veh: Vehicle, wheel_loads_n: np.ndarray) -> Vehicle:
+def scaled_vehicle(veh: Vehicle, wheel_loads_n: np.ndarray, by_axle: bool = False
+                   ) -> Vehicle:
     """``veh``'s type with its nominal axle loads scaled to the mass of ``wheel_loads_n``
-    (N per wheel on one rail, the estimate; the scale clipped to 0.2-2: from the
-    catalogue's loaded wagon, 90 t, its empty one is 0.25), built again at that load
+    ((n_axles,) N per wheel on one rail, the estimate; the scale clipped to 0.2-2: from
+    the catalogue's loaded wagon, 90 t, its empty one is 0.25), built again at that load
     (`wim_model.vehicles.at_loads`): a loaded and an empty wagon of one type have
-    different suspensions' frequencies, springs and pitch inertia."""
+    different suspensions' frequencies, springs and pitch inertia.
+
+    With ``by_axle`` each axle's nominal load is scaled to its own estimate (a 3-axle
+    bogie's to the bogie's, its nominal shares kept: its loads must stay affine in
+    position). How the load is shared between the axles moves the body's centre of
+    gravity and each bogie's pivot, which couple bounce and pitch: the wheel forces'
+    response to the rail differs by up to 0.18 of its peak between paper-8's first wagon
+    (22, 22, 21, 21 t) and the same mass shared equally, 0.45 for its second (9.5, 13,
+    16.5, 17 t) shared equally within each bogie (model (e), `wheel_force_transfer`). For
+    loads that hold the dynamics well (a profile fit's), not the constant loads.
+
+    Example
+    -------
+    >>> from wim_model.vehicles import shimmns
+    >>> off = shimmns([93e3, 127e3, 162e3, 167e3])  # N: paper-8's second wagon
+    >>> wheels = np.asarray(off.axle_loads_n) / 2.0
+    >>> np.round(scaled_vehicle(shimmns("loaded"), wheels, by_axle=True).axle_loads_n)
+    array([ 93000., 127000., 162000., 167000.])
+    >>> np.round(scaled_vehicle(shimmns("loaded"), wheels).axle_loads_n)
+    array([137250., 137250., 137250., 137250.])
+    """
     nominal = np.asarray(veh.axle_loads_n, dtype=float)
-    est = 2.0 * float(np.sum(wheel_loads_n))
-    s = float(np.clip(est / nominal.sum(), 0.2, 2.0)) if np.isfinite(est) else 1.0
-    return at_loads(veh, nominal * s)
+    est = 2.0 * np.asarray(wheel_loads_n, dtype=float)
+    if not by_axle:
+        groups = np.zeros(nominal.size, dtype=int)
+    else:
+        bogie = veh.bogie_of_axle()
+        three = np.bincount(bogie)[bogie] > 2
+        groups = np.where(three, bogie, nominal.size + np.arange(nominal.size))
+    scale = np.ones(nominal.size)
+    for k in np.unique(groups):
+        on = groups == k
+        s = float(est[on].sum()) / float(nominal[on].sum())
+        scale[on] = float(np.clip(s, 0.2, 2.0)) if np.isfinite(s) else 1.0
+    return at_loads(veh, nominal * scale)
 
 
 def vehicle_modes(veh: Vehicle, wheel_loads_n: np.ndarray | None = None,

@@ -82,7 +82,7 @@ class ProfileModel:
     track_k_n_per_m: float = PAPER_TRACK_K_N_PER_M
     lead_m: float = 10.0
     decimate: int = 10
-    mass_passes: int = 2
+    mass_passes: int = 4
 
     def validate(self, path: str = "profile") -> None:
         """Raise `RecordError` naming the first bad field."""
@@ -207,9 +207,10 @@ def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.
 
 def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
                     vehicle_of: np.ndarray, loads_n: np.ndarray, offsets_m: np.ndarray,
-                    speed_mps: np.ndarray) -> list[np.ndarray | None]:
+                    speed_mps: np.ndarray, by_axle: bool) -> list[np.ndarray | None]:
     """Per axle, (n_k,) complex z_ik = sum_j T_ij e^{i Omega (o_i - o_j)} over its
-    vehicle's wheels j (None: a vehicle the catalogue does not know)."""
+    vehicle's wheels j (None: a vehicle the catalogue does not know), each vehicle scaled
+    to ``loads_n`` (`scaled_vehicle`, axle by axle with ``by_axle``)."""
     om = model.harmonics()
     out: list[np.ndarray | None] = [None] * vehicle_of.size
     for k, veh in enumerate(train_vehicles):
@@ -217,7 +218,7 @@ def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None
         if veh is None or axles.size != veh.n_axles:
             continue
         v = float(np.mean(speed_mps[axles]))
-        t = wheel_force_transfer(scaled_vehicle(veh, loads_n[axles]), om * v,
+        t = wheel_force_transfer(scaled_vehicle(veh, loads_n[axles], by_axle), om * v,
                                  model.track_k_n_per_m)
         o = offsets_m[axles]
         for a, i in enumerate(axles):
@@ -248,7 +249,7 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
     resonance by a fifth), known only through the loads being estimated: each vehicle is
     scaled to the constant loads' mass, then (``model.mass_passes`` = 2) refitted scaled
-    to the first profile fit's.
+    to the first profile fit's, axle by axle (how a load is shared: `scaled_vehicle`).
     """
     model = model or ProfileModel()
     model.validate()
@@ -259,9 +260,9 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
     system = _System.build(ax, speeds_mps, basis, sol, model)
-    fit = system.fit(model, train_vehicles, vehicle_of, sol.loads_n, rail)
+    fit = system.fit(model, train_vehicles, vehicle_of, sol.loads_n, rail, by_axle=False)
     for _ in range(model.mass_passes - 1):
-        fit = system.fit(model, train_vehicles, vehicle_of, fit.loads_n, rail)
+        fit = system.fit(model, train_vehicles, vehicle_of, fit.loads_n, rail, by_axle=True)
     return fit
 
 
@@ -375,16 +376,17 @@ class _System:
 
     def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
             vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
-            rail: RailEvidence | None = None) -> ProfileSolution:
-        """The two-pass posterior with every vehicle scaled to ``scale_loads_n``, the
-        harmonics' prior the spectrum's and ``rail``'s."""
+            rail: RailEvidence | None = None, by_axle: bool = True) -> ProfileSolution:
+        """The two-pass posterior with every vehicle scaled to ``scale_loads_n`` (axle by
+        axle with ``by_axle``: loads of a profile fit), the harmonics' prior the
+        spectrum's and ``rail``'s."""
         sol = self.sol
         n_ch, n_rows = self.rows.shape
         n_ax = sol.loads_n.size
         n_c = 2 * model.harmonics().size
         n_u = n_ax + n_c + 2 * n_ch
         z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
-                            self.speeds_mps)
+                            self.speeds_mps, by_axle)
         n_data, rhs = np.zeros((n_u, n_u)), np.zeros(n_u)
         for c0, c1, design in self._chunks(model, z):
             x_mat = design.reshape(n_u, -1)

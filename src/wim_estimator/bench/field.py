@@ -6,9 +6,10 @@
 
 Traffic: every passage is a locomotive (Bo'Bo' 86 t or Co'Co' 126 t, the known
 reference loads) and 3 vehicles drawn from Shimmns and Sgns wagons (each loaded,
-part-loaded or empty) and passenger coaches; vehicle model (e), the planar
-vehicle on its primary and secondary suspension, coupled to the track through
-Hertz contact springs, integrated at 1 ms (`wim_model.simulate`).
+part-loaded with its payload off the middle, or empty) and passenger coaches;
+vehicle model (e), the planar vehicle on its primary and secondary suspension,
+coupled to the track through Hertz contact springs, integrated at 1 ms
+(`wim_model.simulate`).
 
 Sites (``--sites`` per rail class): the paper track with 30 instrumented
 sleepers, every beam and support element perturbed by 5-10 % (random sign); a
@@ -72,7 +73,7 @@ import os
 import pickle
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -170,17 +171,38 @@ def lead_in_s() -> float:
     return LEAD_IN_DECAYS * max(slowest_decay_s(v) for v in CATALOGUE)
 
 
+PART_LOAD_FRONT_SHARE = (0.36, 0.64)  # of a part-loaded wagon's payload, uniform
+
+
 def draw_train(rng: np.random.Generator) -> Train:
-    """A locomotive and 3 vehicles of the mixed traffic."""
+    """A locomotive and 3 vehicles of the mixed traffic (a part-loaded wagon's payload
+    off the middle: `part_loaded`)."""
     loco = locomotive_bobo("loco") if rng.random() < 0.5 else locomotive_coco("loco")
     vehicles: list[Vehicle] = [loco]
     for k in range(3):
         kind = rng.choice(["shimmns", "sgns", "coach"], p=[0.4, 0.35, 0.25])
         load = str(rng.choice(["loaded", "part", "empty"]))
         vid = f"v{k + 1}"
-        vehicles.append(shimmns(load, vid) if kind == "shimmns" else
-                        sgns(load, vid) if kind == "sgns" else passenger_coach(vid))
+        if kind == "coach":
+            vehicles.append(passenger_coach(vid))
+            continue
+        make = shimmns if kind == "shimmns" else sgns
+        vehicles.append(part_loaded(make, vid, float(rng.uniform(*PART_LOAD_FRONT_SHARE)))
+                        if load == "part" else make(load, vid))
     return Train(tuple(vehicles))
+
+
+def part_loaded(make: Callable[..., Vehicle], vehicle_id: str, front_share: float
+                ) -> Vehicle:
+    """A part-loaded wagon (``make``: `shimmns` or `sgns`; half the payload) whose front
+    bogie carries ``front_share`` of the payload and its half of the tare: a load off
+    the middle (0.36-0.64 in the traffic: bogie loads up to 1.4 : 1, the seed's
+    benchmark wagon 2 has 1.49 : 1); each bogie's two axles equal (a centre pivot). A
+    loaded wagon is at its axles' limit, so centred."""
+    tare = np.asarray(make("empty").axle_loads_n, dtype=float)
+    payload = float(np.sum(make("part").axle_loads_n)) - float(tare.sum())
+    share = np.array([front_share, front_share, 1.0 - front_share, 1.0 - front_share])
+    return make(tuple(tare + 0.5 * payload * share), vehicle_id)
 
 
 def basis_config(n_sleepers: int) -> BasisConfig:
