@@ -92,7 +92,7 @@ def test_the_profile_fit_recovers_the_static_loads_and_its_posterior_is_calibrat
     """With each vehicle's mass known (its suspension as simulated), the model holds
     exactly: the posterior mean takes out what the constant loads carry of the bounce, and
     the errors are as large as the posterior says."""
-    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_bogie=False: veh)
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_axle=False: veh)
     const, prof, z = _errors(basis, MODEL, draws=30)  # one profile per draw: 30 samples
     print(f"masses known: axle error rms, constant loads {100 * const:.2f} %, profile fit "
           f"{100 * prof:.2f} %; z rms {z:.2f}")
@@ -160,7 +160,7 @@ def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fi
     full inverse). And the rail is the site's: a train fitted with what another train
     over the same profile told of it (a different train, speed and noise) weighs closer
     to its static loads than alone."""
-    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_bogie=False: veh)
+    monkeypatch.setattr(rail_profile, "scaled_vehicle", lambda veh, loads, by_axle=False: veh)
     model = replace(MODEL, mass_passes=1)
     other = Train((sgns("loaded", "d"), shimmns("empty", "e"), passenger_coach("f")))
     rng = np.random.default_rng(11)

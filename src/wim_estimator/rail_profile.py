@@ -248,8 +248,9 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
     resonance by a fifth), known only through the loads being estimated: each vehicle is
-    scaled to the constant loads' mass, then (``model.mass_passes`` = 2) refitted scaled
-    to the first profile fit's, axle by axle (how a load is shared: `scaled_vehicle`).
+    scaled to the constant loads' mass, then refitted ``model.mass_passes`` - 1 times (3),
+    each scaled to the previous profile fit's loads axle by axle (how a load is shared
+    between the axles moves the body's centre and the bogies' pivots: `scaled_vehicle`).
     """
     model = model or ProfileModel()
     model.validate()
