@@ -329,3 +329,25 @@ def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_pa
     assert s["wagon_p95_ratio_max_case"] in doc["best"]
     assert s["train_coverage_2sigma_min"] == min(c["train_coverage_2sigma"]
                                                  for c in doc["best"].values())
+
+
+@pytest.mark.parametrize("make", ["shimmns", "sgns"])
+def test_a_part_loaded_wagon_off_the_middle_keeps_its_mass_and_tare(make):
+    """Half the payload, its share on the front bogie as drawn, each bogie's tare its
+    own (a centre pivot: a bogie's two axles equal); the traffic's draws in their range."""
+    from wim_model import vehicles
+    build = getattr(vehicles, make)
+    tare = np.asarray(build("empty").axle_loads_n)
+    part = np.asarray(build("part").axle_loads_n)
+    wagon = field.part_loaded(build, "w", 0.62)
+    q = np.asarray(wagon.axle_loads_n)
+    payload = part.sum() - tare.sum()
+    assert q.sum() == pytest.approx(part.sum(), rel=1e-12)
+    assert q[:2].sum() - tare[:2].sum() == pytest.approx(0.62 * payload, rel=1e-12)
+    assert q[0] == q[1] and q[2] == q[3]
+    shares = [(t.vehicles[k].axle_loads_n[0] * 2 - tare[:2].sum()) / payload
+              for t in (field.draw_train(np.random.default_rng(s)) for s in range(40))
+              for k in range(1, 4) if t.vehicles[k].vehicle_type == make
+              and abs(sum(t.vehicles[k].axle_loads_n) - part.sum()) < 1.0]
+    assert shares and all(0.36 <= s <= 0.64 for s in shares)
+    assert np.std(shares) > 0.05  # drawn, not all centred
