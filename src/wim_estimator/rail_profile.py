@@ -184,11 +184,12 @@ class ProfileSolution:
         """The same passage fitted again given what other passages told of the site's
         ``rail`` (`RailEvidence`), on this fit's design (its data's block means and
         harmonics, not built again), in one pass with each vehicle scaled to this
-        fit's masses."""
+        fit's loads axle by axle, as `profile_loads`' later passes."""
         if self._design is None:
             raise RecordError("profile_solution", "was not made by profile_loads")
         model, vehicles, vehicle_of = self._inputs
-        return self._design.fit(model, vehicles, vehicle_of, self.loads_n, rail)
+        return self._design.fit(model, vehicles, vehicle_of, self.loads_n, rail,
+                                by_axle=True)
 
 
 def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.ndarray]:
@@ -377,7 +378,7 @@ class _System:
 
     def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
             vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
-            rail: RailEvidence | None = None, by_axle: bool = True) -> ProfileSolution:
+            rail: RailEvidence | None, *, by_axle: bool) -> ProfileSolution:
         """The two-pass posterior with every vehicle scaled to ``scale_loads_n`` (axle by
         axle with ``by_axle``: loads of a profile fit), the harmonics' prior the
         spectrum's and ``rail``'s."""
