@@ -152,6 +152,42 @@ def test_how_a_load_is_shared_between_axles_is_modelled(basis, monkeypatch):
     assert axles < 3.0 * truth
 
 
+def test_the_mass_passes_descend_and_do_not_stop_at_a_wrong_fixed_point(basis):
+    """The fit's loads are a fixed point of the mass passes (the vehicles scaled to the
+    loads they give), and there is more than one: paper-8's two wagons known by type only
+    at 30 m/s on a class 5 rail, the third of these profiles has its constant loads
+    +14 / +11 % off, and the bare iteration (each pass scaled to the last one's loads)
+    settles at -8 / -17 %, of a misfit 100 x the descent's. Stepping only where the
+    penalised misfit falls (`rail_profile.MASS_STEPS`), the passes stay within 2.5 % of
+    the truth on every profile, each at a misfit no larger than the bare iteration's."""
+    g = 9.80665
+    true = Train(tuple(shimmns(tuple(t * 1e3 * g for t in loads), f"w{i}")
+                       for i, loads in enumerate(((22.0, 22.0, 21.0, 21.0),
+                                                  (9.5, 13.0, 16.5, 17.0)))))
+    known = (shimmns("loaded"), shimmns("loaded"))
+    rng = np.random.default_rng(3)
+    worst = {}
+    for _ in range(3):
+        y, ax, sp, q, _ = _passage(basis, true, 30.0, rng)
+        sol = solve(y, ax, sp, basis, "best", OPT)
+        # the bare iteration: the first pass, then each a pass scaled to the last's loads
+        bare = profile_loads(ax, sp, basis, sol, known, true.vehicle_index,
+                             replace(MODEL, mass_passes=1))
+        for _ in range(MODEL.mass_passes - 1):
+            bare = bare.given(None)
+        fits = {"bare": bare, "descent": profile_loads(ax, sp, basis, sol, known,
+                                                       true.vehicle_index, MODEL)}
+        for name, fit in fits.items():
+            err = max(abs(fit.loads_n[m].sum() / q[m].sum() - 1.0)
+                      for m in (true.vehicle_index == k for k in (0, 1)))
+            worst[name] = max(worst.get(name, 0.0), err)
+        assert fits["descent"].objective <= fits["bare"].objective * (1.0 + 1e-9)
+    print(f"paper-8's wagons, 3 profiles at 30 m/s: worst mass error, bare iteration "
+          f"{100 * worst['bare']:.1f} %, descent {100 * worst['descent']:.2f} %")
+    assert worst["bare"] > 0.15  # the wrong fixed point is there ...
+    assert worst["descent"] < 0.025  # ... and the descent does not stop at it
+
+
 def test_the_rail_evidence_is_the_likelihood_and_another_train_s_sharpens_the_fit(
         basis, monkeypatch):
     """`RailEvidence` is the harmonics' likelihood with the loads, offsets and drifts

@@ -71,8 +71,8 @@ class ProfileModel:
         amplitude (1: the spectrum as named; FRA class 6 is 0.40 of class 5's).
     track_k_n_per_m : the track's static point stiffness, in series with the contact.
     decimate : samples averaged per row of the fit.
-    mass_passes : fits, each with the vehicles scaled to the previous one's masses
-        (`profile_loads`).
+    mass_passes : fits at most, the first with each vehicle scaled to the constant loads,
+        each later one to a step towards the last accepted fit's loads (`profile_loads`).
     """
 
     period_m: float = 256.0
@@ -82,7 +82,7 @@ class ProfileModel:
     track_k_n_per_m: float = PAPER_TRACK_K_N_PER_M
     lead_m: float = 10.0
     decimate: int = 10
-    mass_passes: int = 4
+    mass_passes: int = 6
 
     def validate(self, path: str = "profile") -> None:
         """Raise `RecordError` naming the first bad field."""
@@ -165,7 +165,10 @@ class ProfileSolution:
     ``cov`` (n_axles, n_axles) their posterior covariance (N^2: the noise's and the
     profile's share, the data weighed as the second pass did), ``profile`` (2 n_k,) the
     harmonics' posterior mean (m), ``data_scale`` the second pass's factor on the noise
-    variance (correlation time x chi^2 per dof, >= 1 per block of samples), ``fitted``
+    variance (correlation time x chi^2 per dof, >= 1 per block of samples), ``objective``
+    the first pass's penalised misfit (the white-weighted residual's sum of squares plus
+    the harmonics' prior and ``rail`` terms: minus twice the log posterior at its mode, up
+    to a constant; what the mass passes descend), ``fitted``
     (n_vehicles,) the vehicles whose forces the profile drives (a type the catalogue does
     not know, or whose axles are not its type's, keeps constant forces in the fit),
     ``evidence`` what this passage alone tells of the rail (`RailEvidence`, the data
@@ -175,6 +178,7 @@ class ProfileSolution:
     cov: np.ndarray
     profile: np.ndarray
     data_scale: float
+    objective: float
     fitted: np.ndarray
     evidence: RailEvidence
     _design: _System | None = field(default=None, repr=False)
@@ -249,9 +253,13 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
     resonance by a fifth), known only through the loads being estimated: each vehicle is
-    scaled to the constant loads' mass, then refitted ``model.mass_passes`` - 1 times (3),
-    each scaled to the previous profile fit's loads axle by axle (how a load is shared
-    between the axles moves the body's centre and the bogies' pivots: `scaled_vehicle`).
+    scaled to the constant loads' mass, then refitted up to ``model.mass_passes`` - 1
+    times, each scaled axle by axle (how a load is shared between the axles moves the
+    body's centre and the bogies' pivots: `scaled_vehicle`) a step (`MASS_STEPS`) from
+    the last accepted loads towards its fit's, the first step that lowers the fit's
+    penalised misfit (`ProfileSolution.objective`) accepted: a descent, not a bare
+    fixed-point iteration, which can run to a fixed point far from the truth. It ends
+    when no step lowers the misfit or the loads move by less than `MASS_TOLERANCE`.
     """
     model = model or ProfileModel()
     model.validate()
@@ -262,10 +270,33 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
     system = _System.build(ax, speeds_mps, basis, sol, model)
-    fit = system.fit(model, train_vehicles, vehicle_of, sol.loads_n, rail, by_axle=False)
-    for _ in range(model.mass_passes - 1):
-        fit = system.fit(model, train_vehicles, vehicle_of, fit.loads_n, rail, by_axle=True)
+    at = sol.loads_n
+    fit = system.fit(model, train_vehicles, vehicle_of, at, rail, by_axle=False)
+    fits = 1
+    while fits < model.mass_passes:
+        for step in MASS_STEPS[:model.mass_passes - fits]:
+            to = at + step * (fit.loads_n - at)
+            trial = system.fit(model, train_vehicles, vehicle_of, to, rail, by_axle=True)
+            fits += 1
+            if trial.objective < fit.objective:
+                break
+        else:
+            break  # no step tried lowers the misfit: a minimum along the iteration
+        moved = float(np.max(np.abs(to - at) / np.maximum(np.abs(at), 1.0)))
+        at, fit = to, trial
+        if moved < MASS_TOLERANCE:
+            break
     return fit
+
+
+# The mass passes' steps from the model's loads towards the last fit's, tried in turn
+# until one lowers the fit's penalised misfit (`ProfileSolution.objective`). The fit's
+# loads are a fixed point of the iteration, and it has more than one: on the field bench
+# (class 5, 30 m/s, site 1005's part-loaded Sgns, realistic cells) the full step from
+# the constant loads went to one 20 % light, of a misfit 1.22 x the one near the truth
+# that the halved step reached (wagon -2.8 %).
+MASS_STEPS = (1.0, 0.5, 0.25)
+MASS_TOLERANCE = 5e-4  # converged: no axle's model load moved by more (relative)
 
 
 CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch x this)
@@ -427,13 +458,17 @@ class _System:
             misfit[:, c0:c1] -= np.einsum("u,ucr->cr", delta, design)
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
+        c = delta[ci]
+        objective = chi2 * dof + float(np.sum(prec * c**2))
+        if rail is not None:
+            objective += float(c @ rail.precision @ c - 2.0 * c @ rail.shift)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
         n_inv, b = posterior(scale)
         delta = n_inv @ b
         fitted = np.array([any(z[i] is not None for i in np.nonzero(vehicle_of == k)[0])
                            for k in range(len(train_vehicles))], dtype=bool)
         return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
-                               scale, fitted, evidence(scale), self,
+                               scale, objective, fitted, evidence(scale), self,
                                (model, tuple(train_vehicles), vehicle_of))
 
 
