@@ -106,9 +106,12 @@ def test_the_masses_estimated_cost_a_little_and_later_passes_win_some_of_it_back
     loads are off by the bounce, and a loaded wagon's response near resonance moves by a
     fifth for 3 % of mass), the later passes, scaled to the previous profile fit's loads,
     come nearer the known-mass fit; the posterior, which takes the loads as known, is
-    then too sure (the dynamic table carries that in the field)."""
-    const, one, z_one = _errors(basis, replace(MODEL, mass_passes=1))
-    _, passes, z_passes = _errors(basis, MODEL)
+    then too sure (the dynamic table carries that in the field). (From the constant
+    loads alone: this train's vehicles are the catalogue's own, so the start at the types
+    as catalogued would be the masses known.)"""
+    start = replace(MODEL, mass_starts=("constant",))
+    const, one, z_one = _errors(basis, replace(start, mass_passes=1))
+    _, passes, z_passes = _errors(basis, start)
     print(f"masses estimated: axle error rms, constant loads {100 * const:.2f} %, profile "
           f"fit one pass {100 * one:.2f} % (z rms {z_one:.2f}), {MODEL.mass_passes} "
           f"{100 * passes:.2f} % (z rms {z_passes:.2f})")
@@ -158,8 +161,10 @@ def test_the_mass_passes_descend_and_do_not_stop_at_a_wrong_fixed_point(basis):
     at 30 m/s on a class 5 rail, the third of these profiles has its constant loads
     +14 / +11 % off, and the bare iteration (each pass scaled to the last one's loads)
     settles at -8 / -17 %, of a misfit 100 x the descent's. Stepping only where the
-    penalised misfit falls (`rail_profile.MASS_STEPS`), the passes stay within 2.5 % of
-    the truth on every profile, each at a misfit no larger than the bare iteration's."""
+    penalised misfit falls (`rail_profile.MASS_STEPS`), from each of the starts
+    (`ProfileModel.mass_starts`), the fit of least misfit kept, the passes stay within
+    2.5 % of the truth on every profile, each at a misfit no larger than the bare
+    iteration's."""
     g = 9.80665
     true = Train(tuple(shimmns(tuple(t * 1e3 * g for t in loads), f"w{i}")
                        for i, loads in enumerate(((22.0, 22.0, 21.0, 21.0),
@@ -177,6 +182,13 @@ def test_the_mass_passes_descend_and_do_not_stop_at_a_wrong_fixed_point(basis):
             bare = bare.given(None)
         fits = {"bare": bare, "descent": profile_loads(ax, sp, basis, sol, known,
                                                        true.vehicle_index, MODEL)}
+        # each start's descent alone: the fit returned is the one of least misfit
+        alone = [profile_loads(ax, sp, basis, sol, known, true.vehicle_index,
+                               replace(MODEL, mass_starts=(start,)))
+                 for start in MODEL.mass_starts]
+        least = min(alone, key=lambda f: f.objective)
+        assert fits["descent"].objective == least.objective
+        assert np.array_equal(fits["descent"].loads_n, least.loads_n)
         for name, fit in fits.items():
             err = max(abs(fit.loads_n[m].sum() / q[m].sum() - 1.0)
                       for m in (true.vehicle_index == k for k in (0, 1)))

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -59,6 +60,11 @@ from wim_msgs_py.errors import RecordError
 PAPER_TRACK_K_N_PER_M = 1.23e8
 
 
+# Where the mass passes start (`profile_loads`): every vehicle scaled to its constant
+# loads' mass, or to its constant loads axle by axle, or its type as catalogued.
+MassStart = Literal["constant", "constant_by_axle", "nominal"]
+
+
 @dataclass(frozen=True)
 class ProfileModel:
     """The rail profile's representation and prior.
@@ -71,8 +77,10 @@ class ProfileModel:
         amplitude (1: the spectrum as named; FRA class 6 is 0.40 of class 5's).
     track_k_n_per_m : the track's static point stiffness, in series with the contact.
     decimate : samples averaged per row of the fit.
-    mass_passes : fits at most, the first with each vehicle scaled to the constant loads,
-        each later one to a step towards the last accepted fit's loads (`profile_loads`).
+    mass_passes : fits at most from each start, the first with each vehicle scaled to
+        the start's loads, each later one to a step towards the last accepted fit's
+        loads (`profile_loads`).
+    mass_starts : the descents' starts (`MassStart`), the fit of least misfit kept.
     """
 
     period_m: float = 256.0
@@ -83,6 +91,7 @@ class ProfileModel:
     lead_m: float = 10.0
     decimate: int = 10
     mass_passes: int = 6
+    mass_starts: tuple[MassStart, ...] = ("constant", "constant_by_axle", "nominal")
 
     def validate(self, path: str = "profile") -> None:
         """Raise `RecordError` naming the first bad field."""
@@ -95,6 +104,8 @@ class ProfileModel:
             "lead_m": math.isfinite(self.lead_m) and self.lead_m >= 0,
             "decimate": self.decimate >= 1,
             "mass_passes": self.mass_passes >= 1,
+            "mass_starts": len(self.mass_starts) >= 1
+            and all(m in get_args(MassStart) for m in self.mass_starts),
         }
         for name, ok in checks.items():
             if not ok:
@@ -252,14 +263,18 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
 
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
-    resonance by a fifth), known only through the loads being estimated: each vehicle is
-    scaled to the constant loads' mass, then refitted up to ``model.mass_passes`` - 1
-    times, each scaled axle by axle (how a load is shared between the axles moves the
-    body's centre and the bogies' pivots: `scaled_vehicle`) a step (`MASS_STEPS`) from
-    the last accepted loads towards its fit's, the first step that lowers the fit's
-    penalised misfit (`ProfileSolution.objective`) accepted: a descent, not a bare
-    fixed-point iteration, which can run to a fixed point far from the truth. It ends
-    when no step lowers the misfit or the loads move by less than `MASS_TOLERANCE`.
+    resonance by a fifth), known only through the loads being estimated. From each of
+    ``model.mass_starts`` (the vehicles scaled to the constant loads' mass, or to the
+    constant loads axle by axle, or as catalogued) the fit is refitted up to
+    ``model.mass_passes`` - 1 times, each scaled axle by axle (how a load is shared
+    between the axles moves the body's centre and the bogies' pivots: `scaled_vehicle`)
+    a step (`MASS_STEPS`) from the last accepted loads towards its fit's, the first step
+    that lowers the fit's penalised misfit (`ProfileSolution.objective`) accepted: a
+    descent, not a bare fixed-point iteration, which can run to a fixed point far from
+    the truth; it ends when no step lowers the misfit or the loads move by less than
+    `MASS_TOLERANCE`. The descents' fit of the least misfit is returned: the fit is
+    nonlinear in the masses and a descent finds a local minimum, which from one start
+    can be a wrong one.
     """
     model = model or ProfileModel()
     model.validate()
@@ -270,8 +285,32 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
     system = _System.build(ax, speeds_mps, basis, sol, model)
-    at = sol.loads_n
-    fit = system.fit(model, train_vehicles, vehicle_of, at, rail, by_axle=False)
+    starts = {"constant": (sol.loads_n, False), "constant_by_axle": (sol.loads_n, True),
+              "nominal": (_nominal_loads_n(train_vehicles, vehicle_of, sol.loads_n), True)}
+    fits = [_descend(system, model, train_vehicles, vehicle_of, rail, *starts[s])
+            for s in model.mass_starts]
+    return min(fits, key=lambda f: f.objective)
+
+
+def _nominal_loads_n(train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
+                     loads_n: np.ndarray) -> np.ndarray:
+    """(n_axles,) each known vehicle's catalogue wheel loads on one rail (its type as
+    catalogued), ``loads_n`` for the others (N)."""
+    out = np.array(loads_n, dtype=float)
+    for k, veh in enumerate(train_vehicles):
+        m = vehicle_of == k
+        if veh is not None and veh.n_axles == int(m.sum()):
+            out[m] = 0.5 * np.asarray(veh.axle_loads_n, dtype=float)
+    return out
+
+
+def _descend(system: _System, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
+             vehicle_of: np.ndarray, rail: RailEvidence | None, at: np.ndarray,
+             by_axle: bool) -> ProfileSolution:
+    """The mass passes from the vehicles scaled to ``at`` (axle by axle with ``by_axle``):
+    at most ``model.mass_passes`` fits, each later one a step (`MASS_STEPS`) from the
+    last accepted loads towards its fit's, the first that lowers the penalised misfit."""
+    fit = system.fit(model, train_vehicles, vehicle_of, at, rail, by_axle=by_axle)
     fits = 1
     while fits < model.mass_passes:
         for step in MASS_STEPS[:model.mass_passes - fits]:
