@@ -442,17 +442,21 @@ def counter_faults(passage: Passage, site: SiteInfo, kin: AxleKinematics) -> lis
     hi_s = (passage.end_ns - kin.t0_ns) * 1e-9 - EDGE_S
     for head, dets in sorted(passage.detections.items()):
         t = kin.time_at_s(site.counter_heads_x_m[head])
-        t = t[np.isfinite(t) & (t >= lo_s) & (t <= hi_s)]
+        t = t[np.isfinite(t)]
         tol = np.maximum(MATCH_M / np.maximum(np.abs(kin.speed_mps(t)), 1e-3), 5e-3)
         seen = kin.t_s(np.array([d.stamp_ns for d in dets], dtype=np.int64))
         seen = seen[(seen >= lo_s) & (seen <= hi_s)]
+        # a detection judged is matched against every crossing, the ones just outside
+        # the judged part too (its axle's fitted crossing can fall a jitter beyond it);
+        # only the crossings inside are judged for a missing detection
         near = np.abs(seen[None, :] - t[:, None]) <= tol[:, None]  # (crossing, detection)
         stray = near.sum(axis=0) == 0
         if t.size and np.any(stray & (seen > t.max())):
             raise CounterMismatchError(
                 f"head {head} saw axles after the train's last (RFID) axle passed it: "
                 "the train is longer than its RFID reads say")
-        wrong = int(np.sum(near.sum(axis=1) != 1)) + int(np.sum(stray))
+        judged = (t >= lo_s) & (t <= hi_s)
+        wrong = int(np.sum(near[judged].sum(axis=1) != 1)) + int(np.sum(stray))
         if wrong:
             out.append(counter_fault(head, wrong))
     return out
