@@ -28,8 +28,12 @@ blocks of 10 ms keep 94 % of a 20 Hz component and cost 10x less).
 
 On the field benchmark (`wim-bench field`, docs/estimator.md) `best` takes it per vehicle
 where the dynamic table says it is the most accurate, given what the site's other trains
-told of the rail (`RailEvidence`): the wagon-mass p95 at 15-40 m/s is 0.10-0.59 of the
-constant loads' (0.34-0.96 with the modal fit alone).
+told of the rail (`RailEvidence`): the wagon-mass p95 at 15-40 m/s is 0.10-0.51 of the
+constant loads' (0.34-0.83 with the modal fit alone; session 13's campaign).
+
+A vehicle's response depends on its mass, which is being estimated: the fit is
+nonlinear in it, with more than one fixed point, and `profile_loads` descends its
+penalised misfit over the masses the vehicles are modelled at, from three starts.
 """
 
 from __future__ import annotations
