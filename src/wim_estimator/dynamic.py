@@ -228,7 +228,10 @@ class StaticSolution:
     train's shared unknown (`rail_profile.add_profile`; None: not fitted, as below
     `rail_profile.PROFILE_MIN_SPEED_MPS`); ``profile_fitted`` (n_vehicles,): the vehicles
     whose forces that fit drove by the rail (a type the catalogue does not know keeps
-    constant forces in it: its profile loads are not a profile estimate)."""
+    constant forces in it: its profile loads are not a profile estimate);
+    ``profile_rail``: whether that fit was given the site's rail (`rail_profile.
+    RailEvidence` of at least `rail_profile.SITE_RAIL_PASSAGES` passages): the table's
+    ``profile`` errors are of such fits, ``profile_alone`` of fits without."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -240,6 +243,13 @@ class StaticSolution:
     tau_samples: float = 1.0
     profile_loads_n: np.ndarray | None = None  # the rail profile fit's (None: not fitted)
     profile_fitted: np.ndarray | None = None  # (n_vehicles,) whose forces it modelled
+    profile_rail: bool = True  # the profile fit was given the site's rail
+
+    def profile_estimator(self, vehicle: int) -> Estimator | None:
+        """The table's estimator of ``vehicle``'s profile loads (None: not weighed by it)."""
+        if not self.profile_for(vehicle):
+            return None
+        return "profile" if self.profile_rail else "profile_alone"
 
     def profile_for(self, vehicle: int) -> bool:
         """Whether the profile fit weighed ``vehicle`` (its forces driven by the rail)."""
@@ -522,8 +532,10 @@ def noise_floor(n_s: int, ax: AxlePositions, speeds_mps: np.ndarray, basis: Basi
 
 REFERENCE_PSD = "fra-class-5"  # the table's roughness: the site's level is relative to it
 TABLE_SCHEMA = "wim/dynamic_table/2"
-Estimator = Literal["constant", "modes", "profile"]
-ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile")
+# "profile": the rail profile fit given the site's rail (what `SITE_RAIL_PASSAGES` earlier
+# passages told of it); "profile_alone": the same fit without it (a site's first fast trains)
+Estimator = Literal["constant", "modes", "profile", "profile_alone"]
+ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile", "profile_alone")
 REQUIRED_ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")  # in every zone's table
 ENERGY_PARTS = ("dynamic", "noise")
 Level = Literal["axle", "vehicle"]
@@ -835,12 +847,14 @@ class Weighed:
     table_rel_std: np.ndarray
 
 
-def choose_estimator(cost: dict[str, float], modal: bool, profile: bool) -> Estimator:
+def choose_estimator(cost: dict[str, float], modal: bool, profile: Estimator | None
+                     ) -> Estimator:
     """The estimator of the smallest ``cost`` (a vehicle's expected mass error) among those
     that weighed it: the constant loads always, the modal ones if its modes were fitted
-    (``modal``), the profile fit's if it ran (``profile``); a tie keeps the simpler."""
+    (``modal``), the profile fit's if it ran (``profile``: its table estimator,
+    `StaticSolution.profile_estimator`); a tie keeps the simpler."""
     avail: list[Estimator] = ["constant"] + (["modes"] if modal else []) \
-        + (["profile"] if profile else [])
+        + ([profile] if profile is not None else [])
     return min(avail, key=lambda e: cost[e])
 
 
@@ -872,7 +886,8 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     rho = np.zeros((n, n))
     chosen: list[str] = []
     rel: list[float] = []
-    est_loads = {"constant": sol.loads_n, "modes": st.loads_n, "profile": st.profile_loads_n}
+    est_loads = {"constant": sol.loads_n, "modes": st.loads_n, "profile": st.profile_loads_n,
+                 "profile_alone": st.profile_loads_n}
     # the common acceleration's part of each axle's error (N): the table's errors hold it
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
@@ -882,7 +897,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
         cost = {e: table.rel_std(zone, kind, e, speed_mps, "vehicle") for e in ESTIMATORS}
-        est = choose_estimator(cost, bool(st.modal[v_idx]), st.profile_for(v_idx)) \
+        est = choose_estimator(cost, bool(st.modal[v_idx]), st.profile_estimator(v_idx)) \
             if kind is not None else "constant"
         loads[m] = est_loads[est][m]
         g[m] = rel_common * np.abs(loads[m])

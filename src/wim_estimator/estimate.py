@@ -527,7 +527,9 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
     site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
     learns its roughness from the passage's reference vehicles (locomotives of known
-    mass) before the rest is weighed, and its rail from the passage after.
+    mass) before the rest is weighed, and its rail from the passage after. Until the site
+    knows `SITE_RAIL_PASSAGES` passages' worth of its rail, a profile fit is weighed with
+    the table's errors of fits without it (``profile_alone``): larger, as they are.
 
     The profile fit runs only for a train with a reference vehicle: the table's errors
     are of the field benchmark's traffic, every train led by a locomotive, and without
@@ -548,9 +550,12 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                     for k in vehicle_of])
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
     if ref.any():  # (the table's profile errors are of locomotive-led trains: docstring)
-        st, fit = add_profile(
-            st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
-            rail=dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None)
+        given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None
+        st, fit = add_profile(st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
+                              rail=given)
+        # the table's profile errors are of fits given that much of the site's rail
+        st = replace(st, profile_rail=given is not None
+                     and given.passages >= SITE_RAIL_PASSAGES)
         dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)
     speed = float(np.mean(speeds))
     table = dynamic_table()

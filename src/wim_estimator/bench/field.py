@@ -357,6 +357,7 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
                     st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
+                    st = replace(st, profile_rail=False)  # until `_with_site_rail` gives it
                     if alone is not None:
                         rails[lc].append((k, alone))
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
@@ -384,7 +385,10 @@ def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
     the rail: the rail is the site's, and a site in service has weighed its traffic
     before; the day's other trains stand for it (leave-one-out: no passage is given its
     own data), counted as at most `rail_profile.SITE_RAIL_PASSAGES` passages, as the
-    product counts its own (`ProfileSolution.given`: one pass on the fit's design)."""
+    product counts its own (`ProfileSolution.given`: one pass on the fit's design); the fit
+    alone is kept (``profile_alone_n``, per load-cell option): the table's errors of a
+    site's first fast trains, whose fits had less of its rail. Given fewer than
+    `SITE_RAIL_PASSAGES` passages' worth, a fit stays alone (as the product weighs it)."""
     if len(seen) < 2:
         return
     total = seen[0][1].evidence
@@ -392,11 +396,16 @@ def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
         total = total + fit.evidence
     for k, fit in seen:
         kept, st = recs[k]["fits"][load_cell, ZONES[0]]
+        recs[k].setdefault("profile_alone_n", {})[load_cell] = st.profile_loads_n
+        given = (total - fit.evidence).worth(SITE_RAIL_PASSAGES)
+        if given.passages < SITE_RAIL_PASSAGES:
+            continue
         try:
-            refit = fit.given((total - fit.evidence).worth(SITE_RAIL_PASSAGES))
+            refit = fit.given(given)
         except np.linalg.LinAlgError:
             continue  # (as add_profile: the fit alone stands)
-        recs[k]["fits"][load_cell, ZONES[0]] = (kept, replace(st, profile_loads_n=refit.loads_n))
+        recs[k]["fits"][load_cell, ZONES[0]] = (kept, replace(
+            st, profile_loads_n=refit.loads_n, profile_rail=True))
 
 
 def bounce_rel(rail_class: str, speed_mps: float, train: Train, n_sleepers: int,
@@ -525,8 +534,11 @@ class _Row:
         j, m = speeds.index(self.v), self.veh == k
         cost = {e: _mass_error(self.errs[e][0][m], self.errs[e][1][m], self.q[m])[1]
                 + (self.scale * vehicle_table[self.kinds[k]][e][j]) ** 2
-                if e in vehicle_table[self.kinds[k]] else math.inf for e in TABLE_ESTIMATORS}
-        return choose_estimator(cost, bool(self.modal[k]), bool(self.profile[k]))
+                if e in vehicle_table[self.kinds[k]] and e in self.errs else math.inf
+                for e in TABLE_ESTIMATORS}
+        return choose_estimator(cost, bool(self.modal[k]),
+                                "profile" if self.profile[k] and "profile" in self.errs
+                                else "profile_alone" if self.profile[k] else None)
 
 
 def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
@@ -550,9 +562,15 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         # (also for a vehicle whose forces it did not model)
         profiled = np.array([st.profile_for(k) for k in range(len(kinds))])
         if key[1] == ZONES[0]:
-            loads = np.where(profiled[veh], st.profile_loads_n if st.profile_loads_n is not None
-                             else sol.loads_n, sol.loads_n)
-            errs["profile"] = (loads / q - 1.0, f2s)
+            rail = getattr(st, "profile_rail", True)  # (fits saved before it was kept)
+            alone = r.get("profile_alone_n", {}).get(key[0], None if rail
+                                                     else st.profile_loads_n)
+            for est, p in (("profile", st.profile_loads_n if rail else None),
+                           ("profile_alone", alone)):
+                if p is not None or st.profile_loads_n is None:
+                    loads = np.where(profiled[veh], p if p is not None else sol.loads_n,
+                                     sol.loads_n)
+                    errs[est] = (loads / q - 1.0, f2s)
         for est, (xs, f2s) in errs.items():
             for k, kind in enumerate(kinds):
                 if est == "modes" and not st.modal[k]:
