@@ -295,6 +295,42 @@ def test_each_vehicle_gets_the_better_estimate_and_the_dynamic_covariance():
     np.testing.assert_allclose(gated.solution.std_n[:4] ** 2, 200.0**2 + (k * t_a * 101e3) ** 2)
 
 
+def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
+    """The table's profile errors are of fits given the site's rail; a fit without it
+    (`StaticSolution.profile_rail` False: a site's first fast trains) reports the same
+    loads with the table's ``profile_alone`` errors, and is taken only where those are
+    still the smallest; a table without that estimator never takes such a fit."""
+    zone_kinds = {"a": {"constant": _levels((0.02, 0.04), (0.015, 0.03)),
+                        "modes": _levels((0.01, 0.01), (0.008, 0.008)),
+                        "profile": _levels((0.004, 0.004), (0.003, 0.003)),
+                        "profile_alone": _levels((0.006, 0.006), (0.005, 0.005))},
+                  "b": {"constant": _levels((0.01, 0.02), (0.005, 0.01)),
+                        "modes": _levels((0.05, 0.05), (0.04, 0.04)),
+                        "profile": _levels((0.004, 0.004), (0.003, 0.003)),
+                        "profile_alone": _levels((0.02, 0.02), (0.02, 0.02))}}
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0),)})
+    q = np.full(8, 100e3)
+    veh = np.repeat([0, 1], 4)
+    sol = _solution(q * 1.01, 200.0)
+    st = replace(_static(q * 0.99, 300.0, [True, True]), profile_loads_n=q * 1.002)
+    zone, k, v = table.zone(10), 1.0, 20.0
+    warm = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, zone, k)
+    cold = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"], v,
+                         table, zone, k)
+    assert warm.estimator == ("profile", "profile")
+    assert cold.estimator == ("profile_alone", "constant")  # b: 0.02 against 0.0071
+    np.testing.assert_allclose(cold.solution.loads_n[:4], st.profile_loads_n[:4])
+    np.testing.assert_allclose(cold.solution.std_n[:4] ** 2, 200.0**2 + (0.006 * 100.2e3) ** 2)
+    np.testing.assert_allclose(warm.solution.std_n[:4] ** 2, 200.0**2 + (0.004 * 100.2e3) ** 2)
+    # the shipped tables before it: no profile_alone, so the constant loads or modes
+    old = {kind: {e: t for e, t in ests.items() if e != "profile_alone"}
+           for kind, ests in zone_kinds.items()}
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(old, 0.0, 50.0),)})
+    was = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"], v,
+                        table, table.zone(10), k)
+    assert was.estimator == ("modes", "constant")
+
+
 def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
     """Closed forms: with the wheelsets' common acceleration (A = 0.2 m/s^2 at 10 m/s,
     0.4 at 30: sqrt(0.08) half way) each axle's part c = k A m_u is taken out of its
