@@ -343,7 +343,7 @@ MASS_TOLERANCE = 5e-4  # converged: no axle's model load moved by more (relative
 
 
 CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch x this)
-# The harmonics' block means of every axle, kept between the fit's four passes over the
+# The harmonics' block means of every axle, kept between the fit's passes over the
 # design when they fit in this (bytes): 2.2 MB an axle at 20 m/s, 126 harmonics, 10
 # channels (a 5-vehicle train 40 MB; 100 wagons 0.9 GB, and 1/v longer when slower).
 # Beyond it they are made again for each chunk from the axle's samples: the same
