@@ -563,14 +563,16 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
         profiled = np.array([st.profile_for(k) for k in range(len(kinds))])
         if key[1] == ZONES[0]:
             rail = getattr(st, "profile_rail", True)  # (fits saved before it was kept)
-            alone = r.get("profile_alone_n", {}).get(key[0], None if rail
-                                                     else st.profile_loads_n)
-            for est, p in (("profile", st.profile_loads_n if rail else None),
-                           ("profile_alone", alone)):
-                if p is not None or st.profile_loads_n is None:
-                    loads = np.where(profiled[veh], p if p is not None else sol.loads_n,
-                                     sol.loads_n)
-                    errs[est] = (loads / q - 1.0, f2s)
+            # the fit given the site's rail, and the same fit alone (`_with_site_rail`
+            # keeps it; a fit that was not given the rail is its own)
+            fits = {"profile": st.profile_loads_n if rail else None,
+                    "profile_alone": r.get("profile_alone_n", {}).get(
+                        key[0], None if rail else st.profile_loads_n)}
+            for est, p in fits.items():
+                if p is None and st.profile_loads_n is not None:
+                    continue  # (this passage has no such fit)
+                loads = np.where(profiled[veh], sol.loads_n if p is None else p, sol.loads_n)
+                errs[est] = (loads / q - 1.0, f2s)
         for est, (xs, f2s) in errs.items():
             for k, kind in enumerate(kinds):
                 if est == "modes" and not st.modal[k]:
