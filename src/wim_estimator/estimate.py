@@ -68,7 +68,13 @@ from wim_estimator.errors import (
 from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
-from wim_estimator.rail_profile import SITE_RAIL_PASSAGES, ProfileModel, add_profile, learn_rail
+from wim_estimator.rail_profile import (
+    SITE_RAIL_PASSAGES,
+    ProfileModel,
+    add_profile,
+    knows_rail,
+    learn_rail,
+)
 from wim_estimator.results import ConfidenceLimits, PassageMeta, build_report
 from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import MODES, Solution, SolverOptions, solve
@@ -553,9 +559,7 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None
         st, fit = add_profile(st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
                               rail=given)
-        # the table's profile errors are of fits given that much of the site's rail
-        st = replace(st, profile_rail=given is not None
-                     and given.passages >= SITE_RAIL_PASSAGES)
+        st = replace(st, profile_rail=knows_rail(given))
         dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)
     speed = float(np.mean(speeds))
     table = dynamic_table()

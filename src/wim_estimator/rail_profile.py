@@ -528,6 +528,12 @@ PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site
 # class, 15-40 m/s, the day's 3-4 other profile-fitted trains), the wagons' mass error rms
 # over the fit alone: 0.874 at full weight, 0.856 at half, 0.852 at a quarter.
 SITE_RAIL_PASSAGES = 2.0
+
+
+def knows_rail(rail: RailEvidence | None) -> bool:
+    """Whether ``rail`` holds `SITE_RAIL_PASSAGES` passages' worth of a site's rail: what
+    the dynamic table's ``profile`` errors are of fits given (fewer: ``profile_alone``)."""
+    return rail is not None and rail.passages >= SITE_RAIL_PASSAGES
 # The site keeps its rail's evidence over about this many passages (`learn_rail`: each
 # new one counts 1, what was learnt before is scaled to this less one): a rail changes
 # slowly (wear, settlement), and tamping changes it at once.

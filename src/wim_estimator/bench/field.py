@@ -104,7 +104,12 @@ from wim_estimator.dynamic import (
 from wim_estimator.estimate import dynamic_table
 from wim_estimator.kinematics import fit_kinematics
 from wim_estimator.learnt_site import site_solve
-from wim_estimator.rail_profile import SITE_RAIL_PASSAGES, ProfileSolution, add_profile
+from wim_estimator.rail_profile import (
+    SITE_RAIL_PASSAGES,
+    ProfileSolution,
+    add_profile,
+    knows_rail,
+)
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
@@ -398,7 +403,7 @@ def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
         kept, st = recs[k]["fits"][load_cell, ZONES[0]]
         recs[k].setdefault("profile_alone_n", {})[load_cell] = st.profile_loads_n
         given = (total - fit.evidence).worth(SITE_RAIL_PASSAGES)
-        if given.passages < SITE_RAIL_PASSAGES:
+        if not knows_rail(given):
             continue
         try:
             refit = fit.given(given)
