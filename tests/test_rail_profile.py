@@ -18,7 +18,7 @@ from wim_estimator.rail_profile import ProfileModel, RailEvidence, add_profile, 
 from wim_estimator.solver import SolverOptions, solve
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
-from wim_model.vehicles import Train, passenger_coach, sgns, shimmns
+from wim_model.vehicles import Train, paper8_train, passenger_coach, sgns, shimmns
 from wim_msgs_py.errors import RecordError
 from zone_basis import CH, RATE, tabulated
 
@@ -125,10 +125,7 @@ def test_how_a_load_is_shared_between_axles_is_modelled(basis, monkeypatch):
     loaded Shimmns, as the product knows them), at 30 m/s on a class 5 rail: scaled to the
     profile fit's loads axle by axle, the fit weighs them nearly as well as with their
     true suspensions; scaled as a whole, centred, it does not converge there."""
-    g = 9.80665
-    true = Train(tuple(shimmns(tuple(t * 1e3 * g for t in loads), f"w{i}")
-                       for i, loads in enumerate(((22.0, 22.0, 21.0, 21.0),
-                                                  (9.5, 13.0, 16.5, 17.0)))))
+    true = paper8_train()
     known = (shimmns("loaded"), shimmns("loaded"))
     scaled = rail_profile.scaled_vehicle
 
@@ -165,10 +162,7 @@ def test_the_mass_passes_descend_and_do_not_stop_at_a_wrong_fixed_point(basis):
     (`ProfileModel.mass_starts`), the fit of least misfit kept, the passes stay within
     2.5 % of the truth on every profile, each at a misfit no larger than the bare
     iteration's."""
-    g = 9.80665
-    true = Train(tuple(shimmns(tuple(t * 1e3 * g for t in loads), f"w{i}")
-                       for i, loads in enumerate(((22.0, 22.0, 21.0, 21.0),
-                                                  (9.5, 13.0, 16.5, 17.0)))))
+    true = paper8_train()
     known = (shimmns("loaded"), shimmns("loaded"))
     rng = np.random.default_rng(3)
     worst = {}
