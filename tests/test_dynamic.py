@@ -329,6 +329,22 @@ def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
     was = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"], v,
                         table, table.zone(10), k)
     assert was.estimator == ("modes", "constant")
+    # the cold train shares the error of a rail it does not know: C 0.3 % of the fits
+    # alone (`ZoneTable.common_rel_alone`) for the 0.1 % of fits given the rail; the axles'
+    # and vehicles' variances stay the table's, the two vehicles' covariance is
+    # k^2 C^2 (sum Q_a)(sum Q_b)
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0), )})
+    got = {}
+    for c_alone in ((), (0.003, 0.003)):
+        t = replace(table, zones={10: (replace(table.zone(10), common_rel=(0.001, 0.001),
+                                               common_rel_alone=c_alone),)})
+        got[c_alone] = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"],
+                                     v, t, t.zone(10), k).solution
+    given, alone = got[()], got[(0.003, 0.003)]
+    np.testing.assert_allclose(alone.std_n, given.std_n)
+    loads = alone.loads_n
+    np.testing.assert_allclose(alone.train_std_n**2 - given.train_std_n**2, 2.0 * k**2 * (
+        0.003**2 - 0.001**2) * loads[:4].sum() * loads[4:].sum(), rtol=1e-9)
 
 
 def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
@@ -377,6 +393,12 @@ def test_a_common_relative_error_correlates_every_two_axles_by_their_loads():
     rel = np.hypot(k * 0.004, 0.002)
     assert table.common_rel(table.zone(10), v, k) == pytest.approx(rel)
     assert table.common_rel(table.zone(10), 50.0, 0.0) == pytest.approx(0.003)
+    # a site's first fast trains: C of the fits alone where the table has it, else C
+    alone = replace(table, zones={10: (replace(table.zone(10), common_rel_alone=(0.004, 0.016)),)})
+    assert alone.common_rel(alone.zone(10), v, k, rail_known=False) == pytest.approx(
+        np.hypot(k * 0.008, 0.002))
+    assert alone.common_rel(alone.zone(10), v, k) == pytest.approx(rel)
+    assert table.common_rel(table.zone(10), v, k, rail_known=False) == pytest.approx(rel)
     plain = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k)
     w = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k)
     np.testing.assert_allclose(w.solution.std_n, plain.solution.std_n)
@@ -452,13 +474,15 @@ def test_table_round_trip_and_bad_tables(tmp_path):
     assert again.zone(12).kinds == TABLE.zone(10).kinds and again.zone(10).kind_rho == 0.8
     assert again.zone(10).energy == TABLE.zone(10).energy
     common = replace(TABLE, zones={10: (replace(TABLE.zone(10), common_rel=(0.002, 0.008),
-                                                gain=(0.001, 0.0)),)})
+                                                gain=(0.001, 0.0),
+                                                common_rel_alone=(0.002, 0.02)),)})
     common.save(path)
     assert DynamicTable.load(path).zone(10) == common.zone(10)
     for where, bad in ((("kinds", "a", "modes", "axle"), [0.01, -1.0]),
                        (("energy", "a", "dynamic"), [1e-4, 0.0]),
                        (("energy", "a", "noise"), [0.0]), (("noise_n",), float("nan")),
-                       (("gain",), [0.001, -0.001]), (("common_rel",), [0.001])):
+                       (("gain",), [0.001, -0.001]), (("common_rel",), [0.001]),
+                       (("common_rel_alone",), [0.001, float("inf")])):
         doc = TABLE.to_dict()
         node = doc["zones"]["10"][0]
         for step in where[:-1]:

@@ -105,14 +105,17 @@ RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard
 
 def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0,
              common_rel: float = 0.0, gain_rel: float = 0.0,
-             profile_t: dict[str, float] | None = None) -> list[list[dict]]:
+             profile_t: dict[str, float] | None = None, alone_rel: float = 0.0
+             ) -> list[list[dict]]:
     """Per site a train at 10, 20, 40 m/s; ``common_mps2``: the rms at 20 m/s on the
     reference rail of an acceleration common to every wheelset of a train (its error
     m_u a, the same for both estimators), growing as the errors do with speed;
     ``common_rel``: the same of a relative error common to the train's loads (Q u);
     ``gain_rel``: the rms of a relative error common to them on any rail, at any speed;
     ``profile_t``: per kind the rms error of a third estimate (the rail profile fit's) at
-    20 m/s, fitted only above 10 m/s."""
+    20 m/s, fitted only above 10 m/s; ``alone_rel``: the rms at 20 m/s on the reference
+    rail of a relative error common to the train's loads in that fit without the site's
+    rail only (``profile_alone_n``), growing as the errors do with speed."""
     mu = np.repeat([0.5 * catalogue_vehicle(t).unsprung_mass_kg for t, _ in TRAIN], 4)
     out = []
     for s in range(sites):
@@ -147,10 +150,13 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
             st = StaticSolution(fits[1], FIT * q, np.diag((FIT * q) ** 2), np.zeros(0),
                                 np.ones(len(TRAIN), dtype=bool), energy,
                                 profile_loads_n=fits[2] if len(fits) > 2 else None)
-            site.append({"rail_class": rail, "site": first_site + s, "speed_mps": v,
-                         "static_n": q, "vehicle": veh, "types": tuple(t for t, _ in TRAIN),
-                         "loco": veh == 0, "zone_mean_n": {10: q},
-                         "fits": {("real", 10): (sol, st)}})
+            rec = {"rail_class": rail, "site": first_site + s, "speed_mps": v,
+                   "static_n": q, "vehicle": veh, "types": tuple(t for t, _ in TRAIN),
+                   "loco": veh == 0, "zone_mean_n": {10: q}, "fits": {("real", 10): (sol, st)}}
+            if alone_rel and len(fits) > 2:
+                w = alone_rel * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
+                rec["profile_alone_n"] = {"real": fits[2] + q * w}
+            site.append(rec)
         out.append(site)
     return out
 
@@ -279,6 +285,51 @@ def test_a_common_relative_error_and_a_gain_are_told_apart_and_make_the_train_er
     assert 0.90 <= coverage["common"]["train_coverage_2sigma"] <= 0.99
     assert 0.92 <= coverage["common"]["coverage_2sigma"] <= 0.98
     assert coverage["none"]["train_coverage_2sigma"] < 0.87
+
+
+def test_a_site_first_fast_trains_share_the_error_of_a_rail_it_does_not_know():
+    """A profile fit without the site's rail mistakes part of it for the loads of the
+    whole train: every axle of its alone fit gains Q w beyond what the fit given the rail
+    shares (u, C 0.2 % at 20 m/s), w 0.5 % at 20 m/s on the reference rail, both as
+    v^1.5. `calibrate` (120 sites) finds the alone fits' C, sqrt(0.2^2 + 0.5^2) = 0.54 %
+    at 20 m/s, within its sampling error, and 10 m/s's (no profile fit there) the same as
+    the fits given the rail; on 60 other sites weighed as their first trains
+    (`weigh_site`'s ``first_trains``), the trains' reported errors cover 2 sigma with it
+    (seeds 31-34: 0.933-0.956 of 180 trains) and under-cover without it (0.800-0.872),
+    the axles' coverage within the goal's band (0.919-0.947)."""
+    rng = np.random.default_rng(32)
+    profile_t = {k: 0.001 for k in TRUE_T}
+    laws = {"common_rel": 0.002, "profile_t": profile_t, "alone_rel": 0.005}
+    table = field.calibrate([r for s in _records(rng, 0, 120, **laws) for r in s], "test")
+    zone = table.zone(10)
+    v = np.array(table.speeds_mps)
+    assert zone.common_rel[1:] == pytest.approx(0.002 * (v[1:] / 20.0) ** 1.5, rel=0.3)
+    assert zone.common_rel_alone[1:] == pytest.approx(
+        np.hypot(0.002, 0.005) * (v[1:] / 20.0) ** 1.5, rel=0.3)
+    assert zone.common_rel_alone[0] == pytest.approx(zone.common_rel[0], rel=1e-9)
+    test = _records(rng, 1000, 60, **laws)
+    coverage = {}
+    for name, t in (("alone", table), ("given", replace(table, zones={10: (
+            replace(zone, common_rel_alone=()),)}))):
+        sites = copy.deepcopy(test)
+        for site in sites:
+            field.weigh_site(site, t)
+        coverage[name] = field._stats(field._errors([r for s in sites for r in s],
+                                                    ("real", 10), "first_trains"))
+    assert 0.90 <= coverage["alone"]["train_coverage_2sigma"] <= 0.99
+    assert 0.90 <= coverage["alone"]["coverage_2sigma"] <= 0.98
+    assert coverage["given"]["train_coverage_2sigma"] < 0.90
+    # weighing a passage as a first train teaches the site nothing: without fits alone
+    # it is best's weighing, to the bit
+    plain = _records(rng, 2000, 4, **laws)
+    for site in plain:
+        for rec in site:
+            rec.pop("profile_alone_n", None)
+        field.weigh_site(site, table)
+    for rec in (r for s in plain for r in s):
+        for got, want in zip(rec["est"]["real", 10]["first_trains"],
+                             rec["est"]["real", 10]["best"], strict=True):
+            np.testing.assert_array_equal(got, want)
 
 
 def test_fits_round_trip_and_bad_files(tmp_path):

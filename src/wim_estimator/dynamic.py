@@ -538,6 +538,8 @@ Estimator = Literal["constant", "modes", "profile", "profile_alone"]
 ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile", "profile_alone")
 REQUIRED_ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")  # in every zone's table
 ENERGY_PARTS = ("dynamic", "noise")
+# a zone's train-wide parts (`ZoneTable`), each optional: one value per speed or none
+COMMON_PARTS = ("common", "common_rel", "gain", "common_rel_alone")
 Level = Literal["axle", "vehicle"]
 LEVELS: tuple[Level, ...] = ("axle", "vehicle")
 
@@ -600,6 +602,10 @@ class ZoneTable:
         small, most of the trains' error with the realistic cells: 0.09-0.12 % of the
         train's mass, 20-30 x the fit's standard error). With ``common_rel`` it
         correlates every two axles by ((k C)^2 + s^2) Q_i Q_j. Empty: not modelled.
+    common_rel_alone : (n_v,) per speed, C of a site's first fast trains, whose profile
+        fits had none of its rail (``profile_alone``): not knowing the rail, a fit
+        mistakes part of it for the loads of the whole train (the shipped table's
+        10-sleeper zone at 15-40 m/s: 1.7-3.1 x C). Empty: ``common_rel``.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
@@ -610,6 +616,7 @@ class ZoneTable:
     common: tuple[float, ...] = ()
     common_rel: tuple[float, ...] = ()
     gain: tuple[float, ...] = ()
+    common_rel_alone: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -673,13 +680,17 @@ class DynamicTable:
         interpolates; 0 when the table has none."""
         return self._by_speed(zone.common, speed_mps) if zone.common else 0.0
 
-    def common_rel(self, zone: ZoneTable, speed_mps: float, k: float) -> float:
+    def common_rel(self, zone: ZoneTable, speed_mps: float, k: float,
+                   rail_known: bool = True) -> float:
         """The rms relative error common to a train's loads (1) at ``speed_mps`` on a rail
         of roughness ``k``: sqrt((k C)^2 + s^2), C as `rel_std` interpolates
-        (`ZoneTable.common_rel`), s linear between the table's speeds and the nearest
+        (`ZoneTable.common_rel`, or, not ``rail_known``, `ZoneTable.common_rel_alone`
+        where the table has it), s linear between the table's speeds and the nearest
         one's beyond (`ZoneTable.gain`: the site model's error does not grow with the
         dynamics); 0 when the table has neither."""
-        c = k * self._by_speed(zone.common_rel, speed_mps) if zone.common_rel else 0.0
+        part = zone.common_rel if rail_known or not zone.common_rel_alone \
+            else zone.common_rel_alone
+        c = k * self._by_speed(part, speed_mps) if part else 0.0
         s = float(np.interp(speed_mps, self.speeds_mps, zone.gain)) if zone.gain else 0.0
         return float(np.hypot(c, s))
 
@@ -710,7 +721,8 @@ class DynamicTable:
                 "zones": {str(n): [{"kinds": z.kinds, "kind_rho": z.kind_rho,
                                     "noise_n": z.noise_n, "ref_ms": z.ref_ms,
                                     "energy": z.energy, "common": list(z.common),
-                                    "common_rel": list(z.common_rel), "gain": list(z.gain)}
+                                    "common_rel": list(z.common_rel), "gain": list(z.gain),
+                                    "common_rel_alone": list(z.common_rel_alone)}
                                    for z in zs]
                           for n, zs in self.zones.items()}}
 
@@ -727,7 +739,7 @@ class DynamicTable:
                 float(z["noise_n"]), float(z["ref_ms"]),
                 {k: {p: tuple(float(x) for x in z["energy"][k][p]) for p in ENERGY_PARTS}
                  for k in z["energy"]},
-                *(tuple(float(x) for x in z.get(p, ())) for p in ("common", "common_rel", "gain")))
+                *(tuple(float(x) for x in z.get(p, ())) for p in COMMON_PARTS))
                 for z in zs),
                 key=lambda z: z.noise_n)) for n, zs in doc["zones"].items()}
             lo, hi = (float(x) for x in doc["load_classes_t"])
@@ -745,8 +757,8 @@ class DynamicTable:
                 or not all(math.isfinite(x) and x > 0 for x in e["dynamic"])
                 or not all(math.isfinite(x) and x >= 0 for x in e["noise"])]
         bad += [f"{name} {part}" for zs in zones.values() for z in zs
-                for name, part in (("common", z.common), ("common_rel", z.common_rel),
-                                   ("gain", z.gain))
+                for name, part in zip(COMMON_PARTS, (z.common, z.common_rel, z.gain,
+                                                     z.common_rel_alone), strict=True)
                 if part and (len(part) != len(speeds)
                              or not all(math.isfinite(x) and x >= 0 for x in part))]
         if not zones or not all(zones.values()) or len(speeds) < 2 \
@@ -892,7 +904,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     g = np.zeros(n)  # and the common relative error's (N), set with the loads
-    rel_common = table.common_rel(zone, speed_mps, k)
+    rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))

@@ -52,8 +52,11 @@ on the 10-sleeper zone the fit with the rail's profile as the train's shared unk
 (`rail_profile.add_profile`), given what the day's other trains told of the site's rail
 (`_with_site_rail`: a site in service has weighed its traffic before), per vehicle the one
 of the three the dynamic table says is the most accurate, and the dynamic error model
-(`weigh_learning`). The estimators know each vehicle by its RFID type (the catalogue's
-vehicle), not its load state.
+(`weigh_learning`); ``first_trains``, best as a site weighs its first fast trains, before
+it knows its rail: the same passages with the profile fits alone and the errors of such
+fits (the table's ``profile_alone``, `ZoneTable.common_rel_alone`), the roughness learnt so
+far. The estimators know each vehicle by its RFID type (the catalogue's vehicle), not its
+load state.
 
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
@@ -68,6 +71,7 @@ rails, the Monte-Carlo check of the first two.
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
 import pickle
@@ -144,7 +148,8 @@ RAIL_CLASSES = ("fra-class-6", "fra-class-5")
 SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
 ZONE_LOAD_CELL = "real"  # the zone-length comparison: the realistic load cells
 LOAD_CELLS = ("seed", "real")
-ESTIMATORS = ("baseline", "best")
+ESTIMATORS = ("baseline", "best", "first_trains")
+COMPARED = ESTIMATORS[:2]  # the goals' two: the zone comparison and the plot
 COVERAGE_GOAL = (0.90, 0.98)
 HEADS_X_M = {"entry": -10.0, "exit": 15.4}
 INFLUENCE_M, PRE_ROLL_S, MARGIN_S = 4.0, 0.5, 0.25  # PassageBuffer's defaults
@@ -457,7 +462,9 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
     their fit errors; ``best`` per
     vehicle the constant or the static loads (`weigh_dynamic`) with the dynamic error at
     the site's roughness, learnt (`DynamicLearning`) from the locomotives so far and the
-    passage's own, whose static loads are known by their type."""
+    passage's own, whose static loads are known by their type; ``first_trains`` the same
+    with the passage's profile fit alone (``profile_alone_n``: the site not knowing its
+    rail yet) and a copy of what was learnt (this weighing teaches the site nothing)."""
     learning: dict[tuple[str, int], DynamicLearning] = {}
     for rec in recs:
         rec["est"] = {}
@@ -467,11 +474,17 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
             zone = table.zone(key[1], noise_level_n(sol))
             kinds = _kinds(table, zone, rec, sol)
             dyn = learning.setdefault(key, DynamicLearning())
+            alone = rec.get("profile_alone_n", {}).get(key[0]) if key[1] == ZONES[0] else None
+            cold = st if alone is None else replace(st, profile_loads_n=alone,
+                                                    profile_rail=False)
+            first = weigh_learning(sol, cold, veh, kinds, v, table, zone, copy.deepcopy(dyn),
+                                   ref, q, mu).solution
             best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
                                   mu).solution
             # fits saved before best learnt its site have one solution for both
             base = rec.get("baseline", {}).get(key, sol)
-            rec["est"][key] = {"baseline": _reported(base, rec), "best": _reported(best, rec)}
+            rec["est"][key] = {"baseline": _reported(base, rec), "best": _reported(best, rec),
+                               "first_trains": _reported(first, rec)}
 
 
 def _reported(sol: Solution, rec: dict[str, object]
@@ -532,18 +545,19 @@ class _Row:
     fit_cov: np.ndarray
 
     def chosen(self, k: int, vehicle_table: dict[str, dict[str, tuple[float, ...]]],
-               speeds: tuple[float, ...]) -> str:
+               speeds: tuple[float, ...], rail_known: bool = True) -> str:
         """The estimator `weigh_dynamic` takes for vehicle ``k`` at the rail's amplitude:
         the smaller expected mass error (fit variance + table) of those that weighed it
-        (`choose_estimator`)."""
+        (`choose_estimator`), the profile fit given the site's rail or, not
+        ``rail_known`` (a site's first fast trains), alone."""
         j, m = speeds.index(self.v), self.veh == k
         cost = {e: _mass_error(self.errs[e][0][m], self.errs[e][1][m], self.q[m])[1]
                 + (self.scale * vehicle_table[self.kinds[k]][e][j]) ** 2
                 if e in vehicle_table[self.kinds[k]] and e in self.errs else math.inf
                 for e in TABLE_ESTIMATORS}
-        return choose_estimator(cost, bool(self.modal[k]),
-                                "profile" if self.profile[k] and "profile" in self.errs
-                                else "profile_alone" if self.profile[k] else None)
+        alone = not rail_known or "profile" not in self.errs
+        return choose_estimator(cost, bool(self.modal[k]), None if not self.profile[k]
+                                else "profile_alone" if alone else "profile")
 
 
 def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
@@ -609,7 +623,9 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
     return ZoneTable(table, _kind_rho(rows, table, vehicle_table, speeds, common, common_rel,
                                       gain),
                      float(np.median(noise)), _ref_ms(rows, table, vehicle_table, speeds),
-                     _energy_table(energy, speeds), common, common_rel, gain)
+                     _energy_table(energy, speeds), common, common_rel, gain,
+                     _common_alone(rows, vehicle_table, speeds, common, gain)
+                     if key[1] == ZONES[0] else ())
 
 
 def _unsprung(rec: dict[str, object]) -> np.ndarray:
@@ -617,15 +633,35 @@ def _unsprung(rec: dict[str, object]) -> np.ndarray:
     return unsprung_per_axle_kg([catalogue_vehicle(vt) for vt in rec["types"]], rec["vehicle"])
 
 
-def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...]
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Each axle's error (N) with the estimator `weigh_dynamic` would take for its vehicle,
-    and the fit's covariance of those errors (N^2: the constant fit's, `_Row.fit_cov`)."""
+def _chosen_errors(row: _Row, vehicle_table: dict, speeds: tuple[float, ...],
+                   rail_known: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Each axle's error (N) with the estimator `weigh_dynamic` would take for its vehicle
+    (`_Row.chosen`), and the fit's covariance of those errors (N^2: the constant fit's,
+    `_Row.fit_cov`)."""
     x = np.zeros(row.veh.size)
     for k in range(len(row.kinds)):
         m = row.veh == k
-        x[m] = row.errs[row.chosen(k, vehicle_table, speeds)][0][m] * row.q[m]
+        x[m] = row.errs[row.chosen(k, vehicle_table, speeds, rail_known)][0][m] * row.q[m]
     return x, row.fit_cov
+
+
+def _pair_products(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...], v: float,
+                   rail_known: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """At speed ``v``, over every pair of axles of two vehicles of different kinds in one
+    train: the regressors of `_common` (m_i m_j a^2 in kg^2, Q_i Q_j a^2 and Q_i Q_j in
+    N^2: (n_pairs, 3)) and the products of the axles' errors beyond the fit's covariance
+    (N^2, (n_pairs,)), each vehicle with the estimator `_Row.chosen` takes."""
+    cols: list[np.ndarray] = [np.zeros((0, 3))]
+    prods: list[np.ndarray] = [np.zeros(0)]
+    for row in (r for r in rows if r.v == v):
+        x, fit = _chosen_errors(row, vehicle_table, speeds, rail_known)
+        kind_of = np.array(row.kinds)[row.veh]
+        pair = np.triu(kind_of[:, None] != kind_of[None, :], 1)
+        qq = np.outer(row.q, row.q)[pair]
+        cols.append(np.column_stack([np.outer(row.mu, row.mu)[pair] * row.scale**2,
+                                     qq * row.scale**2, qq]))
+        prods.append((np.outer(x, x) - fit)[pair])
+    return np.concatenate(cols), np.concatenate(prods)
 
 
 def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
@@ -637,26 +673,33 @@ def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
     vehicles of different kinds has E[X_i X_j] = m_i m_j (a A)^2 + Q_i Q_j ((a C)^2 + s^2)
     beyond the fit's covariance (X the errors in N, m the unsprung masses, a the rail's
     amplitude, Q the static loads): A^2, C^2 and s^2 are the non-negative least squares
-    of those products on the three regressors (the two rails' amplitudes tell C from s)."""
+    of those products on the three regressors (`_pair_products`; the two rails'
+    amplitudes tell C from s)."""
     parts: list[tuple[float, float, float]] = []
     for v in speeds:
-        cols: list[np.ndarray] = []
-        prods: list[np.ndarray] = []
-        for row in (r for r in rows if r.v == v):
-            x, fit = _chosen_errors(row, vehicle_table, speeds)
-            kind_of = np.array(row.kinds)[row.veh]
-            pair = np.triu(kind_of[:, None] != kind_of[None, :], 1)
-            qq = np.outer(row.q, row.q)[pair]
-            cols.append(np.column_stack([np.outer(row.mu, row.mu)[pair] * row.scale**2,
-                                         qq * row.scale**2, qq]))
-            prods.append((np.outer(x, x) - fit)[pair])
-        a = np.concatenate(cols) if cols else np.zeros((0, 3))
+        a, prods = _pair_products(rows, vehicle_table, speeds, v)
         # scaled columns: m_i m_j (kg^2) and Q_i Q_j (N^2) are 10 orders apart
         norm = np.maximum(np.sqrt(np.sum(a**2, axis=0)), 1e-300)
-        x = nnls(a / norm, np.concatenate(prods))[0] / norm if a.shape[0] else np.zeros(3)
+        x = nnls(a / norm, prods)[0] / norm if a.shape[0] else np.zeros(3)
         parts.append(tuple(float(np.sqrt(max(u, 0.0))) for u in x))
     common, common_rel, gain = zip(*parts, strict=True)
     return common, common_rel, gain
+
+
+def _common_alone(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...],
+                  common: tuple[float, ...], gain: tuple[float, ...]) -> tuple[float, ...]:
+    """Per speed, C of a site's first fast trains (``ZoneTable.common_rel_alone``): the
+    relative error common to a train's loads when its profile fits had none of the site's
+    rail. Not knowing the rail adds an error the rail makes, so ``common`` (A) and
+    ``gain`` (s) stay `_common`'s and C^2 is the non-negative least squares of the
+    products of those fits' errors, less the A and s parts, on Q_i Q_j a^2."""
+    out = []
+    for j, v in enumerate(speeds):
+        a, prods = _pair_products(rows, vehicle_table, speeds, v, rail_known=False)
+        rest = prods - a[:, 0] * common[j] ** 2 - a[:, 2] * gain[j] ** 2
+        den = float(a[:, 1] @ a[:, 1])
+        out.append(math.sqrt(max(float(a[:, 1] @ rest) / den, 0.0)) if den > 0 else 0.0)
+    return tuple(out)
 
 
 def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
@@ -956,7 +999,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
             est: {rc: _stats(_errors(
                 [r for r in recs if r["rail_class"] == rc and r["speed_mps"] >= 15.0],
                 (ZONE_LOAD_CELL, n), est)) for rc in RAIL_CLASSES}
-            for est in ESTIMATORS}
+            for est in COMPARED}
+    first = doc["first_trains"].values()
     doc["summary"] = {
         "wagon_p95_ratio_max": max(ratio[k] for k in fast),
         "wagon_p95_ratio_max_case": max(fast, key=ratio.get),
@@ -987,6 +1031,11 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
                                           if not doc["bounds"][k]["goal_above_bounce_floor"]],
         "baseline_coverage_2sigma_min": min(c["coverage_2sigma"]
                                             for c in doc["baseline"].values()),
+        # a site's first fast trains (the rail not known yet): do their error bars hold
+        "first_trains_coverage_2sigma_min": min(c["coverage_2sigma"] for c in first),
+        "first_trains_coverage_2sigma_max": max(c["coverage_2sigma"] for c in first),
+        "first_trains_wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"] for c in first),
+        "first_trains_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in first),
         "zones_speeds_ge_15": zones,
     }
     return doc
@@ -1004,7 +1053,7 @@ def write_plot(doc: dict[str, object], speeds: Sequence[float], out_dir: Path) -
     for ax, metric, title in ((axes[0], "wagon_mass_error_pct_p95", "wagon mass, p95 (%)"),
                               (axes[1], "axle_error_pct_p95", "axle load, p95 (%)")):
         for rc, ls in zip(RAIL_CLASSES, ("-", "--"), strict=True):
-            for est, colour in zip(ESTIMATORS, ("tab:red", "tab:blue"), strict=True):
+            for est, colour in zip(COMPARED, ("tab:red", "tab:blue"), strict=True):
                 for lc, marker in zip(LOAD_CELLS, ("o", "s"), strict=True):
                     vals = [doc[est][f"{rc}/{v:g}/{lc}"][metric] for v in speeds]
                     ax.plot(speeds, vals, ls, color=colour, marker=marker, markersize=4,
@@ -1044,6 +1093,11 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['wagon_coverage_2sigma_min']:.3f}, trains min "
           f"{s['train_coverage_2sigma_min']:.3f}; cases >= 15 m/s worse than baseline: "
           f"{s['cases_ge_15_worse_than_baseline']}")
+    print(f"coverage_2sigma of first_trains (the rail not known yet): "
+          f"{s['first_trains_coverage_2sigma_min']:.3f} - "
+          f"{s['first_trains_coverage_2sigma_max']:.3f}; wagons min "
+          f"{s['first_trains_wagon_coverage_2sigma_min']:.3f}, trains min "
+          f"{s['first_trains_train_coverage_2sigma_min']:.3f}")
     print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
           "noise floor (constant loads' CRB), modal fit's floor, the bounce's Bayesian bound, "
           "modal fit ungated")
@@ -1061,7 +1115,7 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
     for n, z in s["zones_speeds_ge_15"].items():
         print(f"  {n:>2s} sleepers " + "  ".join(
             f"{e} {k}: {z[e][k]['wagon_mass_error_pct_p95']:.2f} / "
-            f"{z[e][k]['axle_error_pct_p95']:.2f}" for e in ESTIMATORS for k in z[e]))
+            f"{z[e][k]['axle_error_pct_p95']:.2f}" for e in COMPARED for k in z[e]))
     wall = "not run here (--fits)" if s["campaign_s"] is None else f"{s['campaign_s']:.0f} s wall"
     print(f"campaign {wall}, {s['campaign_cpu_s']:.0f} CPU-s "
           f"({s['sites_per_case']} sites per case, {s['workers']})")
