@@ -305,6 +305,28 @@ def test_phases_made_per_chunk_are_the_kept_ones(basis, monkeypatch):
     np.testing.assert_array_equal(made.cov, kept.cov)
 
 
+def test_phase_means_are_the_block_means_of_each_harmonic_s_exponential():
+    """`_phase_means` (the phases as powers of one step's, each row a matrix product)
+    against the plain definition: e^{i om_k dx} made for each harmonic, times the values,
+    the window placed at its first sample in a zero row of whole blocks, averaged block by
+    block, for any rows lo..hi of the window (126 harmonics: to 1e-13)."""
+    rng = np.random.default_rng(1)
+    om = MODEL.harmonics()
+    for _ in range(200):
+        dec, n_t = int(rng.integers(1, 13)), int(rng.integers(1, 300))
+        k0 = int(rng.integers(0, 50))
+        dx = np.cumsum(rng.uniform(0.01, 0.05, n_t)) - float(rng.uniform(0, 20))
+        values = rng.standard_normal((3, n_t))
+        r0, r1 = k0 // dec, -(-(k0 + n_t) // dec)
+        lo = int(rng.integers(r0, r1))
+        hi = int(rng.integers(lo + 1, r1 + 1))
+        full = np.zeros((om.size, 3, r1 * dec), dtype=complex)
+        full[:, :, k0:k0 + n_t] = np.exp(1j * om[:, None, None] * dx) * values
+        means = full.reshape(om.size, 3, r1, dec).mean(axis=-1)[:, :, lo:hi]
+        got = rail_profile._phase_means(om, dx, values, k0, dec, lo, hi)
+        np.testing.assert_allclose(got, means, rtol=0, atol=1e-13)
+
+
 def test_block_means_are_the_padded_windows_means():
     """`_block_mean` (sums by `np.add.reduceat`) against the plain definition: the window
     placed at its first sample in a zero row of whole blocks, averaged block by block."""

@@ -225,6 +225,35 @@ def _block_mean(a: np.ndarray, k0: int, dec: int, n_rows: int) -> tuple[int, np.
     return r0, np.add.reduceat(a[..., :m], starts, axis=-1) / dec
 
 
+def _phase_means(om: np.ndarray, dx_m: np.ndarray, values: np.ndarray, k0: int, dec: int,
+                 lo: int, hi: int) -> np.ndarray:
+    """(n_k, n_ch, hi - lo) complex: the block means (rows of ``dec`` samples, row r from
+    sample r dec) over rows lo..hi of ``values`` (n_ch, n_t; its first sample is sample
+    ``k0``, zeros outside) times e^{i om_k dx} (``om`` (n_k,) rad/m, consecutive multiples
+    of one wavenumber, as `ProfileModel.harmonics`; ``dx_m`` (n_t,) m). Each row is a
+    product of the (n_k, dec) phases and the (dec, n_ch) values, and the phases are
+    powers of the step's, e^{i om_k dx} = e^{i om_0 dx} (e^{i (om_1 - om_0) dx})^k: one
+    exponential a sample, not one per harmonic (rounding 1e-14 after 126 harmonics)."""
+    n_b = hi - lo
+    s0 = max(lo * dec - k0, 0)
+    s1 = min(max(hi * dec - k0, s0), values.shape[-1])
+    pre = k0 + s0 - lo * dec  # zeros before the axle's first sample in row lo
+    dx = dx_m[s0:s1]
+    step = om[1] - om[0] if om.size > 1 else 0.0
+    e = np.empty((om.size, s1 - s0), dtype=complex)
+    e[0] = np.exp(1j * om[0] * dx)
+    e[1:] = np.exp(1j * step * dx)
+    np.cumprod(e, axis=0, out=e)
+    phase = np.zeros((om.size, n_b * dec), dtype=complex)
+    phase[:, pre:pre + e.shape[1]] = e
+    vals = np.zeros((values.shape[0], n_b * dec))
+    vals[:, pre:pre + e.shape[1]] = values[:, s0:s1]
+    phase = phase.reshape(om.size, n_b, dec).transpose(1, 0, 2)  # (n_b, n_k, dec)
+    vals = vals.reshape(-1, n_b, dec).transpose(1, 2, 0)  # (n_b, dec, n_ch)
+    out = np.matmul(phase.real, vals) + 1j * np.matmul(phase.imag, vals)
+    return out.transpose(1, 2, 0) / dec
+
+
 def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
                     vehicle_of: np.ndarray, loads_n: np.ndarray, offsets_m: np.ndarray,
                     speed_mps: np.ndarray, by_axle: bool) -> list[np.ndarray | None]:
@@ -342,13 +371,16 @@ MASS_STEPS = (1.0, 0.5, 0.25)
 MASS_TOLERANCE = 5e-4  # converged: no axle's model load moved by more (relative)
 
 
-CHUNK_ROWS = 1000  # rows of the design built at a time (its memory: n_u x n_ch x this)
+# rows of the design built at a time (its memory: the unknowns its rows see, `_chunks`,
+# x n_ch x this)
+CHUNK_ROWS = 1000
 # The harmonics' block means of every axle, kept between the fit's passes over the
 # design when they fit in this (bytes): 2.2 MB an axle at 20 m/s, 126 harmonics, 10
 # channels (a 5-vehicle train 40 MB; 100 wagons 0.9 GB, and 1/v longer when slower).
-# Beyond it they are made again for each chunk from the axle's samples: the same
-# numbers (the same sums over the same samples), memory bounded by the chunk, the fit
-# 1.7 x the CPU (404 axles: 29 CPU-s, 276 MB peak against 17 CPU-s, 1.13 GB).
+# Beyond it they are made again for each chunk from the axle's samples (`_phase_means`):
+# the same numbers (the same sums over the same samples), memory bounded by the chunk,
+# the profile fit 2.3 x the CPU (a Bo'Bo' and 100 wagons, 404 axles, 20 m/s: 41 CPU-s,
+# the process's peak 844 MB, against 17.8 CPU-s and 1.45 GB kept).
 PHASE_CACHE_BYTES = 256e6
 
 
@@ -417,38 +449,40 @@ class _System:
         r0 = int(self.first[i])
         if self.phases is not None:
             return self.phases[i][:, :, lo - r0:hi - r0]
-        k0 = int(self.win.k0[i])
-        # from the first sample of row lo (or the axle's first) to the end of row hi - 1:
-        # the same sums over the same samples as the whole axle's
-        s0, s1 = max(lo * self.dec - k0, 0), max(hi * self.dec - k0, 0)
-        e = np.exp(1j * self.om[:, None] * (self.win.x_m[i][None, s0:s1] - self.x_e_m))
-        return _block_mean(e[:, None, :] * self.win.values[i][None, :, s0:s1], k0 + s0,
-                           self.dec, hi)[1]
+        return _phase_means(self.om, self.win.x_m[i] - self.x_e_m, self.win.values[i],
+                            int(self.win.k0[i]), self.dec, lo, hi)
 
     def _chunks(self, model: ProfileModel, z: list[np.ndarray | None]
-                ) -> Iterator[tuple[int, int, np.ndarray]]:
-        """The design's rows in chunks of `CHUNK_ROWS`: (first row, end row, (n_u, n_ch,
-        rows) columns of the loads, the harmonics, the offsets and the drifts)."""
+                ) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+        """The design's rows in chunks of `CHUNK_ROWS`: (first row, end row, the unknowns
+        the chunk's rows see (indices: the loads of the axles over the zone in them, every
+        harmonic, offset and drift), (n_cols, n_ch, rows) their columns). An axle's load
+        is seen only while it is over the zone, so a long train's normal equations are
+        summed over the few axles of each chunk, not all of them: the same sums less the
+        products of zeros."""
         n_ch, n_rows = self.rows.shape
         n_ax = self.sol.loads_n.size
         n_k = model.harmonics().size
         last = self.first + np.array([v.shape[-1] for v in self.values], dtype=int)
+        rest = np.arange(n_ax, n_ax + 2 * n_k + 2 * n_ch)
         for c0 in range(0, n_rows, CHUNK_ROWS):
             c1 = min(n_rows, c0 + CHUNK_ROWS)
-            design = np.zeros((n_ax + 2 * n_k + 2 * n_ch, n_ch, c1 - c0))
-            for i in np.nonzero((last > c0) & (self.first < c1))[0]:
+            seen = np.nonzero((last > c0) & (self.first < c1))[0]
+            n_s = seen.size
+            design = np.zeros((n_s + rest.size, n_ch, c1 - c0))
+            for col, i in enumerate(seen):
                 r0 = int(self.first[i])
                 lo, hi = max(r0, c0), min(int(last[i]), c1)
-                design[i, :, lo - c0:hi - c0] = self.values[i][:, lo - r0:hi - r0]
+                design[col, :, lo - c0:hi - c0] = self.values[i][:, lo - r0:hi - r0]
                 if z[i] is not None:
                     # the force per unit (a_k, b_k): Re and Im of z e^{i Omega (x - x_e)}
                     f = z[i][:, None, None] * self.phase_rows(i, lo, hi)
-                    design[n_ax:n_ax + n_k, :, lo - c0:hi - c0] += f.real
-                    design[n_ax + n_k:n_ax + 2 * n_k, :, lo - c0:hi - c0] += f.imag
+                    design[n_s:n_s + n_k, :, lo - c0:hi - c0] += f.real
+                    design[n_s + n_k:n_s + 2 * n_k, :, lo - c0:hi - c0] += f.imag
             for j in range(n_ch):
-                design[n_ax + 2 * n_k + j, j] = self.ones[c0:c1]
-                design[n_ax + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
-            yield c0, c1, design
+                design[n_s + 2 * n_k + j, j] = self.ones[c0:c1]
+                design[n_s + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
+            yield c0, c1, np.r_[seen, rest], design
 
     def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
             vehicle_of: np.ndarray, scale_loads_n: np.ndarray,
@@ -464,11 +498,11 @@ class _System:
         z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
                             self.speeds_mps, by_axle)
         n_data, rhs = np.zeros((n_u, n_u)), np.zeros(n_u)
-        for c0, c1, design in self._chunks(model, z):
-            x_mat = design.reshape(n_u, -1)
+        for c0, c1, cols, design in self._chunks(model, z):
+            x_mat = design.reshape(cols.size, -1)
             xw = x_mat * self.w[:, c0:c1].ravel()
-            n_data += xw @ x_mat.T
-            rhs += xw @ self.rows[:, c0:c1].ravel()
+            n_data[np.ix_(cols, cols)] += xw @ x_mat.T
+            rhs[cols] += xw @ self.rows[:, c0:c1].ravel()
         used = self.w.max(axis=1) > 0
         ci = np.arange(n_ax, n_ax + n_c)
         prec = 1.0 / model.prior_var()
@@ -497,8 +531,8 @@ class _System:
         n_inv, b = posterior(1.0)
         delta = n_inv @ b
         misfit = self.rows.copy()
-        for c0, c1, design in self._chunks(model, z):
-            misfit[:, c0:c1] -= np.einsum("u,ucr->cr", delta, design)
+        for c0, c1, cols, design in self._chunks(model, z):
+            misfit[:, c0:c1] -= np.einsum("u,ucr->cr", delta[cols], design)
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
         c = delta[ci]
