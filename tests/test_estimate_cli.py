@@ -10,6 +10,7 @@ from wim_estimator import cli, estimate
 from wim_estimator.conditioning import ConditioningConfig
 from wim_estimator.estimate import EstimatorConfig, dynamic_table
 from wim_estimator.sensitivity import SiteLearning
+from wim_estimator.site_state import SiteState
 from wim_msgs_py.jsoncodec import reports_from_json
 from wim_sim import cli as sim_cli
 from wim_sim.io import read_run
@@ -77,8 +78,6 @@ def test_site_state_is_learnt_and_kept_across_runs(run_dir, fast_config, monkeyp
                                                   capsys, tmp_path):
     """--site-state: the second invocation starts from what the first one learnt; the
     run's train (20 m/s) teaches the site only with --site-learn-max-speed above that."""
-    from wim_estimator.sensitivity import SiteLearning
-
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
     state = tmp_path / "site.json"
     assert cli.main([str(run_dir), "--json", "--site-state", str(state)]) == 0
@@ -201,6 +200,42 @@ def test_the_site_learns_its_rail_from_one_passage_to_the_next(led_run_dir, run_
     assert cli.main([*args, "--dynamic-k0", "0.5"]) == 0
     dyn = json.loads(capsys.readouterr().out)["passages"][0]
     assert dyn["train"]["std_n"] > plain["train"]["std_n"]
+
+
+def test_what_the_site_learnt_of_its_dynamics_is_kept_across_runs(led_run_dir, fast_config,
+                                                                  monkeypatch, capsys,
+                                                                  tmp_path):
+    """--site-state keeps the site's roughness and rail (`SiteState.dynamics`) beside its
+    stiffnesses: a train weighed in a second invocation from the file is weighed as the
+    second train of one invocation that weighs both, to the bit (a restarted estimator
+    does not weigh its next fast train as a new site's first); a file's record that is
+    not one is refused, naming its field."""
+    monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
+    args = ["--json", "--quiet", "--dynamic-k0", "0.5"]
+    assert cli.main([str(led_run_dir), str(led_run_dir), *args]) == 0
+    both = json.loads(capsys.readouterr().out)["passages"]
+    state = tmp_path / "site.json"
+    alone = []
+    for _ in range(2):
+        assert cli.main([str(led_run_dir), *args, "--site-state", str(state)]) == 0
+        alone += json.loads(capsys.readouterr().out)["passages"]
+    assert alone == both
+    kept = SiteState.load(state)
+    assert kept.dynamics and all(d.rail.passages == 2 for d in kept.dynamics.values())
+    assert SiteLearning.load(state).rails == kept.learning.rails  # the stiffnesses alone
+    rail = sorted(kept.dynamics)[0]
+    one = {"precision": [[1.0]], "shift": [1.0], "passages": 1.0}  # (another model's)
+    for field, bad in (("n", -1.0), ("sum_e2", "nan"), ("rail", {"shift": [1.0]}),
+                       ("rail", one), ("rail", {**one, "precision": [[1.0, 2.0], [0.0, 1.0]],
+                                                "shift": [1.0, 1.0]})):
+        doc = json.loads(state.read_text())
+        doc["dynamics"][rail][field] = bad
+        state.write_text(json.dumps(doc))
+        assert cli.main([str(led_run_dir), "--site-state", str(state)]) == 2
+        assert f"dynamics.{rail}" in capsys.readouterr().err
+    state.write_text("[" * 100_000 + "]" * 100_000)
+    assert cli.main([str(led_run_dir), "--site-state", str(state)]) == 2
+    assert "site.json" in capsys.readouterr().err
 
 
 def test_a_site_that_was_worked_on_forgets_its_rail(led_run_dir, fast_config, monkeypatch):

@@ -44,6 +44,7 @@ from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.passage import Passage, PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
 from wim_estimator.sequencer import StreamRestart, StreamSequencer, stream_time_ns
+from wim_estimator.site_state import SiteState
 from wim_estimator.solver import SolverOptions
 from wim_estimator.wheels import StrainBuffer, is_strain_block, with_strain
 from wim_msgs_py import progress
@@ -196,7 +197,9 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
                         "dynamic part, starting from rail roughness K relative to FRA "
                         "class 5 (class 6: 0.4); default: the zone's mean forces")
     p.add_argument("--site-state", type=Path, default=None, metavar="FILE",
-                   help="start from the stiffnesses learnt in FILE (if it exists), save there")
+                   help="start from what the site learnt in FILE (if it exists: the sleepers' "
+                        "stiffnesses and, with --dynamic-k0, its roughness and rail), save "
+                        "there")
     p.add_argument("--calibration", type=Path, action="append", default=[],
                    help="site calibration file (repeatable, one per rail)")
     p.add_argument("--lowpass", type=float, default=None,
@@ -291,11 +294,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             for path in make_calibration(args.data, args.make_calibration, config, conditioning):
                 print(f"wrote {path}")
             return 0
-        learning = None
-        if not args.no_site_learning:
-            state = args.site_state
-            learning = (SiteLearning.load(state) if state and state.exists()
-                        else SiteLearning())
+        state = (SiteState.load(args.site_state)
+                 if args.site_state and args.site_state.exists() else SiteState())
+        learning = None if args.no_site_learning else state.learning
         on_fit = None
         if args.plot is not None:
             from wim_estimator.plots import plot_passage
@@ -303,11 +304,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             def on_fit(fit: PassageFit, site: SiteInfo) -> None:
                 plot_passage(fit, site, args.plot, config.alarms)
 
-        dynamics: dict[str, DynamicLearning] = {}
-        results = [run(d, config, conditioning, learning, on_fit, dynamics)
+        results = [run(d, config, conditioning, learning, on_fit, state.dynamics)
                    for d in args.data]
-        if learning is not None and args.site_state:
-            learning.save(args.site_state)
+        if args.site_state:
+            state.save(args.site_state)
     except RecordError as exc:
         print(f"wim-estimate: bad input: {exc}", file=sys.stderr)
         return 2

@@ -816,6 +816,28 @@ class DynamicLearning:
         self.n = n0
         self.rail: RailEvidence | None = None
 
+    def to_dict(self) -> dict[str, object]:
+        return {"sum_e2": self.sum_e2, "n": self.n,
+                "rail": None if self.rail is None else self.rail.to_dict()}
+
+    @classmethod
+    def from_dict(cls, doc: dict, path: str = "dynamics") -> DynamicLearning:
+        """Read `to_dict`'s record; `RecordError` naming the field that is wrong."""
+        from wim_estimator.rail_profile import RailEvidence  # (it imports this module)
+
+        out = cls()
+        try:
+            out.sum_e2, out.n = float(doc["sum_e2"]), float(doc["n"])
+            rail = doc["rail"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordError(path, f"not a site's dynamics ({exc})") from exc
+        if not math.isfinite(out.sum_e2):  # (it may fall below 0: `k` clips it)
+            raise RecordError(f"{path}.sum_e2", f"must be finite, got {out.sum_e2}")
+        if not (math.isfinite(out.n) and out.n > 0):
+            raise RecordError(f"{path}.n", f"must be finite and > 0, got {out.n}")
+        out.rail = None if rail is None else RailEvidence.from_dict(rail, f"{path}.rail")
+        return out
+
     @property
     def k(self) -> float:
         """The site's roughness relative to the reference rail (1)."""

@@ -57,6 +57,7 @@ from wim_estimator.sequencer import (
     StreamSequencer,
     stream_time_ns,
 )
+from wim_estimator.site_state import SiteState
 from wim_estimator.solver import SolverOptions
 from wim_estimator.streamclock import StreamClock
 from wim_estimator.wheels import MAX_STRAIN_BLOCK_S, StrainBuffer, with_strain
@@ -110,8 +111,8 @@ PARAMS = (
     Param("journal_file", "auto", "keep the passages in progress in this JSON file, so that "
           "a restarted estimator reports them not weighed ('auto': $WIM_STATE_DIR, default "
           "~/.local/state/wim, journal-<domain>-<node>.json; '' : off)"),
-    Param("site_state_file", "", "keep the learnt stiffnesses in this JSON file "
-          "('' : in memory only)"),
+    Param("site_state_file", "", "keep what the site learns in this JSON file: the "
+          "stiffnesses and, with dynamic_k0, its roughness and rail ('' : in memory only)"),
     Param("passage.influence_m", _PASSAGE["influence_m"],
           "an axle loads a channel up to this far beyond it (m)"),
     Param("passage.margin_s", _PASSAGE["margin_s"],
@@ -187,9 +188,13 @@ class EstimatorNode(GuardedNode):
         self.filter: FilterSpec | None = None
         self.buffer: PassageBuffer | None = None
         self.config: estimate.EstimatorConfig | None = None
-        self.learning = self._load_learning() if self.p["site_learning"] else None
+        state = self._load_state()
+        self._stiffnesses = state.learning  # kept in the file even when not learning
+        self.learning = state.learning if self.p["site_learning"] else None
         # rail -> (dynamic_k0) its roughness and profile, learnt from the site's traffic
+        # (what the site-state file held, from the first configuration on)
         self.dynamics: dict[str, DynamicLearning] = {}
+        self._saved_dynamics = state.dynamics
         self._site_statuses: list[HealthStatus] = []  # of the learnt stiffnesses
         self._pending: deque[tuple[str, Decoder, object]] = deque(maxlen=PENDING_INPUTS)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="wim_solve")
@@ -278,7 +283,8 @@ class EstimatorNode(GuardedNode):
             self.health.reject("config", str(exc))
             return
         self.config = config
-        self.dynamics = {}  # (learnt afresh for a new site or configuration)
+        # learnt afresh for a new site or configuration, the first one from the file
+        self.dynamics, self._saved_dynamics = self._saved_dynamics, {}
         self._basis_ready = False
         self._pool.submit(self._warm_up, self.site, config)
         waiting, self._unconfigured = self._unconfigured, []
@@ -425,7 +431,8 @@ class EstimatorNode(GuardedNode):
             report = estimate.not_weighed(passage, site, NotWeighedReason.SOLVER_FAILURE)
         solve_s = time.perf_counter() - t0
         if learning is not None:
-            self._keep_learning(learning)
+            self._publish_learning(learning)
+        self._keep_state(dynamics)
         self.pub.publish(convert.report_to_msg(report))
         if self._journal:
             with self._lock:
@@ -509,21 +516,32 @@ class EstimatorNode(GuardedNode):
             [alarm], site_id=self.site.site_id if self.site else "?",
             stamp_ns=self.get_clock().now().nanoseconds))
 
-    def _load_learning(self) -> SiteLearning:
+    def _load_state(self) -> SiteState:
         """What earlier runs learnt of the site (``site_state_file``), else a fresh start."""
         path = self.p["site_state_file"]
         if not path or not Path(path).exists():
-            return SiteLearning()
+            return SiteState()
         try:
-            learning = SiteLearning.load(path)
+            state = SiteState.load(path)
         except RecordError as exc:  # a damaged file must not stop the node: start afresh
             self.health.reject("site_state", str(exc))
-            return SiteLearning()
-        self.get_logger().info(f"site stiffnesses from {path}: {sorted(learning.rails)}")
-        return learning
+            return SiteState()
+        self.get_logger().info(
+            f"site state from {path}: stiffnesses of {sorted(state.learning.rails)}, "
+            f"dynamics of {sorted(state.dynamics)}")
+        return state
 
-    def _keep_learning(self, learning: SiteLearning) -> None:
-        """In the worker, after a passage: publish what is learnt, save it when asked."""
+    def _keep_state(self, dynamics: dict[str, DynamicLearning]) -> None:
+        """In the worker, after a passage: save what the site learnt, when asked."""
+        if not self.p["site_state_file"] or (self.learning is None and not dynamics):
+            return
+        try:
+            SiteState(self._stiffnesses, dynamics).save(self.p["site_state_file"])
+        except OSError as exc:  # a full disk costs the file, not the estimates
+            self.health.reject("site_state", f"{type(exc).__name__}: {exc}")
+
+    def _publish_learning(self, learning: SiteLearning) -> None:
+        """In the worker, after a passage: publish the stiffnesses learnt."""
         site_id = self.site.site_id if self.site else "?"
         statuses = [stiffness_status(f"wim/{site_id}/estimator/site_{rail}", s)
                     for rail, s in sorted(learning.rails.items())]
@@ -533,11 +551,6 @@ class EstimatorNode(GuardedNode):
                 max((s.passages for s in learning.rails.values()), default=0))
         # now, not at the next period: with /clock the period may never come (bag ended)
         self.diag.publish(convert.health_to_msg(statuses, self.get_clock().now().nanoseconds))
-        if self.p["site_state_file"]:
-            try:
-                learning.save(self.p["site_state_file"])
-            except OSError as exc:  # a full disk costs the file, not the estimates
-                self.health.reject("site_state", f"{type(exc).__name__}: {exc}")
 
     def _publish_diagnostics(self) -> None:
         site_id = self.site.site_id if self.site else "?"

@@ -169,6 +169,31 @@ class RailEvidence:
         return RailEvidence(self.precision + other.precision, self.shift + other.shift,
                             self.passages + other.passages)
 
+    def to_dict(self) -> dict[str, object]:
+        return {"precision": self.precision.tolist(), "shift": self.shift.tolist(),
+                "passages": self.passages}
+
+    @classmethod
+    def from_dict(cls, doc: dict, path: str = "rail") -> RailEvidence:
+        """Read `to_dict`'s record; `RecordError` naming the field that is not a finite
+        symmetric (2 n_k, 2 n_k) precision, a (2 n_k,) shift or a positive count."""
+        try:
+            precision = np.asarray(doc["precision"], dtype=float)
+            shift = np.asarray(doc["shift"], dtype=float)
+            passages = float(doc["passages"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RecordError(path, f"not a rail's evidence ({exc})") from exc
+        n = shift.size
+        if shift.shape != (n,) or not np.all(np.isfinite(shift)):
+            raise RecordError(f"{path}.shift", f"must be finite, of one axis ({shift.shape})")
+        if precision.shape != (n, n) or not np.all(np.isfinite(precision)) \
+                or not np.allclose(precision, precision.T, rtol=1e-9, atol=0.0):
+            raise RecordError(f"{path}.precision", f"must be a finite symmetric {n} x {n} "
+                              f"matrix, got {precision.shape}")
+        if not (math.isfinite(passages) and passages > 0):
+            raise RecordError(f"{path}.passages", f"must be finite and > 0, got {passages}")
+        return cls(precision, shift, passages)
+
     def __sub__(self, other: RailEvidence) -> RailEvidence:
         return RailEvidence(self.precision - other.precision, self.shift - other.shift,
                             self.passages - other.passages)

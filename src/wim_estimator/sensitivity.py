@@ -343,24 +343,46 @@ class SiteLearning:
         dispersion = quality if math.isfinite(quality) else 1.0
         return prior.conflict(posterior) > limit * max(dispersion, self.DISPERSION_MIN)
 
-    def save(self, path: str | Path) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        doc = {"drift": self.drift, "rails": {r: s.to_dict() for r, s in self.rails.items()}}
-        tmp.write_text(json.dumps(doc))
-        os.replace(tmp, path)  # a crash mid-write leaves the previous file
+    def to_dict(self) -> dict[str, object]:
+        return {"drift": self.drift, "rails": {r: s.to_dict() for r, s in self.rails.items()}}
 
     @classmethod
-    def load(cls, path: str | Path) -> SiteLearning:
+    def from_dict(cls, doc: dict, path: str = "site_learning") -> SiteLearning:
         try:
-            doc = json.loads(Path(path).read_text())
             out = cls(float(doc["drift"]))
             for rail, s in doc["rails"].items():
                 out.rails[rail] = SiteStiffness.from_dict(s, f"{path}: rails.{rail}")
-        except (OSError, KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise RecordError(str(path), f"not a site-learning file ({exc})") from exc
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise RecordError(path, f"not a site-learning file ({exc})") from exc
         return out
+
+    def save(self, path: str | Path) -> None:
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> SiteLearning:
+        return cls.from_dict(read_json(path, "a site-learning file"), str(path))
+
+
+def write_json_atomic(path: str | Path, doc: object) -> None:
+    """Write ``doc`` as JSON to ``path`` through a temporary file: a crash mid-write
+    leaves the previous file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+
+
+def read_json(path: str | Path, what: str) -> dict:
+    """The JSON object in ``path``; `RecordError` naming the file when it is not ``what``."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError, RecursionError) as exc:  # (a document nested too deep)
+        raise RecordError(str(path), f"not {what} ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(doc, dict):
+        raise RecordError(str(path), f"not {what} (a JSON {type(doc).__name__})")
+    return doc
 
 
 def stiffness_status(name: str, stiffness: SiteStiffness, warn_change: float = 0.25

@@ -27,9 +27,11 @@ from rclpy.parameter import Parameter
 from wim_estimator import conditioning_node, estimator_node
 from wim_estimator.alarms import AlarmLimits
 from wim_estimator.conditioning import Conditioner, SectionOccupancy
+from wim_estimator.dynamic import DynamicLearning
 from wim_estimator.estimate import EstimatorConfig, estimate_passage
 from wim_estimator.passage import PassageBuffer
 from wim_estimator.sensitivity import SiteLearning
+from wim_estimator.site_state import SiteState
 from wim_msgs_py import convert, topics
 from wim_msgs_py.records import PassageReport, TrainTruth
 from wim_sim.io import write_run
@@ -158,7 +160,8 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
     _listen(listener)
     # paper-8 runs at 20 m/s: the node learns the site from it with a limit above that
     # (its one passage, nothing learnt before, is weighed on its own site fit either way)
-    dyn = ("dynamic_k0:=0.5",) if dynamic else ()
+    state = tmp_path / "site-state.json"  # what the site learns, kept by the node
+    dyn = ("dynamic_k0:=0.5", f"site_state_file:={state}") if dynamic else ()
     _start_chain(procs, ["scenario:=paper-8", "speedup:=20.0"], listener,
                  cond_params=(f"tare.section_from:={section_from}",),
                  est_params=("site_learn_max_speed_mps:=25.0", *dyn))
@@ -186,6 +189,10 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
     wait_until(site_status, 10, "the learnt sleeper stiffnesses on /diagnostics")
     values = dict(site_status()[-1].values)
     assert values["passages"] == "1" and sum(k.startswith("kt_pct@x=") for k in values) == 14
+    if dynamic:  # the stiffnesses and the site's roughness, for a restarted node
+        kept = SiteState.load(state)
+        assert kept.learning.rails["left"].passages == 1 and "left" in kept.dynamics
+        assert kept.dynamics["left"].k != DynamicLearning(k0=0.5).k  # (learnt from it)
 
     wait_until(lambda: listener.got(topics.ALARMS.name), 10, "the alarms of the passage")
     got = {(a.kind, a.subject) for m in listener.got(topics.ALARMS.name)
