@@ -255,6 +255,19 @@ def test_a_common_acceleration_is_found_and_makes_the_train_errors_true():
     assert coverage["none"]["train_coverage_2sigma"] < 0.85
 
 
+def _weighed_stats(sites: list[list[dict]], tables: dict[str, DynamicTable], estimator: str
+                   ) -> dict[str, dict[str, float]]:
+    """Per named table, ``estimator``'s statistics of ``sites`` (a copy each) weighed with it."""
+    out = {}
+    for name, table in tables.items():
+        weighed = copy.deepcopy(sites)
+        for site in weighed:
+            field.weigh_site(site, table)
+        out[name] = field._stats(field._errors([r for s in weighed for r in s], ("real", 10),
+                                               estimator))
+    return out
+
+
 def test_a_common_relative_error_and_a_gain_are_told_apart_and_make_the_train_errors_true():
     """Every axle of a train gains Q u, u = C(v) a x + s y (x, y standard normal per train;
     C 0.8 % at 20 m/s on the reference rail, as v^1.5, a the site's roughness; s 0.2 %
@@ -274,14 +287,8 @@ def test_a_common_relative_error_and_a_gain_are_told_apart_and_make_the_train_er
     assert zone.gain[:2] == pytest.approx([0.002, 0.002], rel=0.3)
     assert max(zone.common[:2]) < 0.35  # m/s^2, against the 1.2 of the acceleration test
     test = _records(rng, 1000, 60, common_rel=0.008, gain_rel=0.002)
-    coverage = {}
-    for name, t in (("common", table), ("none", replace(table, zones={10: (
-            replace(zone, common_rel=(), gain=()),)}))):
-        sites = copy.deepcopy(test)
-        for site in sites:
-            field.weigh_site(site, t)
-        coverage[name] = field._stats(field._errors([r for s in sites for r in s],
-                                                    ("real", 10), "best"))
+    coverage = _weighed_stats(test, {"common": table, "none": replace(table, zones={10: (
+        replace(zone, common_rel=(), gain=()),)})}, "best")
     assert 0.90 <= coverage["common"]["train_coverage_2sigma"] <= 0.99
     assert 0.92 <= coverage["common"]["coverage_2sigma"] <= 0.98
     assert coverage["none"]["train_coverage_2sigma"] < 0.87
@@ -308,14 +315,8 @@ def test_a_site_first_fast_trains_share_the_error_of_a_rail_it_does_not_know():
         np.hypot(0.002, 0.005) * (v[1:] / 20.0) ** 1.5, rel=0.3)
     assert zone.common_rel_alone[0] == pytest.approx(zone.common_rel[0], rel=1e-9)
     test = _records(rng, 1000, 60, **laws)
-    coverage = {}
-    for name, t in (("alone", table), ("given", replace(table, zones={10: (
-            replace(zone, common_rel_alone=()),)}))):
-        sites = copy.deepcopy(test)
-        for site in sites:
-            field.weigh_site(site, t)
-        coverage[name] = field._stats(field._errors([r for s in sites for r in s],
-                                                    ("real", 10), "first_trains"))
+    coverage = _weighed_stats(test, {"alone": table, "given": replace(table, zones={10: (
+        replace(zone, common_rel_alone=()),)})}, "first_trains")
     assert 0.90 <= coverage["alone"]["train_coverage_2sigma"] <= 0.99
     assert 0.90 <= coverage["alone"]["coverage_2sigma"] <= 0.98
     assert coverage["given"]["train_coverage_2sigma"] < 0.90
