@@ -21,6 +21,7 @@ from wim_estimator.sensitivity import SiteLearning, get_sensitivity
 from wim_estimator.solver import solve
 from wim_model import track as track_mod
 from wim_model.vehicles import Train, locomotive_bobo, shimmns
+from wim_msgs_py.vocabulary import PassageFlag
 from wim_sim.run import run_scenario
 from wim_sim.scenario import load_scenario
 
@@ -50,12 +51,15 @@ def test_fit_passage_weighs_the_fast_train_on_what_the_slow_one_taught(paper8_da
     (slow, fast), cache = paper8_day
     config = EstimatorConfig(speeds_mps=(5.0, 20.0), cache_dir=Path(cache))
     learning = SiteLearning()
-    fit_passage(fast[1], fast[0].site, config, learning)  # nothing learnt yet: own site fit,
+    early = fit_passage(fast[1], fast[0].site, config, learning)  # nothing learnt: own fit,
     assert learning.rails == {}  # and too fast to teach
+    assert PassageFlag.SITE_NOT_LEARNT in early.report.flags  # (its errors beyond its bars)
     first = fit_passage(slow[1], slow[0].site, config, learning)
     assert first.rails["left"].solution.site is not None
+    assert PassageFlag.SITE_NOT_LEARNT not in first.report.flags  # it teaches
     assert learning.rails["left"].passages == 1
     again = fit_passage(fast[1], fast[0].site, config, learning)
+    assert PassageFlag.SITE_NOT_LEARNT not in again.report.flags
     sol = again.rails["left"].solution
     assert sol.site is None and sol.site_delta.size == 0  # no site fit of its own
     assert learning.rails["left"].passages == 1

@@ -245,7 +245,8 @@ def fit_passage(
     (`SiteLearning.site_changed`: the track was worked on) is weighed again on its own
     data and the rail learns afresh from it. A faster passage is weighed on the learnt
     site with no site fit of its own, so it neither teaches the site nor can tell that
-    it changed; before the first slow train it gets its own site fit. With
+    it changed; before the first slow train it gets its own site fit, and the flag
+    ``site_not_learnt`` (its errors are then larger than its error bars say). With
     ``config.dynamic_k0``, the static loads and their dynamic errors (`weigh_static`, on
     the basis the loads were fitted on); ``dynamics`` (rail -> `DynamicLearning`, filled
     on first use) keeps what the site learns of its dynamics from passage to passage.
@@ -296,6 +297,8 @@ def fit_passage(
                              learning, rail, options=cfg.solver,
                              max_speed_mps=cfg.site_learn_max_speed_mps)
             sol, basis, relearnt = fit.solution, fit.basis, fit.relearnt
+            if fit.untaught and PassageFlag.SITE_NOT_LEARNT not in flags:
+                flags.append(PassageFlag.SITE_NOT_LEARNT)
         else:
             sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
                         model.sensitivity)

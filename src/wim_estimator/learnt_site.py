@@ -92,13 +92,18 @@ class SiteSolve:
 
     solution : the solve; basis : what its loads were fitted on (the learnt site's, or
     the nominal one); learnt : the passage taught the site; relearnt : it contradicted
-    what was learnt (`SiteLearning.site_changed`), which was forgotten.
+    what was learnt (`SiteLearning.site_changed`), which was forgotten; untaught : it is
+    faster than the slow trains and the site has learnt nothing yet, so it was weighed on
+    its own site fit, which at speed takes part of the train's bounce for the site (the
+    field bench's ``baseline``: errors of several %, beyond what the loads' standard
+    errors or the dynamic table say).
     """
 
     solution: Solution
     basis: Basis
     learnt: bool = False
     relearnt: bool = False
+    untaught: bool = False
 
 
 def site_solve(y: np.ndarray, axles: AxlePositions | np.ndarray, speeds_mps: np.ndarray,
@@ -132,7 +137,7 @@ def site_solve(y: np.ndarray, axles: AxlePositions | np.ndarray, speeds_mps: np.
         prior = None  # another layout's (the solver would ignore it too)
     if speed > max_speed_mps:
         if prior is None:
-            return SiteSolve(own(), basis)
+            return SiteSolve(own(), basis, untaught=True)
         site = learnt_basis(basis, sens, prior)
         return SiteSolve(solve(y, axles, speeds_mps, site, "best", opt), site)
     if prior is None:

@@ -141,6 +141,7 @@ class PassageFlag(StrEnum):
     SPEED_REFINED = "speed_refined"
     NO_VEHICLE_LAYOUT = "no_vehicle_layout"
     STOP_AND_GO = "stop_and_go"
+    SITE_NOT_LEARNT = "site_not_learnt"
 
 
 class AxleFlag(StrEnum):
