@@ -720,9 +720,8 @@ class DynamicTable:
                 "source": self.source,
                 "zones": {str(n): [{"kinds": z.kinds, "kind_rho": z.kind_rho,
                                     "noise_n": z.noise_n, "ref_ms": z.ref_ms,
-                                    "energy": z.energy, "common": list(z.common),
-                                    "common_rel": list(z.common_rel), "gain": list(z.gain),
-                                    "common_rel_alone": list(z.common_rel_alone)}
+                                    "energy": z.energy,
+                                    **{p: list(getattr(z, p)) for p in COMMON_PARTS}}
                                    for z in zs]
                           for n, zs in self.zones.items()}}
 
@@ -757,8 +756,7 @@ class DynamicTable:
                 or not all(math.isfinite(x) and x > 0 for x in e["dynamic"])
                 or not all(math.isfinite(x) and x >= 0 for x in e["noise"])]
         bad += [f"{name} {part}" for zs in zones.values() for z in zs
-                for name, part in zip(COMMON_PARTS, (z.common, z.common_rel, z.gain,
-                                                     z.common_rel_alone), strict=True)
+                for name, part in ((p, getattr(z, p)) for p in COMMON_PARTS)
                 if part and (len(part) != len(speeds)
                              or not all(math.isfinite(x) and x >= 0 for x in part))]
         if not zones or not all(zones.values()) or len(speeds) < 2 \

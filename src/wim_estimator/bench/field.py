@@ -475,12 +475,13 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
             kinds = _kinds(table, zone, rec, sol)
             dyn = learning.setdefault(key, DynamicLearning())
             alone = rec.get("profile_alone_n", {}).get(key[0]) if key[1] == ZONES[0] else None
-            cold = st if alone is None else replace(st, profile_loads_n=alone,
-                                                    profile_rail=False)
-            first = weigh_learning(sol, cold, veh, kinds, v, table, zone, copy.deepcopy(dyn),
-                                   ref, q, mu).solution
+            # a fit not given the rail is its own alone fit: first_trains is best then
+            before = copy.deepcopy(dyn) if alone is not None and st.profile_rail else None
             best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
                                   mu).solution
+            first = weigh_learning(sol, replace(st, profile_loads_n=alone, profile_rail=False),
+                                   veh, kinds, v, table, zone, before, ref, q, mu).solution \
+                if before is not None else best
             # fits saved before best learnt its site have one solution for both
             base = rec.get("baseline", {}).get(key, sol)
             rec["est"][key] = {"baseline": _reported(base, rec), "best": _reported(best, rec),
