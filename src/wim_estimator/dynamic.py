@@ -231,7 +231,10 @@ class StaticSolution:
     constant forces in it: its profile loads are not a profile estimate);
     ``profile_rail``: whether that fit was given the site's rail (`rail_profile.
     RailEvidence` of at least `rail_profile.SITE_RAIL_PASSAGES` passages): the table's
-    ``profile`` errors are of such fits, ``profile_alone`` of fits without."""
+    ``profile`` errors are of such fits, ``profile_alone`` of fits without;
+    ``site_learnt``: the loads were fitted on the track the site learnt from its slow
+    trains; False where the site had learnt nothing yet and a fast train was fitted on
+    its own site fit (`learnt_site.SiteSolve.untaught`: ``common_rel_untaught``)."""
 
     loads_n: np.ndarray
     std_n: np.ndarray
@@ -244,6 +247,7 @@ class StaticSolution:
     profile_loads_n: np.ndarray | None = None  # the rail profile fit's (None: not fitted)
     profile_fitted: np.ndarray | None = None  # (n_vehicles,) whose forces it modelled
     profile_rail: bool = True  # the profile fit was given the site's rail
+    site_learnt: bool = True  # fitted on the site's learnt track (not its own site fit)
 
     def profile_estimator(self, vehicle: int) -> Estimator | None:
         """The table's estimator of ``vehicle``'s profile loads (None: not weighed by it)."""
@@ -539,7 +543,8 @@ ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile", "profile_al
 REQUIRED_ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")  # in every zone's table
 ENERGY_PARTS = ("dynamic", "noise")
 # a zone's train-wide parts (`ZoneTable`), each optional: one value per speed or none
-COMMON_PARTS = ("common", "common_rel", "gain", "common_rel_alone")
+COMMON_PARTS = ("common", "common_rel", "gain", "common_rel_alone", "common_rel_untaught",
+                "gain_untaught")
 Level = Literal["axle", "vehicle"]
 LEVELS: tuple[Level, ...] = ("axle", "vehicle")
 
@@ -606,6 +611,12 @@ class ZoneTable:
         fits had none of its rail (``profile_alone``): not knowing the rail, a fit
         mistakes part of it for the loads of the whole train (the shipped table's
         10-sleeper zone at 15-40 m/s: 1.7-3.1 x C). Empty: ``common_rel``.
+    common_rel_untaught, gain_untaught : (n_v,) per speed, C and the s beyond ``gain``
+        of the fast trains a site weighs before it has learnt its track from a slow one
+        (`learnt_site.SiteSolve.untaught`): each on its own site fit, which at speed
+        takes part of the bounce for the track, and its profile fit alone; at the
+        table's speeds a site learns from, the first faster speed's. Empty:
+        ``common_rel_alone`` and ``gain``.
     """
 
     kinds: dict[str, dict[str, dict[str, tuple[float, ...]]]]
@@ -617,6 +628,8 @@ class ZoneTable:
     common_rel: tuple[float, ...] = ()
     gain: tuple[float, ...] = ()
     common_rel_alone: tuple[float, ...] = ()
+    common_rel_untaught: tuple[float, ...] = ()
+    gain_untaught: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -681,17 +694,25 @@ class DynamicTable:
         return self._by_speed(zone.common, speed_mps) if zone.common else 0.0
 
     def common_rel(self, zone: ZoneTable, speed_mps: float, k: float,
-                   rail_known: bool = True) -> float:
+                   rail_known: bool = True, site_learnt: bool = True) -> float:
         """The rms relative error common to a train's loads (1) at ``speed_mps`` on a rail
         of roughness ``k``: sqrt((k C)^2 + s^2), C as `rel_std` interpolates
-        (`ZoneTable.common_rel`, or, not ``rail_known``, `ZoneTable.common_rel_alone`
-        where the table has it), s linear between the table's speeds and the nearest
-        one's beyond (`ZoneTable.gain`: the site model's error does not grow with the
-        dynamics); 0 when the table has neither."""
-        part = zone.common_rel if rail_known or not zone.common_rel_alone \
-            else zone.common_rel_alone
+        (`ZoneTable.common_rel`; not ``rail_known``, `ZoneTable.common_rel_alone`; not
+        ``site_learnt``, `ZoneTable.common_rel_untaught`; each where the table has it),
+        s linear between the table's speeds and the nearest one's beyond
+        (`ZoneTable.gain`, and not ``site_learnt`` with `ZoneTable.gain_untaught` in
+        quadrature: the site model's error does not grow with the dynamics); 0 when the
+        table has neither."""
+        if not site_learnt and zone.common_rel_untaught:
+            part = zone.common_rel_untaught
+        elif not rail_known and zone.common_rel_alone:
+            part = zone.common_rel_alone
+        else:
+            part = zone.common_rel
         c = k * self._by_speed(part, speed_mps) if part else 0.0
         s = float(np.interp(speed_mps, self.speeds_mps, zone.gain)) if zone.gain else 0.0
+        if not site_learnt and zone.gain_untaught:
+            s = math.hypot(s, float(np.interp(speed_mps, self.speeds_mps, zone.gain_untaught)))
         return float(np.hypot(c, s))
 
     def _by_speed(self, values: Sequence[float], speed_mps: float) -> float:
@@ -924,7 +945,7 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     c = np.zeros(n) if unsprung_kg is None else \
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     g = np.zeros(n)  # and the common relative error's (N), set with the loads
-    rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail)
+    rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail, st.site_learnt)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
@@ -973,7 +994,7 @@ def weigh_learning(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     axles ``ref`` ((n_axles,) bool: a locomotive's, of known static loads ``known_n``, N
     per wheel; their constant loads' errors): they crossed the same rail at the same speed
     as its wagons."""
-    if ref.any():
+    if ref.any() and st.site_learnt:  # (untaught: the site's own fit errs on them too)
         # from the references' constant loads: their fit variance is the noise's, where the
         # modal fit's posterior holds the prior's share of the bounce as well
         t = np.array([table.rel_std(zone, kinds[v], "constant", speed_mps)

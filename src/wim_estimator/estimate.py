@@ -291,13 +291,13 @@ def fit_passage(
         model = rail_model(config, cfg)
         calibrated.append(model.calibrated)
         axles = RigidAxles(x_ref[keep], kin.offsets_m)
-        relearnt = False
+        relearnt, untaught = False, False
         if learning is not None and model.sensitivity is not None:
             fit = site_solve(y[:, keep], axles, speeds, model.basis, model.sensitivity,
                              learning, rail, options=cfg.solver,
                              max_speed_mps=cfg.site_learn_max_speed_mps)
-            sol, basis, relearnt = fit.solution, fit.basis, fit.relearnt
-            if fit.untaught and PassageFlag.SITE_NOT_LEARNT not in flags:
+            sol, basis, relearnt, untaught = fit.solution, fit.basis, fit.relearnt, fit.untaught
+            if untaught and PassageFlag.SITE_NOT_LEARNT not in flags:
                 flags.append(PassageFlag.SITE_NOT_LEARNT)
         else:
             sol = solve(y[:, keep], axles, speeds, model.basis, cfg.mode, cfg.solver,
@@ -310,7 +310,8 @@ def fit_passage(
                 dyn.rail = None
             sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
                                t[keep] - t[keep][0], dyn, rail,
-                               ProfileModel(track_k_n_per_m=track_stiffness(config.track)))
+                               ProfileModel(track_k_n_per_m=track_stiffness(config.track)),
+                               site_learnt=not untaught)
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
@@ -530,15 +531,20 @@ def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int
 
 def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,
                  sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
-                 dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None
-                 ) -> Solution:
+                 dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None,
+                 site_learnt: bool = True) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
     dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
     site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
     learns its roughness from the passage's reference vehicles (locomotives of known
     mass) before the rest is weighed, and its rail from the passage after. Until the site
     knows `SITE_RAIL_PASSAGES` passages' worth of its rail, a profile fit is weighed with
-    the table's errors of fits without it (``profile_alone``): larger, as they are.
+    the table's errors of fits without it (``profile_alone``): larger, as they are. A
+    fast train at a site that has learnt nothing yet (not ``site_learnt``: ``sol`` is its
+    own site fit, `learnt_site.SiteSolve.untaught`) is weighed with the table's train-wide
+    error of such passages (`ZoneTable.common_rel_untaught`), its profile fit alone, and
+    teaches neither the rail nor the roughness from its locomotives (their errors hold
+    the site fit's too).
 
     The profile fit runs only for a train with a reference vehicle: the table's errors
     are of the field benchmark's traffic, every train led by a locomotive, and without
@@ -559,11 +565,16 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
                     for k in vehicle_of])
     st = static_loads(y, axles, speeds, basis, sol, vehicles, vehicle_of, t_s)
     if ref.any():  # (the table's profile errors are of locomotive-led trains: docstring)
-        given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None else None
+        # an untaught passage's profile fit is on its own site fit, not the site's track:
+        # it is weighed alone (as the table's were) and tells nothing of the rail
+        given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None and site_learnt \
+            else None
         st, fit = add_profile(st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
                               rail=given)
         st = replace(st, profile_rail=knows_rail(given))
-        dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)
+        if site_learnt:
+            dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)
+    st = replace(st, site_learnt=site_learnt)
     speed = float(np.mean(speeds))
     table = dynamic_table()
     zone = table.zone(basis.n_channels, noise_level_n(sol))

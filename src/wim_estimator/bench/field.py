@@ -86,7 +86,7 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.special import erfc
 
-from wim_estimator.basis import BasisConfig, RigidAxles, get_basis
+from wim_estimator.basis import Basis, BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
 from wim_estimator.dynamic import ESTIMATORS as TABLE_ESTIMATORS
 from wim_estimator.dynamic import (
@@ -95,6 +95,7 @@ from wim_estimator.dynamic import (
     DynamicLearning,
     DynamicPrior,
     DynamicTable,
+    StaticSolution,
     ZoneTable,
     band_full,
     choose_estimator,
@@ -107,7 +108,7 @@ from wim_estimator.dynamic import (
 )
 from wim_estimator.estimate import dynamic_table
 from wim_estimator.kinematics import fit_kinematics
-from wim_estimator.learnt_site import site_solve
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.rail_profile import (
     SITE_RAIL_PASSAGES,
     ProfileSolution,
@@ -148,7 +149,7 @@ RAIL_CLASSES = ("fra-class-6", "fra-class-5")
 SPEEDS_MPS = (5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
 ZONE_LOAD_CELL = "real"  # the zone-length comparison: the realistic load cells
 LOAD_CELLS = ("seed", "real")
-ESTIMATORS = ("baseline", "best", "first_trains")
+ESTIMATORS = ("baseline", "best", "first_trains", "untaught")
 COMPARED = ESTIMATORS[:2]  # the goals' two: the zone comparison and the plot
 COVERAGE_GOAL = (0.90, 0.98)
 HEADS_X_M = {"entry": -10.0, "exit": 15.4}
@@ -372,6 +373,9 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                         rails[lc].append((k, alone))
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
+                if n == ZONES[0] and v > SITE_LEARN_MAX_SPEED_MPS:
+                    rec.setdefault("untaught", {})[lc] = _untaught(
+                        y, ax, sp, basis, base, known, train.vehicle_index, t_s)
                 if n == ZONES[0]:
                     args = (y.shape[1], ax, sp, model, sol, train.vehicles,
                             train.vehicle_index, t_s, noise_rms_n(lc))
@@ -386,6 +390,18 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
     for lc, seen in rails.items():
         _with_site_rail(out, lc, seen)
     return out
+
+
+def _untaught(y: np.ndarray, ax: RigidAxles, sp: np.ndarray, basis: Basis, own: Solution,
+              known: Sequence[Vehicle | None], vehicle_of: np.ndarray, t_s: np.ndarray
+              ) -> tuple[Solution, StaticSolution]:
+    """The passage as the product weighs a fast train at a site that has learnt nothing
+    yet (`SiteSolve.untaught`): its own site fit ``own`` on the nominal ``basis``, the
+    modes and the rail profile fit alone on it (`weigh_static`)."""
+    st = static_loads(y, ax, sp, basis, own, known, vehicle_of, t_s)
+    st, _ = add_profile(st, ax, sp, basis, own, known, vehicle_of)
+    return replace(own, residual=np.zeros((0, 0))), replace(st, profile_rail=False,
+                                                            site_learnt=False)
 
 
 def _with_site_rail(recs: list[dict[str, object]], load_cell: str,
@@ -464,7 +480,10 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
     the site's roughness, learnt (`DynamicLearning`) from the locomotives so far and the
     passage's own, whose static loads are known by their type; ``first_trains`` the same
     with the passage's profile fit alone (``profile_alone_n``: the site not knowing its
-    rail yet) and a copy of what was learnt (this weighing teaches the site nothing)."""
+    rail yet) and a copy of what was learnt (this weighing teaches the site nothing);
+    ``untaught`` the same for the fast passages as a site weighs them before it has learnt
+    its track from a slow train (``untaught``: each on its own site fit, `_untaught`), the
+    others best's."""
     learning: dict[tuple[str, int], DynamicLearning] = {}
     for rec in recs:
         rec["est"] = {}
@@ -475,17 +494,24 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
             kinds = _kinds(table, zone, rec, sol)
             dyn = learning.setdefault(key, DynamicLearning())
             alone = rec.get("profile_alone_n", {}).get(key[0]) if key[1] == ZONES[0] else None
-            # a fit not given the rail is its own alone fit: first_trains is best then
-            before = copy.deepcopy(dyn) if alone is not None and st.profile_rail else None
+            untaught = rec.get("untaught", {}).get(key[0]) if key[1] == ZONES[0] else None
+            # what the site knows before this passage, for the weighings that teach nothing
+            before = copy.deepcopy(dyn)
             best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
                                   mu).solution
+            # a fit not given the rail is its own alone fit: first_trains is best then
             first = weigh_learning(sol, replace(st, profile_loads_n=alone, profile_rail=False),
-                                   veh, kinds, v, table, zone, before, ref, q, mu).solution \
-                if before is not None else best
+                                   veh, kinds, v, table, zone, copy.deepcopy(before), ref, q,
+                                   mu).solution if alone is not None and st.profile_rail \
+                else best
+            last = weigh_learning(untaught[0], untaught[1], veh, _kinds(
+                table, zone, rec, untaught[0]), v, table, zone, before, ref, q, mu).solution \
+                if untaught is not None else best
             # fits saved before best learnt its site have one solution for both
             base = rec.get("baseline", {}).get(key, sol)
             rec["est"][key] = {"baseline": _reported(base, rec), "best": _reported(best, rec),
-                               "first_trains": _reported(first, rec)}
+                               "first_trains": _reported(first, rec),
+                               "untaught": _reported(last, rec)}
 
 
 def _reported(sol: Solution, rec: dict[str, object]
@@ -571,16 +597,7 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
     for r in recs:
         sol, st = r["fits"][key]
         noise.append(noise_level_n(sol))
-        scale, veh, q, v = (amplitude(str(r["rail_class"])), r["vehicle"], r["static_n"],
-                            float(r["speed_mps"]))
-        kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
-                 for k, vt in enumerate(r["types"])]
-        # both beyond the constant fit's variance, the noise's (`weigh_dynamic`)
-        f2s = sol.std_n**2 / q**2
-        errs = {"constant": (sol.loads_n / q - 1.0, f2s), "modes": (st.loads_n / q - 1.0, f2s)}
-        # below its speed the profile fit does not run and the constant loads stand for it
-        # (also for a vehicle whose forces it did not model)
-        profiled = np.array([st.profile_for(k) for k in range(len(kinds))])
+        fits: dict[str, np.ndarray | None] = {}
         if key[1] == ZONES[0]:
             rail = getattr(st, "profile_rail", True)  # (fits saved before it was kept)
             # the fit given the site's rail, and the same fit alone (`_with_site_rail`
@@ -588,26 +605,25 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
             fits = {"profile": st.profile_loads_n if rail else None,
                     "profile_alone": r.get("profile_alone_n", {}).get(
                         key[0], None if rail else st.profile_loads_n)}
-            for est, p in fits.items():
-                if p is None and st.profile_loads_n is not None:
-                    continue  # (this passage has no such fit)
-                loads = np.where(profiled[veh], sol.loads_n if p is None else p, sol.loads_n)
-                errs[est] = (loads / q - 1.0, f2s)
-        for est, (xs, f2s) in errs.items():
-            for k, kind in enumerate(kinds):
+        row = _passage_row(r, sol, st, fits)
+        for est, (xs, f2s) in row.errs.items():
+            for k, kind in enumerate(row.kinds):
                 if est == "modes" and not st.modal[k]:
                     continue
-                m = veh == k
+                m = row.veh == k
                 x, f2 = xs[m], f2s[m]
-                xm, fm2 = _mass_error(x, f2, q[m])
-                acc["axle"].setdefault((kind, v, est), []).append((x**2 - f2) / scale**2)
-                acc["vehicle"].setdefault((kind, v, est), []).append(
-                    np.array([(xm**2 - fm2) / scale**2]))
-        for kind, e in zip(kinds, st.energy, strict=True):
+                xm, fm2 = _mass_error(x, f2, row.q[m])
+                acc["axle"].setdefault((kind, row.v, est), []).append((x**2 - f2) / row.scale**2)
+                acc["vehicle"].setdefault((kind, row.v, est), []).append(
+                    np.array([(xm**2 - fm2) / row.scale**2]))
+        for kind, e in zip(row.kinds, st.energy, strict=True):
             if np.isfinite(e):
-                energy.setdefault((kind, v), []).append((scale**2, float(e)))
-        rows.append(_Row(q, veh, kinds, v, scale, np.asarray(r["loco"]), st.modal, profiled,
-                         errs, _unsprung(r), band_full(sol.cov_band)))
+                energy.setdefault((kind, row.v), []).append((row.scale**2, float(e)))
+        rows.append(row)
+    # the same passages weighed as a site's first fast trains before any slow one
+    untaught = [_passage_row(r, sol_u, st_u, {"profile_alone": st_u.profile_loads_n})
+                for r in recs if key[1] == ZONES[0] and key[0] in r.get("untaught", {})
+                for sol_u, st_u in (r["untaught"][key[0]],)]
     levels = {lv: _shrunk(acc[lv], speeds) for lv in LEVELS}
     choice = levels["vehicle"]  # the coverage factors scale every estimator alike
     for lv in LEVELS:
@@ -626,7 +642,33 @@ def _zone_table(recs: list[dict[str, object]], key: tuple[str, int],
                      float(np.median(noise)), _ref_ms(rows, table, vehicle_table, speeds),
                      _energy_table(energy, speeds), common, common_rel, gain,
                      _common_alone(rows, vehicle_table, speeds, common, gain)
-                     if key[1] == ZONES[0] else ())
+                     if key[1] == ZONES[0] else (),
+                     *(_common_untaught(untaught, vehicle_table, speeds, common, gain)
+                       if untaught else ((), ())))
+
+
+def _passage_row(rec: dict[str, object], sol: Solution, st: StaticSolution,
+                 profile_fits: dict[str, np.ndarray | None]) -> _Row:
+    """A calibration passage (``rec``) of the solver's constant loads ``sol``, their modal
+    fit ``st`` and its rail profile fits (`Estimator` -> loads; None: ``st``'s own where
+    the fit has no other, else the passage has no such fit): each estimator's errors
+    beyond the constant fit's variance, the noise's (`weigh_dynamic`); a vehicle the
+    profile fit did not weigh, or a passage below its speed, has the constant loads for
+    it."""
+    scale, veh, q, v = (amplitude(str(rec["rail_class"])), rec["vehicle"], rec["static_n"],
+                        float(rec["speed_mps"]))
+    kinds = [vehicle_kind(vt, 2.0 * float(sol.loads_n[veh == k].sum()) / (G_MPS2 * 1e3))
+             for k, vt in enumerate(rec["types"])]
+    f2s = sol.std_n**2 / q**2
+    errs = {"constant": (sol.loads_n / q - 1.0, f2s), "modes": (st.loads_n / q - 1.0, f2s)}
+    profiled = np.array([st.profile_for(k) for k in range(len(kinds))])
+    for est, p in profile_fits.items():
+        if p is None and st.profile_loads_n is not None:
+            continue  # (this passage has no such fit)
+        loads = np.where(profiled[veh], sol.loads_n if p is None else p, sol.loads_n)
+        errs[est] = (loads / q - 1.0, f2s)
+    return _Row(q, veh, kinds, v, scale, np.asarray(rec["loco"]), st.modal, profiled, errs,
+                _unsprung(rec), band_full(sol.cov_band))
 
 
 def _unsprung(rec: dict[str, object]) -> np.ndarray:
@@ -701,6 +743,32 @@ def _common_alone(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ..
         den = float(a[:, 1] @ a[:, 1])
         out.append(math.sqrt(max(float(a[:, 1] @ rest) / den, 0.0)) if den > 0 else 0.0)
     return tuple(out)
+
+
+def _common_untaught(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...],
+                     common: tuple[float, ...], gain: tuple[float, ...]
+                     ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Per speed, C and s of the fast trains a site weighs before it has learnt its track
+    (``ZoneTable.common_rel_untaught``, ``gain_untaught``; ``rows``: such passages, each on
+    its own site fit with its profile fit alone): the site fit takes part of the bounce
+    for the track, which grows with the rail's roughness, and errs beyond the learnt
+    site's on any rail. A (``common``) and the learnt s (``gain``) stay `_common`'s; C^2
+    and s^2 are the non-negative least squares of the products of the errors, less
+    those parts, on Q_i Q_j a^2 and Q_i Q_j (the two rails' amplitudes tell them apart).
+    A speed without such passages (a site learns from its trains there) takes the first
+    faster speed's."""
+    parts: dict[float, tuple[float, float]] = {}
+    for j, v in enumerate(speeds):
+        a, prods = _pair_products(rows, vehicle_table, speeds, v, rail_known=False)
+        if not a.shape[0]:
+            continue
+        rest = prods - a[:, 0] * common[j] ** 2 - a[:, 2] * gain[j] ** 2
+        norm = np.maximum(np.sqrt(np.sum(a[:, 1:] ** 2, axis=0)), 1e-300)
+        x = nnls(a[:, 1:] / norm, rest)[0] / norm
+        parts[v] = (math.sqrt(max(float(x[0]), 0.0)), math.sqrt(max(float(x[1]), 0.0)))
+    filled = [parts[min((u for u in parts if u >= v), default=max(parts))] for v in speeds]
+    c, g = zip(*filled, strict=True)
+    return tuple(c), tuple(g)
 
 
 def _energy_table(acc: dict[tuple[str, float], list[tuple[float, float]]],
@@ -1002,6 +1070,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
                 (ZONE_LOAD_CELL, n), est)) for rc in RAIL_CLASSES}
             for est in COMPARED}
     first = doc["first_trains"].values()
+    # (below the speeds a site learns from every passage is best's)
+    untaught = [c for c in doc["untaught"].values() if c["speed_mps"] > SITE_LEARN_MAX_SPEED_MPS]
     doc["summary"] = {
         "wagon_p95_ratio_max": max(ratio[k] for k in fast),
         "wagon_p95_ratio_max_case": max(fast, key=ratio.get),
@@ -1037,6 +1107,14 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "first_trains_coverage_2sigma_max": max(c["coverage_2sigma"] for c in first),
         "first_trains_wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"] for c in first),
         "first_trains_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in first),
+        # a new site's fast trains before any slow one (flagged site_not_learnt)
+        "untaught_coverage_2sigma_min": min(c["coverage_2sigma"] for c in untaught),
+        "untaught_coverage_2sigma_max": max(c["coverage_2sigma"] for c in untaught),
+        "untaught_wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"] for c in untaught),
+        "untaught_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in untaught),
+        "untaught_wagon_p95_ratio_to_best_max": max(
+            c["wagon_mass_error_pct_p95"] / doc["best"][k]["wagon_mass_error_pct_p95"]
+            for k, c in doc["untaught"].items() if c in untaught),
         "zones_speeds_ge_15": zones,
     }
     return doc
@@ -1099,6 +1177,11 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['first_trains_coverage_2sigma_max']:.3f}; wagons min "
           f"{s['first_trains_wagon_coverage_2sigma_min']:.3f}, trains min "
           f"{s['first_trains_train_coverage_2sigma_min']:.3f}")
+    print(f"coverage_2sigma of untaught (a new site's fast trains before any slow one): "
+          f"{s['untaught_coverage_2sigma_min']:.3f} - {s['untaught_coverage_2sigma_max']:.3f}; "
+          f"wagons min {s['untaught_wagon_coverage_2sigma_min']:.3f}, trains min "
+          f"{s['untaught_train_coverage_2sigma_min']:.3f}; wagon p95 up to "
+          f"{s['untaught_wagon_p95_ratio_to_best_max']:.2f} x best's")
     print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
           "noise floor (constant loads' CRB), modal fit's floor, the bounce's Bayesian bound, "
           "modal fit ungated")
