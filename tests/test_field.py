@@ -2,6 +2,7 @@
 
 import copy
 import json
+import math
 import pickle
 from dataclasses import replace
 
@@ -105,8 +106,8 @@ RHO, FIT = 0.6, 0.001  # within-vehicle correlation, the fit's relative standard
 
 def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2: float = 0.0,
              common_rel: float = 0.0, gain_rel: float = 0.0,
-             profile_t: dict[str, float] | None = None, alone_rel: float = 0.0
-             ) -> list[list[dict]]:
+             profile_t: dict[str, float] | None = None, alone_rel: float = 0.0,
+             untaught_rel: float = 0.0, untaught_gain: float = 0.0) -> list[list[dict]]:
     """Per site a train at 10, 20, 40 m/s; ``common_mps2``: the rms at 20 m/s on the
     reference rail of an acceleration common to every wheelset of a train (its error
     m_u a, the same for both estimators), growing as the errors do with speed;
@@ -115,7 +116,10 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
     ``profile_t``: per kind the rms error of a third estimate (the rail profile fit's) at
     20 m/s, fitted only above 10 m/s; ``alone_rel``: the rms at 20 m/s on the reference
     rail of a relative error common to the train's loads in that fit without the site's
-    rail only (``profile_alone_n``), growing as the errors do with speed."""
+    rail only (``profile_alone_n``), growing as the errors do with speed; ``untaught_rel``,
+    ``untaught_gain``: the same and one on any rail, at any speed, in every estimate of
+    the passage as a site that has learnt nothing weighs it (``untaught``, above 10 m/s:
+    its loads, modes and fit alone)."""
     mu = np.repeat([0.5 * catalogue_vehicle(t).unsprung_mass_kg for t, _ in TRAIN], 4)
     out = []
     for s in range(sites):
@@ -156,6 +160,14 @@ def _records(rng: np.random.Generator, first_site: int, sites: int, common_mps2:
             if alone_rel and len(fits) > 2:
                 w = alone_rel * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
                 rec["profile_alone_n"] = {"real": fits[2] + q * w}
+            if (untaught_rel or untaught_gain) and len(fits) > 2:
+                w_u = (untaught_rel * (v / 20.0) ** 1.5 * rough * rng.standard_normal()
+                       + untaught_gain * rng.standard_normal())
+                rec["untaught"] = {"real": (
+                    replace(sol, loads_n=sol.loads_n + q * w_u),
+                    replace(st, loads_n=st.loads_n + q * w_u, profile_loads_n=rec.get(
+                        "profile_alone_n", {"real": fits[2]})["real"] + q * w_u,
+                        profile_rail=False, site_learnt=False))}
             site.append(rec)
         out.append(site)
     return out
@@ -330,6 +342,52 @@ def test_a_site_first_fast_trains_share_the_error_of_a_rail_it_does_not_know():
     for rec in (r for s in plain for r in s):
         for got, want in zip(rec["est"]["real", 10]["first_trains"],
                              rec["est"]["real", 10]["best"], strict=True):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_a_new_site_fast_trains_share_the_error_of_a_track_it_has_not_learnt():
+    """A fast train at a site that has learnt nothing from a slow one is fitted on its own
+    site fit, which takes part of the bounce for the track: every estimate of the
+    passage gains Q w_u, w_u = C_u(v) a x + s_u y (C_u 0.6 % at 20 m/s on the reference
+    rail, as v^1.5; s_u 0.3 % on any rail), beyond the fit alone's own (0.5 %) and what
+    every fit shares (0.2 %). `calibrate` (120 sites) finds C of those passages (sqrt(0.2^2
+    + 0.5^2 + 0.6^2) = 0.81 % at 20 m/s) and s_u such that their train-wide error on each
+    rail is the truth's within its sampling error (0.84-1.17 of it), and takes 20 m/s's
+    at 10 m/s (a site learns from its trains there); on 60 other sites weighed so
+    (`weigh_site`'s ``untaught``) the trains' reported errors cover 2 sigma with them
+    (seeds 41-44: 0.911-0.956 of 180 trains, the 60 at 10 m/s best's) and under-cover
+    without (0.772-0.889); at 10 m/s it is best's weighing, to the bit."""
+    rng = np.random.default_rng(42)
+    laws = {"common_rel": 0.002, "profile_t": {k: 0.001 for k in TRUE_T}, "alone_rel": 0.005,
+            "untaught_rel": 0.006, "untaught_gain": 0.003}
+    table = field.calibrate([r for s in _records(rng, 0, 120, **laws) for r in s], "test")
+    zone = table.zone(10)
+    # the train-wide error of such a passage on either rail (C_u and s_u one by one are
+    # less sure: seeds 41-44 found C_u 0.63-1.01 %, s_u 0-0.36 % at 20 m/s)
+    for rail in field.RAIL_CLASSES:
+        a = field.amplitude(rail)
+        want = np.hypot(a * np.sqrt(0.002**2 + 0.005**2 + 0.006**2), 0.003)
+        assert np.hypot(a * zone.common_rel_untaught[1], zone.gain_untaught[1]) == \
+            pytest.approx(want, rel=0.25), rail
+    assert zone.common_rel_untaught[0] == zone.common_rel_untaught[1]
+    assert zone.gain_untaught[0] == zone.gain_untaught[1]
+    # what a passage's weighing adds, against the closed form of `common_rel`
+    k = 0.8
+    assert table.common_rel(zone, 20.0, k, rail_known=False, site_learnt=False) == \
+        pytest.approx(math.sqrt((k * zone.common_rel_untaught[1]) ** 2 + zone.gain[1] ** 2
+                                + zone.gain_untaught[1] ** 2), rel=1e-12)
+    test = _records(rng, 1000, 60, **laws)
+    coverage = _weighed_stats(test, {"untaught": table, "learnt": replace(table, zones={10: (
+        replace(zone, common_rel_untaught=(), gain_untaught=()),)})}, "untaught")
+    assert 0.90 <= coverage["untaught"]["train_coverage_2sigma"] <= 0.99
+    assert 0.90 <= coverage["untaught"]["coverage_2sigma"] <= 0.99
+    assert coverage["learnt"]["train_coverage_2sigma"] < 0.90
+    weighed = copy.deepcopy(test[:4])
+    for site in weighed:
+        field.weigh_site(site, table)
+    for rec in (r for s in weighed for r in s if r["speed_mps"] <= 10.0):
+        for got, want in zip(rec["est"]["real", 10]["untaught"], rec["est"]["real", 10]["best"],
+                             strict=True):
             np.testing.assert_array_equal(got, want)
 
 

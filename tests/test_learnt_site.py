@@ -13,8 +13,9 @@ from wim_estimator.basis import RigidAxles, get_basis
 from wim_estimator.bench import field
 from wim_estimator.cli import passages_of
 from wim_estimator.conditioning import ConditioningConfig
+from wim_estimator.dynamic import DynamicLearning, noise_level_n
 from wim_estimator.errors import ConfigError
-from wim_estimator.estimate import EstimatorConfig, fit_passage
+from wim_estimator.estimate import EstimatorConfig, dynamic_table, fit_passage
 from wim_estimator.learnt_site import MAX_MODEL_ERROR, MAX_SPEED_REFINE, learn_from, site_solve
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
@@ -72,6 +73,27 @@ def test_fit_passage_weighs_the_fast_train_on_what_the_slow_one_taught(paper8_da
     for run, passage in (slow, fast):
         fit_passage(passage, run.site, config_all, every)
     assert every.rails["left"].passages == 2
+
+
+def test_a_fast_train_before_any_slow_one_reports_the_untaught_train_error(paper8_day):
+    """With the dynamic error model, a fast train weighed on its own site fit (nothing
+    learnt yet) holds the table's train-wide error of such passages, a closed form of
+    what the site knows (`DynamicTable.common_rel` at its roughness, not site_learnt),
+    which is most of its train's standard error; it teaches the site no rail."""
+    (_, fast), cache = paper8_day
+    config = EstimatorConfig(speeds_mps=(5.0, 20.0), cache_dir=Path(cache), dynamic_k0=1.0)
+    dynamics: dict[str, DynamicLearning] = {}
+    early = fit_passage(fast[1], fast[0].site, config, SiteLearning(), dynamics)
+    assert PassageFlag.SITE_NOT_LEARNT in early.report.flags
+    sol, dyn = early.rails["left"].solution, dynamics["left"]
+    table = dynamic_table()
+    zone = table.zone(10, noise_level_n(sol))
+    assert zone.common_rel_untaught and zone.gain_untaught  # (the shipped table has them)
+    rel = table.common_rel(zone, 20.0, dyn.k, rail_known=False, site_learnt=False)
+    total_n = float(np.abs(sol.loads_n).sum())
+    assert sol.train_std_n >= 0.99 * rel * total_n
+    assert rel > table.common_rel(zone, 20.0, dyn.k, rail_known=False)
+    assert dyn.rail is None
 
 
 @pytest.fixture(scope="module")

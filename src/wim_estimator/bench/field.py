@@ -366,16 +366,18 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 sol, model = fit.solution, fit.basis
                 t_s = np.arange(y.shape[1]) * DT_S
                 st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
+                st = replace(st, site_learnt=not fit.untaught)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
                     st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
                     st = replace(st, profile_rail=False)  # until `_with_site_rail` gives it
-                    if alone is not None:
+                    if alone is not None and not fit.untaught:  # (as `weigh_static`)
                         rails[lc].append((k, alone))
                 rec["fits"][lc, n] = (replace(sol, residual=np.zeros((0, 0))), st)
                 rec["baseline"][lc, n] = replace(base, residual=np.zeros((0, 0)))
                 if n == ZONES[0] and v > SITE_LEARN_MAX_SPEED_MPS:
-                    rec.setdefault("untaught", {})[lc] = _untaught(
-                        y, ax, sp, basis, base, known, train.vehicle_index, t_s)
+                    # (a day that starts fast: best's own fit is the untaught one)
+                    rec.setdefault("untaught", {})[lc] = rec["fits"][lc, n] if fit.untaught \
+                        else _untaught(y, ax, sp, basis, base, known, train.vehicle_index, t_s)
                 if n == ZONES[0]:
                     args = (y.shape[1], ax, sp, model, sol, train.vehicles,
                             train.vehicle_index, t_s, noise_rms_n(lc))
@@ -1108,13 +1110,18 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "first_trains_wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"] for c in first),
         "first_trains_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in first),
         # a new site's fast trains before any slow one (flagged site_not_learnt)
-        "untaught_coverage_2sigma_min": min(c["coverage_2sigma"] for c in untaught),
-        "untaught_coverage_2sigma_max": max(c["coverage_2sigma"] for c in untaught),
-        "untaught_wagon_coverage_2sigma_min": min(c["wagon_coverage_2sigma"] for c in untaught),
-        "untaught_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in untaught),
+        # (None without a speed above those a site learns from)
+        "untaught_coverage_2sigma_min": min((c["coverage_2sigma"] for c in untaught),
+                                            default=None),
+        "untaught_coverage_2sigma_max": max((c["coverage_2sigma"] for c in untaught),
+                                            default=None),
+        "untaught_wagon_coverage_2sigma_min": min(
+            (c["wagon_coverage_2sigma"] for c in untaught), default=None),
+        "untaught_train_coverage_2sigma_min": min(
+            (c["train_coverage_2sigma"] for c in untaught), default=None),
         "untaught_wagon_p95_ratio_to_best_max": max(
-            c["wagon_mass_error_pct_p95"] / doc["best"][k]["wagon_mass_error_pct_p95"]
-            for k, c in doc["untaught"].items() if c in untaught),
+            (c["wagon_mass_error_pct_p95"] / doc["best"][k]["wagon_mass_error_pct_p95"]
+             for k, c in doc["untaught"].items() if c in untaught), default=None),
         "zones_speeds_ge_15": zones,
     }
     return doc
@@ -1177,11 +1184,13 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
           f"{s['first_trains_coverage_2sigma_max']:.3f}; wagons min "
           f"{s['first_trains_wagon_coverage_2sigma_min']:.3f}, trains min "
           f"{s['first_trains_train_coverage_2sigma_min']:.3f}")
-    print(f"coverage_2sigma of untaught (a new site's fast trains before any slow one): "
-          f"{s['untaught_coverage_2sigma_min']:.3f} - {s['untaught_coverage_2sigma_max']:.3f}; "
-          f"wagons min {s['untaught_wagon_coverage_2sigma_min']:.3f}, trains min "
-          f"{s['untaught_train_coverage_2sigma_min']:.3f}; wagon p95 up to "
-          f"{s['untaught_wagon_p95_ratio_to_best_max']:.2f} x best's")
+    if s["untaught_coverage_2sigma_min"] is not None:
+        print(f"coverage_2sigma of untaught (a new site's fast trains before any slow one): "
+              f"{s['untaught_coverage_2sigma_min']:.3f} - "
+              f"{s['untaught_coverage_2sigma_max']:.3f}; wagons min "
+              f"{s['untaught_wagon_coverage_2sigma_min']:.3f}, trains min "
+              f"{s['untaught_train_coverage_2sigma_min']:.3f}; wagon p95 up to "
+              f"{s['untaught_wagon_p95_ratio_to_best_max']:.2f} x best's")
     print("the goal against the noise alone, wagon p95 (%): baseline, 0.5 x baseline, best, "
           "noise floor (constant loads' CRB), modal fit's floor, the bounce's Bayesian bound, "
           "modal fit ungated")
