@@ -946,6 +946,9 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
         k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     g = np.zeros(n)  # and the common relative error's (N), set with the loads
     rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail, st.site_learnt)
+    # what the table's errors hold of it: an untaught passage's is beyond them (its kinds'
+    # errors are of learnt sites)
+    rel_held = min(table.common_rel(zone, speed_mps, k, st.profile_rail), rel_common)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))
@@ -954,13 +957,14 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
             if kind is not None else "constant"
         loads[m] = est_loads[est][m]
         g[m] = rel_common * np.abs(loads[m])
+        held = rel_held * np.abs(loads[m])
         t_axle = table.rel_std(zone, kind, est, speed_mps, "axle")
-        # the vehicle's own part: the table's less the train's common parts
-        d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2 - g[m] ** 2, 0.0))
+        # the vehicle's own part: the table's less the train's common parts it holds
+        d[m] = np.sqrt(np.maximum((k * t_axle * loads[m]) ** 2 - c[m] ** 2 - held**2, 0.0))
         # the within-vehicle correlation that gives the mass its table error
         s1, s2 = float(d[m].sum()), float((d[m] ** 2).sum())
         target = max((k * table.rel_std(zone, kind, est, speed_mps, "vehicle") * mass) ** 2
-                     - float(c[m].sum()) ** 2 - float(g[m].sum()) ** 2, 0.0)
+                     - float(c[m].sum()) ** 2 - float(held.sum()) ** 2, 0.0)
         n_v = int(m.sum())
         r = (target - s2) / (s1**2 - s2) if n_v > 1 and s1**2 > s2 else 0.0
         rho[np.ix_(m, m)] = float(np.clip(r, -1.0 / max(n_v - 1, 1), 1.0))
