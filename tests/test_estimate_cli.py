@@ -3,7 +3,9 @@
 import dataclasses
 import functools
 import json
+import math
 
+import numpy as np
 import pytest
 
 from wim_estimator import cli, estimate
@@ -209,9 +211,10 @@ def test_what_the_site_learnt_of_its_dynamics_is_kept_across_runs(led_run_dir, f
     stiffnesses: a train weighed in a second invocation from the file is weighed as the
     second train of one invocation that weighs both, to the bit (a restarted estimator
     does not weigh its next fast train as a new site's first); a file's record that is
-    not one is refused, naming its field."""
+    not one is refused, naming its field. (Every train teaches the site here: a fast one
+    before any slow one teaches it no rail.)"""
     monkeypatch.setattr(cli, "EstimatorConfig", fast_config)
-    args = ["--json", "--quiet", "--dynamic-k0", "0.5"]
+    args = ["--json", "--quiet", "--dynamic-k0", "0.5", "--site-learn-max-speed", "inf"]
     assert cli.main([str(led_run_dir), str(led_run_dir), *args]) == 0
     both = json.loads(capsys.readouterr().out)["passages"]
     state = tmp_path / "site.json"
@@ -222,7 +225,11 @@ def test_what_the_site_learnt_of_its_dynamics_is_kept_across_runs(led_run_dir, f
     assert alone == both
     kept = SiteState.load(state)
     assert kept.dynamics and all(d.rail.passages == 2 for d in kept.dynamics.values())
-    assert SiteLearning.load(state).rails == kept.learning.rails  # the stiffnesses alone
+    stiff = SiteLearning.load(state).rails  # the stiffnesses alone
+    assert stiff.keys() == kept.learning.rails.keys()
+    for name, s in stiff.items():
+        np.testing.assert_array_equal(s.delta, kept.learning.rails[name].delta)
+        np.testing.assert_array_equal(s.cov, kept.learning.rails[name].cov)
     rail = sorted(kept.dynamics)[0]
     one = {"precision": [[1.0]], "shift": [1.0], "passages": 1.0}  # (another model's)
     for field, bad in (("n", -1.0), ("sum_e2", "nan"), ("rail", {"shift": [1.0]}),
@@ -241,8 +248,9 @@ def test_what_the_site_learnt_of_its_dynamics_is_kept_across_runs(led_run_dir, f
 def test_a_site_that_was_worked_on_forgets_its_rail(led_run_dir, fast_config, monkeypatch):
     """When the learnt sleepers are contradicted (`SiteSolve.relearnt`: the track was
     worked on), what the site knew of its rail is forgotten too (tamping leaves another
-    profile): the rail then holds that passage's evidence alone."""
-    cfg = fast_config(mode="best", dynamic_k0=0.5)
+    profile): the rail then holds that passage's evidence alone. (Every train teaches the
+    site here: a fast one before any slow one teaches it no rail.)"""
+    cfg = fast_config(mode="best", dynamic_k0=0.5, site_learn_max_speed_mps=math.inf)
     dynamics: dict = {}
     learning = SiteLearning()
     for _ in range(2):

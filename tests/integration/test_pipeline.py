@@ -166,8 +166,9 @@ def test_paper8_chain_matches_offline_and_raises_the_truths_alarms(procs, listen
                  cond_params=(f"tare.section_from:={section_from}",),
                  est_params=("site_learn_max_speed_mps:=25.0", *dyn))
     if section_from == "counter":
-        (expected,) = wim_estimate_reports("paper-8", tmp_path / "run",
-                                           *(("--dynamic-k0", "0.5") if dynamic else ()))
+        # (the node's speed limit too: a passage that teaches is not weighed as untaught)
+        (expected,) = wim_estimate_reports("paper-8", tmp_path / "run", *(
+            ("--dynamic-k0", "0.5", "--site-learn-max-speed", "25") if dynamic else ()))
     else:
         (expected,) = [dataclasses.asdict(r)
                        for r in offline_reports("paper-8", section_from="levels")]
