@@ -497,15 +497,16 @@ def weigh_site(recs: list[dict[str, object]], table: DynamicTable) -> None:
             dyn = learning.setdefault(key, DynamicLearning())
             alone = rec.get("profile_alone_n", {}).get(key[0]) if key[1] == ZONES[0] else None
             untaught = rec.get("untaught", {}).get(key[0]) if key[1] == ZONES[0] else None
+            # a fit not given the rail is its own alone fit: first_trains is best then
+            cold = alone is not None and st.profile_rail
             # what the site knows before this passage, for the weighings that teach nothing
-            before = copy.deepcopy(dyn)
+            before = copy.deepcopy(dyn) if cold or untaught is not None else None
             best = weigh_learning(sol, st, veh, kinds, v, table, zone, dyn, ref, q,
                                   mu).solution
-            # a fit not given the rail is its own alone fit: first_trains is best then
             first = weigh_learning(sol, replace(st, profile_loads_n=alone, profile_rail=False),
-                                   veh, kinds, v, table, zone, copy.deepcopy(before), ref, q,
-                                   mu).solution if alone is not None and st.profile_rail \
-                else best
+                                   veh, kinds, v, table, zone,
+                                   copy.deepcopy(before) if untaught is not None else before,
+                                   ref, q, mu).solution if cold else best
             last = weigh_learning(untaught[0], untaught[1], veh, _kinds(
                 table, zone, rec, untaught[0]), v, table, zone, before, ref, q, mu).solution \
                 if untaught is not None else best
@@ -1073,7 +1074,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
             for est in COMPARED}
     first = doc["first_trains"].values()
     # (below the speeds a site learns from every passage is best's)
-    untaught = [c for c in doc["untaught"].values() if c["speed_mps"] > SITE_LEARN_MAX_SPEED_MPS]
+    untaught = {k: c for k, c in doc["untaught"].items()
+                if c["speed_mps"] > SITE_LEARN_MAX_SPEED_MPS}
     doc["summary"] = {
         "wagon_p95_ratio_max": max(ratio[k] for k in fast),
         "wagon_p95_ratio_max_case": max(fast, key=ratio.get),
@@ -1111,17 +1113,17 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
         "first_trains_train_coverage_2sigma_min": min(c["train_coverage_2sigma"] for c in first),
         # a new site's fast trains before any slow one (flagged site_not_learnt)
         # (None without a speed above those a site learns from)
-        "untaught_coverage_2sigma_min": min((c["coverage_2sigma"] for c in untaught),
+        "untaught_coverage_2sigma_min": min((c["coverage_2sigma"] for c in untaught.values()),
                                             default=None),
-        "untaught_coverage_2sigma_max": max((c["coverage_2sigma"] for c in untaught),
+        "untaught_coverage_2sigma_max": max((c["coverage_2sigma"] for c in untaught.values()),
                                             default=None),
         "untaught_wagon_coverage_2sigma_min": min(
-            (c["wagon_coverage_2sigma"] for c in untaught), default=None),
+            (c["wagon_coverage_2sigma"] for c in untaught.values()), default=None),
         "untaught_train_coverage_2sigma_min": min(
-            (c["train_coverage_2sigma"] for c in untaught), default=None),
+            (c["train_coverage_2sigma"] for c in untaught.values()), default=None),
         "untaught_wagon_p95_ratio_to_best_max": max(
             (c["wagon_mass_error_pct_p95"] / doc["best"][k]["wagon_mass_error_pct_p95"]
-             for k, c in doc["untaught"].items() if c in untaught), default=None),
+             for k, c in untaught.items()), default=None),
         "zones_speeds_ge_15": zones,
     }
     return doc
