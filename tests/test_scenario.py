@@ -72,7 +72,7 @@ def test_yaml_copy_loads_back_equal(tmp_path):
         (
             {"train.preset": None, "train.vehicles": [{"type": "tram"}]},
             "train.vehicles.0.type",
-            "must be one of shimmns, passenger_coach, loco_bobo, loco_coco",
+            "must be one of shimmns, sgns, passenger_coach, loco_bobo, loco_coco",
         ),
         (
             {"train.preset": None,
@@ -94,7 +94,7 @@ def test_yaml_copy_loads_back_equal(tmp_path):
                 "train.vehicles": [{"type": "passenger_coach", "load": "empty"}],
             },
             "train.vehicles.0.load",
-            "shimmns wagons only",
+            "freight wagons ('shimmns', 'sgns') only",
         ),
         ({"sim.dt_s": 0}, "sim.dt_s", "must be > 0"),
         ({"start_ns": "yesterday"}, "start_ns", "ISO time"),
@@ -206,6 +206,25 @@ def test_a_locomotive_leads_a_scenario_s_train():
     assert wagon.vehicle_type == "shimmns"
 
 
+def test_an_sgns_wagon_is_the_catalogue_s_in_every_load_state():
+    """The field bench's second freight family through a scenario: an Sgns empty, part
+    loaded, loaded (its catalogue masses: 19.5, 54.75, 90 t) or on 4 axle loads, each
+    on the catalogue's Sgns geometry (19.64 m over buffers)."""
+    from wim_model.vehicles import SGNS_GROSS_KG, SGNS_TARE_KG
+    from wim_sim.scenario import build_train
+
+    s = parse_scenario({"train": {"vehicles": [
+        {"type": "sgns", "load": "empty"}, {"type": "sgns", "load": "part"},
+        {"type": "sgns"}, {"type": "sgns", "axle_loads_t": [10, 10, 12, 12]}]}})
+    train = build_train(s.train)
+    masses_t = [sum(v.axle_loads_n) / 9.80665e3 for v in train.vehicles]
+    tare, gross = SGNS_TARE_KG / 1e3, SGNS_GROSS_KG / 1e3
+    assert masses_t == pytest.approx([tare, 0.5 * (tare + gross), gross, 44.0])
+    assert {(v.vehicle_type, v.length_m) for v in train.vehicles} == {("sgns", 19.64)}
+    with pytest.raises(ScenarioError, match=r"train\.vehicles\.0\.load"):
+        parse_scenario({"train": {"vehicles": [{"type": "sgns", "load": "half"}]}})
+
+
 def test_an_empty_scenario_is_every_dataclass_default():
     """The defaults are written once, in the spec dataclasses: the parser reads them there."""
     from wim_sim import scenario as sc
@@ -215,3 +234,21 @@ def test_an_empty_scenario_is_every_dataclass_default():
         sc.TrackSpec(), sc.TrainSpec(), sc.MotionSpec(), sc.SensorsSpec(), sc.CounterSpec(),
         sc.RfidSpec(), sc.SimSpec())
     assert s.description == ""
+
+
+def test_traffic_draws_sgns_wagons_when_asked_and_keeps_its_default_plans():
+    """`wim_sim.traffic` draws an Sgns's load as a Shimmns's (a state or 4 random axle
+    loads), each a scenario that builds; the default types are the four of before, so a
+    seed's default plan is the one it was."""
+    from wim_sim.scenario import build_train
+    from wim_sim.traffic import DEFAULT_VEHICLE_TYPES, TrafficSpec, plan_traffic
+
+    plans = plan_traffic(TrafficSpec(n_trains=12, seed=3, vehicle_types=("sgns",)))
+    vehicles = [v for p in plans for v in p.overrides["train"]["vehicles"]]
+    assert {v["type"] for v in vehicles} == {"sgns"}
+    assert {"load" in v for v in vehicles} == {True, False}  # states and axle loads
+    for p in plans:
+        train = build_train(parse_scenario({"train": p.overrides["train"]}).train)
+        assert {v.vehicle_type for v in train.vehicles} == {"sgns"}
+    assert TrafficSpec().vehicle_types == DEFAULT_VEHICLE_TYPES
+    assert "sgns" not in DEFAULT_VEHICLE_TYPES

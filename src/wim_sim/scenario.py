@@ -32,9 +32,10 @@ from wim_sim.errors import ScenarioError
 from wim_sim.sensors import NOISE_KINDS, LoadCellSpec, StrainGaugeSpec
 
 LAYOUTS = ("one-rail", "two-rail")
-VEHICLE_TYPES = ("shimmns", "passenger_coach", "loco_bobo", "loco_coco")
+VEHICLE_TYPES = ("shimmns", "sgns", "passenger_coach", "loco_bobo", "loco_coco")
 LOCOMOTIVES = ("loco_bobo", "loco_coco")  # the reference loads: no flats, balanced
-SHIMMNS_LOADS = ("empty", "loaded")
+FREIGHT_TYPES = ("shimmns", "sgns")  # wagons whose load is given: a state or 4 axle loads
+FREIGHT_LOADS = ("empty", "part", "loaded")
 TRAIN_PRESETS = ("paper-8",)
 GAUGE_KINDS = ("bending_strain", "shear_strain")
 DEFAULT_START_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z
@@ -64,8 +65,8 @@ class FlatSpec:
 class VehicleSpec:
     """One vehicle of the catalogue.
 
-    ``load`` is ``empty``/``loaded`` for a Shimmns wagon unless ``axle_loads_t``
-    (static axle loads, t) is given; ``left_share`` is the fraction of each axle
+    ``load`` is ``empty``/``part``/``loaded`` for a freight wagon (Shimmns, Sgns) unless
+    ``axle_loads_t`` (static axle loads, t) is given; ``left_share`` is the fraction of each axle
     load on the left wheel (one value for all axles or one per axle).
     """
 
@@ -384,11 +385,11 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
         loads = tuple(
             _number(v, f"{f.at('axle_loads_t')}.{i}", gt=0.0, le=40.0) for i, v in enumerate(loads)
         )
-    load = f.choice("load", None, SHIMMNS_LOADS, nullable=True)
-    if kind == "shimmns" and load is None and loads is None:
+    load = f.choice("load", None, FREIGHT_LOADS, nullable=True)
+    if kind in FREIGHT_TYPES and load is None and loads is None:
         load = "loaded"
-    if kind != "shimmns" and load is not None:
-        _fail(f.at("load"), f"applies to shimmns wagons only, not {kind}")
+    if kind not in FREIGHT_TYPES and load is not None:
+        _fail(f.at("load"), f"applies to freight wagons {FREIGHT_TYPES} only, not {kind}")
     if load is not None and loads is not None:
         _fail(f.at("load"), "give load or axle_loads_t, not both")
     spec = VehicleSpec(
@@ -415,8 +416,8 @@ def _vehicle(f: _Fields, index: int) -> VehicleSpec:
             )
     if loads is not None and len(loads) != 4:
         _fail(f.at("axle_loads_t"), f"needs 4 axle loads (t), got {len(loads)}")
-    if kind != "shimmns" and loads is not None:
-        _fail(f.at("axle_loads_t"), f"applies to shimmns wagons only, not {kind}")
+    if kind not in FREIGHT_TYPES and loads is not None:
+        _fail(f.at("axle_loads_t"), f"applies to freight wagons {FREIGHT_TYPES} only, not {kind}")
     if spec.left_share is not None and len(spec.left_share) not in (1, 4):
         _fail(
             f.at("left_share"), f"needs one value or 4 (one per axle), got {len(spec.left_share)}"
@@ -625,7 +626,7 @@ def parse_scenario(data: object, name: str = "scenario") -> Scenario:
 
 def build_vehicle(spec: VehicleSpec) -> Vehicle:
     """The catalogue vehicle of one scenario entry (loads t -> N, flat angles deg -> rad)."""
-    from wim_model.vehicles import locomotive_bobo, locomotive_coco, passenger_coach, shimmns
+    from wim_model.vehicles import locomotive_bobo, locomotive_coco, passenger_coach, sgns, shimmns
 
     if spec.type in LOCOMOTIVES:
         make = locomotive_bobo if spec.type == "loco_bobo" else locomotive_coco
@@ -643,7 +644,8 @@ def build_vehicle(spec: VehicleSpec) -> Vehicle:
     }
     if spec.type == "passenger_coach":
         return passenger_coach(**kw)
-    return shimmns(spec.load or tuple(t * 1000.0 * G_MPS2 for t in spec.axle_loads_t), **kw)
+    make = shimmns if spec.type == "shimmns" else sgns
+    return make(spec.load or tuple(t * 1000.0 * G_MPS2 for t in spec.axle_loads_t), **kw)
 
 
 def build_train(spec: TrainSpec) -> Train:

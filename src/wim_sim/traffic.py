@@ -24,13 +24,15 @@ import numpy as np
 
 from wim_sim.errors import ScenarioError
 from wim_sim.run import SimRun, run_scenario
-from wim_sim.scenario import VEHICLE_TYPES, load_scenario
+from wim_sim.scenario import FREIGHT_TYPES, VEHICLE_TYPES, load_scenario
 
-SHIMMNS_LOAD_KINDS = ("empty", "loaded", "random")
-# Random Shimmns axle loads (t): from about the tare share to a little above the
+FREIGHT_LOAD_KINDS = ("empty", "loaded", "random")
+# Random freight axle loads (t): from about the tare share to a little above the
 # 22.5 t line limit, so that some trains raise overload alarms.
 RANDOM_AXLE_LOAD_T = (5.5, 23.5)
-SHIMMNS_AXLES = 4
+FREIGHT_AXLES = 4
+# the default draw (an Sgns only when asked for: the plans drawn before it are kept)
+DEFAULT_VEHICLE_TYPES = ("shimmns", "passenger_coach", "loco_bobo", "loco_coco")
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,7 @@ class TrafficSpec:
     vehicles: tuple[int, int] = (1, 4)
     speed_mps: tuple[float, float] = (10.0, 25.0)
     gap_s: tuple[float, float] = (30.0, 300.0)
-    vehicle_types: tuple[str, ...] = VEHICLE_TYPES
+    vehicle_types: tuple[str, ...] = DEFAULT_VEHICLE_TYPES
 
     def __post_init__(self) -> None:
         if self.n_trains is not None and self.n_trains < 1:
@@ -82,12 +84,12 @@ class TrainPlan:
 
 
 def _vehicle(rng: np.random.Generator, kind: str, vehicle_id: str) -> dict[str, object]:
-    if kind != "shimmns":
+    if kind not in FREIGHT_TYPES:
         return {"type": kind, "id": vehicle_id}
-    load = SHIMMNS_LOAD_KINDS[rng.integers(len(SHIMMNS_LOAD_KINDS))]
+    load = FREIGHT_LOAD_KINDS[rng.integers(len(FREIGHT_LOAD_KINDS))]
     if load != "random":
         return {"type": kind, "id": vehicle_id, "load": load}
-    loads = rng.uniform(*RANDOM_AXLE_LOAD_T, size=SHIMMNS_AXLES).round(2)
+    loads = rng.uniform(*RANDOM_AXLE_LOAD_T, size=FREIGHT_AXLES).round(2)
     return {"type": kind, "id": vehicle_id, "axle_loads_t": [float(x) for x in loads]}
 
 
