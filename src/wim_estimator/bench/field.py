@@ -55,8 +55,11 @@ of the three the dynamic table says is the most accurate, and the dynamic error 
 (`weigh_learning`); ``first_trains``, best as a site weighs its first fast trains, before
 it knows its rail: the same passages with the profile fits alone and the errors of such
 fits (the table's ``profile_alone``, `ZoneTable.common_rel_alone`), the roughness learnt so
-far. The estimators know each vehicle by its RFID type (the catalogue's vehicle), not its
-load state.
+far; ``untaught``, the fast passages as a new site weighs them before any slow train has
+taught it its track (flagged ``site_not_learnt``): each on its own site fit, its profile fit
+alone, and the table's errors of such passages (`ZoneTable.common_rel_untaught`), the
+roughness learnt so far (below 10 m/s, best's). The estimators know each vehicle by its
+RFID type (the catalogue's vehicle), not its load state.
 
 Bounds (``bounds``, per case): the goal (best's wagon p95 at most half the baseline's)
 against what the load cells' white noise alone leaves in a wagon's mass, as a p95:
