@@ -727,12 +727,26 @@ def _common(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...]
     parts: list[tuple[float, float, float]] = []
     for v in speeds:
         a, prods = _pair_products(rows, vehicle_table, speeds, v)
-        # scaled columns: m_i m_j (kg^2) and Q_i Q_j (N^2) are 10 orders apart
-        norm = np.maximum(np.sqrt(np.sum(a**2, axis=0)), 1e-300)
-        x = nnls(a / norm, prods)[0] / norm if a.shape[0] else np.zeros(3)
+        x = _scaled_nnls(a, prods) if a.shape[0] else np.zeros(3)
         parts.append(tuple(float(np.sqrt(max(u, 0.0))) for u in x))
     common, common_rel, gain = zip(*parts, strict=True)
     return common, common_rel, gain
+
+
+def _scaled_nnls(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Non-negative least squares of ``b`` on the columns of ``a``, each scaled to unit
+    norm first: m_i m_j (kg^2) and Q_i Q_j (N^2) columns are 10 orders apart."""
+    norm = np.maximum(np.sqrt(np.sum(a**2, axis=0)), 1e-300)
+    return nnls(a / norm, b)[0] / norm
+
+
+def _cold_products(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...], j: int,
+                   common: tuple[float, ...], gain: tuple[float, ...]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """`_pair_products` at speed ``speeds[j]`` of fits without the site's rail, the
+    products less the learnt A (``common``) and s (``gain``) parts: what such fits add."""
+    a, prods = _pair_products(rows, vehicle_table, speeds, speeds[j], rail_known=False)
+    return a, prods - a[:, 0] * common[j] ** 2 - a[:, 2] * gain[j] ** 2
 
 
 def _common_alone(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ...],
@@ -743,9 +757,8 @@ def _common_alone(rows: list[_Row], vehicle_table: dict, speeds: tuple[float, ..
     ``gain`` (s) stay `_common`'s and C^2 is the non-negative least squares of the
     products of those fits' errors, less the A and s parts, on Q_i Q_j a^2."""
     out = []
-    for j, v in enumerate(speeds):
-        a, prods = _pair_products(rows, vehicle_table, speeds, v, rail_known=False)
-        rest = prods - a[:, 0] * common[j] ** 2 - a[:, 2] * gain[j] ** 2
+    for j in range(len(speeds)):
+        a, rest = _cold_products(rows, vehicle_table, speeds, j, common, gain)
         den = float(a[:, 1] @ a[:, 1])
         out.append(math.sqrt(max(float(a[:, 1] @ rest) / den, 0.0)) if den > 0 else 0.0)
     return tuple(out)
@@ -765,12 +778,10 @@ def _common_untaught(rows: list[_Row], vehicle_table: dict, speeds: tuple[float,
     faster speed's."""
     parts: dict[float, tuple[float, float]] = {}
     for j, v in enumerate(speeds):
-        a, prods = _pair_products(rows, vehicle_table, speeds, v, rail_known=False)
+        a, rest = _cold_products(rows, vehicle_table, speeds, j, common, gain)
         if not a.shape[0]:
             continue
-        rest = prods - a[:, 0] * common[j] ** 2 - a[:, 2] * gain[j] ** 2
-        norm = np.maximum(np.sqrt(np.sum(a[:, 1:] ** 2, axis=0)), 1e-300)
-        x = nnls(a[:, 1:] / norm, rest)[0] / norm
+        x = _scaled_nnls(a[:, 1:], rest)
         parts[v] = (math.sqrt(max(float(x[0]), 0.0)), math.sqrt(max(float(x[1]), 0.0)))
     filled = [parts[min((u for u in parts if u >= v), default=max(parts))] for v in speeds]
     c, g = zip(*filled, strict=True)
