@@ -311,7 +311,8 @@ def fit_passage(
             sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
                                t[keep] - t[keep][0], dyn, rail,
                                ProfileModel(track_k_n_per_m=track_stiffness(config.track)),
-                               site_learnt=not untaught)
+                               site_learnt=not untaught, sensitivity=model.sensitivity,
+                               site_prior=cfg.solver.site_prior)
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
@@ -532,7 +533,8 @@ def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int
 def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,
                  sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
                  dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None,
-                 site_learnt: bool = True) -> Solution:
+                 site_learnt: bool = True, sensitivity: SiteSensitivity | None = None,
+                 site_prior: float = SolverOptions.site_prior) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
     dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
     site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
@@ -570,7 +572,8 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None and site_learnt \
             else None
         st, fit = add_profile(st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
-                              rail=given)
+                              rail=given, sensitivity=None if site_learnt else sensitivity,
+                              site_prior=site_prior)
         st = replace(st, profile_rail=knows_rail(given))
         if site_learnt:
             dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)

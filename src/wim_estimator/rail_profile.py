@@ -53,7 +53,8 @@ from wim_estimator.dynamic import (
     scaled_vehicle,
 )
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
-from wim_estimator.solver import Solution
+from wim_estimator.sensitivity import SiteSensitivity
+from wim_estimator.solver import Solution, SolverOptions, site_columns
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
 from wim_model.vehicles import Vehicle
@@ -200,6 +201,19 @@ class RailEvidence:
 
 
 @dataclass(frozen=True, eq=False)
+class SiteUnknowns:
+    """The site fit's sleeper stiffnesses as further unknowns of a profile fit: ``columns``
+    (n_m, n_ch, n_s) the change of the solution's model per unit of each sleeper's ln Kt
+    (`wim_estimator.solver.site_columns`), ``delta`` (n_m,) the stiffnesses the solution's
+    residual was taken at, ``prior_sd`` the prior's standard deviation of each about the
+    nominal track (the solver's ``site_prior``)."""
+
+    columns: np.ndarray
+    delta: np.ndarray
+    prior_sd: float
+
+
+@dataclass(frozen=True, eq=False)
 class ProfileSolution:
     """`profile_loads`' result: ``loads_n`` (n_axles,) the static loads (N per wheel),
     ``cov`` (n_axles, n_axles) their posterior covariance (N^2: the noise's and the
@@ -303,8 +317,8 @@ def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None
 
 def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
                   train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
-                  model: ProfileModel | None = None, rail: RailEvidence | None = None
-                  ) -> ProfileSolution:
+                  model: ProfileModel | None = None, rail: RailEvidence | None = None,
+                  site: SiteUnknowns | None = None) -> ProfileSolution:
     """Static wheel loads of one passage with the rail profile as the shared unknown.
 
     Parameters
@@ -342,7 +356,7 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     if rail is not None and (rail.precision.shape != (n_c, n_c) or rail.shift.shape != (n_c,)):
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
-    system = _System.build(ax, speeds_mps, basis, sol, model)
+    system = _System.build(ax, speeds_mps, basis, sol, model, site)
     starts = {"constant": (sol.loads_n, False), "constant_by_axle": (sol.loads_n, True),
               "nominal": (_nominal_loads_n(train_vehicles, vehicle_of, sol.loads_n), True)}
     fits = [_descend(system, model, train_vehicles, vehicle_of, rail, *starts[s])
@@ -434,10 +448,13 @@ class _System:
     x_e_m: float
     om: np.ndarray  # (n_k,) the harmonics' wavenumbers (rad/m)
     dec: int
+    site_rows: np.ndarray  # (n_m, n_ch, n_rows) block means of the stiffnesses' columns
+    site_at: np.ndarray  # (n_m,) the stiffnesses the residual was taken at (ln Kt)
+    site_precision: float  # of each stiffness about the nominal track (1 / ln Kt^2)
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
-              model: ProfileModel) -> _System:
+              model: ProfileModel, site: SiteUnknowns | None = None) -> _System:
         x_ref = float(np.mean(basis.channel_x_m))
         adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
         sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
@@ -457,10 +474,15 @@ class _System:
         means = [_block_mean(win.values[i], int(win.k0[i]), dec, n_rows)
                  for i in range(win.n_axles)]
         first, values = [f for f, _ in means], [v for _, v in means]
+        n_ch = r.shape[0]
+        site_rows = (np.zeros((0, n_ch, n_rows)) if site is None
+                     else _block_mean(site.columns, 0, dec, n_rows)[1])
         system = cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
                      _block_mean(r, 0, dec, n_rows)[1], w, ones,
                      _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
-                     tuple(values), None, win, x_e, om, dec)
+                     tuple(values), None, win, x_e, om, dec, site_rows,
+                     np.zeros(0) if site is None else np.asarray(site.delta, dtype=float),
+                     1.0 if site is None else site.prior_sd ** -2.0)
         size = 16.0 * om.size * len(basis.channel_x_m) * sum(v.shape[-1] for v in values)
         if size > PHASE_CACHE_BYTES:
             return system
@@ -489,7 +511,8 @@ class _System:
         n_ax = self.sol.loads_n.size
         n_k = model.harmonics().size
         last = self.first + np.array([v.shape[-1] for v in self.values], dtype=int)
-        rest = np.arange(n_ax, n_ax + 2 * n_k + 2 * n_ch)
+        n_m = self.site_rows.shape[0]
+        rest = np.arange(n_ax, n_ax + 2 * n_k + 2 * n_ch + n_m)
         for c0 in range(0, n_rows, CHUNK_ROWS):
             c1 = min(n_rows, c0 + CHUNK_ROWS)
             seen = np.nonzero((last > c0) & (self.first < c1))[0]
@@ -507,6 +530,7 @@ class _System:
             for j in range(n_ch):
                 design[n_s + 2 * n_k + j, j] = self.ones[c0:c1]
                 design[n_s + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
+            design[n_s + 2 * n_k + 2 * n_ch:] = self.site_rows[:, :, c0:c1]
             yield c0, c1, np.r_[seen, rest], design
 
     def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
@@ -519,7 +543,8 @@ class _System:
         n_ch, n_rows = self.rows.shape
         n_ax = sol.loads_n.size
         n_c = 2 * model.harmonics().size
-        n_u = n_ax + n_c + 2 * n_ch
+        n_m = self.site_rows.shape[0]
+        n_u = n_ax + n_c + 2 * n_ch + n_m
         z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
                             self.speeds_mps, by_axle)
         n_data, rhs = np.zeros((n_u, n_u)), np.zeros(n_u)
@@ -533,6 +558,12 @@ class _System:
         prec = 1.0 / model.prior_var()
         pinned = np.r_[n_ax + n_c + np.nonzero(~used)[0],
                        n_ax + n_c + n_ch + np.nonzero(~used)[0]]
+        si = np.arange(n_u - n_m, n_u)
+
+        def site_prior(n_mat: np.ndarray, b: np.ndarray) -> None:
+            # the stiffnesses' prior about the nominal track, their step from site_at
+            n_mat[si, si] += self.site_precision
+            b[si] -= self.site_precision * self.site_at
 
         def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
             n_mat, b = n_data / scale, rhs / scale
@@ -540,13 +571,15 @@ class _System:
             if rail is not None:
                 n_mat[np.ix_(ci, ci)] += rail.precision
                 b[ci] += rail.shift
+            site_prior(n_mat, b)
             n_mat[pinned, pinned] = 1.0
             return _inverse(n_mat), b
 
         def evidence(scale: float) -> RailEvidence:
-            # the harmonics' likelihood, the other unknowns (flat) integrated out: the
-            # Schur complement of the data's information
+            # the harmonics' likelihood, the other unknowns (flat, the stiffnesses at
+            # their prior) integrated out: the Schur complement of the data's information
             n_mat, b = n_data / scale, rhs / scale
+            site_prior(n_mat, b)
             n_mat[pinned, pinned] = 1.0
             o = np.setdiff1d(np.arange(n_u), ci)
             g = _inverse(n_mat[np.ix_(o, o)]) @ n_mat[np.ix_(o, ci)]
@@ -561,7 +594,8 @@ class _System:
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
         c = delta[ci]
-        objective = chi2 * dof + float(np.sum(prec * c**2))
+        objective = chi2 * dof + float(np.sum(prec * c**2)) + self.site_precision * float(
+            np.sum((self.site_at + delta[si]) ** 2))
         if rail is not None:
             objective += float(c @ rail.precision @ c - 2.0 * c @ rail.shift)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
@@ -612,7 +646,9 @@ def learn_rail(known: RailEvidence | None, seen: RailEvidence | None,
 def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis,
                 sol: Solution, train_vehicles: Sequence[Vehicle | None],
                 vehicle_of: np.ndarray, model: ProfileModel | None = None,
-                min_speed_mps: float = PROFILE_MIN_SPEED_MPS, rail: RailEvidence | None = None
+                min_speed_mps: float = PROFILE_MIN_SPEED_MPS, rail: RailEvidence | None = None,
+                sensitivity: SiteSensitivity | None = None,
+                site_prior: float = SolverOptions.site_prior
                 ) -> tuple[StaticSolution, ProfileSolution | None]:
     """``st`` with the rail profile fit's loads (`profile_loads`, given the site's ``rail``)
     when the passage is faster than ``min_speed_mps`` (m/s, the mean of ``speeds_mps``): a
@@ -623,8 +659,10 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
+        site = None if sensitivity is None or sol.site is None else SiteUnknowns(
+            site_columns(ax, speeds_mps, basis, sol, sensitivity), sol.site_delta, site_prior)
         fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model,
-                            rail)
+                            rail, site)
     except np.linalg.LinAlgError:
         return st, None  # a singular fit (an axle without samples): the others stand
     return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted), fit

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from wim_estimator.basis import AxlePositions, Basis, Windows, as_positions
+from wim_estimator.basis import AxlePositions, Basis, RigidAxles, Windows, as_positions
 from wim_estimator.errors import SolverError
 from wim_estimator.sensitivity import SiteSensitivity, SiteStiffness
 from wim_msgs_py.errors import RecordError
@@ -590,6 +590,19 @@ def _delta_columns(win_b: Windows, v: np.ndarray, a: np.ndarray, channel_x_m: np
         d_val = np.concatenate([d_val, np.zeros((1, *d_val.shape[1:]))])  # row -1: zero
         out[:, :, win_b.k0[i] : win_b.k1[i]] += a[i] * d_val[pair, chan, :]
     return out
+
+
+def site_columns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
+                 sensitivity: SiteSensitivity) -> np.ndarray:
+    """(n_m, n_ch, n_s): the change of ``sol``'s model of every sample per unit of each
+    fitted sleeper's ln Kt (``sol.site_sleeper_x_m``), at its loads and kinematics: the
+    site fit's columns, for a fit that takes the stiffnesses up again with more unknowns
+    (`wim_estimator.rail_profile.profile_loads`'s ``site``)."""
+    x_ref = float(np.mean(basis.channel_x_m))
+    v = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
+    win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref), v)
+    pair = sensitivity.pairs(basis.channel_x_m, sol.site_sleeper_x_m)
+    return _delta_columns(win, v, sol.loads_n, basis.channel_x_m, sensitivity, pair, 1)
 
 
 def _box(table: np.ndarray, n: int) -> np.ndarray:

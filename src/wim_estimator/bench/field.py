@@ -118,7 +118,7 @@ from wim_estimator.rail_profile import (
     add_profile,
     knows_rail,
 )
-from wim_estimator.sensitivity import SiteLearning, get_sensitivity
+from wim_estimator.sensitivity import SiteLearning, SiteSensitivity, get_sensitivity
 from wim_estimator.solver import Solution, group_std, solve
 from wim_model.dynamics import vehicle_system
 from wim_model.irregularity import Profile, psd_function, random_profile
@@ -371,7 +371,8 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
                 st = replace(st, site_learnt=not fit.untaught)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
-                    st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index)
+                    st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index,
+                                            sensitivity=sens if fit.untaught else None)
                     st = replace(st, profile_rail=False)  # until `_with_site_rail` gives it
                     if alone is not None and not fit.untaught:  # (as `weigh_static`)
                         rails[lc].append((k, alone))
@@ -380,7 +381,8 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 if n == ZONES[0] and v > SITE_LEARN_MAX_SPEED_MPS:
                     # (a day that starts fast: best's own fit is the untaught one)
                     rec.setdefault("untaught", {})[lc] = rec["fits"][lc, n] if fit.untaught \
-                        else _untaught(y, ax, sp, basis, base, known, train.vehicle_index, t_s)
+                        else _untaught(y, ax, sp, basis, sens, base, known, train.vehicle_index,
+                                       t_s)
                 if n == ZONES[0]:
                     args = (y.shape[1], ax, sp, model, sol, train.vehicles,
                             train.vehicle_index, t_s, noise_rms_n(lc))
@@ -397,14 +399,15 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
     return out
 
 
-def _untaught(y: np.ndarray, ax: RigidAxles, sp: np.ndarray, basis: Basis, own: Solution,
-              known: Sequence[Vehicle | None], vehicle_of: np.ndarray, t_s: np.ndarray
-              ) -> tuple[Solution, StaticSolution]:
+def _untaught(y: np.ndarray, ax: RigidAxles, sp: np.ndarray, basis: Basis,
+              sens: SiteSensitivity, own: Solution, known: Sequence[Vehicle | None],
+              vehicle_of: np.ndarray, t_s: np.ndarray) -> tuple[Solution, StaticSolution]:
     """The passage as the product weighs a fast train at a site that has learnt nothing
     yet (`SiteSolve.untaught`): its own site fit ``own`` on the nominal ``basis``, the
-    modes and the rail profile fit alone on it (`weigh_static`)."""
+    modes and the rail profile fit alone on it, the site's stiffnesses fitted again with
+    the profile (`weigh_static`)."""
     st = static_loads(y, ax, sp, basis, own, known, vehicle_of, t_s)
-    st, _ = add_profile(st, ax, sp, basis, own, known, vehicle_of)
+    st, _ = add_profile(st, ax, sp, basis, own, known, vehicle_of, sensitivity=sens)
     return replace(own, residual=np.zeros((0, 0))), replace(st, profile_rail=False,
                                                             site_learnt=False)
 
