@@ -13,13 +13,14 @@ from wim_estimator.basis import RigidAxles, get_basis
 from wim_estimator.bench import field
 from wim_estimator.cli import passages_of
 from wim_estimator.conditioning import ConditioningConfig
-from wim_estimator.dynamic import DynamicLearning, noise_level_n
+from wim_estimator.dynamic import DynamicLearning, noise_level_n, static_loads
 from wim_estimator.errors import ConfigError
 from wim_estimator.estimate import EstimatorConfig, dynamic_table, fit_passage
 from wim_estimator.learnt_site import MAX_MODEL_ERROR, MAX_SPEED_REFINE, learn_from, site_solve
+from wim_estimator.rail_profile import add_profile
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
-from wim_estimator.solver import solve
+from wim_estimator.solver import site_columns, solve
 from wim_model import track as track_mod
 from wim_model.vehicles import Train, locomotive_bobo, shimmns
 from wim_msgs_py.vocabulary import PassageFlag
@@ -197,3 +198,63 @@ def test_a_changed_support_is_noticed_an_unchanged_site_is_not(zone, monkeypatch
     assert fit.relearnt and fit.learnt and learning.rails["left"].passages == 1
     own = solve(y, ax, sp, basis, "best", sensitivity=sens)
     np.testing.assert_array_equal(fit.solution.loads_n, own.loads_n)
+
+
+def test_the_site_columns_are_the_model_s_derivative_in_each_stiffness(zone):
+    """`site_columns` against the model re-made on the corrected basis
+    (`SiteSensitivity.corrected`, f* + sum delta D tabulated again) at the solution's loads
+    and kinematics, a central difference per sleeper: the same within the tables'
+    interpolation (measured 0.44 % of each column's peak)."""
+    basis, sens = zone
+    p = field.simulate_passage("fra-class-5", 1, 20.0, TRAIN, False)  # (model a: quick)
+    y = p.samples(field.record(p, "real", np.random.default_rng(1)), 10)
+    ax, sp = field._kinematics(p, np.random.default_rng(3), 10, y.shape[1])
+    own = solve(y, ax, sp, basis, "best", sensitivity=sens)
+    cols = site_columns(ax, sp, basis, own, sens)
+    assert cols.shape == (own.site_delta.size, *y.shape)
+    adj = ax.adjusted(own.shift_m, own.speed_scale, float(np.mean(basis.channel_x_m)))
+
+    def model(delta: np.ndarray) -> np.ndarray:
+        win = sens.corrected(basis, own.site_sleeper_x_m, delta).windows(
+            adj, sp * own.speed_scale)
+        out = np.zeros(y.shape)
+        for i in range(win.n_axles):
+            out[:, win.k0[i]:win.k1[i]] += own.loads_n[i] * win.values[i]
+        return out
+
+    for m in range(cols.shape[0]):
+        step = np.zeros(cols.shape[0])
+        step[m] = 0.01
+        fd = (model(own.site_delta + step) - model(own.site_delta - step)) / 0.02
+        assert np.abs(fd).max() > 0
+        assert np.abs(cols[m] - fd).max() < 0.01 * np.abs(fd).max(), m
+
+
+def test_an_untaught_train_s_profile_fit_refits_the_site_and_leaves_the_bounce_out(zone):
+    """A fast train at a site that has learnt nothing (class 5, 20 m/s, realistic cells,
+    development sites 1-4): its own site fit takes part of the bounce for the track; the
+    profile fit that fits the stiffnesses again with the rail (`add_profile` with the
+    sensitivity) weighs the vehicles nearer their static loads than the profile fit on
+    the own site fit, and about as near as after a 5 m/s train taught the site (measured
+    here: vehicle mass rms alone / joint / learnt, printed)."""
+    basis, sens = zone
+    vehicles = TRAIN.vehicles
+    errs: dict[str, list[np.ndarray]] = {"alone": [], "joint": [], "learnt": []}
+    for s in range(1, 5):
+        learning = SiteLearning()
+        site_solve(*_passage(s, 0, 5.0), basis, sens, learning, "left")
+        y, ax, sp = _passage(s, 1, 20.0)
+        own = solve(y, ax, sp, basis, "best", sensitivity=sens)
+        taught = site_solve(y, ax, sp, basis, sens, learning, "left")
+        st = static_loads(y, ax, sp, basis, own, vehicles, TRAIN.vehicle_index,
+                          np.arange(y.shape[1]) * field.DT_S)
+        for name, fit, on, joint in (("alone", own, basis, None), ("joint", own, basis, sens),
+                                     ("learnt", taught.solution, taught.basis, None)):
+            got, _ = add_profile(st, ax, sp, on, fit, vehicles, TRAIN.vehicle_index,
+                                 sensitivity=joint)
+            mass = np.bincount(TRAIN.vehicle_index, got.profile_loads_n)
+            errs[name].append(mass / np.bincount(TRAIN.vehicle_index, STATIC_N) - 1.0)
+    rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) * 100 for k, v in errs.items()}
+    print("vehicle mass rms %:", rms)
+    assert rms["joint"] < 0.7 * rms["alone"]
+    assert rms["joint"] < 1.5 * rms["learnt"]

@@ -19,7 +19,10 @@ docs/estimator.md, "Where the chain loses"). So (`site_solve`):
 - a faster one is weighed on the learnt site with no site fit of its own (the nominal
   basis corrected by the learnt stiffnesses, `learnt_basis`): it neither teaches the
   site nor tests it for a change;
-- before the site's first slow train, a fast one gets its own site fit.
+- before the site's first slow train, a fast one gets its own site fit (``untaught``);
+  with the dynamic error model its rail profile fit then fits the stiffnesses again
+  together with the rail and the loads (`rail_profile.add_profile` with the
+  sensitivity), which leaves the bounce to the profile rather than in the track.
 
 The estimator (`wim_estimator.estimate.fit_passage`, the node and ``wim-estimate``)
 and the field benchmark's ``best`` (`wim_estimator.bench.field`) both weigh this way.
