@@ -205,14 +205,12 @@ class SiteUnknowns:
     """The site's sleeper stiffnesses as further unknowns of a profile fit: ``columns``
     (n_m, n_ch, n_s) the change of the solution's model per unit of each sleeper's ln Kt
     (`wim_estimator.solver.site_columns`), ``at`` (n_m,) the stiffnesses the solution's
-    residual was taken at, and their Gaussian prior: ``prior_mean`` (n_m,) and
-    ``prior_precision`` (n_m, n_m) (1 / ln Kt^2; the solver's ``site_prior`` about the
-    nominal track, or what the site learnt, `SiteStiffness`)."""
+    residual was taken at, ``prior_sd`` the standard deviation of each about the nominal
+    track (ln Kt: the solver's ``site_prior``)."""
 
     columns: np.ndarray
     at: np.ndarray
-    prior_mean: np.ndarray
-    prior_precision: np.ndarray
+    prior_sd: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -451,8 +449,8 @@ class _System:
     om: np.ndarray  # (n_k,) the harmonics' wavenumbers (rad/m)
     dec: int
     site_rows: np.ndarray  # (n_m, n_ch, n_rows) block means of the stiffnesses' columns
-    site_at: np.ndarray  # (n_m,) the stiffnesses the residual was taken at less the prior's
-    site_precision: np.ndarray  # (n_m, n_m) the stiffnesses' prior precision (1 / ln Kt^2)
+    site_at: np.ndarray  # (n_m,) the stiffnesses the residual was taken at (ln Kt)
+    site_precision: float  # of each stiffness about the nominal track (1 / ln Kt^2)
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
@@ -483,8 +481,8 @@ class _System:
                      _block_mean(r, 0, dec, n_rows)[1], w, ones,
                      _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
                      tuple(values), None, win, x_e, om, dec, site_rows,
-                     np.zeros(0) if site is None else site.at - site.prior_mean,
-                     np.zeros((0, 0)) if site is None else site.prior_precision)
+                     np.zeros(0) if site is None else np.asarray(site.at, dtype=float),
+                     1.0 if site is None else site.prior_sd ** -2.0)
         size = 16.0 * om.size * len(basis.channel_x_m) * sum(v.shape[-1] for v in values)
         if size > PHASE_CACHE_BYTES:
             return system
@@ -563,9 +561,9 @@ class _System:
         si = np.arange(n_u - n_m, n_u)
 
         def site_prior(n_mat: np.ndarray, b: np.ndarray) -> None:
-            # the stiffnesses' prior, for their step from where the residual was taken
-            n_mat[np.ix_(si, si)] += self.site_precision
-            b[si] -= self.site_precision @ self.site_at
+            # the stiffnesses' prior about the nominal track, for their step from site_at
+            n_mat[si, si] += self.site_precision
+            b[si] -= self.site_precision * self.site_at
 
         def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
             n_mat, b = n_data / scale, rhs / scale
@@ -596,8 +594,8 @@ class _System:
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
         c = delta[ci]
-        d = self.site_at + delta[si]
-        objective = chi2 * dof + float(np.sum(prec * c**2)) + float(d @ self.site_precision @ d)
+        objective = chi2 * dof + float(np.sum(prec * c**2)) + self.site_precision * float(
+            np.sum((self.site_at + delta[si]) ** 2))
         if rail is not None:
             objective += float(c @ rail.precision @ c - 2.0 * c @ rail.shift)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
@@ -674,8 +672,7 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
         return st, None
     try:
         site = None if sensitivity is None or sol.site is None else SiteUnknowns(
-            site_columns(ax, speeds_mps, basis, sol, sensitivity), sol.site_delta,
-            np.zeros(sol.site_delta.size), np.eye(sol.site_delta.size) * site_prior**-2.0)
+            site_columns(ax, speeds_mps, basis, sol, sensitivity), sol.site_delta, site_prior)
         fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model,
                             rail, site)
     except np.linalg.LinAlgError:

@@ -593,18 +593,15 @@ def _delta_columns(win_b: Windows, v: np.ndarray, a: np.ndarray, channel_x_m: np
 
 
 def site_columns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
-                 sensitivity: SiteSensitivity, sleeper_x_m: np.ndarray | None = None
-                 ) -> np.ndarray:
-    """(n_m, n_ch, n_s): the change of ``sol``'s model of every sample per unit of the
-    ln Kt of each sleeper of ``sleeper_x_m`` (m; default ``sol.site_sleeper_x_m``, the
-    ones it fitted), at its loads and kinematics: the site fit's columns, for a fit that
-    takes the stiffnesses up again with more unknowns (`wim_estimator.rail_profile.
-    profile_loads`'s ``site``)."""
+                 sensitivity: SiteSensitivity) -> np.ndarray:
+    """(n_m, n_ch, n_s): the change of ``sol``'s model of every sample per unit of each
+    fitted sleeper's ln Kt (``sol.site_sleeper_x_m``), at its loads and kinematics: the
+    site fit's columns, for a fit that takes the stiffnesses up again with more unknowns
+    (`wim_estimator.rail_profile.profile_loads`'s ``site``)."""
     x_ref = float(np.mean(basis.channel_x_m))
     v = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
     win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref), v)
-    sleepers = sol.site_sleeper_x_m if sleeper_x_m is None else sleeper_x_m
-    pair = sensitivity.pairs(basis.channel_x_m, sleepers)
+    pair = sensitivity.pairs(basis.channel_x_m, sol.site_sleeper_x_m)
     return _delta_columns(win, v, sol.loads_n, basis.channel_x_m, sensitivity, pair, 1)
 
 
