@@ -69,7 +69,6 @@ from wim_estimator.kinematics import AxleKinematics, TrainLayout, reversal
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS, site_solve
 from wim_estimator.passage import Passage, passage_kinematics, sound_head
 from wim_estimator.rail_profile import (
-    PROFILE_MIN_SPEED_MPS,
     SITE_RAIL_PASSAGES,
     ProfileModel,
     add_profile,
@@ -312,8 +311,8 @@ def fit_passage(
             sol = weigh_static(y[:, keep], axles, speeds, basis, sol, passage.layout(),
                                t[keep] - t[keep][0], dyn, rail,
                                ProfileModel(track_k_n_per_m=track_stiffness(config.track)),
-                               site_learnt=not untaught, nominal=model.basis,
-                               sensitivity=model.sensitivity, options=cfg.solver)
+                               site_learnt=not untaught, sensitivity=model.sensitivity,
+                               site_prior=cfg.solver.site_prior)
         solutions[rail] = sol
         fits[rail] = RailFit(idx, passage.t_s(passage.start_ns)[keep], y[:, keep], sol)
     mode = "calibrated" if calibrated and all(calibrated) else cfg.mode
@@ -534,9 +533,8 @@ def not_weighed_report(passage_id: str, site_id: str, start_ns: int, end_ns: int
 def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Basis,
                  sol: Solution, layout: TrainLayout | None, t_s: np.ndarray,
                  dyn: DynamicLearning, rail: str, profile: ProfileModel | None = None,
-                 site_learnt: bool = True, nominal: Basis | None = None,
-                 sensitivity: SiteSensitivity | None = None,
-                 options: SolverOptions | None = None) -> Solution:
+                 site_learnt: bool = True, sensitivity: SiteSensitivity | None = None,
+                 site_prior: float = SolverOptions.site_prior) -> Solution:
     """``sol`` with the static loads of a bouncing train and errors that include the
     dynamics (`static_loads`, `rail_profile.add_profile` with ``profile`` and what the
     site's earlier passages told of its rail, ``dyn.rail``, `weigh_dynamic`); the site
@@ -545,16 +543,12 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     knows `SITE_RAIL_PASSAGES` passages' worth of its rail, a profile fit is weighed with
     the table's errors of fits without it (``profile_alone``): larger, as they are. A
     fast train at a site that has learnt nothing yet (not ``site_learnt``: ``sol`` is its
-    own site fit, `learnt_site.SiteSolve.untaught`) is weighed with the table's train-wide
-    error of such passages (`ZoneTable.common_rel_untaught`), its profile fit alone, and
-    teaches neither the rail nor the roughness from its locomotives (their errors hold
-    the site fit's too).
-
-    With ``sensitivity`` (``nominal``'s), the profile fit fits the site's sleeper
-    stiffnesses again together with the rail and the loads (`add_profile`), from the
-    passage's own site fit: ``sol`` when it fitted one, else solved here on ``nominal``
-    with ``options`` (a fast train at a learnt site is weighed on the learnt track with
-    no site fit of its own; its constant loads stay those).
+    own site fit, `learnt_site.SiteSolve.untaught`) has its profile fit fit the site's
+    stiffnesses again with the rail (``sensitivity``; ``site_prior`` the solver's prior of
+    each about the nominal track), is weighed with the table's train-wide error of such
+    passages (`ZoneTable.common_rel_untaught`), its profile fit alone, and teaches
+    neither the rail nor the roughness from its locomotives (their errors hold the site
+    fit's too).
 
     The profile fit runs only for a train with a reference vehicle: the table's errors
     are of the field benchmark's traffic, every train led by a locomotive, and without
@@ -579,14 +573,9 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
         # it is weighed alone (as the table's were) and tells nothing of the rail
         given = dyn.rail.worth(SITE_RAIL_PASSAGES) if dyn.rail is not None and site_learnt \
             else None
-        on, own = basis, sol
-        if (sensitivity is not None and nominal is not None and sol.site is None
-                and float(np.mean(speeds)) > PROFILE_MIN_SPEED_MPS):
-            opt = options or SolverOptions()
-            on, own = nominal, solve(y, axles, speeds, nominal, "best", opt, sensitivity)
-        st, fit = add_profile(st, axles, speeds, on, own, vehicles, vehicle_of, profile,
-                              rail=given, sensitivity=sensitivity,
-                              site_prior=(options or SolverOptions()).site_prior)
+        st, fit = add_profile(st, axles, speeds, basis, sol, vehicles, vehicle_of, profile,
+                              rail=given, sensitivity=None if site_learnt else sensitivity,
+                              site_prior=site_prior)
         st = replace(st, profile_rail=knows_rail(given))
         if site_learnt:
             dyn.rail = learn_rail(dyn.rail, fit.evidence if fit is not None else None)

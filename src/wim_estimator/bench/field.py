@@ -371,9 +371,8 @@ def run_site(args: tuple[str, int, tuple[float, ...]] | tuple[str, int, tuple[fl
                 st = static_loads(y, ax, sp, model, sol, known, train.vehicle_index, t_s)
                 st = replace(st, site_learnt=not fit.untaught)
                 if n == ZONES[0]:  # (the longer zones, the site-design comparison: as before)
-                    # (the rail profile fit refits the stiffnesses: on the own site fit)
-                    st, alone = add_profile(st, ax, sp, basis, base, known, train.vehicle_index,
-                                            sensitivity=sens)
+                    st, alone = add_profile(st, ax, sp, model, sol, known, train.vehicle_index,
+                                            sensitivity=sens if fit.untaught else None)
                     st = replace(st, profile_rail=False)  # until `_with_site_rail` gives it
                     if alone is not None and not fit.untaught:  # (as `weigh_static`)
                         rails[lc].append((k, alone))
