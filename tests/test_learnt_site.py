@@ -91,9 +91,11 @@ def test_a_fast_train_before_any_slow_one_reports_the_untaught_train_error(paper
     zone = table.zone(10, noise_level_n(sol))
     assert zone.common_rel_untaught and zone.gain_untaught  # (the shipped table has them)
     rel = table.common_rel(zone, 20.0, dyn.k, rail_known=False, site_learnt=False)
+    i = table.speeds_mps.index(20.0)  # (a table speed: no interpolation)
+    assert rel == pytest.approx(math.hypot(dyn.k * zone.common_rel_untaught[i],
+                                           zone.gain[i], zone.gain_untaught[i]), rel=1e-12)
     total_n = float(np.abs(sol.loads_n).sum())
     assert sol.train_std_n >= 0.99 * rel * total_n
-    assert rel > table.common_rel(zone, 20.0, dyn.k, rail_known=False)
     assert dyn.rail is None
 
 

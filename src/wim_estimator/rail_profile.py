@@ -663,11 +663,13 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     ``site_prior`` each (`SiteUnknowns`): one passage's site fit on constant loads takes
     the part of the bounce that is alike at every axle for a pattern of stiffnesses
     (coherently over a long train of like wagons), and fitted together with the rail
-    the bounce goes to the profile. On the field bench's training sites (3000-3007, 15-40
-    m/s, untaught): the train mass rms on class 5, 20 m/s, realistic cells 0.92 % on the
-    own site fit, 0.56 % fitted jointly, 0.55 % on the site a 5 m/s train taught; a
-    Bo'Bo' and 30 Shimmns as a site's first train, 20 m/s, seed cells, -5.67 % and
-    -1.32 % (docs/estimator.md)."""
+    the bounce goes to the profile. On the field bench's training sites (3000-3007 per
+    rail class, one train per speed after a 5 m/s one, no rail given), class 5, 20 m/s,
+    realistic cells, the train mass rms on the own site fit 1.50 %, fitted jointly
+    0.96 %, on the track the 5 m/s train taught 1.24 %; a Bo'Bo' and 30 Shimmns as a
+    site's first train, 20 m/s, seed cells, -5.67 % and -1.32 % (docs/estimator.md). Given
+    the site's rail, the learnt track does better than the joint fit, which is for the
+    untaught passages only (`wim_estimator.estimate.weigh_static`)."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
