@@ -543,12 +543,12 @@ def weigh_static(y: np.ndarray, axles: RigidAxles, speeds: np.ndarray, basis: Ba
     knows `SITE_RAIL_PASSAGES` passages' worth of its rail, a profile fit is weighed with
     the table's errors of fits without it (``profile_alone``): larger, as they are. A
     fast train at a site that has learnt nothing yet (not ``site_learnt``: ``sol`` is its
-    own site fit, `learnt_site.SiteSolve.untaught`) has its profile fit fit the site's
-    stiffnesses again with the rail (``sensitivity``; ``site_prior`` the solver's prior of
-    each about the nominal track), is weighed with the table's train-wide error of such
-    passages (`ZoneTable.common_rel_untaught`), its profile fit alone, and teaches
-    neither the rail nor the roughness from its locomotives (their errors hold the site
-    fit's too).
+    own site fit, `learnt_site.SiteSolve.untaught`) gets a profile fit that fits the site's
+    stiffnesses again with the rail and the loads (``sensitivity``, the nominal basis's;
+    ``site_prior`` the solver's prior of each about the nominal track), is weighed with the
+    table's train-wide error of such passages (`ZoneTable.common_rel_untaught`), its
+    profile fit alone, and teaches neither the rail nor the roughness from its
+    locomotives (their errors hold the site fit's too).
 
     The profile fit runs only for a train with a reference vehicle: the table's errors
     are of the field benchmark's traffic, every train led by a locomotive, and without

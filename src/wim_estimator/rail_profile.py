@@ -431,8 +431,9 @@ class _System:
     harmonic's e^{i Omega (x - x_e)} ((n_k, n_ch, n_b) complex, `phase_rows`: a vehicle's
     response is a complex factor per harmonic, so the mass passes only rescale these;
     kept when they fit in `PHASE_CACHE_BYTES`, else made per chunk from the axle's
-    samples). A row is the mean of ``decimate`` samples (the last one of fewer, weighed
-    by how many)."""
+    samples), and the block means of the sleepers' stiffness columns when the fit takes
+    them up again (`SiteUnknowns`; none otherwise). A row is the mean of ``decimate``
+    samples (the last one of fewer, weighed by how many)."""
 
     sol: Solution
     offsets_m: np.ndarray
