@@ -217,12 +217,8 @@ def test_the_site_columns_are_the_model_s_derivative_in_each_stiffness(zone):
     adj = ax.adjusted(own.shift_m, own.speed_scale, float(np.mean(basis.channel_x_m)))
 
     def model(delta: np.ndarray) -> np.ndarray:
-        win = sens.corrected(basis, own.site_sleeper_x_m, delta).windows(
-            adj, sp * own.speed_scale)
-        out = np.zeros(y.shape)
-        for i in range(win.n_axles):
-            out[:, win.k0[i]:win.k1[i]] += own.loads_n[i] * win.values[i]
-        return out
+        return sens.corrected(basis, own.site_sleeper_x_m, delta).windows(
+            adj, sp * own.speed_scale).combine(own.loads_n)
 
     for m in range(cols.shape[0]):
         step = np.zeros(cols.shape[0])
