@@ -54,7 +54,7 @@ from wim_estimator.dynamic import (
 )
 from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.sensitivity import SiteSensitivity
-from wim_estimator.solver import Solution, SolverOptions, site_columns
+from wim_estimator.solver import Solution, SolverOptions, kinematic_columns, site_columns
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
 from wim_model.vehicles import Vehicle
@@ -201,16 +201,21 @@ class RailEvidence:
 
 
 @dataclass(frozen=True, eq=False)
-class SiteUnknowns:
-    """The site's sleeper stiffnesses as further unknowns of a profile fit: ``columns``
-    (n_m, n_ch, n_s) the change of the solution's model per unit of each sleeper's ln Kt
-    (`wim_estimator.solver.site_columns`), ``at`` (n_m,) the stiffnesses the solution's
-    residual was taken at, ``prior_sd`` the standard deviation of each about the nominal
-    track (ln Kt: the solver's ``site_prior``)."""
+class ExtraUnknowns:
+    """Parameters the solver fitted on constant loads, taken up again as unknowns of a
+    profile fit (the site's sleeper stiffnesses, ln Kt: `wim_estimator.solver.
+    site_columns`; the kinematics' shift, m, and speed scale: `kinematic_columns`):
+    ``columns`` (n_m, n_ch, n_s) the change of the solution's model per unit of each,
+    ``at`` (n_m,) the values the solution's residual was taken at, ``prior_sd`` (n_m,)
+    the standard deviation of each about 0 (the nominal track; the counter's motion)."""
 
     columns: np.ndarray
     at: np.ndarray
-    prior_sd: float
+    prior_sd: np.ndarray
+
+    def __add__(self, other: ExtraUnknowns) -> ExtraUnknowns:
+        return ExtraUnknowns(np.concatenate([self.columns, other.columns]),
+                             np.r_[self.at, other.at], np.r_[self.prior_sd, other.prior_sd])
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,7 +323,7 @@ def _axle_functions(model: ProfileModel, train_vehicles: Sequence[Vehicle | None
 def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
                   train_vehicles: Sequence[Vehicle | None], vehicle_of: np.ndarray,
                   model: ProfileModel | None = None, rail: RailEvidence | None = None,
-                  site: SiteUnknowns | None = None) -> ProfileSolution:
+                  extra: ExtraUnknowns | None = None) -> ProfileSolution:
     """Static wheel loads of one passage with the rail profile as the shared unknown.
 
     Parameters
@@ -332,6 +337,8 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     model : the profile's representation and prior (`ProfileModel`).
     rail : what other passages over the site told of its rail (`RailEvidence`, of the
         same ``model``'s harmonics), added to the spectrum's prior; None: the prior alone.
+    extra : parameters ``sol`` fitted on constant loads, fitted again with the profile
+        (`ExtraUnknowns`, `add_profile`); None: kept as ``sol`` fitted them.
 
     A vehicle's response depends on its mass (a loaded wagon's body bounce is near 2 Hz
     at 6 % damping: 3 % more mass moves it 1.5 %, which changes the response near
@@ -356,7 +363,7 @@ def profile_loads(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Sol
     if rail is not None and (rail.precision.shape != (n_c, n_c) or rail.shift.shape != (n_c,)):
         raise RecordError("rail", f"evidence of {rail.shift.shape} harmonics, the model has "
                           f"{n_c}")
-    system = _System.build(ax, speeds_mps, basis, sol, model, site)
+    system = _System.build(ax, speeds_mps, basis, sol, model, extra)
     starts = {"constant": (sol.loads_n, False), "constant_by_axle": (sol.loads_n, True),
               "nominal": (_nominal_loads_n(train_vehicles, vehicle_of, sol.loads_n), True)}
     fits = [_descend(system, model, train_vehicles, vehicle_of, rail, *starts[s])
@@ -432,7 +439,7 @@ class _System:
     response is a complex factor per harmonic, so the mass passes only rescale these;
     kept when they fit in `PHASE_CACHE_BYTES`, else made per chunk from the axle's
     samples), and the block means of the sleepers' stiffness columns when the fit takes
-    them up again (`SiteUnknowns`; none otherwise). A row is the mean of ``decimate``
+    them up again (`ExtraUnknowns`; none otherwise). A row is the mean of ``decimate``
     samples (the last one of fewer, weighed by how many)."""
 
     sol: Solution
@@ -449,13 +456,13 @@ class _System:
     x_e_m: float
     om: np.ndarray  # (n_k,) the harmonics' wavenumbers (rad/m)
     dec: int
-    site_rows: np.ndarray  # (n_m, n_ch, n_rows) block means of the stiffnesses' columns
-    site_at: np.ndarray  # (n_m,) the stiffnesses the residual was taken at (ln Kt)
-    site_precision: float  # of each stiffness about the nominal track (1 / ln Kt^2)
+    extra_rows: np.ndarray  # (n_m, n_ch, n_rows) block means of the extra unknowns' columns
+    extra_at: np.ndarray  # (n_m,) the values the residual was taken at
+    extra_precision: np.ndarray  # (n_m,) of each about 0 (1 / its unit^2)
 
     @classmethod
     def build(cls, ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
-              model: ProfileModel, site: SiteUnknowns | None = None) -> _System:
+              model: ProfileModel, extra: ExtraUnknowns | None = None) -> _System:
         x_ref = float(np.mean(basis.channel_x_m))
         adj = ax.adjusted(sol.shift_m, sol.speed_scale, x_ref)
         sp = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
@@ -476,14 +483,15 @@ class _System:
                  for i in range(win.n_axles)]
         first, values = [f for f, _ in means], [v for _, v in means]
         n_ch = r.shape[0]
-        site_rows = (np.zeros((0, n_ch, n_rows)) if site is None
-                     else _block_mean(site.columns, 0, dec, n_rows)[1])
+        extra_rows = (np.zeros((0, n_ch, n_rows)) if extra is None
+                      else _block_mean(extra.columns, 0, dec, n_rows)[1])
         system = cls(sol, np.asarray(adj.offsets_m, dtype=float), sp,
                      _block_mean(r, 0, dec, n_rows)[1], w, ones,
                      _block_mean(tau, 0, dec, n_rows)[1][0], np.array(first, dtype=int),
-                     tuple(values), None, win, x_e, om, dec, site_rows,
-                     np.zeros(0) if site is None else np.asarray(site.at, dtype=float),
-                     1.0 if site is None else site.prior_sd ** -2.0)
+                     tuple(values), None, win, x_e, om, dec, extra_rows,
+                     np.zeros(0) if extra is None else np.asarray(extra.at, dtype=float),
+                     np.zeros(0) if extra is None
+                     else np.asarray(extra.prior_sd, dtype=float) ** -2.0)
         size = 16.0 * om.size * len(basis.channel_x_m) * sum(v.shape[-1] for v in values)
         if size > PHASE_CACHE_BYTES:
             return system
@@ -512,7 +520,7 @@ class _System:
         n_ax = self.sol.loads_n.size
         n_k = model.harmonics().size
         last = self.first + np.array([v.shape[-1] for v in self.values], dtype=int)
-        n_m = self.site_rows.shape[0]
+        n_m = self.extra_rows.shape[0]
         rest = np.arange(n_ax, n_ax + 2 * n_k + 2 * n_ch + n_m)
         for c0 in range(0, n_rows, CHUNK_ROWS):
             c1 = min(n_rows, c0 + CHUNK_ROWS)
@@ -531,7 +539,7 @@ class _System:
             for j in range(n_ch):
                 design[n_s + 2 * n_k + j, j] = self.ones[c0:c1]
                 design[n_s + 2 * n_k + n_ch + j, j] = self.drift[c0:c1]
-            design[n_s + 2 * n_k + 2 * n_ch:] = self.site_rows[:, :, c0:c1]
+            design[n_s + 2 * n_k + 2 * n_ch:] = self.extra_rows[:, :, c0:c1]
             yield c0, c1, np.r_[seen, rest], design
 
     def fit(self, model: ProfileModel, train_vehicles: Sequence[Vehicle | None],
@@ -544,7 +552,7 @@ class _System:
         n_ch, n_rows = self.rows.shape
         n_ax = sol.loads_n.size
         n_c = 2 * model.harmonics().size
-        n_m = self.site_rows.shape[0]
+        n_m = self.extra_rows.shape[0]
         n_u = n_ax + n_c + 2 * n_ch + n_m
         z = _axle_functions(model, train_vehicles, vehicle_of, scale_loads_n, self.offsets_m,
                             self.speeds_mps, by_axle)
@@ -561,10 +569,10 @@ class _System:
                        n_ax + n_c + n_ch + np.nonzero(~used)[0]]
         si = np.arange(n_u - n_m, n_u)
 
-        def site_prior(n_mat: np.ndarray, b: np.ndarray) -> None:
-            # the stiffnesses' prior about the nominal track, for their step from site_at
-            n_mat[si, si] += self.site_precision
-            b[si] -= self.site_precision * self.site_at
+        def extra_prior(n_mat: np.ndarray, b: np.ndarray) -> None:
+            # the extra unknowns' prior about 0, for their step from extra_at
+            n_mat[si, si] += self.extra_precision
+            b[si] -= self.extra_precision * self.extra_at
 
         def posterior(scale: float) -> tuple[np.ndarray, np.ndarray]:
             n_mat, b = n_data / scale, rhs / scale
@@ -572,7 +580,7 @@ class _System:
             if rail is not None:
                 n_mat[np.ix_(ci, ci)] += rail.precision
                 b[ci] += rail.shift
-            site_prior(n_mat, b)
+            extra_prior(n_mat, b)
             n_mat[pinned, pinned] = 1.0
             return _inverse(n_mat), b
 
@@ -580,7 +588,7 @@ class _System:
             # the harmonics' likelihood, the other unknowns (flat, the stiffnesses at
             # their prior) integrated out: the Schur complement of the data's information
             n_mat, b = n_data / scale, rhs / scale
-            site_prior(n_mat, b)
+            extra_prior(n_mat, b)
             n_mat[pinned, pinned] = 1.0
             o = np.setdiff1d(np.arange(n_u), ci)
             g = _inverse(n_mat[np.ix_(o, o)]) @ n_mat[np.ix_(o, ci)]
@@ -595,8 +603,8 @@ class _System:
         dof = max(1, int(used.sum()) * n_rows - n_u)
         chi2 = float(np.sum(self.w * misfit**2) / dof)
         c = delta[ci]
-        objective = chi2 * dof + float(np.sum(prec * c**2)) + self.site_precision * float(
-            np.sum((self.site_at + delta[si]) ** 2))
+        objective = chi2 * dof + float(np.sum(prec * c**2)) + float(
+            np.sum(self.extra_precision * (self.extra_at + delta[si]) ** 2))
         if rail is not None:
             objective += float(c @ rail.precision @ c - 2.0 * c @ rail.shift)
         scale = correlation_samples(misfit, used) * max(chi2, 1.0)
@@ -674,10 +682,32 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
-        site = None if sensitivity is None or sol.site is None else SiteUnknowns(
-            site_columns(ax, speeds_mps, basis, sol, sensitivity), sol.site_delta, site_prior)
         fit = profile_loads(ax, speeds_mps, basis, sol, train_vehicles, vehicle_of, model,
-                            rail, site)
+                            rail, _extra_unknowns(ax, speeds_mps, basis, sol, sensitivity,
+                                                  site_prior))
     except np.linalg.LinAlgError:
         return st, None  # a singular fit (an axle without samples): the others stand
     return replace(st, profile_loads_n=fit.loads_n, profile_fitted=fit.fitted), fit
+
+
+# The kinematics' prior in a profile fit that takes them up again (`add_profile`): the
+# counter's motion, to (shift m, speed scale) of this standard deviation.
+KINEMATICS_PRIOR_SD = (0.1, 0.01)
+
+
+def _extra_unknowns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
+                    sensitivity: SiteSensitivity | None, site_prior: float
+                    ) -> ExtraUnknowns | None:
+    """What ``sol`` fitted on constant loads that a profile fit takes up again: its
+    refined kinematics, and its own site fit's stiffnesses with ``sensitivity``
+    (`add_profile`)."""
+    parts = []
+    if sensitivity is not None and sol.site is not None:
+        n_m = sol.site_delta.size
+        parts.append(ExtraUnknowns(site_columns(ax, speeds_mps, basis, sol, sensitivity),
+                                   sol.site_delta, np.full(n_m, site_prior)))
+    if sol.shift_m != 0.0 or sol.speed_scale != 1.0:
+        parts.append(ExtraUnknowns(kinematic_columns(ax, speeds_mps, basis, sol),
+                                   np.array([sol.shift_m, sol.speed_scale - 1.0]),
+                                   np.array(KINEMATICS_PRIOR_SD)))
+    return sum(parts[1:], parts[0]) if parts else None

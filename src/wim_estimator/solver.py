@@ -592,17 +592,36 @@ def _delta_columns(win_b: Windows, v: np.ndarray, a: np.ndarray, channel_x_m: np
     return out
 
 
+def _solution_windows(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution
+                      ) -> tuple[Windows, np.ndarray, float]:
+    """``sol``'s design (the axles placed with its kinematics), the speeds it was made at
+    (m/s) and the refinement's pivot (m)."""
+    x_ref = float(np.mean(basis.channel_x_m))
+    v = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
+    return basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref), v), v, x_ref
+
+
 def site_columns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
                  sensitivity: SiteSensitivity) -> np.ndarray:
     """(n_m, n_ch, n_s): the change of ``sol``'s model of every sample per unit of each
     fitted sleeper's ln Kt (``sol.site_sleeper_x_m``), at its loads and kinematics: the
     site fit's columns, for a fit that takes the stiffnesses up again with more unknowns
-    (`wim_estimator.rail_profile.profile_loads`'s ``site``)."""
-    x_ref = float(np.mean(basis.channel_x_m))
-    v = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
-    win = basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref), v)
+    (`wim_estimator.rail_profile.profile_loads`'s ``extra``)."""
+    win, v, _ = _solution_windows(ax, speeds_mps, basis, sol)
     pair = sensitivity.pairs(basis.channel_x_m, sol.site_sleeper_x_m)
     return _delta_columns(win, v, sol.loads_n, basis.channel_x_m, sensitivity, pair, 1)
+
+
+def kinematic_columns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution
+                      ) -> np.ndarray:
+    """(2, n_ch, n_s): the change of ``sol``'s model of every sample per metre of the
+    refinement's common shift and per unit of its speed scale, at its loads and
+    kinematics: the refinement's Gauss-Newton columns, for a fit that takes the
+    kinematics up again with more unknowns (`wim_estimator.rail_profile.profile_loads`'s
+    ``extra``)."""
+    win, _, x_ref = _solution_windows(ax, speeds_mps, basis, sol)
+    return np.stack([win.combine(sol.loads_n, slope=True),
+                     win.combine(sol.loads_n, slope=True, weight_x=x_ref)])
 
 
 def _box(table: np.ndarray, n: int) -> np.ndarray:
