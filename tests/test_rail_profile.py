@@ -18,7 +18,14 @@ from wim_estimator.rail_profile import ProfileModel, RailEvidence, add_profile, 
 from wim_estimator.solver import SolverOptions, solve
 from wim_model.irregularity import psd_function
 from wim_model.rough_rail import wheel_force_transfer
-from wim_model.vehicles import Train, paper8_train, passenger_coach, sgns, shimmns
+from wim_model.vehicles import (
+    Train,
+    locomotive_bobo,
+    paper8_train,
+    passenger_coach,
+    sgns,
+    shimmns,
+)
 from wim_msgs_py.errors import RecordError
 from zone_basis import CH, RATE, tabulated
 
@@ -117,6 +124,43 @@ def test_the_masses_estimated_cost_a_little_and_later_passes_win_some_of_it_back
           f"{100 * passes:.2f} % (z rms {z_passes:.2f})")
     assert passes < 0.9 * one < 0.3 * const
     assert z_passes < z_one
+
+
+def test_the_kinematics_taken_up_again_give_back_what_the_refinement_took_of_the_bounce(
+        basis):
+    """A long train of like wagons (a Bo'Bo' and 12 loaded Shimmns, the model exact) and a
+    counter whose speed is 1 % high (positions scaled about the zone's middle, as the
+    solver's refinement does): the wagons bounce alike on the one rail, and the solver's
+    refinement on constant loads takes that alike part for kinematics too; the profile fit
+    that fits the shift and speed scale again with the rail (`add_profile`) finds the
+    counter's error, and weighs the vehicles nearer their static loads than the profile
+    fit on the solver's kinematics."""
+    train = Train((locomotive_bobo("l"), *(shimmns("loaded", f"w{i}") for i in range(12))))
+    opt = SolverOptions(site_fit=False, conservation_scale=False)
+    x_ref, high = float(np.mean(CH)), 1.01
+    true_eps = 1.0 / high - 1.0
+    rng = np.random.default_rng(4)
+    eps_err, kept_err, took_err = [], [], []
+    for _ in range(3):
+        y, ax, sp, q, _ = _passage(basis, train, 20.0, rng)
+        ax, sp = ax.adjusted(0.0, high, x_ref), sp * high
+        sol = solve(y, ax, sp, basis, "best", opt)
+        st = StaticSolution(sol.loads_n, sol.std_n, np.diag(sol.std_n**2), np.zeros(0),
+                            np.zeros(13, dtype=bool), np.full(13, np.nan))
+        kept = profile_loads(ax, sp, basis, sol, train.vehicles, train.vehicle_index, MODEL)
+        _, took = add_profile(st, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
+                              MODEL)
+        eps_err.append((sol.speed_scale - 1.0 - true_eps, took.extra[1] - true_eps))
+        mass = np.bincount(train.vehicle_index, q)
+        kept_err.append(np.bincount(train.vehicle_index, kept.loads_n) / mass - 1.0)
+        took_err.append(np.bincount(train.vehicle_index, took.loads_n) / mass - 1.0)
+    e = np.sqrt(np.mean(np.square(eps_err), axis=0))
+    kept_rms, took_rms = (float(np.sqrt(np.mean(np.square(a)))) for a in (kept_err, took_err))
+    print(f"speed scale error rms: refinement {100 * e[0]:.2f} %, taken up {100 * e[1]:.3f} "
+          f"%; vehicle mass rms: on the refinement {100 * kept_rms:.2f} %, taken up "
+          f"{100 * took_rms:.2f} %")
+    assert e[1] < 0.2 * e[0]
+    assert took_rms < 0.3 * kept_rms
 
 
 def test_how_a_load_is_shared_between_axles_is_modelled(basis, monkeypatch):

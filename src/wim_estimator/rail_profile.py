@@ -231,7 +231,9 @@ class ProfileSolution:
     (n_vehicles,) the vehicles whose forces the profile drives (a type the catalogue does
     not know, or whose axles are not its type's, keeps constant forces in the fit),
     ``evidence`` what this passage alone tells of the rail (`RailEvidence`, the data
-    weighed as the second pass did)."""
+    weighed as the second pass did), ``extra`` (n_m,) the values of the fit's
+    `ExtraUnknowns` (in their order: stiffnesses, then shift m and speed scale - 1;
+    empty without)."""
 
     loads_n: np.ndarray
     cov: np.ndarray
@@ -240,6 +242,7 @@ class ProfileSolution:
     objective: float
     fitted: np.ndarray
     evidence: RailEvidence
+    extra: np.ndarray
     _design: _System | None = field(default=None, repr=False)
     _inputs: tuple = field(default=(), repr=False)  # (model, vehicles, vehicle of axle)
 
@@ -613,7 +616,8 @@ class _System:
         fitted = np.array([any(z[i] is not None for i in np.nonzero(vehicle_of == k)[0])
                            for k in range(len(train_vehicles))], dtype=bool)
         return ProfileSolution(sol.loads_n + delta[:n_ax], n_inv[:n_ax, :n_ax], delta[ci],
-                               scale, objective, fitted, evidence(scale), self,
+                               scale, objective, fitted, evidence(scale),
+                               self.extra_at + delta[si], self,
                                (model, tuple(train_vehicles), vehicle_of))
 
 
@@ -678,7 +682,15 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     0.96 %, on the track the 5 m/s train taught 1.24 %; a Bo'Bo' and 30 Shimmns as a
     site's first train, 20 m/s, seed cells, -5.67 % and -1.32 % (docs/estimator.md). Given
     the site's rail, the learnt track does better than the joint fit, which is for the
-    untaught passages only (`wim_estimator.estimate.weigh_static`)."""
+    untaught passages only (`wim_estimator.estimate.weigh_static`).
+
+    Where the solver refined the kinematics (``sol.shift_m``, ``sol.speed_scale``), they
+    are unknowns of the profile fit too, about the counter's motion (`KINEMATICS_PRIOR_SD`):
+    the refinement on constant loads takes the part of the bounce that is alike at every
+    axle for a speed error, coherently over a long train of like wagons. A Bo'Bo' and 30
+    Shimmns, class 5, 20 m/s, realistic cells, the counter exact: the solver's speed scale
+    -0.70 % on the learnt track, the profile fit's +0.09 %, the train mass -3.24 % on the
+    refinement and +0.50 % taken up again (docs/estimator.md)."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
@@ -691,7 +703,9 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
 
 
 # The kinematics' prior in a profile fit that takes them up again (`add_profile`): the
-# counter's motion, to (shift m, speed scale) of this standard deviation.
+# counter's motion, to (shift m, speed scale) of this standard deviation. A regulariser
+# more than a prior: the data pin both to 0.2-0.4 mm and 0.01-0.03 % (the long train of
+# the docstring), and (0.02-1 m, 0.2-100 %) weigh it the same to 0.01 %.
 KINEMATICS_PRIOR_SD = (0.1, 0.01)
 
 
