@@ -441,9 +441,9 @@ class _System:
     harmonic's e^{i Omega (x - x_e)} ((n_k, n_ch, n_b) complex, `phase_rows`: a vehicle's
     response is a complex factor per harmonic, so the mass passes only rescale these;
     kept when they fit in `PHASE_CACHE_BYTES`, else made per chunk from the axle's
-    samples), and the block means of the sleepers' stiffness columns when the fit takes
-    them up again (`ExtraUnknowns`; none otherwise). A row is the mean of ``decimate``
-    samples (the last one of fewer, weighed by how many)."""
+    samples), and the block means of the columns of what the solver fitted that the fit
+    takes up again (`ExtraUnknowns`: stiffnesses, kinematics; none otherwise). A row is
+    the mean of ``decimate`` samples (the last one of fewer, weighed by how many)."""
 
     sol: Solution
     offsets_m: np.ndarray
@@ -588,7 +588,7 @@ class _System:
             return _inverse(n_mat), b
 
         def evidence(scale: float) -> RailEvidence:
-            # the harmonics' likelihood, the other unknowns (flat, the stiffnesses at
+            # the harmonics' likelihood, the other unknowns (flat, the extra ones at
             # their prior) integrated out: the Schur complement of the data's information
             n_mat, b = n_data / scale, rhs / scale
             extra_prior(n_mat, b)
@@ -673,7 +673,7 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     With ``sensitivity`` and a ``sol`` that fitted its own site (``sol.site``: a fast train
     at a site that has learnt nothing, `learnt_site.SiteSolve.untaught`), the sleepers'
     stiffnesses are unknowns of the profile fit too, about the nominal track at
-    ``site_prior`` each (`SiteUnknowns`): one passage's site fit on constant loads takes
+    ``site_prior`` each (`ExtraUnknowns`): one passage's site fit on constant loads takes
     the part of the bounce that is alike at every axle for a pattern of stiffnesses
     (coherently over a long train of like wagons), and fitted together with the rail
     the bounce goes to the profile. On the field bench's training sites (3000-3007 per
@@ -690,7 +690,9 @@ def add_profile(st: StaticSolution, ax: RigidAxles, speeds_mps: np.ndarray, basi
     axle for a speed error, coherently over a long train of like wagons. A Bo'Bo' and 30
     Shimmns, class 5, 20 m/s, realistic cells, the counter exact: the solver's speed scale
     -0.70 % on the learnt track, the profile fit's +0.09 %, the train mass -3.24 % on the
-    refinement and +0.50 % taken up again (docs/estimator.md)."""
+    refinement and +0.50 % taken up again (docs/estimator.md). As for the stiffnesses, it
+    is one Gauss-Newton step from the solver's fit (a 1 % speed scale moves an axle by
+    3 cm at the zone's ends, against influence lines a metre wide)."""
     if float(np.mean(speeds_mps)) <= min_speed_mps or sol.residual.size == 0:
         return st, None
     try:
