@@ -145,8 +145,9 @@ def test_the_kinematics_taken_up_again_give_back_what_the_refinement_took_of_the
         y, ax, sp, q, _ = _passage(basis, train, 20.0, rng)
         ax, sp = ax.adjusted(0.0, high, x_ref), sp * high
         sol = solve(y, ax, sp, basis, "best", opt)
+        n_veh = len(train.vehicles)
         st = StaticSolution(sol.loads_n, sol.std_n, np.diag(sol.std_n**2), np.zeros(0),
-                            np.zeros(13, dtype=bool), np.full(13, np.nan))
+                            np.zeros(n_veh, dtype=bool), np.full(n_veh, np.nan))
         kept = profile_loads(ax, sp, basis, sol, train.vehicles, train.vehicle_index, MODEL)
         _, took = add_profile(st, ax, sp, basis, sol, train.vehicles, train.vehicle_index,
                               MODEL)
