@@ -594,11 +594,11 @@ def _delta_columns(win_b: Windows, v: np.ndarray, a: np.ndarray, channel_x_m: np
 
 def _solution_windows(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution
                       ) -> tuple[Windows, np.ndarray, float]:
-    """``sol``'s design (the axles placed with its kinematics), the speeds it was made at
-    (m/s) and the refinement's pivot (m)."""
-    x_ref = float(np.mean(basis.channel_x_m))
-    v = np.asarray(speeds_mps, dtype=float) * sol.speed_scale
-    return basis.windows(ax.adjusted(sol.shift_m, sol.speed_scale, x_ref), v), v, x_ref
+    """``sol``'s design (the axles placed with its kinematics, as `_solve_best` placed
+    them), the speeds it was made at (m/s) and the refinement's pivot (m)."""
+    axles = _Axles(ax, np.asarray(speeds_mps, dtype=float), float(np.mean(basis.channel_x_m)))
+    eps = sol.speed_scale - 1.0
+    return axles.design(basis, sol.shift_m, eps), axles.v * (1.0 + eps), axles.x_ref
 
 
 def site_columns(ax: RigidAxles, speeds_mps: np.ndarray, basis: Basis, sol: Solution,
