@@ -20,7 +20,7 @@ from wim_estimator.learnt_site import MAX_MODEL_ERROR, MAX_SPEED_REFINE, learn_f
 from wim_estimator.rail_profile import add_profile
 from wim_estimator.results import ConfidenceLimits
 from wim_estimator.sensitivity import SiteLearning, get_sensitivity
-from wim_estimator.solver import site_columns, solve
+from wim_estimator.solver import kinematic_columns, site_columns, solve
 from wim_model import track as track_mod
 from wim_model.vehicles import Train, locomotive_bobo, shimmns
 from wim_msgs_py.vocabulary import PassageFlag
@@ -226,6 +226,33 @@ def test_the_site_columns_are_the_model_s_derivative_in_each_stiffness(zone):
         fd = (model(own.site_delta + step) - model(own.site_delta - step)) / 0.02
         assert np.abs(fd).max() > 0
         assert np.abs(cols[m] - fd).max() < 0.01 * np.abs(fd).max(), m
+
+
+def test_the_kinematic_columns_are_the_model_s_derivative_in_shift_and_speed_scale(zone):
+    """`kinematic_columns` against the model re-made with the axles placed at a shift or
+    speed scale a step either side of the solution's (its loads and speeds held, as in the
+    refinement's Gauss-Newton step), a central difference: the same within the basis's
+    tabulated slopes against its values (measured 1.4 % of the shift column's peak, the
+    same at steps of 0.1-10 mm; 0.2 % of the speed scale's)."""
+    basis, _ = zone
+    p = field.simulate_passage("fra-class-5", 1, 20.0, TRAIN, False)  # (model a: quick)
+    y = p.samples(field.record(p, "real", np.random.default_rng(1)), 10)
+    ax, sp = field._kinematics(p, np.random.default_rng(3), 10, y.shape[1])
+    own = solve(y, ax, sp, basis, "best")
+    cols = kinematic_columns(ax, sp, basis, own)
+    assert cols.shape == (2, *y.shape)
+    x_ref = float(np.mean(basis.channel_x_m))
+
+    def model(shift_m: float, scale: float) -> np.ndarray:
+        return basis.windows(ax.adjusted(shift_m, scale, x_ref),
+                             sp * own.speed_scale).combine(own.loads_n)
+
+    for col, (dx, ds) in zip(cols, ((1e-3, 0.0), (0.0, 1e-4)), strict=True):
+        h = dx + ds
+        fd = (model(own.shift_m + dx, own.speed_scale + ds)
+              - model(own.shift_m - dx, own.speed_scale - ds)) / (2.0 * h)
+        assert np.abs(fd).max() > 0
+        assert np.abs(col - fd).max() < 0.02 * np.abs(fd).max()
 
 
 def test_an_untaught_train_s_profile_fit_refits_the_site_and_leaves_the_bounce_out(zone):
