@@ -206,6 +206,54 @@ def test_the_calibrated_table_tells_the_truth_on_other_sites():
         "wagon_mass_error_pct_p95"]
 
 
+def _mixed_parity(sites: list[list[dict]]) -> list[list[dict]]:
+    """`_records`' sites with seeds whose parity is not their rail's (there class follows
+    the seed's parity): seeds 0, 2 | 5, 7 | 8, 10 | ..., unique, both rails in each fold."""
+    for s, site in enumerate(sites):
+        for r in site:
+            r["site"] = 2 * s + (s // 2) % 2
+    return sites
+
+
+def test_cross_validation_weighs_each_site_with_a_table_of_the_others_only():
+    """`cross_validate` weighs the even seeds with a table of the odd ones and back: a site
+    made absurd (its errors 30 x) changes nothing of its own fold's other sites, changes
+    the other fold's (its table learnt from it); and out of sample, on 120 sites, the
+    error bars still cover 2 sigma as a calibrated Gaussian does."""
+    rng = np.random.default_rng(13)
+    sites = _mixed_parity(_records(rng, 0, 120))
+    bad = copy.deepcopy(sites)
+    for r in bad[0]:  # seed 0: even
+        sol, st = r["fits"]["real", 10]
+        q = r["static_n"]
+        r["fits"]["real", 10] = (replace(sol, loads_n=q + 30.0 * (sol.loads_n - q)),
+                                 replace(st, loads_n=q + 30.0 * (st.loads_n - q)))
+    for s in (sites, bad):
+        field.cross_validate(s)
+
+    def best(site):
+        return np.concatenate([r["est"]["real", 10]["best"][1] for r in site])
+
+    even = [k for k, s in enumerate(sites) if s[0]["site"] % 2 == 0]
+    odd = [k for k, s in enumerate(sites) if s[0]["site"] % 2 == 1]
+    for k in even[1:]:
+        np.testing.assert_array_equal(best(bad[k]), best(sites[k]))
+    assert all(not np.allclose(best(bad[k]), best(sites[k]), rtol=1e-3) for k in odd)
+    recs = [r for s in sites for r in s]
+    stats = field._stats(field._errors(recs, ("real", 10), "best"))
+    assert 0.92 <= stats["coverage_2sigma"] <= 0.98
+    assert 0.90 <= stats["wagon_coverage_2sigma"] <= 0.98
+
+
+def test_cross_validation_needs_both_rails_in_each_fold(capsys):
+    sites = _records(np.random.default_rng(14), 0, 4)  # class 5 even, class 6 odd
+    with pytest.raises(SystemExit, match=r"--cross-validate: no site of .*fra-class-6.* even"):
+        field.cross_validate(sites)
+    with pytest.raises(SystemExit):
+        field.main(["--cross-validate", "--table", "t.json", "--fits", "f.pkl"])
+    assert "not with --table or --calibrate" in capsys.readouterr().err
+
+
 def test_a_third_estimate_is_tabled_and_taken_where_it_is_the_better():
     """With the rail profile fit's loads beside the others (above 10 m/s; below it the
     constant loads stand for it), `calibrate` tables its error law too, and `weigh_site`
@@ -436,6 +484,31 @@ def test_the_bench_weighs_saved_fits_and_states_the_noise_bound(one_site, tmp_pa
         assert b["goal_above_noise_floor"] == (b["goal_wagon_p95"] > b["wagon_noise_floor_pct_p95"])
         below = b["goal_wagon_p95"] <= b["wagon_modal_floor_pct_p95"]
         assert (f"fra-class-5/20/{lc}" in s["goal_below_modal_floor_cases"]) == below
+        # the ratios; one site per rail class: no interval over resampled sites
+        assert b["wagon_p95_ratio"] == pytest.approx(
+            b["best_wagon_p95"] / b["baseline_wagon_p95"])
+        assert b["wagon_p95_ratio_noise_floor"] == pytest.approx(
+            b["wagon_noise_floor_pct_p95"] / b["baseline_wagon_p95"])
+        assert b["wagon_p95_ratio_ci90"] == b["wagon_p95_ratio_noise_floor_ci90"] == [None, None]
+    assert s["wagon_p95_ratio_noise_floor_max"] == max(
+        b["wagon_p95_ratio_noise_floor"] for b in doc["bounds"].values())
+    assert s["table"] == "shipped"
+    # cross-validated: the same day as seeds 3 and 4, each fold weighed by the other's table
+    both = sites + [[dict(r, site=4) for r in copy.deepcopy(s)] for s in sites]
+    field.save_fits(tmp_path / "both.pkl", both, 6.0, "two sites")
+    assert field.main(["--fits", str(tmp_path / "both.pkl"), "--cross-validate", "--json"]) == 0
+    cv = json.loads(capsys.readouterr().out, parse_constant=_no_bare_nan)
+    assert cv["summary"]["table"].startswith("cross-validated")
+    assert cv["summary"]["sites_per_case"] == 2
+    # the two seeds' passages are the same, so each fold's table is the other's: the
+    # figures are those of the day weighed with a table of itself
+    table = field.calibrate([r for s in sites for r in s], "itself")
+    for site in both:
+        field.weigh_site(site, table)
+    own = field.summarise([r for s in both for r in s], (20.0,))
+    for case, c in own["best"].items():
+        assert cv["best"][case]["wagon_mass_error_pct_p95"] == pytest.approx(
+            c["wagon_mass_error_pct_p95"])
     assert s["wagon_p95_ratio_max_case"] in doc["best"]
     assert s["train_coverage_2sigma_min"] == min(c["train_coverage_2sigma"]
                                                  for c in doc["best"].values())

@@ -91,6 +91,7 @@ from scipy.special import erfc
 
 from wim_estimator.basis import Basis, BasisConfig, RigidAxles, get_basis
 from wim_estimator.bench.campaign import Campaign
+from wim_estimator.bench.resampling import site_bootstrap
 from wim_estimator.dynamic import ESTIMATORS as TABLE_ESTIMATORS
 from wim_estimator.dynamic import (
     LEVELS,
@@ -560,6 +561,27 @@ def calibrate(recs: list[dict[str, object]], source: str) -> DynamicTable:
                                  for n, z in zones.items()}, source=source)
 
 
+def cross_validate(sites: list[list[dict[str, object]]]) -> None:
+    """Weigh every site (`weigh_site`) with a table calibrated on the other sites, of the
+    other parity of site seed (2-fold cross-validation): out-of-sample figures from any
+    sites, the table's own training sites among them. Each fold's table is made from
+    half the sites, so its cells are noisier than a table of all of them.
+
+    Raises SystemExit when a fold would lack a rail class (at least one site of each
+    class of each parity is needed)."""
+    folds = [[s for s in sites if int(s[0]["site"]) % 2 == par] for par in (0, 1)]
+    for par, fold in enumerate(folds):
+        have = {s[0]["rail_class"] for s in fold}
+        if not set(RAIL_CLASSES) <= have:
+            raise SystemExit(f"wim-bench field: --cross-validate: no site of "
+                             f"{sorted(set(RAIL_CLASSES) - have)} with an "
+                             f"{('even', 'odd')[par]} seed (each fold needs both rails)")
+    for par in (0, 1):
+        table = calibrate([r for s in folds[1 - par] for r in s], "cross-validation fold")
+        for site in folds[par]:
+            weigh_site(site, table)
+
+
 @dataclass(frozen=True, eq=False)
 class _Row:
     """One calibration passage: static loads q (N), vehicle of each axle, kinds, speed,
@@ -951,6 +973,7 @@ def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
             ) -> dict[str, np.ndarray]:
     """Pooled errors (%) of ``estimator`` on (load cell, zone) ``key`` over ``recs``."""
     axle, wagon, train, inside, phys, w_inside, t_inside = [], [], [], [], [], [], []
+    w_site = []
     for r in recs:
         q = r["static_n"]
         est, std, vstd, tstd = r["est"][key][estimator]
@@ -962,12 +985,14 @@ def _errors(recs: list[dict[str, object]], key: tuple[str, int], estimator: str
             m = veh == k
             wagon.append((est[m].sum() / q[m].sum() - 1.0) * 100.0)
             w_inside.append(abs(est[m].sum() - q[m].sum()) <= 2.0 * vstd[k])
+            w_site.append(r["site"])
         train.append((est.sum() / q.sum() - 1.0) * 100.0)
         t_inside.append(abs(est.sum() - q.sum()) <= 2.0 * tstd)
     return {"axle": np.abs(np.concatenate(axle)), "wagon": np.abs(np.array(wagon)),
             "train": np.abs(np.array(train)), "inside": np.concatenate(inside),
             "physics": np.abs(np.concatenate(phys)), "wagon_inside": np.array(w_inside),
-            "train_inside": np.array(t_inside), "inside_by_train": inside}
+            "train_inside": np.array(t_inside), "inside_by_train": inside,
+            "wagon_site": np.array(w_site)}
 
 
 def _stats(e: dict[str, np.ndarray]) -> dict[str, float]:
@@ -1028,7 +1053,13 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
     of the bounce's own size (``bounce``: the Bayesian bound of any estimator that does
     not know the bounce beyond its variance, `bounce_rel`), each the p95 of the wagons'
     Gaussian errors of those standard errors (`gaussian_p95`); and what the modal fit of
-    every vehicle (ungated) and the rail profile fit of every vehicle achieved."""
+    every vehicle (ungated) and the rail profile fit of every vehicle achieved.
+
+    And how sure the case is of its ratio, best's wagon p95 over the baseline's
+    (``wagon_p95_ratio``), and of the ratio no linear unbiased estimator goes below, the
+    noise floor's p95 over the baseline's (``wagon_p95_ratio_noise_floor``): each with
+    its 90 % interval over the case's sites (`resampling.site_bootstrap`; null with
+    fewer than 2 sites)."""
     out = {}
     for rc in RAIL_CLASSES:
         for v in speeds:
@@ -1037,11 +1068,13 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
                 case = f"{rc}/{v:g}/{lc}"
                 f = _floors(sel, (lc, 10))
                 base = doc["baseline"][case]["wagon_mass_error_pct_p95"]
+                best = doc["best"][case]["wagon_mass_error_pct_p95"]
                 floor_c, floor_m = gaussian_p95(f["constant"]), gaussian_p95(f["modes"])
                 floor_b = gaussian_p95(f["bounce"]) if f["bounce"].size else float("nan")
                 out[case] = {
                     "baseline_wagon_p95": base, "goal_wagon_p95": 0.5 * base,
-                    "best_wagon_p95": doc["best"][case]["wagon_mass_error_pct_p95"],
+                    "best_wagon_p95": best,
+                    **_ratio_intervals(sel, (lc, 10), f["constant"]),
                     "wagon_noise_floor_pct_p95": floor_c,
                     "wagon_modal_floor_pct_p95": floor_m,
                     "wagon_bounce_floor_pct_p95": floor_b,
@@ -1051,6 +1084,29 @@ def bounds(doc: dict[str, dict[str, dict]], recs: list[dict[str, object]],
                     "goal_above_modal_floor": bool(0.5 * base > floor_m),
                     "goal_above_bounce_floor": bool(not 0.5 * base <= floor_b)}
     return out
+
+
+def _ratio_intervals(recs: list[dict[str, object]], key: tuple[str, int],
+                     floor_pct: np.ndarray) -> dict[str, object]:
+    """`bounds`' ratios of one case and their site-bootstrap intervals: best's wagon p95
+    over the baseline's, and the noise floor's (``floor_pct``, per wagon in `_errors`'
+    order, % of its mass) over the baseline's."""
+    best, base = _errors(recs, key, "best"), _errors(recs, key, "baseline")
+    sites = best["wagon_site"]
+    rows = np.column_stack([best["wagon"], base["wagon"], floor_pct]) \
+        if floor_pct.size == sites.size else np.empty((0, 3))
+    groups = [rows[sites == s] for s in np.unique(sites)] if rows.size else []
+
+    def ratio(x: np.ndarray) -> float:
+        return float(np.percentile(x[:, 0], 95) / np.percentile(x[:, 1], 95))
+
+    def floor_ratio(x: np.ndarray) -> float:
+        return gaussian_p95(x[:, 2]) / float(np.percentile(x[:, 1], 95))
+
+    return {"wagon_p95_ratio": ratio(rows) if rows.size else float("nan"),
+            "wagon_p95_ratio_ci90": list(site_bootstrap(groups, ratio)),
+            "wagon_p95_ratio_noise_floor": floor_ratio(rows) if rows.size else float("nan"),
+            "wagon_p95_ratio_noise_floor_ci90": list(site_bootstrap(groups, floor_ratio))}
 
 
 def _cluster_se(inside: list[np.ndarray]) -> float:
@@ -1081,6 +1137,8 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
              / doc["baseline"][k]["wagon_mass_error_pct_p95"] for k in doc["best"]}
     fast = [k for k in ratio if doc["best"][k]["speed_mps"] >= 15.0]
     doc["bounds"] = bounds(doc, recs, speeds)
+    floor = {k: doc["bounds"][k]["wagon_p95_ratio_noise_floor"] for k in fast
+             if math.isfinite(doc["bounds"][k]["wagon_p95_ratio_noise_floor"])}
     cov = [c["coverage_2sigma"] for c in doc["best"].values()]
     zones: dict[str, object] = {}
     for n in ZONES:
@@ -1096,6 +1154,12 @@ def summarise(recs: list[dict[str, object]], speeds: Sequence[float]) -> dict[st
     doc["summary"] = {
         "wagon_p95_ratio_max": max(ratio[k] for k in fast),
         "wagon_p95_ratio_max_case": max(fast, key=ratio.get),
+        # how sure: that case's ratio over resampled sites, and the largest ratio over the
+        # cases >= 15 m/s that the load cells' noise leaves to any linear unbiased estimator
+        "wagon_p95_ratio_max_ci90": doc["bounds"][max(fast, key=ratio.get)][
+            "wagon_p95_ratio_ci90"],
+        "wagon_p95_ratio_noise_floor_max": max(floor.values(), default=None),
+        "wagon_p95_ratio_noise_floor_max_case": max(floor, key=floor.get, default=None),
         "wagon_p95_ratio_max_all_speeds": max(ratio.values()),
         "wagon_p95_ratio_worst_case": max(ratio, key=ratio.get),
         "coverage_2sigma_min": min(cov), "coverage_2sigma_max": max(cov),
@@ -1191,6 +1255,11 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
     print(f"wagon p95 best / baseline, max over cases >= 15 m/s: {s['wagon_p95_ratio_max']:.3f} "
           f"({s['wagon_p95_ratio_max_case']}; all speeds "
           f"{s['wagon_p95_ratio_max_all_speeds']:.3f}, {s['wagon_p95_ratio_worst_case']})")
+    lo, hi = (math.nan if x is None else x for x in s["wagon_p95_ratio_max_ci90"])
+    floor = s["wagon_p95_ratio_noise_floor_max"]
+    print(f"  over resampled sites, 90 %: {lo:.3f} - {hi:.3f}; the noise floor's ratio, max "
+          f"over cases >= 15 m/s: {math.nan if floor is None else floor:.3f} "
+          f"({s['wagon_p95_ratio_noise_floor_max_case']})")
     print(f"coverage_2sigma of best: {s['coverage_2sigma_min']:.3f} - "
           f"{s['coverage_2sigma_max']:.3f}, {s['coverage_2sigma_cases_in_goal']} of "
           f"{s['cases']} cases in {COVERAGE_GOAL} (baseline min "
@@ -1288,7 +1357,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--fits", type=Path, nargs="+", default=None, metavar="FILE",
                    help="the sites' fits from --save-fits files (trusted: pickle) instead "
                         "of simulating; --sites, --speeds, --first-site, --dynamics unused")
+    p.add_argument("--cross-validate", action="store_true",
+                   help="weigh each site with a table calibrated on the sites of the other "
+                        "parity of seed, not the shipped one (out-of-sample figures of any "
+                        "sites, the table's own among them)")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.cross_validate and (args.table or args.calibrate):
+        p.error("--cross-validate makes its own tables: not with --table or --calibrate")
     try:
         speeds = tuple(float(v) for v in args.speeds.split(","))
     except ValueError:
@@ -1318,14 +1393,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         calibrate(recs, f"wim-bench field --calibrate, {source}").save(args.calibrate)
         print(f"wrote {args.calibrate} ({time.perf_counter() - t0:.0f} s, {cpu:.0f} CPU-s)")
         return 0
-    table = DynamicTable.load(args.table)
-    for site in sites:
-        weigh_site(site, table)
+    if args.cross_validate:
+        cross_validate(sites)
+    else:
+        table = DynamicTable.load(args.table)
+        for site in sites:
+            weigh_site(site, table)
     doc = summarise(recs, speeds)
     doc["summary"].update({
         # with --fits nothing was simulated here: the CPU-s are the files' own
         "campaign_s": None if args.fits else time.perf_counter() - t0, "campaign_cpu_s": cpu,
         "sites_per_case": len(sites) // len(RAIL_CLASSES), "fits": source,
+        "table": "cross-validated (2 folds by site seed parity)" if args.cross_validate
+        else str(args.table or "shipped"),
         "workers": args.scheduler or f"{args.workers} local workers",
         "lead_in_s": lead_in_s(),
         "vehicle_model": None if args.fits else "e" if args.dynamics == "on" else "a"})
