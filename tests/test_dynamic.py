@@ -12,7 +12,6 @@ from wim_estimator.basis import RigidAxles
 from wim_estimator.dynamic import (
     KL_GRID,
     KL_MAX,
-    PROFILE_MIN_SPEED_MPS,
     DynamicLearning,
     DynamicPrior,
     DynamicTable,
@@ -309,8 +308,7 @@ def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
                         "modes": _levels((0.05, 0.05), (0.04, 0.04)),
                         "profile": _levels((0.004, 0.004), (0.003, 0.003)),
                         "profile_alone": _levels((0.02, 0.02), (0.02, 0.02))}}
-    # (its speeds: those the profile fit runs at, above PROFILE_MIN_SPEED_MPS)
-    table = DynamicTable((15.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0),)})
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0),)})
     q = np.full(8, 100e3)
     veh = np.repeat([0, 1], 4)
     sol = _solution(q * 1.01, 200.0)
@@ -320,14 +318,14 @@ def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
     cold = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"], v,
                          table, zone, k)
     assert warm.estimator == ("profile", "profile")
-    assert cold.estimator == ("profile_alone", "constant")  # b: 0.02 against 0.0063
+    assert cold.estimator == ("profile_alone", "constant")  # b: 0.02 against 0.0071
     np.testing.assert_allclose(cold.solution.loads_n[:4], st.profile_loads_n[:4])
     np.testing.assert_allclose(cold.solution.std_n[:4] ** 2, 200.0**2 + (0.006 * 100.2e3) ** 2)
     np.testing.assert_allclose(warm.solution.std_n[:4] ** 2, 200.0**2 + (0.004 * 100.2e3) ** 2)
     # the shipped tables before it: no profile_alone, so the constant loads or modes
     old = {kind: {e: t for e, t in ests.items() if e != "profile_alone"}
            for kind, ests in zone_kinds.items()}
-    table = DynamicTable((15.0, 30.0), {10: (ZoneTable(old, 0.0, 50.0),)})
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(old, 0.0, 50.0),)})
     was = weigh_dynamic(sol, replace(st, profile_rail=False), veh, ["a", "b"], v,
                         table, table.zone(10), k)
     assert was.estimator == ("modes", "constant")
@@ -335,7 +333,7 @@ def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
     # alone (`ZoneTable.common_rel_alone`) for the 0.1 % of fits given the rail; the axles'
     # and vehicles' variances stay the table's, the two vehicles' covariance is
     # k^2 C^2 (sum Q_a)(sum Q_b)
-    table = DynamicTable((15.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0), )})
+    table = DynamicTable((10.0, 30.0), {10: (ZoneTable(zone_kinds, 0.0, 50.0), )})
     got = {}
     for c_alone in ((), (0.003, 0.003)):
         t = replace(table, zones={10: (replace(table.zone(10), common_rel=(0.001, 0.001),
@@ -496,45 +494,3 @@ def test_table_round_trip_and_bad_tables(tmp_path):
     assert TABLE.kind(TABLE.zone(10), "shimmns", 80.0) is None
     assert vehicle_kind("shimmns", 80.0) == "shimmns:loaded"
     assert vehicle_kind("sgns", 20.0) == "sgns:empty" and vehicle_kind("coach", 50.0) == "coach"
-
-
-def test_a_passage_the_profile_fit_weighed_reads_the_table_where_the_fit_runs():
-    """Below `PROFILE_MIN_SPEED_MPS` the table's profile entries and train-wide parts are
-    the constant loads' (the fit does not run there). A 12 m/s passage the profile fit
-    weighed reads them from the speeds above it only: every standard error exactly as
-    from a table that never had the 10 m/s node (∝ v^1.5 below its first speed, the gain
-    flat); one it did not weigh (the same loads, no profile fit) interpolates from 10."""
-    assert PROFILE_MIN_SPEED_MPS == 10.0
-
-    def zone(first: int) -> ZoneTable:
-        def cut(axle, vehicle):
-            return _levels(axle[first:], vehicle[first:])
-        return ZoneTable(
-            {"a": {"constant": cut((0.02, 0.03, 0.05), (0.015, 0.02, 0.04)),
-                   "modes": cut((0.02, 0.03, 0.05), (0.015, 0.02, 0.04)),
-                   "profile": cut((0.02, 0.004, 0.008), (0.015, 0.003, 0.006))}},
-            0.0, 50.0, 1.0, common=(0.3, 0.1, 0.2)[first:],
-            common_rel=(0.004, 0.0017, 0.0025)[first:], gain=(0.002, 0.0014, 0.0019)[first:])
-    full = DynamicTable((10.0, 15.0, 20.0), {10: (zone(0),)})
-    cut = DynamicTable((15.0, 20.0), {10: (zone(1),)})
-    v, k = 12.0, 0.7
-    assert full.rel_std(full.zone(10), "a", "profile", v) == pytest.approx(
-        0.004 * (v / 15.0) ** 1.5)
-    assert full.rel_std(full.zone(10), "a", "constant", v) == pytest.approx(
-        np.exp(np.interp(v, (10.0, 15.0), np.log((0.02, 0.03)))))
-    assert full.common_rel(full.zone(10), v, k, profiled=True) == pytest.approx(
-        np.hypot(k * 0.0017 * (v / 15.0) ** 1.5, 0.0014))
-    q = np.full(4, 100e3)
-    veh = np.zeros(4, dtype=int)
-    mu = np.full(4, 900.0)
-    sol = _solution(q * 1.01, 200.0)
-    st = replace(_static(q * 0.99, 300.0, [True]), profile_loads_n=q * 1.002)
-    got, want = (weigh_dynamic(sol, st, veh, ["a"], v, t, t.zone(10), k, mu)
-                 for t in (full, cut))
-    assert got.estimator == want.estimator == ("profile",)
-    np.testing.assert_allclose(got.solution.std_n, want.solution.std_n, rtol=1e-12)
-    assert got.solution.train_std_n == pytest.approx(want.solution.train_std_n, rel=1e-12)
-    # not profiled: the constant and modal errors and the train-wide parts from 10 m/s on
-    plain = weigh_dynamic(sol, replace(st, profile_loads_n=None), veh, ["a"], v, full,
-                          full.zone(10), k, mu).solution
-    assert plain.train_std_n > 1.5 * got.solution.train_std_n

@@ -35,7 +35,6 @@ import numpy as np
 from scipy.linalg import eigh
 
 from wim_estimator.basis import AxlePositions, Basis, Windows
-from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.solver import COV_BAND, Solution
 from wim_model.dynamics import vehicle_system
 from wim_model.vehicles import Train, Vehicle, at_loads
@@ -227,7 +226,7 @@ class StaticSolution:
     the modes leave of the residual (`correlation_samples`), over which the data were
     weighed; ``profile_loads_n``: the loads of the fit with the rail's profile as the
     train's shared unknown (`rail_profile.add_profile`; None: not fitted, as below
-    `PROFILE_MIN_SPEED_MPS`); ``profile_fitted`` (n_vehicles,): the vehicles
+    `rail_profile.PROFILE_MIN_SPEED_MPS`); ``profile_fitted`` (n_vehicles,): the vehicles
     whose forces that fit drove by the rail (a type the catalogue does not know keeps
     constant forces in it: its profile loads are not a profile estimate);
     ``profile_rail``: whether that fit was given the site's rail (`rail_profile.
@@ -541,10 +540,6 @@ TABLE_SCHEMA = "wim/dynamic_table/2"
 # passages told of it); "profile_alone": the same fit without it (a site's first fast trains)
 Estimator = Literal["constant", "modes", "profile", "profile_alone"]
 ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes", "profile", "profile_alone")
-PROFILE_ESTIMATORS: tuple[Estimator, ...] = ("profile", "profile_alone")
-# the rail profile fit weighs passages faster than this (`rail_profile.add_profile`): the
-# slower trains' dynamics are small, and they teach the site its track (`learnt_site`)
-PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS
 REQUIRED_ESTIMATORS: tuple[Estimator, ...] = ("constant", "modes")  # in every zone's table
 ENERGY_PARTS = ("dynamic", "noise")
 # a zone's train-wide parts (`ZoneTable`), each optional: one value per speed or none
@@ -685,38 +680,21 @@ class DynamicTable:
         """Relative error scale (1) of ``kind``'s axles or mass (``level``) at
         ``speed_mps`` on the reference rail, log-linear between the table's speeds,
         ∝ v^1.5 beyond; an unknown kind (None) gets the largest of every kind's (its
-        loads are constant forces). The rail profile fit's (`PROFILE_ESTIMATORS`) from the
-        table's speeds above `PROFILE_MIN_SPEED_MPS` only: at the others the table holds
-        the constant loads for it (the fit does not run there), and between them and a
-        speed the fit runs at, those are not its error (field bench, 12 m/s, 10 sites
-        per rail class: 0.989-1.000 of the axles within 2 sigma interpolating from 10 m/s,
-        docs/estimator.md)."""
+        loads are constant forces)."""
         if kind is None:
             return max(self.rel_std(zone, k, "constant", speed_mps, level) for k in zone.kinds)
         if estimator not in zone.kinds[kind]:
             return math.inf  # an estimator the table was not made with: never the better
-        return self._by_speed(zone.kinds[kind][estimator][level], speed_mps,
-                              self._first(estimator in PROFILE_ESTIMATORS))
+        return self._by_speed(zone.kinds[kind][estimator][level], speed_mps)
 
-    def _first(self, profiled: bool) -> int:
-        """The first of the table's speeds to interpolate from: for what was measured on
-        passages the rail profile fit weighed (``profiled``), the first above
-        `PROFILE_MIN_SPEED_MPS` (at the others it did not run); else the first."""
-        n = sum(v <= PROFILE_MIN_SPEED_MPS for v in self.speeds_mps) if profiled else 0
-        return min(n, len(self.speeds_mps) - 1)
-
-    def common_mps2(self, zone: ZoneTable, speed_mps: float, profiled: bool = False
-                    ) -> float:
+    def common_mps2(self, zone: ZoneTable, speed_mps: float) -> float:
         """The rms common acceleration A of the wheelsets over the zone (m/s^2,
         `ZoneTable.common`) at ``speed_mps`` on the reference rail, as `rel_std`
-        interpolates (for a passage the rail profile fit weighed, ``profiled``, as it
-        does the fit's errors); 0 when the table has none."""
-        return self._by_speed(zone.common, speed_mps, self._first(profiled)) \
-            if zone.common else 0.0
+        interpolates; 0 when the table has none."""
+        return self._by_speed(zone.common, speed_mps) if zone.common else 0.0
 
     def common_rel(self, zone: ZoneTable, speed_mps: float, k: float,
-                   rail_known: bool = True, site_learnt: bool = True,
-                   profiled: bool = False) -> float:
+                   rail_known: bool = True, site_learnt: bool = True) -> float:
         """The rms relative error common to a train's loads (1) at ``speed_mps`` on a rail
         of roughness ``k``: sqrt((k C)^2 + s^2), C as `rel_std` interpolates
         (`ZoneTable.common_rel`; not ``rail_known``, `ZoneTable.common_rel_alone`; not
@@ -724,32 +702,25 @@ class DynamicTable:
         s linear between the table's speeds and the nearest one's beyond
         (`ZoneTable.gain`, and not ``site_learnt`` with `ZoneTable.gain_untaught` in
         quadrature: the site model's error does not grow with the dynamics); 0 when the
-        table has neither. For a passage the rail profile fit weighed (``profiled``),
-        both from the table's speeds it runs at (`rel_std`): the table's C at 10 m/s is
-        the constant loads' (the shipped one's 0.41 %, realistic cells, against 0.17 % at
-        15 m/s), which interpolated to a 12 m/s passage made its error bars 25 % too
-        wide."""
+        table has neither."""
         if not site_learnt and zone.common_rel_untaught:
             part = zone.common_rel_untaught
         elif not rail_known and zone.common_rel_alone:
             part = zone.common_rel_alone
         else:
             part = zone.common_rel
-        j = self._first(profiled)
-        c = k * self._by_speed(part, speed_mps, j) if part else 0.0
-        v = self.speeds_mps[j:]
-        s = float(np.interp(speed_mps, v, zone.gain[j:])) if zone.gain else 0.0
+        c = k * self._by_speed(part, speed_mps) if part else 0.0
+        s = float(np.interp(speed_mps, self.speeds_mps, zone.gain)) if zone.gain else 0.0
         if not site_learnt and zone.gain_untaught:
-            s = math.hypot(s, float(np.interp(speed_mps, v, zone.gain_untaught[j:])))
+            s = math.hypot(s, float(np.interp(speed_mps, self.speeds_mps, zone.gain_untaught)))
         return float(np.hypot(c, s))
 
-    def _by_speed(self, values: Sequence[float], speed_mps: float, first: int = 0) -> float:
+    def _by_speed(self, values: Sequence[float], speed_mps: float) -> float:
         """``values`` (one per table speed) at ``speed_mps``: log-linear between the
-        table's speeds from the ``first``, ∝ v^1.5 beyond them."""
-        v = np.asarray(self.speeds_mps)[first:]
+        table's speeds, ∝ v^1.5 beyond."""
+        v = np.asarray(self.speeds_mps)
         u = float(np.clip(speed_mps, v[0], v[-1]))
-        out = float(np.exp(np.interp(u, v, np.log(np.maximum(np.asarray(values)[first:],
-                                                               1e-6)))))
+        out = float(np.exp(np.interp(u, v, np.log(np.maximum(np.asarray(values), 1e-6)))))
         return out * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
 
     def energy_parts(self, zone: ZoneTable, kind: str | None, speed_mps: float
@@ -970,19 +941,14 @@ def weigh_dynamic(sol: Solution, st: StaticSolution, vehicle_of: np.ndarray,
     rel: list[float] = []
     est_loads = {"constant": sol.loads_n, "modes": st.loads_n, "profile": st.profile_loads_n,
                  "profile_alone": st.profile_loads_n}
-    # the table's train-wide parts of a passage the rail profile fit weighed are those
-    # measured at the speeds it runs at
-    profiled = st.profile_loads_n is not None
     # the common acceleration's part of each axle's error (N): the table's errors hold it
     c = np.zeros(n) if unsprung_kg is None else \
-        k * table.common_mps2(zone, speed_mps, profiled) * np.asarray(unsprung_kg, dtype=float)
+        k * table.common_mps2(zone, speed_mps) * np.asarray(unsprung_kg, dtype=float)
     g = np.zeros(n)  # and the common relative error's (N), set with the loads
-    rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail, st.site_learnt,
-                                  profiled)
+    rel_common = table.common_rel(zone, speed_mps, k, st.profile_rail, st.site_learnt)
     # what the table's errors hold of it: an untaught passage's is beyond them (its kinds'
     # errors are of learnt sites)
-    rel_held = min(table.common_rel(zone, speed_mps, k, st.profile_rail, profiled=profiled),
-                   rel_common)
+    rel_held = min(table.common_rel(zone, speed_mps, k, st.profile_rail), rel_common)
     for v_idx, kind in enumerate(kinds):
         m = vehicle_of == v_idx
         mass = abs(float(sol.loads_n[m].sum()))

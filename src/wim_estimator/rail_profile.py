@@ -47,12 +47,12 @@ import numpy as np
 
 from wim_estimator.basis import Basis, RigidAxles, Windows
 from wim_estimator.dynamic import (
-    PROFILE_MIN_SPEED_MPS,
     REFERENCE_PSD,
     StaticSolution,
     correlation_samples,
     scaled_vehicle,
 )
+from wim_estimator.learnt_site import SITE_LEARN_MAX_SPEED_MPS
 from wim_estimator.sensitivity import SiteSensitivity
 from wim_estimator.solver import Solution, SolverOptions, kinematic_columns, site_columns
 from wim_model.irregularity import psd_function
@@ -628,6 +628,7 @@ def _inverse(n_mat: np.ndarray) -> np.ndarray:
     return d[:, None] * np.linalg.inv(d[:, None] * n_mat * d[None, :]) * d[None, :]
 
 
+PROFILE_MIN_SPEED_MPS = SITE_LEARN_MAX_SPEED_MPS  # slower trains teach the site's track
 # A fit is given what the site's other passages told of its rail counted as at most this
 # many passages (`RailEvidence.worth`). On the development sites (2004-2011, 8 per rail
 # class, 15-40 m/s, the day's 3-4 other profile-fitted trains), the wagons' mass error rms
