@@ -349,7 +349,7 @@ def test_a_profile_fit_without_the_site_s_rail_is_weighed_with_its_own_errors():
 
 def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
     """Closed forms: with the wheelsets' common acceleration (A = 0.2 m/s^2 at 10 m/s,
-    0.4 at 30: sqrt(0.08) half way) each axle's part c = k A m_u is taken out of its
+    0.4 at 30: 0.3 half way, linear) each axle's part c = k A m_u is taken out of its
     vehicle's table error and put back as one rank-one term: every axle's variance and
     every vehicle's mass variance stay the table's, and two vehicles' masses (of
     different kinds: no kind_rho) gain the covariance (sum c)(sum c)."""
@@ -362,7 +362,7 @@ def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
     table = replace(TABLE, zones={10: (replace(zone, common=(0.2, 0.4)),)})
     plain = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k).solution
     w = weigh_dynamic(sol, st, veh, ["a", "b"], v, table, table.zone(10), k, mu).solution
-    c = k * np.sqrt(0.2 * 0.4) * mu
+    c = k * 0.3 * mu
     np.testing.assert_allclose(w.std_n, plain.std_n)
     for m in (np.arange(4), np.arange(4, 8)):
         assert group_std(w.cov_band, m) == pytest.approx(group_std(plain.cov_band, m))
@@ -377,7 +377,7 @@ def test_a_common_acceleration_correlates_the_axles_of_every_two_vehicles():
 
 def test_a_common_relative_error_correlates_every_two_axles_by_their_loads():
     """Closed forms: with a relative error common to the train's loads, C = 0.2 % at
-    10 m/s and 0.8 % at 30 on the reference rail (log-linear: 0.4 % half way) and a gain
+    10 m/s and 0.8 % at 30 on the reference rail (linear: 0.5 % half way) and a gain
     s = 0.1 % at 10 and 0.3 % at 30 on any rail (linear: 0.2 %), each axle's part
     g = sqrt((k C)^2 + s^2) Q is taken out of its vehicle's table error and put back as
     one rank-one term: every axle's and vehicle's variance stay the table's, two
@@ -390,13 +390,13 @@ def test_a_common_relative_error_correlates_every_two_axles_by_their_loads():
     zone, k, v = TABLE.zone(10), 0.5, 20.0
     table = replace(TABLE, zones={10: (replace(zone, common_rel=(0.002, 0.008),
                                                gain=(0.001, 0.003)),)})
-    rel = np.hypot(k * 0.004, 0.002)
+    rel = np.hypot(k * 0.005, 0.002)
     assert table.common_rel(table.zone(10), v, k) == pytest.approx(rel)
     assert table.common_rel(table.zone(10), 50.0, 0.0) == pytest.approx(0.003)
     # a site's first fast trains: C of the fits alone where the table has it, else C
     alone = replace(table, zones={10: (replace(table.zone(10), common_rel_alone=(0.004, 0.016)),)})
     assert alone.common_rel(alone.zone(10), v, k, rail_known=False) == pytest.approx(
-        np.hypot(k * 0.008, 0.002))
+        np.hypot(k * 0.010, 0.002))
     assert alone.common_rel(alone.zone(10), v, k) == pytest.approx(rel)
     assert table.common_rel(table.zone(10), v, k, rail_known=False) == pytest.approx(rel)
     plain = weigh_dynamic(sol, st, veh, ["a", "b"], v, TABLE, zone, k)
@@ -494,3 +494,15 @@ def test_table_round_trip_and_bad_tables(tmp_path):
     assert TABLE.kind(TABLE.zone(10), "shimmns", 80.0) is None
     assert vehicle_kind("shimmns", 80.0) == "shimmns:loaded"
     assert vehicle_kind("sgns", 20.0) == "sgns:empty" and vehicle_kind("coach", 50.0) == "coach"
+
+
+def test_a_train_wide_part_that_is_zero_at_one_speed_does_not_vanish_between():
+    """The calibration may split a train's shared error between A and C with either 0 at
+    one speed; between the table's speeds they are linear (0 at 40 m/s and 0.72 % at 30:
+    0.18 % at 37.5), not log-linear (which went to ~0), and ∝ v^1.5 beyond."""
+    zone = replace(TABLE.zone(10), common=(0.9, 0.0), common_rel=(0.0072, 0.0))
+    table = DynamicTable((30.0, 40.0), {10: (zone,)})
+    assert table.common_rel(table.zone(10), 37.5, 1.0) == pytest.approx(0.0072 * 0.25)
+    assert table.common_mps2(table.zone(10), 32.5) == pytest.approx(0.9 * 0.75)
+    assert table.common_mps2(table.zone(10), 20.0) == pytest.approx(0.9 * (20 / 30) ** 1.5)
+    assert table.common_rel(table.zone(10), 40.0, 1.0) == 0.0
