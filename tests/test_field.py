@@ -252,6 +252,9 @@ def test_cross_validation_needs_both_rails_in_each_fold(capsys):
     with pytest.raises(SystemExit):
         field.main(["--cross-validate", "--table", "t.json", "--fits", "f.pkl"])
     assert "not with --table or --calibrate" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # refused before anything is simulated
+        field.main(["--cross-validate", "--sites", "1"])
+    assert "--sites >= 2" in capsys.readouterr().err
 
 
 def test_a_third_estimate_is_tabled_and_taken_where_it_is_the_better():

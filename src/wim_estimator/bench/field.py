@@ -1364,6 +1364,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     if args.cross_validate and (args.table or args.calibrate):
         p.error("--cross-validate makes its own tables: not with --table or --calibrate")
+    if args.cross_validate and not args.fits and args.sites < 2:
+        p.error("--cross-validate needs --sites >= 2 (sites of both seed parities)")
     try:
         speeds = tuple(float(v) for v in args.speeds.split(","))
     except ValueError:
