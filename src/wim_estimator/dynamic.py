@@ -690,14 +690,14 @@ class DynamicTable:
     def common_mps2(self, zone: ZoneTable, speed_mps: float) -> float:
         """The rms common acceleration A of the wheelsets over the zone (m/s^2,
         `ZoneTable.common`) at ``speed_mps`` on the reference rail, linear between the
-        table's speeds (`_train_wide`), ∝ v^1.5 beyond; 0 when the table has none."""
-        return self._train_wide(zone.common, speed_mps) if zone.common else 0.0
+        table's speeds (`_by_speed`), ∝ v^1.5 beyond; 0 when the table has none."""
+        return self._by_speed(zone.common, speed_mps, linear=True) if zone.common else 0.0
 
     def common_rel(self, zone: ZoneTable, speed_mps: float, k: float,
                    rail_known: bool = True, site_learnt: bool = True) -> float:
         """The rms relative error common to a train's loads (1) at ``speed_mps`` on a rail
         of roughness ``k``: sqrt((k C)^2 + s^2), C linear between the table's speeds
-        (`_train_wide`), ∝ v^1.5 beyond (`ZoneTable.common_rel`; not ``rail_known``,
+        (`_by_speed`), ∝ v^1.5 beyond (`ZoneTable.common_rel`; not ``rail_known``,
         `ZoneTable.common_rel_alone`; not ``site_learnt``, `ZoneTable.common_rel_untaught`;
         each where the table has it),
         s linear between the table's speeds and the nearest one's beyond
@@ -710,32 +710,29 @@ class DynamicTable:
             part = zone.common_rel_alone
         else:
             part = zone.common_rel
-        c = k * self._train_wide(part, speed_mps) if part else 0.0
+        c = k * self._by_speed(part, speed_mps, linear=True) if part else 0.0
         s = float(np.interp(speed_mps, self.speeds_mps, zone.gain)) if zone.gain else 0.0
         if not site_learnt and zone.gain_untaught:
             s = math.hypot(s, float(np.interp(speed_mps, self.speeds_mps, zone.gain_untaught)))
         return float(np.hypot(c, s))
 
-    def _by_speed(self, values: Sequence[float], speed_mps: float) -> float:
+    def _by_speed(self, values: Sequence[float], speed_mps: float, linear: bool = False
+                  ) -> float:
         """``values`` (one per table speed) at ``speed_mps``: log-linear between the
-        table's speeds, ∝ v^1.5 beyond."""
+        table's speeds (``linear``: linear), ∝ v^1.5 beyond.
+
+        The train-wide parts (A, C) are linear: the calibration splits a train's shared
+        error between them (nearly alike for like vehicles: `wim-bench field
+        --calibrate`) and may give either 0 at a speed (the shipped table, realistic
+        cells: A 0 at 30 m/s and 0.90 m/s^2 at 40, C 0.72 % and 0), and log-linear from
+        a 0 both vanish between the speeds: at 37.5 m/s, 10 sites per rail class, 0.71
+        of the axles and 0.70 of the trains within 2 sigma on class 6
+        (docs/estimator.md)."""
         v = np.asarray(self.speeds_mps)
         u = float(np.clip(speed_mps, v[0], v[-1]))
-        out = float(np.exp(np.interp(u, v, np.log(np.maximum(np.asarray(values), 1e-6)))))
+        out = float(np.interp(u, v, values)) if linear else \
+            float(np.exp(np.interp(u, v, np.log(np.maximum(np.asarray(values), 1e-6)))))
         return out * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
-
-    def _train_wide(self, values: Sequence[float], speed_mps: float) -> float:
-        """A train-wide part (A or C: one per table speed) at ``speed_mps``: linear between
-        the table's speeds, ∝ v^1.5 beyond. Not log-linear as the kinds' errors: the
-        calibration splits a train's shared error between A and C (nearly alike for
-        like vehicles: `wim-bench field --calibrate`) and may give either 0 at a speed (the shipped
-        table, realistic cells: A 0 at 30 m/s and 0.90 m/s^2 at 40, C 0.72 % and 0),
-        and log-linear from a 0 both vanish between the speeds: at 37.5 m/s, 10 sites
-        per rail class, 0.71 of the axles and 0.70 of the trains within 2 sigma on class 6
-        (docs/estimator.md)."""
-        v = self.speeds_mps
-        u = float(np.clip(speed_mps, v[0], v[-1]))
-        return float(np.interp(u, v, values)) * (max(speed_mps, 1e-3) / u) ** self.SPEED_EXPONENT
 
     def energy_parts(self, zone: ZoneTable, kind: str | None, speed_mps: float
                      ) -> tuple[float, float] | None:

@@ -1255,7 +1255,7 @@ def print_report(doc: dict[str, object], speeds: Sequence[float]) -> None:
     print(f"wagon p95 best / baseline, max over cases >= 15 m/s: {s['wagon_p95_ratio_max']:.3f} "
           f"({s['wagon_p95_ratio_max_case']}; all speeds "
           f"{s['wagon_p95_ratio_max_all_speeds']:.3f}, {s['wagon_p95_ratio_worst_case']})")
-    lo, hi = (math.nan if x is None else x for x in s["wagon_p95_ratio_max_ci90"])
+    lo, hi = s["wagon_p95_ratio_max_ci90"]
     floor = s["wagon_p95_ratio_noise_floor_max"]
     print(f"  over resampled sites, 90 %: {lo:.3f} - {hi:.3f}; the noise floor's ratio, max "
           f"over cases >= 15 m/s: {math.nan if floor is None else floor:.3f} "
